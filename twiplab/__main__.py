@@ -1,0 +1,5 @@
+import sys
+
+from twiplab.cli import main
+
+sys.exit(main())

@@ -1,0 +1,117 @@
+"""Performance figures of a run, computed from sampled arrays (shared by ``sim``, ``run`` and ``report``)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+def reaching_time(t: np.ndarray, sigma: np.ndarray, threshold: float) -> float:
+    """First time |σ| falls below ``threshold`` (NaN if never, or if σ is not defined)."""
+    ok = np.isfinite(sigma)
+    if not ok.any():
+        return math.nan
+    idx = np.flatnonzero(ok & (np.abs(sigma) < threshold))
+    return float(t[idx[0]]) if idx.size else math.nan
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, fraction: float = 0.02) -> float:
+    """First time after which |y| stays within ``fraction``·|y(0)| (NaN if it never settles)."""
+    if y.size == 0:
+        return math.nan
+    band = fraction * abs(float(y[0]))
+    if band == 0.0:
+        band = fraction
+    outside = np.flatnonzero(np.abs(y) > band)
+    if outside.size == 0:
+        return float(t[0])
+    last = outside[-1]
+    return float(t[last + 1]) if last + 1 < t.size else math.nan
+
+
+def ultimate_bound(t: np.ndarray, e: np.ndarray, window_s: float = 1.0) -> float:
+    """max ‖e‖ over the last ``window_s`` of the run."""
+    if t.size == 0:
+        return math.nan
+    sel = t >= t[-1] - window_s
+    return float(np.max(np.linalg.norm(e[sel], axis=1)))
+
+
+def chattering(t: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+    """(sign changes of u per second, RMS of Δu between samples)."""
+    if u.size < 2:
+        return math.nan, math.nan
+    s = np.sign(u)
+    s = s[s != 0]
+    changes = int(np.count_nonzero(np.diff(s))) if s.size > 1 else 0
+    duration = float(t[-1] - t[0]) or 1.0
+    return changes / duration, float(np.sqrt(np.mean(np.diff(u) ** 2)))
+
+
+def summarise(
+    t: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    sigma: np.ndarray,
+    x_d: np.ndarray | None = None,
+    *,
+    sigma_threshold: float = 0.05,
+    settle_fraction: float = 0.02,
+) -> dict[str, Any]:
+    """The figures every command prints and ``summary.json`` holds (SI units, names carry the unit)."""
+    x_d = np.zeros(4) if x_d is None else np.asarray(x_d, dtype=float)
+    e = x - x_d
+    changes, rms_du = chattering(t, u)
+    return {
+        "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
+        "samples": int(t.size),
+        "reaching_time_s": reaching_time(t, sigma, sigma_threshold),
+        "sigma_threshold": sigma_threshold,
+        "settling_time_s": settling_time(t, x[:, 2], settle_fraction),
+        "settle_fraction": settle_fraction,
+        "peak_abs_pitch_rad": float(np.max(np.abs(x[:, 2]))) if t.size else math.nan,
+        "peak_abs_u_Nm": float(np.max(np.abs(u))) if t.size else math.nan,
+        "rms_u_Nm": float(np.sqrt(np.mean(u**2))) if t.size else math.nan,
+        "final_state_norm": float(np.linalg.norm(x[-1])) if t.size else math.nan,
+        "ultimate_bound_error_norm": ultimate_bound(t, e),
+        "u_sign_changes_per_s": changes,
+        "rms_delta_u_Nm": rms_du,
+    }
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    def f(v: Any, unit: str = "", digits: int = 4) -> str:
+        if isinstance(v, float):
+            return "n/a" if math.isnan(v) else f"{v:.{digits}g}{unit}"
+        return f"{v}{unit}"
+
+    lines = [
+        f"  reaching time of σ (|σ| < {summary['sigma_threshold']:g}): {f(summary['reaching_time_s'], ' s')}",
+        f"  settling time of θ ({summary['settle_fraction'] * 100:g}% band):  "
+        f"{f(summary['settling_time_s'], ' s')}",
+        f"  peak |θ|:                          {f(summary['peak_abs_pitch_rad'], ' rad')}",
+        f"  peak |u|:                          {f(summary['peak_abs_u_Nm'], ' N·m')}",
+        f"  final ‖x‖:                         {f(summary['final_state_norm'])}",
+        f"  ultimate bound ‖e‖ (last 1 s):     {f(summary['ultimate_bound_error_norm'])}",
+        f"  chattering: {f(summary['u_sign_changes_per_s'], ' sign changes/s')}, "
+        f"RMS Δu {f(summary['rms_delta_u_Nm'], ' N·m')}",
+    ]
+    for k in ("frames_lost", "disturbance_bound_exceeded_samples"):
+        if k in summary:
+            lines.append(f"  {k.replace('_', ' ')}: {summary[k]}")
+    return "\n".join(lines)
+
+
+def json_safe(obj: Any) -> Any:
+    """NaN and ±inf become null (strict JSON); numpy scalars become Python numbers."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -1,0 +1,56 @@
+"""``twiplab`` command line: one subcommand per module in :mod:`twiplab.commands`.
+
+Every user-facing error is a :class:`~twiplab.errors.TwiplabError`: it is printed as one line
+(``twiplab: error: FILE: KEY: problem``) and the exit code is 2, with no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from twiplab import __version__
+from twiplab.errors import TwiplabError
+
+# Each module defines add_parser(subparsers) -> ArgumentParser and run(args) -> int.
+COMMAND_MODULES = (
+    "twiplab.commands.design",
+    "twiplab.commands.sim",
+    "twiplab.commands.export",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="twiplab",
+        description="Host-side toolkit for a two-wheeled inverted pendulum balanced by regular-form SMC.",
+    )
+    parser.add_argument("--version", action="version", version=f"twiplab {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        module = importlib.import_module(name)
+        p = module.add_parser(sub)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except TwiplabError as exc:
+        print(f"twiplab: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("twiplab: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

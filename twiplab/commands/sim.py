@@ -1,0 +1,54 @@
+"""``twiplab sim EXPERIMENT.yaml -o run.mcap``: closed-loop simulation, log and summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from twiplab.analysis import format_summary
+from twiplab.commands import add_set_option, output_path
+from twiplab.config import load_experiment
+from twiplab.control import make_controller
+from twiplab.log.sim_log import write_sim_log
+from twiplab.sim import simulate
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("sim", help="simulate the closed loop (nonlinear plant, RK4) and write an MCAP log")
+    p.add_argument("experiment", help="experiment YAML file")
+    p.add_argument("-o", "--output", help="log file (default: runs/<name>_<date-time>.mcap)")
+    add_set_option(p)
+    return p
+
+
+def default_log_path(name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{name}_{stamp}.mcap"
+
+
+def run(args: argparse.Namespace) -> int:
+    exp = load_experiment(args.experiment, args.overrides)
+    controller = make_controller(exp)  # design errors surface before anything is written
+    if args.output:
+        out = output_path(args.output)
+    else:
+        out = default_log_path(exp.name)
+        out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = simulate(exp, controller)
+    write_sim_log(result, exp, out, duty=_duty_function(exp))
+    elapsed = time.perf_counter() - t0
+    for t, severity, _code, text in result.events:
+        print(f"{severity}: t = {t:.3f} s: {text}", file=sys.stderr)
+    print(f"{exp.name}: {result.controller_kind} controller, {exp.simulation.duration_s:g} s "
+          f"at {exp.controller.rate_hz:g} Hz, simulated in {elapsed:.3f} s "
+          f"({exp.simulation.duration_s / elapsed:.0f}× real time)")  # fmt: skip
+    print(format_summary(result.summary))
+    print(f"log: {out}")
+    return 0
+
+
+def _duty_function(exp):  # replaced by the motor model once it is configured
+    return None

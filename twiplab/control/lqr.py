@@ -1,0 +1,35 @@
+"""Baseline: infinite-horizon LQR on the linearisation (A, B) of eq. (7)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from twiplab.control.base import ControlOutput
+
+
+def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float) -> np.ndarray:
+    """K of u = −K (x − x_d), from the continuous algebraic Riccati equation."""
+    b = B.reshape(-1, 1)
+    r = np.array([[float(R)]])
+    P = scipy.linalg.solve_continuous_are(A, b, Q, r)
+    return (np.linalg.solve(r, b.T @ P)).ravel()
+
+
+class LqrController:
+    kind = "lqr"
+
+    def __init__(self, K: Sequence[float], x_d: Sequence[float] = (0.0, 0.0, 0.0, 0.0)) -> None:
+        self.K = tuple(float(k) for k in K)
+        self.x_d = tuple(float(v) for v in x_d)
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t: float, x1: float, x2: float, x3: float, x4: float) -> ControlOutput:
+        k1, k2, k3, k4 = self.K
+        d = self.x_d
+        u = -(k1 * (x1 - d[0]) + k2 * (x2 - d[1]) + k3 * (x3 - d[2]) + k4 * (x4 - d[3]))
+        return ControlOutput(u)

@@ -1,0 +1,1 @@
+"""Logging: typed records, MCAP writing and reading."""

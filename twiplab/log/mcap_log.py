@@ -1,0 +1,578 @@
+"""Writing and reading twiplab's MCAP logs.
+
+Writing uses the ``mcap`` library (chunked, zstd). Chunks are closed by the writer itself whenever they
+span more than ``max_chunk_s`` of log time or ``max_chunk_bytes`` of data, and every closed chunk is flushed
+to the file, so a crash loses at most the chunk in progress (see ``twiplab log recover``).
+
+Reading is a small linear scanner of the MCAP records (spec: https://mcap.dev/spec) written for this
+project: it needs no summary section, so it reads files cut short by a crash up to their last complete
+record, and says where they end. Messages of channels whose schema is one of twiplab's fixed-layout records
+are decoded in bulk with numpy; any other protobuf channel through the protobuf runtime, using the schema
+stored in the file.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zstandard
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
+
+from twiplab import __version__
+from twiplab.errors import LogFormatError
+from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+
+
+class _Writer(Writer):
+    """The ``mcap`` library's writer with a cheaper ``add_message`` for the chunked case.
+
+    The library builds each Message record with six small writes and a dataclass; at 1 kHz × several topics
+    that dominates a simulation's cost. This override appends the same record bytes in one write and keeps the
+    library's statistics and message indexes exactly as ``Writer.add_message`` does (checked by the tests,
+    which read the files back with the library's reader and ``rerun mcap check``). It relies on attributes of
+    the pinned ``mcap`` version and falls back to the library's method where they are absent.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._fast = hasattr(self, "_Writer__statistics") and hasattr(self, "_Writer__chunk_builder")
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
+        builder = self._Writer__chunk_builder if self._fast else None  # type: ignore[attr-defined]
+        if builder is None:
+            return super().add_message(channel_id, log_time, data, publish_time, sequence)
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if builder.num_messages == 0 or log_time < builder.message_start_time:
+            builder.message_start_time = log_time
+        if log_time > builder.message_end_time:
+            builder.message_end_time = log_time
+        index = builder.message_indices.get(channel_id)
+        if index is None:
+            index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = builder.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        builder.num_messages += 1
+        buf.write(_MESSAGE_RECORD.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        buf.write(data)
+        return None
+
+
+class LogWriter:
+    """An MCAP log of typed twiplab records."""
+
+    def __init__(
+        self,
+        path: str | Path | IO[bytes],
+        *,
+        max_chunk_s: float = 0.5,
+        max_chunk_bytes: int = 1 << 20,
+        compression: CompressionType = CompressionType.ZSTD,
+    ) -> None:
+        if isinstance(path, str | Path):
+            self.path: Path | None = Path(path)
+            self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
+            self._owns_file = True
+        else:
+            self.path = None
+            self._file = path
+            self._owns_file = False
+        # The library's own size trigger is set above ours: we close chunks ourselves, so we know when.
+        self._writer = _Writer(self._file, chunk_size=max_chunk_bytes * 4, compression=compression)
+        self._writer.start(profile="", library=f"twiplab {__version__}")
+        self._max_chunk_ns = int(max_chunk_s * 1e9)
+        self._max_chunk_bytes = max_chunk_bytes
+        self._chunk_start_ns: int | None = None
+        self._chunk_bytes = 0
+        self._channels: dict[str, tuple[int, RecordCodec]] = {}
+        self._raw_channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self.messages_written = 0
+        self.closed = False
+
+    # -- channels ----------------------------------------------------------------------------------------
+
+    def _schema_id(self, spec: RecordSpec) -> int:
+        sid = self._schemas.get(spec.full_name)
+        if sid is None:
+            sid = self._writer.register_schema(
+                name=spec.full_name, encoding="protobuf", data=schema_bytes(spec)
+            )
+            self._schemas[spec.full_name] = sid
+        return sid
+
+    def channel(self, spec: RecordSpec) -> tuple[int, RecordCodec]:
+        entry = self._channels.get(spec.topic)
+        if entry is None:
+            cid = self._writer.register_channel(
+                topic=spec.topic, message_encoding="protobuf", schema_id=self._schema_id(spec)
+            )
+            entry = (cid, RecordCodec(spec))
+            self._channels[spec.topic] = entry
+        return entry
+
+    # -- messages ------------------------------------------------------------------------------------------
+
+    def _account(self, t_ns: int, size: int) -> None:
+        if self._chunk_start_ns is None:
+            self._chunk_start_ns = t_ns
+        self._chunk_bytes += size + 31
+        if t_ns - self._chunk_start_ns >= self._max_chunk_ns or self._chunk_bytes >= self._max_chunk_bytes:
+            self.flush()
+
+    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any]) -> None:
+        """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
+        cid, codec = self.channel(spec)
+        data = codec.encode(values)
+        self._writer.add_message(cid, t_ns, data, t_ns)
+        self.messages_written += 1
+        self._account(t_ns, len(data))
+
+    def write_many(self, spec: RecordSpec, t_ns: Sequence[int], rows: Iterable[Sequence[Any]]) -> None:
+        cid, codec = self.channel(spec)
+        add = self._writer.add_message
+        encode = codec.encode
+        n = 0
+        for t, row in zip(t_ns, rows, strict=True):
+            data = encode(row)
+            add(cid, t, data, t)
+            n += 1
+            self._account(t, len(data))
+        self.messages_written += n
+
+    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+        """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
+        cid, codec = self.channel(spec)
+        add = self._writer.add_message
+        max_ns = self._max_chunk_ns
+        max_bytes = self._max_chunk_bytes
+        for t, data in zip(t_ns, codec.encode_columns(columns), strict=True):
+            add(cid, t, data, t)
+            if self._chunk_start_ns is None:
+                self._chunk_start_ns = t
+            self._chunk_bytes += len(data) + 31
+            if t - self._chunk_start_ns >= max_ns or self._chunk_bytes >= max_bytes:
+                self.flush()
+        self.messages_written += len(t_ns)
+
+    def write_encoded(self, spec: RecordSpec, t_ns: int, data: bytes) -> None:
+        cid, _ = self.channel(spec)
+        self._writer.add_message(cid, t_ns, data, t_ns)
+        self.messages_written += 1
+        self._account(t_ns, len(data))
+
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push everything to the file."""
+        if self._chunk_start_ns is not None:
+            self._writer.flush()
+        self._chunk_start_ns = None
+        self._chunk_bytes = 0
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self._writer.finish()
+        if self._owns_file:
+            self._file.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def experiment_metadata(exp: Any) -> dict[str, str]:
+    return {
+        "name": exp.name,
+        "source": exp.source,
+        "yaml": exp.text,
+        "resolved": json.dumps(exp.resolved(), sort_keys=True),
+    }
+
+
+def run_metadata(kind: str, **extra: Any) -> dict[str, str]:
+    meta = {
+        "kind": kind,
+        "twiplab_version": __version__,
+        "start_unix_ns": str(time.time_ns()),
+        "epoch": "log_time = ns of experiment time; t = 0 at the first controller sample",
+    }
+    meta.update({k: str(v) for k, v in extra.items()})
+    return meta
+
+
+# =========================================================================================================
+# Reading
+# =========================================================================================================
+
+
+@dataclass
+class RawMessage:
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+@dataclass
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    metadata: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class ScanResult:
+    """Everything read from an MCAP file, in file order."""
+
+    channels: dict[int, ChannelInfo]
+    messages: list[RawMessage]
+    metadata: dict[str, dict[str, str]]
+    complete: bool  # a footer was reached
+    end_offset: int  # bytes read up to the last complete record
+    file_size: int
+    problem: str | None = None  # why reading stopped early
+    library: str = ""
+
+
+class _Buf:
+    __slots__ = ("data", "pos")
+
+    def __init__(self, data: bytes, pos: int = 0) -> None:
+        self.data = data
+        self.pos = pos
+
+    def u16(self) -> int:
+        (v,) = struct.unpack_from("<H", self.data, self.pos)
+        self.pos += 2
+        return v
+
+    def u32(self) -> int:
+        (v,) = struct.unpack_from("<I", self.data, self.pos)
+        self.pos += 4
+        return v
+
+    def u64(self) -> int:
+        (v,) = struct.unpack_from("<Q", self.data, self.pos)
+        self.pos += 8
+        return v
+
+    def string(self) -> str:
+        n = self.u32()
+        s = self.data[self.pos : self.pos + n]
+        if len(s) != n:
+            raise struct.error("string runs past the record")
+        self.pos += n
+        return s.decode("utf-8")
+
+    def bytes32(self) -> bytes:
+        n = self.u32()
+        b = self.data[self.pos : self.pos + n]
+        if len(b) != n:
+            raise struct.error("bytes run past the record")
+        self.pos += n
+        return bytes(b)
+
+    def strmap(self) -> dict[str, str]:
+        n = self.u32()
+        end = self.pos + n
+        out = {}
+        while self.pos < end:
+            k = self.string()
+            out[k] = self.string()
+        return out
+
+
+_MESSAGE_HEADER = struct.Struct("<HIQQ")
+
+
+def _iter_records(data: bytes, start: int, end: int) -> Iterator[tuple[int, int, int]]:
+    """Yield (opcode, content_start, content_end); stops (raising EOFError) at a cut record."""
+    pos = start
+    unpack = struct.unpack_from
+    while pos < end:
+        if pos + 9 > end:
+            raise EOFError(pos)
+        op, length = unpack("<BQ", data, pos)
+        cstart = pos + 9
+        cend = cstart + length
+        if cend > end:
+            raise EOFError(pos)
+        yield op, cstart, cend
+        pos = cend
+
+
+def scan_mcap(path: str | Path, *, want_topics: set[str] | None = None) -> ScanResult:
+    """Read all records of an MCAP file, tolerating a file cut short anywhere."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise LogFormatError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise LogFormatError(f"{p}: is a directory, expected an .mcap log") from None
+    if not data.startswith(MCAP_MAGIC):
+        kind = "empty" if not data else "not an MCAP file (no MCAP magic at the start)"
+        raise LogFormatError(f"{p}: {kind}")
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    channels: dict[int, ChannelInfo] = {}
+    messages: list[RawMessage] = []
+    metadata: dict[str, dict[str, str]] = {}
+    result = ScanResult(channels, messages, metadata, False, len(MCAP_MAGIC), len(data))
+    wanted: set[int] | None = None if want_topics is None else set()
+    dctx = zstandard.ZstdDecompressor()
+    header_unpack = _MESSAGE_HEADER.unpack_from
+
+    def handle(op: int, buf: bytes, s: int, e: int) -> None:
+        if op == 0x05:  # Message
+            cid, seq, lt, pt = header_unpack(buf, s)
+            if wanted is None or cid in wanted:
+                messages.append(RawMessage(cid, seq, lt, pt, buf[s + 22 : e]))
+        elif op == 0x03:  # Schema
+            b = _Buf(buf, s)
+            sid = b.u16()
+            name = b.string()
+            enc = b.string()
+            schemas[sid] = (name, enc, b.bytes32())
+        elif op == 0x04:  # Channel
+            b = _Buf(buf, s)
+            cid = b.u16()
+            sid = b.u16()
+            topic = b.string()
+            menc = b.string()
+            meta = b.strmap()
+            sname, senc, sdata = schemas.get(sid, ("", "", b""))
+            if cid not in channels:
+                channels[cid] = ChannelInfo(cid, topic, menc, sname, senc, sdata, meta)
+                if wanted is not None and topic in want_topics:  # type: ignore[operator]
+                    wanted.add(cid)
+
+    pos = len(MCAP_MAGIC)
+    try:
+        for op, s, e in _iter_records(data, pos, len(data)):
+            if op == 0x06:  # Chunk
+                b = _Buf(data, s)
+                b.u64()
+                b.u64()
+                usize = b.u64()
+                b.u32()
+                compression = b.string()
+                rlen = b.u64()
+                raw = data[b.pos : b.pos + rlen]
+                if compression == "zstd":
+                    inner = dctx.decompress(raw, max_output_size=usize)
+                elif compression == "":
+                    inner = raw
+                elif compression == "lz4":
+                    import lz4.frame
+
+                    inner = lz4.frame.decompress(raw)
+                else:
+                    raise LogFormatError(f"{p}: unsupported chunk compression {compression!r}")
+                for iop, is_, ie in _iter_records(inner, 0, len(inner)):
+                    handle(iop, inner, is_, ie)
+            elif op == 0x0C:  # Metadata
+                b = _Buf(data, s)
+                name = b.string()
+                metadata[name] = b.strmap()
+            elif op == 0x01:  # Header
+                b = _Buf(data, s)
+                b.string()
+                result.library = b.string()
+            elif op == 0x0F or op == 0x02:  # DataEnd: the summary section follows, nothing more to read
+                result.end_offset = e
+                result.complete = True
+                break
+            else:
+                handle(op, data, s, e)
+            result.end_offset = e
+    except EOFError:
+        result.problem = f"file ends inside a record at byte {result.end_offset} of {len(data)}"
+    except (struct.error, zstandard.ZstdError, UnicodeDecodeError) as exc:
+        result.problem = f"unreadable record after byte {result.end_offset}: {exc}"
+    if not result.complete and result.problem is None:
+        result.problem = f"no footer: the file ends at byte {len(data)} without a summary (cut short?)"
+    return result
+
+
+# -- decoding to columns ------------------------------------------------------------------------------------
+
+
+@dataclass
+class TopicData:
+    topic: str
+    schema_name: str
+    log_time_ns: np.ndarray
+    columns: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.log_time_ns)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.log_time_ns * 1e-9
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+@dataclass
+class Log:
+    path: Path
+    topics: dict[str, TopicData]
+    metadata: dict[str, dict[str, str]]
+    complete: bool
+    problem: str | None
+    channels: dict[int, ChannelInfo]
+    undecodable: dict[str, str] = field(default_factory=dict)  # topic -> why
+
+    def topic(self, name: str) -> TopicData:
+        try:
+            return self.topics[name]
+        except KeyError:
+            have = ", ".join(sorted(self.topics)) or "none"
+            raise LogFormatError(f"{self.path}: no topic {name} in this log (topics: {have})") from None
+
+    def experiment(self) -> dict[str, Any]:
+        meta = self.metadata.get("twiplab.experiment", {})
+        return json.loads(meta["resolved"]) if "resolved" in meta else {}
+
+    @property
+    def summary(self) -> dict[str, Any] | None:
+        meta = self.metadata.get("twiplab.summary")
+        return json.loads(meta["json"]) if meta and "json" in meta else None
+
+
+def _spec_from_class(msg_class: type, topic: str) -> list[str]:
+    return [f.name for f in msg_class.DESCRIPTOR.fields]
+
+
+def decode_messages(
+    channels: dict[int, ChannelInfo],
+    messages: Sequence[RawMessage],
+    known_specs: Iterable[RecordSpec] = (),
+) -> tuple[dict[str, TopicData], dict[str, str]]:
+    by_schema = {(s.full_name, schema_bytes(s)): s for s in known_specs}
+    grouped: dict[int, list[RawMessage]] = {}
+    for m in messages:
+        grouped.setdefault(m.channel_id, []).append(m)
+    topics: dict[str, TopicData] = {}
+    undecodable: dict[str, str] = {}
+    for cid, msgs in grouped.items():
+        ch = channels.get(cid)
+        if ch is None:
+            continue
+        times = np.fromiter((m.log_time for m in msgs), dtype=np.int64, count=len(msgs))
+        payloads = [m.data for m in msgs]
+        cols: dict[str, np.ndarray] | None = None
+        spec = by_schema.get((ch.schema_name, ch.schema_data))
+        if spec is not None:
+            codec = RecordCodec(spec)
+            cols = codec.decode_columns(payloads)
+        if cols is None:
+            if ch.schema_encoding != "protobuf" or ch.message_encoding != "protobuf":
+                undecodable[ch.topic] = (
+                    f"message encoding {ch.message_encoding!r} / schema {ch.schema_encoding!r} not supported"
+                )
+                continue
+            try:
+                cls = message_class_from_schema(ch.schema_name, ch.schema_data)
+            except Exception as exc:  # a foreign or broken schema: report, keep going
+                undecodable[ch.topic] = f"schema {ch.schema_name!r} unusable: {exc}"
+                continue
+            names = _spec_from_class(cls, ch.topic)
+            values: dict[str, list[Any]] = {n: [] for n in names}
+            bad = 0
+            for b in payloads:
+                try:
+                    msg = cls.FromString(b)
+                except Exception:
+                    bad += 1
+                    continue
+                for n in names:
+                    values[n].append(getattr(msg, n))
+            if bad:
+                undecodable[ch.topic] = f"{bad} of {len(payloads)} messages did not decode"
+                keep = [i for i, b in enumerate(payloads) if _decodes(cls, b)]
+                times = times[keep]
+            cols = {}
+            for n, v in values.items():
+                try:
+                    cols[n] = (
+                        np.asarray(v)
+                        if v and not isinstance(v[0], str | bytes)
+                        else np.array(v, dtype=object)
+                    )
+                except (ValueError, TypeError):
+                    cols[n] = np.array(v, dtype=object)
+        topics[ch.topic] = TopicData(ch.topic, ch.schema_name, times, cols)
+    return topics, undecodable
+
+
+def _decodes(cls: type, b: bytes) -> bool:
+    try:
+        cls.FromString(b)
+    except Exception:
+        return False
+    return True
+
+
+def default_specs() -> list[RecordSpec]:
+    from twiplab.log.records import CORE_RECORDS
+
+    specs = list(CORE_RECORDS)
+    try:
+        from twiplab.protocol import log_record_specs
+
+        specs.extend(log_record_specs())
+    except ImportError:
+        pass
+    try:
+        from twiplab.log.device_records import DEVICE_RECORDS
+
+        specs.extend(DEVICE_RECORDS)
+    except ImportError:
+        pass
+    return specs
+
+
+def read_log(path: str | Path, topics: Iterable[str] | None = None) -> Log:
+    """Read a log into per-topic columns; a file cut short is read up to its last complete record."""
+    want = set(topics) if topics is not None else None
+    scan = scan_mcap(path, want_topics=want)
+    decoded, undecodable = decode_messages(scan.channels, scan.messages, default_specs())
+    return Log(
+        path=Path(path),
+        topics=decoded,
+        metadata=scan.metadata,
+        complete=scan.complete,
+        problem=scan.problem,
+        channels=scan.channels,
+        undecodable=undecodable,
+    )

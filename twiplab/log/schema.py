@@ -1,0 +1,237 @@
+"""Typed log records and their protobuf schemas, built from one declarative table.
+
+Every typed MCAP channel twiplab writes is described by a :class:`RecordSpec`: a name, the topic it is
+logged on, and its fields with type, unit and meaning. From that one description this module builds
+
+* the protobuf ``FileDescriptorSet`` stored as the channel's MCAP schema (encoding ``protobuf``), so the
+  Rerun viewer, Foxglove and PlotJuggler show every field by name;
+* a fast encoder: records whose fields are all fixed-size scalars are encoded with one ``struct.pack``
+  into valid protobuf wire format (fixed-width wire types, every field present), bit-compatible with
+  what the protobuf runtime parses;
+* a decoder that turns a message back into a ``dict`` (fast path for our own fixed-layout records,
+  the protobuf runtime for anything else).
+
+The wire-protocol messages (``twiplab.protocol``) are described by the same kind of table, generated
+from ``protocols/twip.toml``, so their log schemas come from that definition too.
+
+Scalar type names follow the wire protocol: ``f64 f32 i64 i32 i16 i8 u64 u32 u16 u8 bool``, plus the
+variable-length ``string`` and ``bytes``. Integers narrower than 32 bits are logged as (s)fixed32; the
+field comment keeps the original type and unit.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+_FDP = descriptor_pb2.FieldDescriptorProto
+
+# name -> (protobuf type, struct code, wire type); struct code None = variable length
+_SCALARS: dict[str, tuple[int, str | None, int]] = {
+    "f64": (_FDP.TYPE_DOUBLE, "d", 1),
+    "f32": (_FDP.TYPE_FLOAT, "f", 5),
+    "i64": (_FDP.TYPE_SFIXED64, "q", 1),
+    "u64": (_FDP.TYPE_FIXED64, "Q", 1),
+    "i32": (_FDP.TYPE_SFIXED32, "i", 5),
+    "i16": (_FDP.TYPE_SFIXED32, "i", 5),
+    "i8": (_FDP.TYPE_SFIXED32, "i", 5),
+    "u32": (_FDP.TYPE_FIXED32, "I", 5),
+    "u16": (_FDP.TYPE_FIXED32, "I", 5),
+    "u8": (_FDP.TYPE_FIXED32, "I", 5),
+    "bool": (_FDP.TYPE_BOOL, "?", 0),  # varint; 0/1 is one byte
+    "string": (_FDP.TYPE_STRING, None, 2),
+    "bytes": (_FDP.TYPE_BYTES, None, 2),
+}
+
+SCALAR_TYPES = frozenset(_SCALARS)
+_NUMPY_CODES = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4", "?": "?"}
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One field of a record: ``name`` (snake_case with the unit as suffix where it has one)."""
+
+    name: str
+    type: str
+    unit: str = ""
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if self.type not in _SCALARS:
+            raise ValueError(f"field {self.name!r}: unknown type {self.type!r}")
+
+
+@dataclass(frozen=True)
+class RecordSpec:
+    """A record type logged on one topic."""
+
+    name: str  # protobuf message name, CamelCase
+    topic: str  # MCAP topic, e.g. "/twip/state"
+    fields: tuple[FieldSpec, ...]
+    doc: str = ""
+    package: str = "twiplab"
+
+    @property
+    def full_name(self) -> str:
+        return f"{self.package}.{self.name}"
+
+    @property
+    def field_names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def file_descriptor_proto(spec: RecordSpec) -> descriptor_pb2.FileDescriptorProto:
+    """The ``.proto`` file for one record, as a descriptor (proto3, one message)."""
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name=f"{spec.package.replace('.', '/')}/{spec.name}.proto",
+        package=spec.package,
+        syntax="proto3",
+    )
+    msg = fdp.message_type.add(name=spec.name)
+    for number, f in enumerate(spec.fields, start=1):
+        msg.field.add(name=f.name, number=number, type=_SCALARS[f.type][0], label=_FDP.LABEL_OPTIONAL)
+    # Field documentation (type, unit, meaning) as source-code comments, which viewers can show.
+    info = fdp.source_code_info
+    for number, f in enumerate(spec.fields):
+        loc = info.location.add(path=[4, 0, 2, number])
+        unit = f" [{f.unit}]" if f.unit else ""
+        loc.leading_comments = f" {f.type}{unit}: {f.doc}".rstrip(": ")
+    if spec.doc:
+        info.location.add(path=[4, 0]).leading_comments = f" {spec.doc}"
+    return fdp
+
+
+def schema_bytes(spec: RecordSpec) -> bytes:
+    """The serialized ``FileDescriptorSet`` MCAP stores as the schema of a ``protobuf`` channel."""
+    fds = descriptor_pb2.FileDescriptorSet()
+    fds.file.append(file_descriptor_proto(spec))
+    return fds.SerializeToString()
+
+
+def message_class_from_schema(full_name: str, data: bytes) -> type:
+    """A protobuf message class for ``full_name`` from a serialized ``FileDescriptorSet``."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+    pool = descriptor_pool.DescriptorPool()
+    for fdp in fds.file:
+        pool.Add(fdp)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(full_name))
+
+
+@dataclass
+class RecordCodec:
+    """Encoder and decoder of one record type."""
+
+    spec: RecordSpec
+    _struct: struct.Struct | None = field(init=False, default=None)
+    _template: list[Any] = field(init=False, default_factory=list)
+    _message_class: type | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        codes = []
+        template: list[Any] = []
+        for number, f in enumerate(self.spec.fields, start=1):
+            _, code, wire = _SCALARS[f.type]
+            if code is None:
+                break
+            tag = _varint((number << 3) | wire)
+            codes.append(f"{len(tag)}s{code}")
+            template.extend((tag, None))
+        else:
+            self._struct = struct.Struct("<" + "".join(codes))
+            self._template = template
+
+    @property
+    def fixed_layout(self) -> bool:
+        return self._struct is not None
+
+    @property
+    def message_class(self) -> type:
+        if self._message_class is None:
+            self._message_class = message_class_from_schema(self.spec.full_name, schema_bytes(self.spec))
+        return self._message_class
+
+    @property
+    def numpy_dtype(self) -> Any:
+        """A packed numpy structured dtype with the exact byte layout of a fixed-layout message."""
+        import numpy as np
+
+        if self._struct is None:
+            raise ValueError(f"{self.spec.name} has variable-length fields")
+        parts: list[tuple[str, str]] = []
+        for i, f in enumerate(self.spec.fields):
+            parts.append((f"_tag{i}", f"V{len(self._template[2 * i])}"))
+            parts.append((f.name, _NUMPY_CODES[_SCALARS[f.type][1] or ""]))
+        return np.dtype(parts)
+
+    def encode_columns(self, columns: Sequence[Any]) -> list[bytes]:
+        """Encode many messages at once from per-field columns (arrays or lists, spec order)."""
+        import numpy as np
+
+        if self._struct is None:
+            return [self.encode(row) for row in zip(*columns, strict=True)]
+        n = len(columns[0])
+        arr = np.empty(n, dtype=self.numpy_dtype)
+        for i, (f, col) in enumerate(zip(self.spec.fields, columns, strict=True)):
+            arr[f"_tag{i}"] = np.void(self._template[2 * i])
+            arr[f.name] = col
+        raw = arr.tobytes()
+        size = self._struct.size
+        return [raw[i : i + size] for i in range(0, n * size, size)]
+
+    def decode_columns(self, payloads: Sequence[bytes]) -> dict[str, Any] | None:
+        """Decode many fixed-layout messages at once; None if any is not in the exact layout."""
+        import numpy as np
+
+        if self._struct is None:
+            return None
+        size = self._struct.size
+        if any(len(b) != size for b in payloads):
+            return None
+        arr = np.frombuffer(b"".join(payloads), dtype=self.numpy_dtype)
+        for i in range(len(self.spec.fields)):
+            if arr.size and not np.all(arr[f"_tag{i}"] == np.void(self._template[2 * i])):
+                return None
+        return {f.name: np.ascontiguousarray(arr[f.name]) for f in self.spec.fields}
+
+    def encode(self, values: Sequence[Any]) -> bytes:
+        """Encode field values given in the spec's order."""
+        if self._struct is not None:
+            buf = self._template[:]
+            buf[1::2] = values
+            return self._struct.pack(*buf)
+        return self.message_class(**dict(zip(self.spec.field_names, values, strict=True))).SerializeToString()
+
+    def encode_dict(self, values: Mapping[str, Any]) -> bytes:
+        return self.encode([values[name] for name in self.spec.field_names])
+
+    def decode(self, data: bytes) -> dict[str, Any]:
+        """Decode one message to ``{field: value}``; absent fields take their protobuf default."""
+        if self._struct is not None and len(data) == self._struct.size:
+            try:
+                raw = self._struct.unpack(data)
+            except struct.error:
+                raw = None
+            if raw is not None and list(raw[0::2]) == self._template[0::2]:
+                return dict(zip(self.spec.field_names, raw[1::2], strict=True))
+        msg = self.message_class.FromString(data)
+        return {name: getattr(msg, name) for name in self.spec.field_names}
+
+
+def codecs(specs: Iterable[RecordSpec]) -> dict[str, RecordCodec]:
+    return {spec.topic: RecordCodec(spec) for spec in specs}

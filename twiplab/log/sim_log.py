@@ -1,0 +1,132 @@
+"""Write a simulation result to an MCAP log in the common schema (:mod:`twiplab.log.records`)."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from twiplab.analysis import json_safe
+from twiplab.config import Experiment
+from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
+from twiplab.log.records import (
+    ACTUATOR,
+    CONTROLLER_CODES,
+    CONTROLLER_STATE,
+    DISTURBANCE,
+    EVENT,
+    META_EXPERIMENT,
+    META_RUN,
+    META_SUMMARY,
+    PLANT_STATE,
+)
+from twiplab.log.schema import RecordSpec
+from twiplab.sim import SimResult
+
+DutyFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+class Sink(Protocol):
+    """Where records go: the MCAP :class:`LogWriter`, a live Rerun view, ... (same calls, same records)."""
+
+    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None: ...
+
+    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any]) -> None: ...
+
+    def metadata(self, name: str, values: dict[str, str]) -> None: ...
+
+
+def write_sim_log(
+    result: SimResult,
+    exp: Experiment,
+    path: str | Path,
+    duty: DutyFn | None = None,
+    extra_sinks: Sequence[Sink] = (),
+) -> Path:
+    """Log every controller sample of ``result`` to ``path`` (and to ``extra_sinks``, e.g. a live view)."""
+    path = Path(path)
+    with LogWriter(path) as log:
+        emit_sim_result(result, exp, [log, *extra_sinks], duty)
+    return path
+
+
+def emit_sim_result(
+    result: SimResult, exp: Experiment, sinks: Sequence[Sink], duty: DutyFn | None = None
+) -> None:
+    """Send a simulation's records to every sink; ``duty(torque_per_motor, rel_speed)`` gives PWM duty."""
+    n = len(result.t)
+    t_ns = np.round(result.t * 1e9).astype(np.int64)
+    t = result.t
+    x = result.x
+    R = exp.plant.params.R
+    e = x - np.asarray(exp.reference.x_d)
+    c = result.control
+    code = CONTROLLER_CODES[result.controller_kind]
+    per_motor = result.u_applied / 2.0
+    if duty is not None:
+        dl, dr = duty(per_motor, x[:, 1] - x[:, 3])
+    else:
+        dl = dr = np.full(n, math.nan)
+    ones = np.ones(n, dtype=bool)
+    topics = [
+        (PLANT_STATE, [t, x[:, 0], x[:, 1], x[:, 2], x[:, 3], R * x[:, 0], ~ones]),
+        (
+            CONTROLLER_STATE,
+            [
+                t,
+                np.full(n, code),
+                e[:, 0],
+                e[:, 1],
+                e[:, 2],
+                e[:, 3],
+                c["omega1"],
+                c["omega2"],
+                c["omega3"],
+                c["omega4"],
+                c["sigma"],
+                c["beta"],
+                c["gamma"],
+                c["switching_gain"],
+                c["u_equivalent"],
+                c["u_switching"],
+                c["u"],
+                result.u_applied,
+            ],
+        ),  # fmt: skip
+        (ACTUATOR, [t, result.u_applied, per_motor, per_motor, dl, dr, result.saturated, ones]),
+        (
+            DISTURBANCE,
+            [
+                t,
+                result.tau_B,
+                result.tau_W,
+                np.abs(result.tau_B),
+                result.f_u2_norm_per_tau * np.abs(result.tau_W),
+                result.beta_bound,
+                result.gamma_bound,
+                result.matched_within,
+                result.unmatched_within,
+            ],
+        ),  # fmt: skip
+    ]
+    # Interleave topics in blocks of at most half a second, so the file is in time order chunk by chunk.
+    block = max(1, int(round(0.25 * exp.controller.rate_hz)))
+    for sink in sinks:
+        sink.metadata(META_EXPERIMENT, experiment_metadata(exp))
+        sink.metadata(META_RUN, run_metadata("sim", controller=result.controller_kind))
+    for start in range(0, n, block):
+        sl = slice(start, start + block)
+        for spec, cols in topics:
+            block_cols = [col[sl] for col in cols]
+            for sink in sinks:
+                sink.write_columns(spec, t_ns[sl], block_cols)
+    for te, severity, ecode, text in result.events:
+        for sink in sinks:
+            sink.write(EVENT, int(round(te * 1e9)), (te, severity, ecode, text))
+    summary = json.dumps(json_safe(result.summary))
+    for sink in sinks:
+        sink.metadata(META_SUMMARY, {"json": summary})
