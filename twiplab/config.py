@@ -74,7 +74,7 @@ class PidConfig:
 class ControllerConfig:
     """``type`` picks the controller; the SMC's parameters (eqs. 18, 22, 25, 28) sit at this level."""
 
-    type: Literal["smc", "lqr", "pid", "none"] = "smc"
+    type: Literal["smc", "lqr", "pid", "none"]  # required: an experiment says which controller it runs
     rate_hz: float = 1000.0
     # Sliding mode controller, eqs. (18)-(28)
     delta: tuple[float, float, float] = (6.9, 2.2, 13.7)
@@ -167,7 +167,7 @@ class Experiment:
     name: str = "experiment"
     description: str = ""
     plant: PlantConfig = field(default_factory=PlantConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    controller: ControllerConfig = field(default_factory=lambda: ControllerConfig(type="smc"))
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)

@@ -56,7 +56,7 @@ class SlidingModeController:
 
     def switch(self, sigma: float) -> float:
         if self.switching == "sign":
-            return (sigma > 0.0) - (sigma < 0.0)
+            return 1.0 if sigma > 0.0 else -1.0 if sigma < 0.0 else 0.0
         if self.switching == "sat":
             v = sigma / self.phi
             return 1.0 if v > 1.0 else -1.0 if v < -1.0 else v

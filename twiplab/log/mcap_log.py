@@ -129,20 +129,27 @@ class LogWriter:
 
     # -- messages ------------------------------------------------------------------------------------------
 
-    def _account(self, t_ns: int, size: int) -> None:
-        if self._chunk_start_ns is None:
+    def _make_room(self, t_ns: int, size: int) -> None:
+        """Close the chunk in progress if adding a message at ``t_ns`` would make it too long or large."""
+        start = self._chunk_start_ns
+        if start is None:
+            self._chunk_start_ns = t_ns
+        elif (
+            t_ns - start >= self._max_chunk_ns
+            or start - t_ns >= self._max_chunk_ns
+            or self._chunk_bytes + size >= self._max_chunk_bytes
+        ):
+            self.flush()
             self._chunk_start_ns = t_ns
         self._chunk_bytes += size + 31
-        if t_ns - self._chunk_start_ns >= self._max_chunk_ns or self._chunk_bytes >= self._max_chunk_bytes:
-            self.flush()
 
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any]) -> None:
         """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
         cid, codec = self.channel(spec)
         data = codec.encode(values)
+        self._make_room(t_ns, len(data))
         self._writer.add_message(cid, t_ns, data, t_ns)
         self.messages_written += 1
-        self._account(t_ns, len(data))
 
     def write_many(self, spec: RecordSpec, t_ns: Sequence[int], rows: Iterable[Sequence[Any]]) -> None:
         cid, codec = self.channel(spec)
@@ -151,31 +158,27 @@ class LogWriter:
         n = 0
         for t, row in zip(t_ns, rows, strict=True):
             data = encode(row)
+            self._make_room(t, len(data))
             add(cid, t, data, t)
             n += 1
-            self._account(t, len(data))
         self.messages_written += n
 
     def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
         """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
         cid, codec = self.channel(spec)
         add = self._writer.add_message
-        max_ns = self._max_chunk_ns
-        max_bytes = self._max_chunk_bytes
-        for t, data in zip(t_ns, codec.encode_columns(columns), strict=True):
+        make_room = self._make_room
+        for t, data in zip(t_ns.tolist() if hasattr(t_ns, "tolist") else t_ns, codec.encode_columns(columns),
+                           strict=True):  # fmt: skip
+            make_room(t, len(data))
             add(cid, t, data, t)
-            if self._chunk_start_ns is None:
-                self._chunk_start_ns = t
-            self._chunk_bytes += len(data) + 31
-            if t - self._chunk_start_ns >= max_ns or self._chunk_bytes >= max_bytes:
-                self.flush()
         self.messages_written += len(t_ns)
 
     def write_encoded(self, spec: RecordSpec, t_ns: int, data: bytes) -> None:
         cid, _ = self.channel(spec)
+        self._make_room(t_ns, len(data))
         self._writer.add_message(cid, t_ns, data, t_ns)
         self.messages_written += 1
-        self._account(t_ns, len(data))
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})

@@ -1,0 +1,145 @@
+"""Logs are real MCAP files: the mcap library, protobuf and the Rerun CLI read them; fields are typed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from tests.conftest import EXPERIMENTS
+from twiplab.config import load_experiment
+from twiplab.log.mcap_log import LogWriter, read_log
+from twiplab.log.records import CONTROLLER_STATE, CORE_RECORDS, EVENT, PLANT_STATE
+from twiplab.log.schema import FieldSpec, RecordCodec, RecordSpec, message_class_from_schema
+from twiplab.log.sim_log import write_sim_log
+from twiplab.sim import simulate
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    exp = load_experiment(EXPERIMENTS / "paper_sim.yaml")
+    result = simulate(exp)
+    path = tmp_path_factory.mktemp("log") / "run.mcap"
+    write_sim_log(result, exp, path)
+    return path, result
+
+
+def test_mcap_library_reads_every_message_with_its_protobuf_schema(sim_log):
+    path, result = sim_log
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 4 * len(result.t)
+        seen: dict[str, list] = {}
+        for schema, channel, message in reader.iter_messages(topics=["/twip/state"]):
+            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
+            cls = message_class_from_schema(schema.name, schema.data)
+            seen.setdefault(channel.topic, []).append((message.log_time, cls.FromString(message.data)))
+        state = seen["/twip/state"]
+        assert len(state) == len(result.t)
+        t0, first = state[0]
+        assert t0 == 0 and first.pitch_rad == pytest.approx(0.4363)
+        t_last, last = state[-1]
+        assert t_last == round(result.t[-1] * 1e9)
+        assert last.wheel_angle_rad == pytest.approx(result.x[-1, 0])
+        chunks = list(summary.chunk_indexes)
+        assert all(c.compression == "zstd" for c in chunks)
+        assert max(c.message_end_time - c.message_start_time for c in chunks) <= 500_000_000
+
+
+def test_metadata_carries_the_experiment_and_summary(sim_log):
+    path, result = sim_log
+    with open(path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    exp = meta["twiplab.experiment"]
+    assert "tau_W" in exp["yaml"]
+    resolved = json.loads(exp["resolved"])
+    assert resolved["controller"]["delta"] == [6.9, 2.2, 13.7]
+    assert resolved["plant"]["params"]["M_B"] == 1.008
+    assert json.loads(meta["twiplab.summary"]["json"])["samples"] == len(result.t)
+    assert meta["twiplab.run"]["kind"] == "sim"
+
+
+def test_rerun_mcap_check_reports_no_issue(sim_log, rerun_cli):
+    path, _ = sim_log
+    r = subprocess.run([rerun_cli, "mcap", "check", str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    table = [line for line in r.stdout.splitlines() if line.startswith(("ok", "warn", "error", "fail"))]
+    assert len(table) == 4 and all(line.startswith("ok") for line in table), r.stdout
+
+
+def test_reader_returns_what_was_simulated(sim_log):
+    path, result = sim_log
+    log = read_log(path)
+    assert log.complete and log.problem is None
+    np.testing.assert_array_equal(log.topic("/twip/state")["pitch_rad"], result.x[:, 2])
+    np.testing.assert_array_equal(log.topic("/twip/control")["sigma"], result.control["sigma"])
+    np.testing.assert_array_equal(log.topic("/twip/control")["u_applied_Nm"], result.u_applied)
+
+
+def test_truncated_log_is_read_up_to_its_last_complete_chunk(sim_log, tmp_path):
+    path, result = sim_log
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    log = read_log(cut)
+    assert not log.complete and "byte" in (log.problem or "")
+    n = len(log.topic("/twip/state"))
+    assert 0 < n < len(result.t)
+    np.testing.assert_array_equal(log.topic("/twip/state")["pitch_rad"], result.x[:n, 2])
+
+
+_values = {
+    "f64": st.floats(allow_nan=False, width=64),
+    "f32": st.floats(allow_nan=False, width=32),
+    "i32": st.integers(-(2**31), 2**31 - 1),
+    "u32": st.integers(0, 2**32 - 1),
+    "u8": st.integers(0, 255),
+    "i16": st.integers(-(2**15), 2**15 - 1),
+    "bool": st.booleans(),
+    "u64": st.integers(0, 2**64 - 1),
+    "i64": st.integers(-(2**63), 2**63 - 1),
+}
+
+
+@st.composite
+def spec_and_values(draw):
+    types = draw(st.lists(st.sampled_from(sorted(_values)), min_size=1, max_size=20))
+    spec = RecordSpec("Probe", "/probe", tuple(FieldSpec(f"f{i}", t) for i, t in enumerate(types)))
+    return spec, [draw(_values[t]) for t in types]
+
+
+@given(spec_and_values())
+def test_fast_encoder_is_valid_protobuf(sv):
+    """The struct-based encoder's bytes parse with the protobuf runtime to the same values."""
+    spec, values = sv
+    codec = RecordCodec(spec)
+    assert codec.fixed_layout
+    msg = codec.message_class.FromString(codec.encode(values))
+    for f, v in zip(spec.fields, values, strict=True):
+        assert getattr(msg, f.name) == v
+    assert codec.decode(codec.encode(values)) == dict(zip(spec.field_names, values, strict=True))
+    cols = codec.decode_columns(codec.encode_columns([[v] for v in values]))
+    assert cols is not None and [cols[n][0] for n in spec.field_names] == values
+
+
+def test_every_record_field_has_a_unit_or_meaning():
+    for spec in CORE_RECORDS:
+        for f in spec.fields:
+            assert f.doc, f"{spec.name}.{f.name} has no description"
+
+
+def test_variable_length_records_round_trip(tmp_path):
+    path = tmp_path / "e.mcap"
+    with LogWriter(path) as log:
+        log.write(EVENT, 5, (0.0, "warning", "tilt_limit", "θ beyond 0.6 rad"))
+        log.write(PLANT_STATE, 5, (0.0, 1.0, 2.0, 3.0, 4.0, 0.06, True))
+        log.write(CONTROLLER_STATE, 6, (0.0, 1, *([0.5] * 16)))
+    log = read_log(path)
+    assert list(log.topic("/twip/event")["code"]) == ["tilt_limit"]
+    assert bool(log.topic("/twip/state")["is_estimate"][0]) is True
