@@ -19,6 +19,9 @@ COMMAND_MODULES = (
     "twiplab.commands.design",
     "twiplab.commands.sim",
     "twiplab.commands.export",
+    "twiplab.commands.run",
+    "twiplab.commands.simdevice",
+    "twiplab.commands.log",
 )
 
 

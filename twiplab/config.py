@@ -162,6 +162,136 @@ class ViewConfig:
     rate_hz: float = 50.0  # how often batched data is sent to the viewer
 
 
+def _check_overrides(cls_name: str, build: Any, values: dict, source: str, key: str) -> None:
+    try:
+        build(values)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(source, key, str(exc)) from None
+
+
+@dataclass
+class SerialConfig:
+    port: str = "/dev/ttyACM0"  # a device path, a pty path, or a pyserial URL (loop://, socket://HOST:PORT)
+    baudrate: int = 921600
+
+
+@dataclass
+class CanConfig:
+    interface: str = "socketcan"  # any python-can interface: socketcan, pcan, slcan, virtual, ...
+    channel: str = "can0"
+    bitrate: int = 1_000_000
+
+
+@dataclass
+class TransportConfig:
+    """How the host reaches the robot: ``sim`` (in-process simulated STM32), ``serial`` or ``can``."""
+
+    kind: Literal["sim", "serial", "can"] = "sim"
+    serial: SerialConfig = field(default_factory=SerialConfig)
+    can: CanConfig = field(default_factory=CanConfig)
+    handshake_timeout_s: float = 2.0
+
+    def validate(self, source: str, prefix: str) -> None:
+        if self.handshake_timeout_s <= 0:
+            raise ConfigError(source, f"{prefix}.handshake_timeout_s", "must be positive")
+
+
+@dataclass
+class FaultConfig:
+    """Faults the simulated STM32 injects (tests of the daemon's safety paths)."""
+
+    drop_fraction: float = 0.0  # of device → host frames, dropped
+    corrupt_fraction: float = 0.0  # of device → host frames, one bit flipped
+    latency_ms: float = 0.0  # added before each Command is applied
+    silent_after_s: float | None = None  # the device stops sending (and applying Commands) at this time
+    reset_at_s: float | None = None  # the device resets (firmware restart) at this time
+    seed: int = 1
+
+    def validate(self, source: str, prefix: str) -> None:
+        for name in ("drop_fraction", "corrupt_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise ConfigError(source, f"{prefix}.{name}", f"must be in [0, 1), got {v}")
+        if self.latency_ms < 0:
+            raise ConfigError(source, f"{prefix}.latency_ms", "must be >= 0")
+
+
+@dataclass
+class DeviceConfig:
+    """The simulated STM32 (``twiplab simdevice`` and ``transport: sim``)."""
+
+    telemetry_rate_hz: int = 500
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    watchdog_ms: int = 100
+    tilt_cutoff_rad: float = 1.2
+    substeps: int = 1  # RK4 steps per telemetry period
+    battery_voltage_V: float = 12.0
+    # Someone holds the robot still at x0 until the first arming (as in the paper's experiment: "placed
+    # stationary ... tilted"); false: it starts falling the moment the simulation starts.
+    hold_until_armed: bool = True
+    motor: dict[str, float] = field(default_factory=dict)  # the real motors, if unlike the host's model
+    sensors: dict[str, Any] = field(default_factory=dict)  # SensorParams overrides (noise, biases, ...)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    protocol_hash: int | None = None  # pretend to run firmware of another protocol version (tests)
+    seed: int = 0
+
+    def validate(self, source: str, prefix: str) -> None:
+        if not 1 <= self.telemetry_rate_hz <= 1000:
+            raise ConfigError(source, f"{prefix}.telemetry_rate_hz", "must be 1..1000 Hz")
+        if self.watchdog_ms < 1:
+            raise ConfigError(source, f"{prefix}.watchdog_ms", "must be at least 1 ms")
+        if self.substeps < 1:
+            raise ConfigError(source, f"{prefix}.substeps", "must be at least 1")
+        from twiplab.motor import DCMotorParams
+        from twiplab.sensors import SensorParams
+
+        _check_overrides("motor", DCMotorParams.from_dict, self.motor, source, f"{prefix}.motor")
+        known = set(SensorParams.__dataclass_fields__)
+        for k in self.sensors:
+            if k not in known:
+                raise ConfigError(source, f"{prefix}.sensors.{k}", f"unknown key (known: {', '.join(sorted(known))})")
+        try:
+            SensorParams(**self.sensors)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(source, f"{prefix}.sensors", str(exc)) from None
+
+
+@dataclass
+class EstimatorConfig:
+    """The host's state estimator (Mahony attitude filter, encoder tracking observer)."""
+
+    mahony_kp: float = 2.0
+    mahony_ki: float = 0.5
+    use_magnetometer: bool = True
+    wheel_bandwidth_hz: float = 50.0
+    imu_height_m: float = 0.05
+    accel_compensation_filter_s: float = 0.01
+
+
+@dataclass
+class SafetyConfig:
+    """Every way out of the loop disarms; these are the reasons the host stops by itself."""
+
+    tilt_limit_rad: float = 0.8  # |θ| beyond this disarms
+    silence_timeout_ms: float = 50.0  # no Telemetry for this long disarms
+    crc_burst_count: int = 20  # this many rejected frames ...
+    crc_burst_window_ms: float = 100.0  # ... within this window disarms
+    on_device_reset: Literal["stop", "continue"] = "stop"
+
+
+@dataclass
+class RunConfig:
+    """``twiplab run``: how long, and what to show."""
+
+    duration_s: float = 10.0
+    status_rate_hz: float = 5.0
+    arm: bool = True  # false: connect, handshake and log, never arm
+
+    def validate(self, source: str, prefix: str) -> None:
+        if self.duration_s <= 0:
+            raise ConfigError(source, f"{prefix}.duration_s", "must be positive")
+
+
 @dataclass
 class Experiment:
     name: str = "experiment"
@@ -173,8 +303,29 @@ class Experiment:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
+    motor: dict[str, float] = field(default_factory=dict)  # DC motor model (twiplab.motor.DCMotorParams)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    device: DeviceConfig = field(default_factory=DeviceConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    run: RunConfig = field(default_factory=RunConfig)
     source: str = field(init=False, default="<experiment>")
     text: str = field(init=False, default="")
+
+    def validate(self, source: str, prefix: str) -> None:
+        from twiplab.motor import DCMotorParams
+
+        _check_overrides("motor", DCMotorParams.from_dict, self.motor, source, "motor")
+
+    def motor_params(self) -> Any:
+        """The host's model of one drive motor."""
+        from twiplab.motor import DCMotorParams
+
+        return DCMotorParams.from_dict(self.motor)
+
+    def device_motor_params(self) -> Any:
+        """The simulated device's motors: the host's model with ``device.motor`` overrides."""
+        return self.motor_params().with_overrides(self.device.motor)
 
     def resolved(self) -> dict[str, Any]:
         """Every setting with defaults filled in, as plain data."""

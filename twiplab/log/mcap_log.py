@@ -24,7 +24,7 @@ from typing import IO, Any
 import numpy as np
 import zstandard
 from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from twiplab import __version__
 from twiplab.errors import LogFormatError
@@ -35,47 +35,108 @@ _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, se
 
 
 class _Writer(Writer):
-    """The ``mcap`` library's writer with a cheaper ``add_message`` for the chunked case.
+    """The ``mcap`` library's writer, with :meth:`add_records` adding many messages of a channel at once.
 
-    The library builds each Message record with six small writes and a dataclass; at 1 kHz × several topics
-    that dominates a simulation's cost. This override appends the same record bytes in one write and keeps the
-    library's statistics and message indexes exactly as ``Writer.add_message`` does (checked by the tests,
-    which read the files back with the library's reader and ``rerun mcap check``). It relies on attributes of
-    the pinned ``mcap`` version and falls back to the library's method where they are absent.
+    The library builds each Message record with six small writes and a dataclass; at 1 kHz × a dozen
+    topics that would dominate the control loop. ``add_records`` appends the same record bytes in one
+    write (built with numpy for fixed-size payloads) and updates the library's statistics and message
+    indexes exactly as ``Writer.add_message`` does; chunking, compression, the summary and the footer stay
+    the library's. The tests read the files back with the library's reader and ``rerun mcap check``. It relies
+    on attributes of the pinned ``mcap`` version and falls back to ``add_message`` where they are absent.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._fast = hasattr(self, "_Writer__statistics") and hasattr(self, "_Writer__chunk_builder")
+        self._fast = all(
+            hasattr(self, a)
+            for a in ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__index_types")
+        )
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
+    def add_records(
+        self, channel_id: int, log_times: Sequence[int], sequences: Sequence[int], payloads: Sequence[bytes]
+    ) -> int:
+        """Add messages (publish_time = log_time); returns the bytes added."""
+        n = len(log_times)
+        if n == 0:
+            return 0
         builder = self._Writer__chunk_builder if self._fast else None  # type: ignore[attr-defined]
         if builder is None:
-            return super().add_message(channel_id, log_time, data, publish_time, sequence)
+            for t, sq, d in zip(log_times, sequences, payloads, strict=True):
+                super().add_message(channel_id, t, d, t, sq)
+            return sum(31 + len(d) for d in payloads)
+        t_min, t_max = min(log_times), max(log_times)
         stats = self._Writer__statistics  # type: ignore[attr-defined]
-        if stats.message_count == 0 or log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
-        stats.channel_message_counts[channel_id] += 1
-        stats.message_count += 1
-        if builder.num_messages == 0 or log_time < builder.message_start_time:
-            builder.message_start_time = log_time
-        if log_time > builder.message_end_time:
-            builder.message_end_time = log_time
-        index = builder.message_indices.get(channel_id)
-        if index is None:
-            index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        if stats.message_count == 0 or t_min < stats.message_start_time:
+            stats.message_start_time = t_min
+        if t_max > stats.message_end_time:
+            stats.message_end_time = t_max
+        stats.channel_message_counts[channel_id] += n
+        stats.message_count += n
+        if builder.num_messages == 0 or t_min < builder.message_start_time:
+            builder.message_start_time = t_min
+        if t_max > builder.message_end_time:
+            builder.message_end_time = t_max
+        builder.num_messages += n
+        index = None
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            index = builder.message_indices.get(channel_id)
+            if index is None:
+                index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
         buf = builder.record_writer._buffer
-        index.records.append((log_time, buf.tell()))
-        builder.num_messages += 1
-        buf.write(_MESSAGE_RECORD.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
-        buf.write(data)
-        return None
+        base = buf.tell()
+        size = len(payloads[0])
+        if size and all(len(d) == size for d in payloads):
+            rec = 31 + size
+            arr = np.empty(n, dtype=[("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"),
+                                     ("pt", "<u8"), ("data", f"V{size}")])  # fmt: skip
+            arr["op"] = 5
+            arr["len"] = 22 + size
+            arr["ch"] = channel_id
+            arr["seq"] = sequences
+            arr["lt"] = log_times
+            arr["pt"] = log_times
+            arr["data"] = np.frombuffer(b"".join(payloads), dtype=f"V{size}")
+            blob = arr.tobytes()
+            if index is not None:
+                index.records.extend(zip(log_times, range(base, base + n * rec, rec), strict=True))
+        else:
+            parts = []
+            offsets = []
+            off = base
+            pack = _MESSAGE_RECORD.pack
+            for t, sq, d in zip(log_times, sequences, payloads, strict=True):
+                parts.append(pack(5, 22 + len(d), channel_id, sq, t, t))
+                parts.append(d)
+                offsets.append(off)
+                off += 31 + len(d)
+            blob = b"".join(parts)
+            if index is not None:
+                index.records.extend(zip(log_times, offsets, strict=True))
+        buf.write(blob)
+        return len(blob)
+
+
+class _Pending:
+    """Rows of one channel waiting to be written."""
+
+    __slots__ = ("cid", "codec", "seqs", "times", "values")
+
+    def __init__(self, cid: int, codec: RecordCodec) -> None:
+        self.cid = cid
+        self.codec = codec
+        self.times: list[int] = []
+        self.seqs: list[int] = []
+        self.values: list[Sequence[Any]] = []
 
 
 class LogWriter:
-    """An MCAP log of typed twiplab records."""
+    """An MCAP log of typed twiplab records.
+
+    ``write`` only appends the row to a per-channel buffer (a few hundred nanoseconds, cheap enough for a
+    1 kHz loop); every ``block_s`` of log time the buffered rows are encoded in bulk and added to the chunk
+    in progress. Chunks are closed when they would span more than ``max_chunk_s`` or ``max_chunk_bytes``,
+    and each closed chunk is flushed to the file: a crash loses at most the open chunk and the last block.
+    """
 
     def __init__(
         self,
@@ -83,6 +144,7 @@ class LogWriter:
         *,
         max_chunk_s: float = 0.5,
         max_chunk_bytes: int = 1 << 20,
+        block_s: float = 0.1,
         compression: CompressionType = CompressionType.ZSTD,
     ) -> None:
         if isinstance(path, str | Path):
@@ -94,14 +156,24 @@ class LogWriter:
             self._file = path
             self._owns_file = False
         # The library's own size trigger is set above ours: we close chunks ourselves, so we know when.
-        self._writer = _Writer(self._file, chunk_size=max_chunk_bytes * 4, compression=compression)
+        # Chunk, attachment and metadata indexes; no per-message indexes: a chunk spans at most max_chunk_s,
+        # so a reader seeking by time decompresses at most that much (the indexes are optional in MCAP).
+        self._writer = _Writer(
+            self._file,
+            chunk_size=max_chunk_bytes * 4,
+            compression=compression,
+            index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
+        )
         self._writer.start(profile="", library=f"twiplab {__version__}")
         self._max_chunk_ns = int(max_chunk_s * 1e9)
         self._max_chunk_bytes = max_chunk_bytes
+        self._block_ns = int(block_s * 1e9)
         self._chunk_start_ns: int | None = None
         self._chunk_bytes = 0
         self._channels: dict[str, tuple[int, RecordCodec]] = {}
-        self._raw_channels: dict[str, int] = {}
+        self._pending: dict[str, _Pending] = {}
+        self._pending_start_ns: int | None = None
+        self._pending_rows = 0
         self._schemas: dict[str, int] = {}
         self.messages_written = 0
         self.closed = False
@@ -129,71 +201,92 @@ class LogWriter:
 
     # -- messages ------------------------------------------------------------------------------------------
 
-    def _make_room(self, t_ns: int, size: int) -> None:
-        """Close the chunk in progress if adding a message at ``t_ns`` would make it too long or large."""
+    def _room_for(self, t_first: int, t_last: int, size: int) -> None:
+        """Close the chunk in progress if a block spanning t_first..t_last would make it too long or large."""
         start = self._chunk_start_ns
-        if start is None:
-            self._chunk_start_ns = t_ns
-        elif (
-            t_ns - start >= self._max_chunk_ns
-            or start - t_ns >= self._max_chunk_ns
+        if start is not None and (
+            t_last - start >= self._max_chunk_ns
+            or start - t_first >= self._max_chunk_ns
             or self._chunk_bytes + size >= self._max_chunk_bytes
         ):
-            self.flush()
-            self._chunk_start_ns = t_ns
-        self._chunk_bytes += size + 31
+            self.flush_chunk()
+            start = None
+        if start is None:
+            self._chunk_start_ns = t_first
 
-    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any]) -> None:
+    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
         """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
-        cid, codec = self.channel(spec)
-        data = codec.encode(values)
-        self._make_room(t_ns, len(data))
-        self._writer.add_message(cid, t_ns, data, t_ns)
-        self.messages_written += 1
+        pending = self._pending.get(spec.topic)
+        if pending is None:
+            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
+        pending.times.append(t_ns)
+        pending.seqs.append(sequence)
+        pending.values.append(values)
+        self._pending_rows += 1
+        start = self._pending_start_ns
+        if start is None:
+            self._pending_start_ns = t_ns
+        elif t_ns - start >= self._block_ns or self._pending_rows >= 20000:
+            self.write_pending()
 
-    def write_many(self, spec: RecordSpec, t_ns: Sequence[int], rows: Iterable[Sequence[Any]]) -> None:
-        cid, codec = self.channel(spec)
-        add = self._writer.add_message
-        encode = codec.encode
-        n = 0
-        for t, row in zip(t_ns, rows, strict=True):
-            data = encode(row)
-            self._make_room(t, len(data))
-            add(cid, t, data, t)
-            n += 1
-        self.messages_written += n
+    def write_pending(self) -> None:
+        """Encode the buffered rows and add them to the chunk in progress."""
+        blocks = []
+        t_first, t_last, size = None, None, 0
+        for pending in self._pending.values():
+            if not pending.times:
+                continue
+            codec = pending.codec
+            if codec.fixed_layout:
+                payloads = codec.encode_columns(list(zip(*pending.values, strict=True)))
+            else:
+                payloads = [codec.encode(v) for v in pending.values]
+            size += sum(len(d) + 31 for d in payloads)
+            lo, hi = min(pending.times), max(pending.times)
+            t_first = lo if t_first is None else min(t_first, lo)
+            t_last = hi if t_last is None else max(t_last, hi)
+            blocks.append((pending.cid, pending.times, pending.seqs, payloads))
+            pending.times, pending.seqs, pending.values = [], [], []
+        self._pending_start_ns = None
+        self._pending_rows = 0
+        if not blocks:
+            return
+        self._room_for(t_first, t_last, size)  # type: ignore[arg-type]
+        for cid, times, seqs, payloads in blocks:
+            self._chunk_bytes += self._writer.add_records(cid, times, seqs, payloads)
+            self.messages_written += len(times)
 
     def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
         """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
+        if not len(t_ns):
+            return
         cid, codec = self.channel(spec)
-        add = self._writer.add_message
-        make_room = self._make_room
-        for t, data in zip(t_ns.tolist() if hasattr(t_ns, "tolist") else t_ns, codec.encode_columns(columns),
-                           strict=True):  # fmt: skip
-            make_room(t, len(data))
-            add(cid, t, data, t)
-        self.messages_written += len(t_ns)
-
-    def write_encoded(self, spec: RecordSpec, t_ns: int, data: bytes) -> None:
-        cid, _ = self.channel(spec)
-        self._make_room(t_ns, len(data))
-        self._writer.add_message(cid, t_ns, data, t_ns)
-        self.messages_written += 1
+        times = t_ns.tolist() if hasattr(t_ns, "tolist") else list(t_ns)
+        payloads = codec.encode_columns(columns)
+        self._room_for(min(times), max(times), sum(len(d) + 31 for d in payloads))
+        self._chunk_bytes += self._writer.add_records(cid, times, [0] * len(times), payloads)
+        self.messages_written += len(times)
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
 
-    def flush(self) -> None:
-        """Close the chunk in progress and push everything to the file."""
+    def flush_chunk(self) -> None:
+        """Close the chunk in progress and push it to the file."""
         if self._chunk_start_ns is not None:
             self._writer.flush()
         self._chunk_start_ns = None
         self._chunk_bytes = 0
 
+    def flush(self) -> None:
+        """Write every buffered row, close the chunk and push everything to the file."""
+        self.write_pending()
+        self.flush_chunk()
+
     def close(self) -> None:
         if self.closed:
             return
         self.closed = True
+        self.write_pending()
         self._writer.finish()
         if self._owns_file:
             self._file.close()

@@ -1,0 +1,1 @@
+"""The simulated STM32 (``twiplab simdevice``, ``transport: sim``)."""

@@ -1,0 +1,54 @@
+"""An in-process byte pipe pair (``transport: sim``): the host and the simulated STM32 in one process."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+
+
+class PipeTransport:
+    """One end of an in-process byte pipe.
+
+    ``on_idle`` (optional) is called when a read finds nothing buffered: the lockstep simulated device
+    uses it to run its firmware step in the caller's thread, so no wall-clock time passes and no thread
+    is needed.
+    """
+
+    def __init__(self, name: str = "pipe") -> None:
+        self.name = name
+        self._rx = bytearray()
+        self._cond = threading.Condition()
+        self.peer: PipeTransport | None = None
+        self.on_idle: Callable[[], None] | None = None
+        self.closed = False
+
+    def _deliver(self, data: bytes) -> None:
+        with self._cond:
+            self._rx += data
+            self._cond.notify_all()
+
+    def read(self, timeout: float) -> bytes:
+        if not self._rx and self.on_idle is not None:
+            self.on_idle()
+        with self._cond:
+            if not self._rx and timeout > 0 and not self.closed:
+                self._cond.wait(timeout)
+            data = bytes(self._rx)
+            self._rx.clear()
+            return data
+
+    def write(self, data: bytes) -> None:
+        if self.peer is not None and not self.peer.closed:
+            self.peer._deliver(data)
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+
+def pipe_pair(host_name: str = "sim") -> tuple[PipeTransport, PipeTransport]:
+    """(host end, device end), connected to each other."""
+    host, device = PipeTransport(host_name), PipeTransport("sim-device")
+    host.peer, device.peer = device, host
+    return host, device

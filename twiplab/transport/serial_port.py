@@ -1,0 +1,77 @@
+"""Serial ports and pyserial URLs (``loop://``, ``socket://host:port``, ``/dev/ttyACM0``, a pty path)."""
+
+from __future__ import annotations
+
+import errno
+import os
+
+import serial
+
+from twiplab.transport.base import TransportError
+
+
+def _reason(exc: BaseException) -> str:
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if (
+        code == errno.ENOENT
+        or "No such file" in text
+        or "could not open port" in text
+        and "[Errno 2]" in text
+    ):
+        return "no such device"
+    if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text or "[Errno 13]" in text:
+        return "permission denied (is your user in the 'dialout' group?)"
+    if code == errno.EBUSY or "busy" in text.lower() or "Could not exclusively lock" in text:
+        return "busy: another program has it open"
+    if "Connection refused" in text or "[Errno 111]" in text:
+        return "connection refused: nothing is listening there"
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+class SerialTransport:
+    """A serial port (or pyserial URL) as a :class:`ByteTransport`.
+
+    Reads wait for the first byte with the port's own select-based timeout, then take everything that is
+    already buffered, so one call returns whole bursts without per-byte overhead.
+    """
+
+    def __init__(self, port: str, baudrate: int = 921600, write_timeout: float = 0.1) -> None:
+        self.name = port
+        if "://" not in port and not os.path.exists(port):
+            raise TransportError(f"{port}: no such device")
+        kwargs: dict = {"baudrate": baudrate, "timeout": 0.0, "write_timeout": write_timeout}
+        if "://" not in port and os.name == "posix":
+            kwargs["exclusive"] = True  # a second twiplab on the same port is refused, not interleaved
+        try:
+            self._port = serial.serial_for_url(port, **kwargs)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise TransportError(f"{port}: cannot open: {_reason(exc)}") from None
+        self._timeout = 0.0
+
+    def read(self, timeout: float) -> bytes:
+        try:
+            if timeout != self._timeout:
+                self._port.timeout = max(0.0, timeout)
+                self._timeout = timeout
+            first = self._port.read(1)
+            if not first:
+                return b""
+            waiting = self._port.in_waiting
+            return first + self._port.read(waiting) if waiting else first
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.name}: read failed: {_reason(exc)}") from None
+
+    def write(self, data: bytes) -> None:
+        try:
+            self._port.write(data)
+        except serial.SerialTimeoutException:
+            raise TransportError(f"{self.name}: write timed out (device not reading?)") from None
+        except (serial.SerialException, OSError) as exc:
+            raise TransportError(f"{self.name}: write failed: {_reason(exc)}") from None
+
+    def close(self) -> None:
+        try:
+            self._port.close()
+        except (serial.SerialException, OSError):
+            pass
