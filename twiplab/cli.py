@@ -22,6 +22,8 @@ COMMAND_MODULES = (
     "twiplab.commands.run",
     "twiplab.commands.simdevice",
     "twiplab.commands.log",
+    "twiplab.commands.view",
+    "twiplab.commands.report",
 )
 
 

@@ -440,6 +440,7 @@ class Daemon:
                 items = self.link.receive(max(0.0, min(silence - (self.clock() - last_rx), 0.05)))
                 t_rx = self.clock()
                 raw = self.link.last_rx_raw
+                self._log_rx(items, raw, time.monotonic_ns())  # first: nothing read is lost on a stop
                 got_telemetry = False
                 for item in items:
                     msg = item.message
@@ -464,7 +465,6 @@ class Daemon:
                             self.round_trip_us = float(msg.round_trip_us)
                     else:
                         self._log_wire(msg, item.seq)
-                self._log_rx(items, raw, time.monotonic_ns())
                 self._check_rejected(t_rx)
                 if t_rx - last_rx > silence:
                     raise _Stop(

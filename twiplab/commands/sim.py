@@ -19,6 +19,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="simulate the closed loop (nonlinear plant, RK4) and write an MCAP log")
     p.add_argument("experiment", help="experiment YAML file")
     p.add_argument("-o", "--output", help="log file (default: runs/<name>_<date-time>.mcap)")
+    p.add_argument(
+        "--view",
+        choices=("off", "spawn", "connect", "serve", "save"),
+        help="live Rerun view, overriding the experiment's view.mode: spawn a viewer (no display: save), "
+        "connect to view.url, serve a web viewer on view.bind, save <log>.rrd, or off",
+    )
     add_set_option(p)
     return p
 
@@ -36,10 +42,17 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = default_log_path(exp.name)
         out.parent.mkdir(parents=True, exist_ok=True)
+    from twiplab.view.live import make_live_sink
+
+    live = make_live_sink(exp.view, out, mode=args.view, recording_name=f"{exp.name} · {controller.kind}")
     t0 = time.perf_counter()
     result = simulate(exp, controller)
-    write_sim_log(result, exp, out, duty=_duty_function(exp))
-    elapsed = time.perf_counter() - t0
+    try:
+        write_sim_log(result, exp, out, duty=_duty_function(exp), extra_sinks=[live] if live else [])
+        elapsed = time.perf_counter() - t0
+    finally:
+        if live is not None:
+            live.close()  # waits for the view to take everything (e.g. the .rrd to be written)
     for t, severity, _code, text in result.events:
         print(f"{severity}: t = {t:.3f} s: {text}", file=sys.stderr)
     print(f"{exp.name}: {result.controller_kind} controller, {exp.simulation.duration_s:g} s "
@@ -47,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
           f"({exp.simulation.duration_s / elapsed:.0f}× real time)")  # fmt: skip
     print(format_summary(result.summary))
     print(f"log: {out}")
+    if live is not None:
+        print(f"view: {live.target.describe()}")
     return 0
 
 

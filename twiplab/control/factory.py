@@ -11,6 +11,7 @@ from twiplab.control.pid import PidController
 from twiplab.control.smc import SlidingModeController
 from twiplab.design import SmcDesign, design_smc
 from twiplab.errors import ConfigError, DesignError
+from twiplab.expr import parse_expression
 from twiplab.model import Coefficients, linearise
 
 
@@ -40,12 +41,14 @@ def make_controller(exp: Experiment) -> Controller:
     cfg = exp.controller
     x_d = exp.reference.x_d
     if cfg.type == "smc":
-        assert cfg.beta_expr is not None and cfg.gamma_expr is not None
+        # (a configuration copied with dataclasses.replace has not parsed its expressions yet)
+        beta = cfg.beta_expr or parse_expression(cfg.beta, exp.source, "controller.beta")
+        gamma = cfg.gamma_expr or parse_expression(cfg.gamma, exp.source, "controller.gamma")
         return SlidingModeController(
             smc_design_for(exp),
             cfg.rho,
-            cfg.beta_expr,
-            cfg.gamma_expr,
+            beta,
+            gamma,
             cfg.switching,
             cfg.boundary_layer,
             x_d,

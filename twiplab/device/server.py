@@ -32,6 +32,7 @@ class DeviceServer:
         self.clock = clock
         self._resets_seen = board.resets
         self._rejected_seen = 0
+        self.clock_started = False  # lockstep: set by the first Command
         self.stop_event = threading.Event()
         self.error: BaseException | None = None
 
@@ -57,6 +58,7 @@ class DeviceServer:
             self.board.handle(item.message, item.seq)
             if isinstance(item.message, p.Command):
                 commands += 1
+                self.clock_started = True
                 if self.clock == "lockstep":
                     self.flush()
                     self.board.advance()
@@ -67,9 +69,16 @@ class DeviceServer:
         return commands
 
     def service(self) -> None:
-        """Lockstep step in the caller's thread: whatever the host sent, handled now."""
+        """Lockstep step in the caller's thread, called when the host waits for bytes.
+
+        Whatever the host sent is handled (each Command advances one period). If the host is waiting but
+        sent no Command since the last period — it lost that Telemetry — the clock advances anyway, as the
+        real board's would: a lost frame is a lost sample, never a deadlock.
+        """
         self.flush()
-        self.handle_received(0.0)
+        if self.handle_received(0.0) == 0 and self.clock_started:
+            self.board.advance()
+            self.flush()
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until :attr:`stop_event` is set (or ``duration_s`` of wall time has passed)."""
@@ -83,7 +92,11 @@ class DeviceServer:
                 if duration_s is not None and now - start >= duration_s:
                     break
                 if self.clock == "lockstep":
-                    self.handle_received(0.05)
+                    # one period per Command; 50 ms without one after the clock started: the host lost
+                    # a Telemetry (or stopped), so the clock advances anyway
+                    if self.handle_received(0.05) == 0 and self.clock_started:
+                        board.advance()
+                        self.flush()
                     continue
                 self.handle_received(max(0.0, next_tick - now))
                 now = time.perf_counter()

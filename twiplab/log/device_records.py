@@ -30,7 +30,7 @@ LINK_RX = RecordSpec(
     topic="/link/rx",
     doc="Raw bytes on the link, exactly as read or written",
     fields=(
-        F("t_s", "f64", "s", "experiment time (of the newest Telemetry decoded so far)"),
+        F("t_s", "f64", "s", "experiment time of the newest Telemetry decoded before these bytes"),
         F("host_time_ns", "i64", "ns", "host monotonic clock when the bytes were read or written"),
         F("transport", "string", "", "serial or can"),
         F(

@@ -1,0 +1,150 @@
+"""Transports and links: real pyserial (loop://, ptys) and python-can (virtual) under the protocol."""
+
+from __future__ import annotations
+
+import os
+
+import can
+import pytest
+
+from twiplab import protocol as p
+from twiplab.device.server import FdTransport, open_pty
+from twiplab.link import CanLink, FaultInjector, FaultyByteTransport, SerialLink, split_can_raw
+from twiplab.transport import CanTransport, SerialTransport, TransportError, pipe_pair
+
+TEL = p.Telemetry(123456, 0x21, 1, -42, 1500, 7, 43, -1500, 1, -2, 3, 4, -5, 8195, 100, -200, 300, 12000, 3150)
+
+
+def test_serial_link_over_pyserial_loop_url_round_trips_messages():
+    link = SerialLink(SerialTransport("loop://", 921600))
+    try:
+        sent = [link.send(TEL), link.send(p.Command(100, -100, int(p.Mode.ARMED), 9))]
+        got = []
+        while len(got) < 2:
+            got.extend(link.receive(0.5))
+        assert [g.message for g in got] == [TEL, p.Command(100, -100, int(p.Mode.ARMED), 9)]
+        assert [g.seq for g in got] == [0, 1]
+        assert [g.frame for g in got] == sent  # the raw bytes logged are the bytes on the wire
+    finally:
+        link.close()
+
+
+def test_serial_link_over_a_pty():
+    master, path, slave = open_pty()
+    host = SerialLink(SerialTransport(path, 921600))
+    device = SerialLink(master)
+    try:
+        host.send(p.HostHello(p.PROTOCOL_HASH))
+        got = []
+        while not got:
+            got = device.receive(1.0)
+        assert got[0].message == p.HostHello(p.PROTOCOL_HASH)
+        device.send(TEL)
+        back = []
+        while not back:
+            back = host.receive(1.0)
+        assert back[0].message == TEL
+    finally:
+        host.close()
+        master.close()
+        os.close(slave)
+
+
+def test_can_link_over_python_can_virtual_bus():
+    channel = f"twiplab-test-{os.getpid()}"
+    a = CanLink(CanTransport("virtual", channel))
+    b = CanLink(CanTransport("virtual", channel))
+    try:
+        raw = a.send(TEL)
+        frames = split_can_raw(raw)
+        assert len(frames) > 1 and all(len(data) <= 8 for _, data in frames)
+        got = []
+        while not got:
+            got = b.receive(1.0)
+        assert got[0].message == TEL
+    finally:
+        a.close()
+        b.close()
+
+
+def test_missing_serial_port_is_one_clear_line():
+    with pytest.raises(TransportError) as err:
+        SerialTransport("/dev/ttyNOPE_twiplab", 921600)
+    assert str(err.value) == "/dev/ttyNOPE_twiplab: no such device"
+
+
+def test_busy_serial_port_is_refused():
+    master, path, slave = open_pty()
+    first = SerialTransport(path, 921600)
+    try:
+        with pytest.raises(TransportError) as err:
+            SerialTransport(path, 921600)
+        assert path in str(err.value) and "busy" in str(err.value)
+    finally:
+        first.close()
+        master.close()
+        os.close(slave)
+
+
+def test_missing_can_interface_is_one_clear_line():
+    with pytest.raises(TransportError) as err:
+        CanTransport("socketcan", "twipnope0")
+    msg = str(err.value)
+    assert msg.startswith("CAN socketcan:twipnope0: cannot open") and "\n" not in msg
+
+
+def test_pipe_pair_delivers_both_ways():
+    host, dev = pipe_pair()
+    host.write(b"abc")
+    assert dev.read(0.0) == b"abc"
+    dev.write(b"xyz")
+    assert host.read(0.0) == b"xyz"
+    assert host.read(0.0) == b""
+
+
+def test_fault_injector_is_seeded_and_counts():
+    a, b = FaultInjector(0.1, 0.1, seed=3), FaultInjector(0.1, 0.1, seed=3)
+    frame = p.encode_frame(TEL, 1)
+    outs_a = [a.apply(frame) for _ in range(500)]
+    outs_b = [b.apply(frame) for _ in range(500)]
+    assert outs_a == outs_b
+    assert a.dropped + a.corrupted > 50
+    assert sum(o is None for o in outs_a) == a.dropped
+    assert all(o is None or len(o) == len(frame) and o.endswith(b"\x00") for o in outs_a)
+
+
+def test_corrupted_frames_are_counted_by_the_receiver():
+    host, dev = pipe_pair()
+    faults = FaultInjector(0.0, 0.3, seed=5)
+    tx = SerialLink(FaultyByteTransport(dev, faults))
+    rx = SerialLink(host)
+    for _ in range(200):
+        tx.send(TEL)
+    got = rx.receive(0.0)
+    assert all(g.message == TEL for g in got)  # nothing that was not sent
+    assert len(got) == 200 - faults.corrupted  # every intact frame is decoded
+    # a flipped bit that makes a 0x00 splits a frame in two rejected pieces: at least one count each
+    assert faults.corrupted <= rx.rejected() <= 2 * faults.corrupted
+
+
+def test_virtual_bus_is_python_can():
+    """The CAN tests use python-can's own virtual interface, not a stand-in."""
+    bus = can.Bus(interface="virtual", channel="probe")
+    assert type(bus).__module__.startswith("can.interfaces.virtual")
+    bus.shutdown()
+
+
+def test_fd_transport_reads_what_the_host_writes():
+    master, path, slave = open_pty()
+    assert isinstance(master, FdTransport)
+    host = SerialTransport(path, 115200)
+    try:
+        host.write(b"\x01\x02\x00")
+        data = b""
+        while len(data) < 3:
+            data += master.read(1.0)
+        assert data == b"\x01\x02\x00"
+    finally:
+        host.close()
+        master.close()
+        os.close(slave)

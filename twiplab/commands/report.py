@@ -1,0 +1,55 @@
+"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 as PNG, summary.json, summary.md."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from twiplab.errors import TwiplabError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "report",
+        help="write the paper's Figures 2-4 (PNG), summary.json and summary.md for one or more logs",
+        description="Figures equivalent to the paper's Figure 2 (states x1..x4 with x_d), Figure 3 (errors "
+        "e1..e4) and Figure 4 (torque u, PWM duty per wheel), with the reaching time t_r (first |σ| below "
+        "analysis.sigma_threshold: the instant sliding starts) marked; summary.json / summary.md with the "
+        "reaching time, settling time of θ (to analysis.settle_fraction of |θ(0)|), peak |θ|, peak and RMS "
+        "|u|, the ultimate bound of ‖e‖ over the last second, chattering (sign changes of u per second, "
+        "RMS Δu) and frames lost (/link/stats; 0 for simulations). Several logs are overlaid (legend: "
+        "experiment name and controller), e.g. SMC against LQR, or simulation against hardware.",
+    )
+    p.add_argument("logs", nargs="+", help="MCAP logs (several are overlaid in one set of figures)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from twiplab.report import run_from_log, write_report
+    from twiplab.view.fastlog import load_log
+
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise TwiplabError(f"{out}: exists and is not a directory")
+    topics = ["/twip/state", "/twip/control", "/twip/actuator", "/link/stats"]
+    runs = []
+    for path in args.logs:
+        log = load_log(path, topics)
+        runs.append(run_from_log(log))
+    paths = write_report(runs, out)
+    for r in runs:
+        for n in r.notes:
+            print(f"note: {r.path}: {n}", file=sys.stderr)
+        m = r.metrics
+
+        def f(k: str, unit: str, m: dict = m) -> str:
+            v = m.get(k)
+            return "n/a" if v is None or v != v else f"{v:.4g}{unit}"
+
+        print(f"{r.label}: t_r {f('reaching_time_s', ' s')}, settling {f('settling_time_s', ' s')}, "
+              f"peak |θ| {f('peak_abs_pitch_rad', ' rad')}, peak |u| {f('peak_abs_u_Nm', ' N·m')}, "
+              f"frames lost {m.get('frames_lost') if m.get('frames_lost') is not None else 'n/a'}")  # fmt: skip
+    print(f"report: {', '.join(str(p) for p in paths.values())}")
+    return 0

@@ -1,0 +1,82 @@
+"""``twiplab view run.mcap``: open a log in the Rerun viewer with twiplab's blueprint (or ``--save`` an .rrd)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from twiplab.commands import output_path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "view",
+        help="show a log in the Rerun viewer (twiplab's blueprint: paper Figs. 2-4, σ, 3D robot, device data)",
+        description="Show an MCAP log in the Rerun viewer with twiplab's blueprint. Every numeric field of "
+        "every topic becomes a time series at <topic>/<field>; the known topics are arranged as the paper's "
+        "Figures 2-4, σ with its boundary layer, raw IMU, encoders and link statistics, next to a 3D robot "
+        "moving with ψ and θ (its pose decimated to --robot-rate). Default: spawn the native viewer; without "
+        "a display this falls back to saving <log>.rrd.",
+    )
+    p.add_argument("log", help="MCAP log (from twiplab sim / run, or another tool: what decodes is shown)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--save", metavar="OUT.rrd", help="write a Rerun recording file instead (no display)")
+    where.add_argument(
+        "--connect",
+        nargs="?",
+        const="",
+        metavar="URL",
+        help="stream to a running viewer (default URL: the log's view.url, else "
+        "rerun+http://127.0.0.1:<grpc-port>/proxy)",
+    )
+    where.add_argument(
+        "--serve", action="store_true", help="serve a web viewer (rerun --serve-web on --bind, default 127.0.0.1)"
+    )
+    p.add_argument("--bind", help="address to serve on (default: the log's view.bind, else 127.0.0.1)")
+    p.add_argument("--grpc-port", type=int, help="gRPC port (default: the log's view.grpc_port, else 9876)")
+    p.add_argument("--web-port", type=int, help="web viewer port for --serve (default 9090)")
+    p.add_argument(
+        "--robot-rate",
+        type=float,
+        default=50.0,
+        metavar="HZ",
+        help="rate of the 3D robot's pose and colour (default 50 Hz; 0 = every sample); series are never "
+        "decimated",
+    )
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from twiplab.view.convert import send_log
+    from twiplab.view.fastlog import load_log
+    from twiplab.view.stream import resolve, rrd_beside, start_web_server
+
+    if args.save:
+        out = output_path(args.save)
+    log = load_log(args.log)
+    view_cfg = (log.experiment().get("view") or {}) if log.metadata else {}
+    bind = args.bind or view_cfg.get("bind") or "127.0.0.1"
+    grpc_port = args.grpc_port or int(view_cfg.get("grpc_port") or 9876)
+    web_port = args.web_port or int(view_cfg.get("web_port") or 9090)
+    if args.save:
+        mode = "save"
+        rrd = out
+    else:
+        mode = "serve" if args.serve else ("connect" if args.connect is not None else "spawn")
+        rrd = rrd_beside(args.log)
+    url = args.connect or view_cfg.get("url") or None
+    target = resolve(
+        mode, rrd_path=rrd, url=url, bind=bind, grpc_port=grpc_port, web_port=web_port, stderr=sys.stderr
+    )
+    if target.mode == "serve":
+        start_web_server(target, sys.stderr)
+    conv = send_log(log, target, robot_rate_hz=args.robot_rate)
+    for note in conv.notes:
+        print(f"note: {note}", file=sys.stderr)
+    tabs = ", ".join(t.title for t in conv.layout.tabs)
+    print(
+        f"{args.log}: {conv.rows} records, {len(conv.entities)} entities in {conv.seconds:.2f} s "
+        f"(3D robot at {args.robot_rate:g} Hz); panels: {tabs}"
+    )
+    print(f"view: {target.describe()}")
+    return 0

@@ -1,0 +1,357 @@
+"""``twiplab report``: the paper's Figures 2-4 for one or more logs, and their performance figures.
+
+For every log (simulation or device) the report takes
+
+* t and x = [Ψ_W, Ψ̇_W, θ_p, θ̇_p] from ``/twip/state`` (the state the controller acted on);
+* e1..e4, σ and u (``u_applied_Nm``, the torque after saturation) from ``/twip/control``, matched to the
+  state samples by log time;
+* the PWM duty per wheel from ``/twip/actuator`` (−1..1, shown in %);
+* x_d, the reaching threshold and the settling band from the experiment recorded in the log
+  (``reference.x_d``, ``analysis.sigma_threshold``, ``analysis.settle_fraction``; defaults 0, 0.05, 2 %);
+* frames lost: the last ``telemetry_lost`` of ``/link/stats`` (device runs), 0 for a simulation (nothing is
+  sent over a link), n/a otherwise;
+
+and writes ``fig2_states.png`` (x1..x4 with x_d), ``fig3_errors.png`` (e1..e4), ``fig4_control.png`` (u and
+the duty per wheel), each with the reaching time t_r (first |σ| below the threshold: the instant sliding
+starts) marked, plus ``summary.json`` and ``summary.md``. The figures come from
+:func:`twiplab.analysis.summarise`, the same code ``twiplab sim`` and ``twiplab run`` print. Several logs are
+overlaid, one colour each, labelled by experiment name and controller.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twiplab.analysis import json_safe, summarise
+from twiplab.errors import LogFormatError
+from twiplab.log.mcap_log import Log
+from twiplab.view.entities import ERROR_FIELDS, STATE_FIELDS
+
+STATE_AXES = ("x1 = Ψ_W [rad]", "x2 = Ψ̇_W [rad/s]", "x3 = θ_p [rad]", "x4 = θ̇_p [rad/s]")
+ERROR_AXES = ("e1 = x1 − x1,d [rad]", "e2 = x2 − x2,d [rad/s]", "e3 = x3 − x3,d [rad]", "e4 = x4 − x4,d [rad/s]")
+FIGURES = ("fig2_states.png", "fig3_errors.png", "fig4_control.png")
+_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+
+
+@dataclass
+class Run:
+    """One log's series, aligned on the state's time stamps."""
+
+    path: Path
+    label: str
+    name: str
+    controller: str
+    kind: str
+    t: np.ndarray
+    x: np.ndarray  # (N, 4)
+    x_d: np.ndarray  # (4,)
+    e: np.ndarray  # (N, 4) NaN where the controller did not log
+    sigma: np.ndarray
+    u: np.ndarray
+    duty_left: np.ndarray
+    duty_right: np.ndarray
+    sigma_threshold: float = 0.05
+    settle_fraction: float = 0.02
+    frames_lost: int | None = None
+    notes: list[str] = field(default_factory=list)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def _matched(src_t: np.ndarray, dst_t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` (at ``src_t``) at the times ``dst_t``; NaN where there is no sample at exactly that time."""
+    out = np.full(dst_t.size, np.nan)
+    if src_t.size == 0:
+        return out
+    idx = np.clip(np.searchsorted(src_t, dst_t), 0, src_t.size - 1)
+    hit = src_t[idx] == dst_t
+    out[hit] = np.asarray(values, dtype=np.float64)[idx[hit]]
+    return out
+
+
+def run_from_log(log: Log) -> Run:
+    """The report's view of one log (raises LogFormatError if it has no ``/twip/state`` samples)."""
+    state = log.topics.get("/twip/state")
+    if state is None or len(state) == 0 or any(f not in state.columns for f in STATE_FIELDS):
+        have = ", ".join(sorted(log.topics)) or "none"
+        raise LogFormatError(f"{log.path}: no /twip/state samples to report on (topics: {have})")
+    order = np.argsort(state.log_time_ns, kind="stable")
+    t_ns = state.log_time_ns[order]
+    t = t_ns * 1e-9
+    x = np.column_stack([np.asarray(state[f], dtype=np.float64)[order] for f in STATE_FIELDS])
+    exp = log.experiment()
+    run_meta = log.metadata.get("twiplab.run", {})
+    name = str(exp.get("name") or log.path.stem)
+    controller = str(run_meta.get("controller") or (exp.get("controller") or {}).get("type") or "?")
+    kind = str(run_meta.get("kind") or "")
+    x_d = np.asarray((exp.get("reference") or {}).get("x_d") or (0.0, 0.0, 0.0, 0.0), dtype=np.float64)
+    analysis = exp.get("analysis") or {}
+    notes: list[str] = []
+    ctrl = log.topics.get("/twip/control")
+    if ctrl is not None and len(ctrl):
+        c_order = np.argsort(ctrl.log_time_ns, kind="stable")
+        c_t = ctrl.log_time_ns[c_order]
+
+        def col(n: str) -> np.ndarray:
+            return _matched(c_t, t_ns, np.asarray(ctrl[n])[c_order]) if n in ctrl.columns else np.full(t.size, np.nan)
+
+        e = np.column_stack([col(f) for f in ERROR_FIELDS])
+        sigma = col("sigma")
+        u = col("u_applied_Nm")
+    else:
+        notes.append("no /twip/control: errors computed as x − x_d, no σ, no u")
+        e = x - x_d
+        sigma = np.full(t.size, np.nan)
+        u = np.full(t.size, np.nan)
+    if np.isnan(u).all():
+        act = log.topics.get("/twip/actuator")
+        if act is not None and "torque_total_Nm" in act.columns:
+            u = _matched(act.log_time_ns, t_ns, act["torque_total_Nm"])
+    act = log.topics.get("/twip/actuator")
+    if act is not None and len(act) and "duty_left" in act.columns:
+        a_order = np.argsort(act.log_time_ns, kind="stable")
+        a_t = act.log_time_ns[a_order]
+        duty_left = _matched(a_t, t_ns, np.asarray(act["duty_left"])[a_order])
+        duty_right = _matched(a_t, t_ns, np.asarray(act["duty_right"])[a_order])
+    else:
+        duty_left = duty_right = np.full(t.size, np.nan)
+    stats = log.topics.get("/link/stats")
+    if stats is not None and len(stats) and "telemetry_lost" in stats.columns:
+        frames_lost: int | None = int(np.asarray(stats["telemetry_lost"])[np.argmax(stats.log_time_ns)])
+    elif kind == "sim":
+        frames_lost = 0
+    else:
+        frames_lost = None
+    if not log.complete and log.problem:
+        notes.append(f"log cut short ({log.problem}): reported up to t = {t[-1]:.3f} s")
+    r = Run(
+        path=Path(log.path),
+        label=f"{name} ({controller})",
+        name=name,
+        controller=controller,
+        kind=kind,
+        t=t,
+        x=x,
+        x_d=x_d,
+        e=e,
+        sigma=sigma,
+        u=u,
+        duty_left=duty_left,
+        duty_right=duty_right,
+        sigma_threshold=float(analysis.get("sigma_threshold", 0.05)),
+        settle_fraction=float(analysis.get("settle_fraction", 0.02)),
+        frames_lost=frames_lost,
+        notes=notes,
+    )
+    r.metrics = metrics(r)
+    return r
+
+
+def metrics(r: Run) -> dict[str, Any]:
+    """:func:`twiplab.analysis.summarise` over the samples where u is known, plus frames lost."""
+    ok = np.isfinite(r.u)
+    if ok.any():
+        m = summarise(r.t[ok], r.x[ok], r.u[ok], r.sigma[ok], r.x_d,
+                      sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction)  # fmt: skip
+    else:
+        m = summarise(r.t, r.x, np.zeros(r.t.size), r.sigma, r.x_d,
+                      sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction)  # fmt: skip
+        for k in ("peak_abs_u_Nm", "rms_u_Nm", "u_sign_changes_per_s", "rms_delta_u_Nm"):
+            m[k] = math.nan
+    # The settling time and peak |θ| use every state sample, with or without u.
+    full = summarise(r.t, r.x, np.zeros(r.t.size), r.sigma, r.x_d,
+                     sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction)  # fmt: skip
+    for k in ("duration_s", "samples", "settling_time_s", "peak_abs_pitch_rad", "ultimate_bound_error_norm",
+              "reaching_time_s", "final_state_norm"):  # fmt: skip
+        m[k] = full[k]
+    m["frames_lost"] = r.frames_lost
+    return m
+
+
+# =========================================================================================================
+# Figures
+# =========================================================================================================
+
+
+def _labels(runs: list[Run]) -> None:
+    seen: dict[str, int] = {}
+    for r in runs:
+        seen[r.label] = seen.get(r.label, 0) + 1
+    for r in runs:
+        if seen[r.label] > 1:
+            r.label = f"{r.label} — {r.path.stem}"
+
+
+def _mark_reaching(ax: Any, runs: list[Run], colours: list[str], text: bool) -> None:
+    for r, c in zip(runs, colours, strict=True):
+        tr = r.metrics.get("reaching_time_s")
+        if tr is not None and math.isfinite(tr):
+            ax.axvline(tr, color=c, linestyle=":", linewidth=1.2)
+            if text:
+                ax.annotate(
+                    f"sliding starts\nt_r = {tr:.3f} s",
+                    xy=(tr, 1.0),
+                    xycoords=("data", "axes fraction"),
+                    xytext=(4, -4),
+                    textcoords="offset points",
+                    va="top",
+                    fontsize=7,
+                    color=c,
+                )
+
+
+def _figure(n: int) -> tuple[Any, Any]:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    rows = 2 if n == 4 else n
+    cols = 2 if n == 4 else 1
+    fig, axes = plt.subplots(rows, cols, figsize=(11, 7) if n == 4 else (9, 6.5), sharex=True, squeeze=False)
+    return fig, axes.ravel()
+
+
+def _finish(fig: Any, axes: Any, runs: list[Run], path: Path, title: str) -> None:
+    import matplotlib.pyplot as plt
+
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-2:] if len(axes) == 4 else axes[-1:]:
+        ax.set_xlabel("t [s]")
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 4), fontsize=8, frameon=False,
+                   bbox_to_anchor=(0.5, 0.965))  # fmt: skip
+    fig.suptitle(title, fontsize=11, y=0.995)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_states(runs: list[Run], path: Path) -> None:
+    fig, axes = _figure(4)
+    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
+    for i, ax in enumerate(axes):
+        for r, c in zip(runs, colours, strict=True):
+            ax.plot(r.t, r.x[:, i], color=c, linewidth=1.0, label=r.label)
+        xd = {float(r.x_d[i]) for r in runs}
+        for v in sorted(xd):
+            ax.axhline(v, color="0.4", linestyle="--", linewidth=0.8, label="x_d" if i == 0 else None)
+        _mark_reaching(ax, runs, colours, text=i == 2)
+        ax.set_ylabel(STATE_AXES[i])
+    _finish(fig, axes, runs, path, "Fig. 2 — system states (dashed: x_d; dotted: reaching time t_r)")
+
+
+def figure_errors(runs: list[Run], path: Path) -> None:
+    fig, axes = _figure(4)
+    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
+    for i, ax in enumerate(axes):
+        for r, c in zip(runs, colours, strict=True):
+            ax.plot(r.t, r.e[:, i], color=c, linewidth=1.0, label=r.label)
+        ax.axhline(0.0, color="0.4", linestyle="--", linewidth=0.8)
+        _mark_reaching(ax, runs, colours, text=i == 2)
+        ax.set_ylabel(ERROR_AXES[i])
+    _finish(fig, axes, runs, path, "Fig. 3 — error system e = x − x_d (dotted: reaching time t_r)")
+
+
+def figure_control(runs: list[Run], path: Path) -> None:
+    fig, axes = _figure(2)
+    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
+    ax_u, ax_d = axes
+    for r, c in zip(runs, colours, strict=True):
+        ax_u.plot(r.t, r.u, color=c, linewidth=0.8, label=r.label)
+        if np.isfinite(r.duty_left).any():
+            ax_d.plot(r.t, 100.0 * r.duty_left, color=c, linewidth=0.8, label=f"{r.label}: left")
+            ax_d.plot(r.t, 100.0 * r.duty_right, color=c, linewidth=0.8, linestyle="--", alpha=0.8,
+                      label=f"{r.label}: right")  # fmt: skip
+    if not ax_d.lines:
+        ax_d.text(0.5, 0.5, "no PWM duty in these logs (no motor model configured)", transform=ax_d.transAxes,
+                  ha="center", va="center", fontsize=9, color="0.4")  # fmt: skip
+    else:
+        ax_d.legend(fontsize=7, loc="upper right")
+    for ax in axes:
+        _mark_reaching(ax, runs, colours, text=ax is ax_u)
+    ax_u.set_ylabel("u, total torque [N·m]")
+    ax_d.set_ylabel("PWM duty at 12 V [%]")
+    _finish(fig, axes, runs, path, "Fig. 4 — control (dotted: reaching time t_r)")
+
+
+# =========================================================================================================
+# The report
+# =========================================================================================================
+
+_ROWS = (
+    ("reaching_time_s", "reaching time t_r (first |σ| < threshold)", "s"),
+    ("sigma_threshold", "  reaching threshold on |σ|", ""),
+    ("settling_time_s", "settling time of θ (2 % of |θ(0)|)", "s"),
+    ("peak_abs_pitch_rad", "peak |θ|", "rad"),
+    ("peak_abs_u_Nm", "peak |u|", "N·m"),
+    ("rms_u_Nm", "RMS u", "N·m"),
+    ("ultimate_bound_error_norm", "ultimate bound max ‖e‖, last 1 s", ""),
+    ("u_sign_changes_per_s", "chattering: sign changes of u", "1/s"),
+    ("rms_delta_u_Nm", "chattering: RMS Δu", "N·m"),
+    ("frames_lost", "frames lost", ""),
+    ("duration_s", "duration", "s"),
+    ("samples", "samples", ""),
+)
+
+
+def _fmt(v: Any) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def summary_markdown(runs: list[Run]) -> str:
+    head = "| | " + " | ".join(r.label for r in runs) + " |"
+    lines = ["# twiplab report", "", head, "|---|" + "---|" * len(runs)]
+    for key, text, unit in _ROWS:
+        label = text.replace("2 %", f"{runs[0].settle_fraction * 100:g} %") if key == "settling_time_s" else text
+        cells = " | ".join(_fmt(r.metrics.get(key)) for r in runs)
+        lines.append(f"| {label}{f' [{unit}]' if unit else ''} | {cells} |")
+    lines += ["", "Logs:", ""]
+    for r in runs:
+        lines.append(f"- {r.label}: `{r.path}`" + (f" ({r.kind})" if r.kind else ""))
+        for n in r.notes:
+            lines.append(f"  - note: {n}")
+    lines += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in FIGURES), ""]
+    return "\n".join(lines)
+
+
+def write_report(runs: list[Run], out_dir: str | Path) -> dict[str, Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _labels(runs)
+    paths = {name: out / name for name in FIGURES}
+    figure_states(runs, paths["fig2_states.png"])
+    figure_errors(runs, paths["fig3_errors.png"])
+    figure_control(runs, paths["fig4_control.png"])
+    doc = {
+        "runs": [
+            {
+                "label": r.label,
+                "log": str(r.path),
+                "experiment": r.name,
+                "controller": r.controller,
+                "kind": r.kind,
+                "settle_fraction": r.settle_fraction,
+                "metrics": json_safe(r.metrics),
+                "notes": r.notes,
+            }
+            for r in runs
+        ],
+        "figures": list(FIGURES),
+    }
+    paths["summary.json"] = out / "summary.json"
+    paths["summary.json"].write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    paths["summary.md"] = out / "summary.md"
+    paths["summary.md"].write_text(summary_markdown(runs), encoding="utf-8")
+    return paths
