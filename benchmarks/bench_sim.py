@@ -49,8 +49,9 @@ def solve_ivp_run(exp) -> tuple[float, np.ndarray]:
     for k in range(n):
         t = k * dt
         u = ctrl.step(t, *x).u
-        sol = solve_ivp(lambda _t, y, u=u: xdot(y, u, 0.0, 0.0, c), (t, t + dt), x, method="RK45", rtol=1e-8,
-                        atol=1e-10)  # fmt: skip
+        sol = solve_ivp(
+            lambda _t, y, u=u: xdot(y, u, 0.0, 0.0, c), (t, t + dt), x, method="RK45", rtol=1e-8, atol=1e-10
+        )
         x = sol.y[:, -1]
     return time.perf_counter() - t0, x
 
@@ -70,15 +71,23 @@ def main() -> None:
     best, median = min(runs), float(np.median(runs))
     ivp_time, ivp_x = solve_ivp_run(exp)
     ref_x = simulate(exp).x_final
-    print(f"nominal {duration:g} s at {exp.controller.rate_hz:g} Hz, RK4 × {exp.simulation.substeps}, log {size / 1e6:.2f} MB")
-    print(f"twiplab sim + MCAP log : best {best:.3f} s, median {median:.3f} s -> {duration / best:.0f}× real time "
-          f"(median {duration / median:.0f}×)")  # fmt: skip
+    print(
+        f"nominal {duration:g} s at {exp.controller.rate_hz:g} Hz, RK4 × {exp.simulation.substeps}, log {size / 1e6:.2f} MB"
+    )
+    print(
+        f"twiplab sim + MCAP log : best {best:.3f} s, median {median:.3f} s -> {duration / best:.0f}× real time "
+        f"(median {duration / median:.0f}×)"
+    )
     print(f"  of which simulation  : best {min(sims):.3f} s -> {duration / min(sims):.0f}×")
     print(f"scipy solve_ivp (RK45), step by step: {ivp_time:.3f} s -> {duration / ivp_time:.1f}× real time")
-    print(f"speed-up over solve_ivp: {ivp_time / best:.0f}×;  final ‖x‖ twiplab {np.linalg.norm(ref_x):.4f}, "
-          f"solve_ivp {np.linalg.norm(ivp_x):.4f}")  # fmt: skip
-    print(f"floor 10× (0.5 s): {'met' if best <= 0.5 else 'MISSED'};  aim 50× (0.1 s): "
-          f"{'met' if best <= 0.1 else 'not met'}")  # fmt: skip
+    print(
+        f"speed-up over solve_ivp: {ivp_time / best:.0f}×;  final ‖x‖ twiplab {np.linalg.norm(ref_x):.4f}, "
+        f"solve_ivp {np.linalg.norm(ivp_x):.4f}"
+    )
+    print(
+        f"floor 10× (0.5 s): {'met' if best <= 0.5 else 'MISSED'};  aim 50× (0.1 s): "
+        f"{'met' if best <= 0.1 else 'not met'}"
+    )
 
 
 if __name__ == "__main__":

@@ -46,7 +46,11 @@ BAD = [
     ("controller: {type: smc, rho: fast}\n", "controller.rho", "expected a number"),
     ("controller: {type: smc, beta: 'abs(x4'}\n", "controller.beta", "does not parse"),
     ("controller: {type: smc, gamma: 'x9*2'}\n", "controller.gamma", "unknown variable 'x9'"),
-    ("controller: {type: smc}\ndisturbance: {tau_W: 'os.system(1)'}\n", "disturbance.tau_W", "unknown function"),
+    (
+        "controller: {type: smc}\ndisturbance: {tau_W: 'os.system(1)'}\n",
+        "disturbance.tau_W",
+        "unknown function",
+    ),
     ("controller: {type: smc}\nplant: {x0: [0, 0]}\n", "plant.x0", "4 items"),
     ("controller: [smc\n", "", "not valid YAML"),
 ]

@@ -18,7 +18,7 @@ from twiplab.commands.run import open_link
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError
 from twiplab.device.server import can_server, open_pty
-from twiplab.link import CanLink, SerialLink
+from twiplab.link import CanLink
 from twiplab.log.mcap_log import LogWriter, read_log
 from twiplab.transport import CanTransport
 
@@ -82,14 +82,25 @@ def test_log_holds_raw_frames_that_redecode_bit_for_bit(sil):
         assert tuple(telemetry[i]) == tuple(int(logged[n][i]) for n in names)
     tx = log.topic("/link/tx")
     dec = p.StreamDecoder()
-    cmds = [d.message for chunk in tx["data"] for d in dec.feed(bytes(chunk)) if isinstance(d.message, p.Command)]
+    cmds = [
+        d.message for chunk in tx["data"] for d in dec.feed(bytes(chunk)) if isinstance(d.message, p.Command)
+    ]
     assert len(cmds) == len(log.topic("/wire/command"))
 
 
 def test_log_has_the_common_schema_and_link_stats(sil):
     _, log, _ = sil
-    for topic in ("/twip/state", "/twip/control", "/twip/actuator", "/estimator/state", "/link/stats",
-                  "/wire/telemetry", "/wire/command", "/wire/device_info", "/twip/event"):  # fmt: skip
+    for topic in (
+        "/twip/state",
+        "/twip/control",
+        "/twip/actuator",
+        "/estimator/state",
+        "/link/stats",
+        "/wire/telemetry",
+        "/wire/command",
+        "/wire/device_info",
+        "/twip/event",
+    ):
         assert topic in log.topics, topic
     stats = log.topic("/link/stats")
     assert stats["crc_errors"][-1] == 0 and stats["telemetry_lost"][-1] == 0
@@ -179,8 +190,10 @@ def test_log_only_run_logs_the_device_controller(tmp_path):
 def _start_simdevice(*args: str) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "twiplab", "simdevice", str(SIL), *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     line = proc.stdout.readline()  # "simdevice: serving on /dev/pts/N (clock)": waits for it, no sleep
     assert line.startswith("simdevice: serving on "), line + proc.stderr.read()
     return proc, line.split(" serving on ")[1].split(" (")[0].removeprefix("CAN ")
@@ -190,8 +203,18 @@ def test_end_to_end_over_a_pty_with_simdevice_in_another_process(tmp_path):
     proc, path = _start_simdevice("--pty")
     try:
         out = tmp_path / "pty.mcap"
-        r = run_cli("run", str(SIL), "-o", str(out), "--set", "transport.kind=serial",
-                    "--set", f"transport.serial.port={path}", "--set", "run.duration_s=1.5")  # fmt: skip
+        r = run_cli(
+            "run",
+            str(SIL),
+            "-o",
+            str(out),
+            "--set",
+            "transport.kind=serial",
+            "--set",
+            f"transport.serial.port={path}",
+            "--set",
+            "run.duration_s=1.5",
+        )
         assert r.returncode == 0, r.stderr
         log = read_log(out)
         assert len(log.topic("/wire/telemetry")) > 1400
@@ -231,10 +254,27 @@ def test_sigterm_disarms_and_finalises_the_log(tmp_path):
     out = tmp_path / "term.mcap"
     try:
         run = subprocess.Popen(
-            [sys.executable, "-m", "twiplab", "run", str(SIL), "-o", str(out), "--set", "transport.kind=serial",
-             "--set", f"transport.serial.port={path}", "--set", "run.duration_s=30", "--set", "run.status_rate_hz=20"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "twiplab",
+                "run",
+                str(SIL),
+                "-o",
+                str(out),
+                "--set",
+                "transport.kind=serial",
+                "--set",
+                f"transport.serial.port={path}",
+                "--set",
+                "run.duration_s=30",
+                "--set",
+                "run.status_rate_hz=20",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for _ in range(4):  # status lines: the loop is running
             line = run.stderr.readline()
             assert line, run.stdout.read()
@@ -257,10 +297,27 @@ def test_sigkill_then_log_recover(tmp_path):
     out = tmp_path / "kill.mcap"
     try:
         run = subprocess.Popen(
-            [sys.executable, "-m", "twiplab", "run", str(SIL), "-o", str(out), "--set", "transport.kind=serial",
-             "--set", f"transport.serial.port={path}", "--set", "run.duration_s=30", "--set", "run.status_rate_hz=10"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "twiplab",
+                "run",
+                str(SIL),
+                "-o",
+                str(out),
+                "--set",
+                "transport.kind=serial",
+                "--set",
+                f"transport.serial.port={path}",
+                "--set",
+                "run.duration_s=30",
+                "--set",
+                "run.status_rate_hz=10",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for _ in range(12):  # > 1 s of running: at least one closed 0.5 s chunk is on disk
             assert run.stderr.readline()
         run.kill()
@@ -285,8 +342,16 @@ def test_sigkill_then_log_recover(tmp_path):
 
 
 def test_port_that_does_not_exist(tmp_path):
-    r = run_cli("run", str(SIL), "-o", str(tmp_path / "x.mcap"), "--set", "transport.kind=serial",
-                "--set", "transport.serial.port=/dev/ttyTWIPLAB9")  # fmt: skip
+    r = run_cli(
+        "run",
+        str(SIL),
+        "-o",
+        str(tmp_path / "x.mcap"),
+        "--set",
+        "transport.kind=serial",
+        "--set",
+        "transport.serial.port=/dev/ttyTWIPLAB9",
+    )
     assert r.returncode == 2
     assert r.stderr.strip() == "twiplab: error: /dev/ttyTWIPLAB9: no such device"
     assert not (tmp_path / "x.mcap").exists()
@@ -298,8 +363,16 @@ def test_busy_port(tmp_path):
 
     holder = SerialTransport(path, 921600)
     try:
-        r = run_cli("run", str(SIL), "-o", str(tmp_path / "x.mcap"), "--set", "transport.kind=serial",
-                    "--set", f"transport.serial.port={path}")  # fmt: skip
+        r = run_cli(
+            "run",
+            str(SIL),
+            "-o",
+            str(tmp_path / "x.mcap"),
+            "--set",
+            "transport.kind=serial",
+            "--set",
+            f"transport.serial.port={path}",
+        )
     finally:
         holder.close()
         master.close()
@@ -317,8 +390,16 @@ def test_permission_denied(tmp_path):
 
 
 def test_can_interface_that_is_not_there(tmp_path):
-    r = run_cli("run", str(SIL), "-o", str(tmp_path / "x.mcap"), "--set", "transport.kind=can",
-                "--set", "transport.can.channel=twipnope0")  # fmt: skip
+    r = run_cli(
+        "run",
+        str(SIL),
+        "-o",
+        str(tmp_path / "x.mcap"),
+        "--set",
+        "transport.kind=can",
+        "--set",
+        "transport.can.channel=twipnope0",
+    )
     assert r.returncode == 2
     assert "CAN socketcan:twipnope0" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
@@ -326,8 +407,18 @@ def test_can_interface_that_is_not_there(tmp_path):
 def test_device_that_never_answers_the_handshake(tmp_path):
     master, path, slave = open_pty()  # nothing serves it
     try:
-        r = run_cli("run", str(SIL), "-o", str(tmp_path / "x.mcap"), "--set", "transport.kind=serial",
-                    "--set", f"transport.serial.port={path}", "--set", "transport.handshake_timeout_s=0.5")  # fmt: skip
+        r = run_cli(
+            "run",
+            str(SIL),
+            "-o",
+            str(tmp_path / "x.mcap"),
+            "--set",
+            "transport.kind=serial",
+            "--set",
+            f"transport.serial.port={path}",
+            "--set",
+            "transport.handshake_timeout_s=0.5",
+        )
         sent = master.read(0.0)
     finally:
         master.close()

@@ -95,8 +95,9 @@ def test_design_json_cli(cli):
     assert d["f_u2"] == pytest.approx([0, -153.7336, 0, 154.0393], abs=5e-5)
     assert d["Theta"] == pytest.approx(0.7686, abs=5e-5)
     assert np.allclose(d["A11s"], [[5.3034, 2.6910, 10.53], [0, 0, 31.4484], [-6.9, -2.2, -13.7]], atol=5e-5)
-    assert np.allclose(d["P"], [[2.9859, 0.4012, 2.3675], [0.4012, 0.2210, 0.7180], [2.3675, 0.7180, 3.5043]],
-                       atol=5e-5)  # fmt: skip
+    assert np.allclose(
+        d["P"], [[2.9859, 0.4012, 2.3675], [0.4012, 0.2210, 0.7180], [2.3675, 0.7180, 3.5043]], atol=5e-5
+    )
     assert d["lemma1_holds"] is True
     assert all(re < 0 for re, _ in d["A11s_eigenvalues"])
     for key in ("A_bar", "B_bar"):

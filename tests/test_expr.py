@@ -16,7 +16,9 @@ def test_paper_bounds_evaluate_as_written():
     beta = parse_expression("abs(x4)/40 + 7/200*sin(x4)**2")
     gamma = parse_expression("217.6284*(11/200*abs(x2) + 6/125*sin(x2)**2) + 5.0")
     assert beta(0, 0, 0, 0, 2.0) == pytest.approx(2.0 / 40 + 7 / 200 * math.sin(2.0) ** 2)
-    assert gamma(0, 0, -1.5, 0, 0) == pytest.approx(217.6284 * (11 / 200 * 1.5 + 6 / 125 * math.sin(1.5) ** 2) + 5)
+    assert gamma(0, 0, -1.5, 0, 0) == pytest.approx(
+        217.6284 * (11 / 200 * 1.5 + 6 / 125 * math.sin(1.5) ** 2) + 5
+    )
 
 
 def test_aliases_and_time():

@@ -56,7 +56,9 @@ def test_disturbances_act_and_stay_inside_their_bounds(disturbed):
 
 
 def test_disturbance_beyond_its_bound_is_warned():
-    exp = load_experiment(EXPERIMENTS / "paper_sim.yaml", ["disturbance.tau_W=0.2", "simulation.duration_s=0.5"])
+    exp = load_experiment(
+        EXPERIMENTS / "paper_sim.yaml", ["disturbance.tau_W=0.2", "simulation.duration_s=0.5"]
+    )
     r = simulate(exp)
     warnings = [e for e in r.events if e[2] == "disturbance_exceeds_bound"]
     assert warnings and "tau_W" in warnings[0][3]
@@ -94,7 +96,9 @@ def test_smooth_switching_reduces_chattering(nominal, switching):
 def test_rk4_agrees_with_an_adaptive_integrator():
     """Open loop under a constant torque for 0.3 s: RK4 at 1 ms against solve_ivp at tight tolerance."""
     c = Coefficients.from_parameters(TwipParameters())
-    exp = load_experiment_text("controller: {type: none}\ndisturbance: {tau_B: '0.01*sin(5*t)', tau_W: 0.003}", "x")
+    exp = load_experiment_text(
+        "controller: {type: none}\ndisturbance: {tau_B: '0.01*sin(5*t)', tau_W: 0.003}", "x"
+    )
     step = rk4_stepper(c, exp.disturbance.tau_B_expr, exp.disturbance.tau_W_expr)
     x = (0.0, 0.0, 0.1, 0.0)
     t, h, u = 0.0, 1e-3, 0.05

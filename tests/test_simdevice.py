@@ -104,7 +104,9 @@ def test_held_robot_reads_gravity_at_its_tilt():
     tel = of_type(b.take_outbox(), p.Telemetry)[0]
     assert b.x == [0.02, 0.0, 0.4363, 0.0]  # held
     lsb = 4 * 9.80665 / 32768  # ±4 g
-    assert tel.accel_x == pytest.approx(-9.81 * math.sin(0.4363) / lsb, abs=100)  # noise 0.025 m/s² ≈ 6 counts
+    assert tel.accel_x == pytest.approx(
+        -9.81 * math.sin(0.4363) / lsb, abs=100
+    )  # noise 0.025 m/s² ≈ 6 counts
     assert tel.accel_z == pytest.approx(9.81 * math.cos(0.4363) / lsb, abs=100)
     assert abs(tel.gyro_y) < 20
     same = SensorModel(SensorParams(seed=7, wheel_radius_m=0.06, gravity_m_s2=9.81))
@@ -133,7 +135,11 @@ def test_reset_fault_reboots_the_board():
         b.advance()
     out = b.take_outbox()
     infos = of_type(out, p.DeviceInfo)
-    assert infos and infos[-1].reset_cause == p.ResetCause.SOFTWARE and infos[-1].handshake == p.Handshake.NO_HELLO
+    assert (
+        infos
+        and infos[-1].reset_cause == p.ResetCause.SOFTWARE
+        and infos[-1].handshake == p.Handshake.NO_HELLO
+    )
     assert not b.armed and b.resets == 1
 
 

@@ -12,7 +12,9 @@ from twiplab.device.server import FdTransport, open_pty
 from twiplab.link import CanLink, FaultInjector, FaultyByteTransport, SerialLink, split_can_raw
 from twiplab.transport import CanTransport, SerialTransport, TransportError, pipe_pair
 
-TEL = p.Telemetry(123456, 0x21, 1, -42, 1500, 7, 43, -1500, 1, -2, 3, 4, -5, 8195, 100, -200, 300, 12000, 3150)
+TEL = p.Telemetry(
+    123456, 0x21, 1, -42, 1500, 7, 43, -1500, 1, -2, 3, 4, -5, 8195, 100, -200, 300, 12000, 3150
+)
 
 
 def test_serial_link_over_pyserial_loop_url_round_trips_messages():
@@ -110,7 +112,7 @@ def test_fault_injector_is_seeded_and_counts():
     assert outs_a == outs_b
     assert a.dropped + a.corrupted > 50
     assert sum(o is None for o in outs_a) == a.dropped
-    assert all(o is None or len(o) == len(frame) and o.endswith(b"\x00") for o in outs_a)
+    assert all(o is None or (len(o) == len(frame) and o.endswith(b"\x00")) for o in outs_a)
 
 
 def test_corrupted_frames_are_counted_by_the_receiver():

@@ -249,7 +249,9 @@ class DeviceConfig:
         known = set(SensorParams.__dataclass_fields__)
         for k in self.sensors:
             if k not in known:
-                raise ConfigError(source, f"{prefix}.sensors.{k}", f"unknown key (known: {', '.join(sorted(known))})")
+                raise ConfigError(
+                    source, f"{prefix}.sensors.{k}", f"unknown key (known: {', '.join(sorted(known))})"
+                )
         try:
             SensorParams(**self.sensors)
         except (ValueError, TypeError) as exc:

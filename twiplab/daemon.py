@@ -22,13 +22,14 @@ or tilt cut-off; a device reset (unless ``safety.on_device_reset: continue``).
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
@@ -36,15 +37,12 @@ import numpy as np
 from twiplab import protocol as p
 from twiplab.analysis import summarise
 from twiplab.config import Experiment
-from twiplab.control import make_controller
 from twiplab.errors import TwiplabError
-from twiplab.estimation import StateEstimator
 from twiplab.link import CanLink, SerialLink
 from twiplab.log.device_records import ESTIMATOR_STATE, LINK_RX, LINK_STATS, LINK_TX, SIM_TRUTH
 from twiplab.log.records import ACTUATOR, CONTROLLER_CODES, CONTROLLER_STATE, EVENT, PLANT_STATE
 from twiplab.log.schema import RecordSpec
-from twiplab.motor import duty_for_torque
-from twiplab.sensors import SensorScales
+from twiplab.pipeline import ControlPipeline, DeviceClock
 
 WIRE_SPECS: dict[type, RecordSpec] = {
     info.message_class: spec for info, spec in zip(p.MESSAGE_INFOS, p.log_record_specs(), strict=True)
@@ -107,9 +105,7 @@ class Daemon:
         self.truth = truth
         self.clock = clock
         self.t = 0.0  # experiment time of the newest Telemetry
-        self.t0_us: int | None = None
-        self._last_time_us = 0
-        self._time_wraps = 0
+        self.device_clock = DeviceClock()
         self.device_info: p.DeviceInfo | None = None
         self.armed = False
         self.events: list[tuple[float, str, str, str]] = []
@@ -128,14 +124,11 @@ class Daemon:
         self.round_trip_us = math.nan
         self._rows: dict[str, list[Any]] = {"t": [], "x": [], "u": [], "sigma": []}
         self._last_cmd_seq = 0
-        self.estimator: StateEstimator | None = None
-        self._wheel_offset: float | None = None
+        self.pipeline: ControlPipeline | None = None
         self.status_tty = hasattr(out, "isatty") and out.isatty()
         cfg = exp.controller
         self.controller_kind = cfg.type
         self.mode = p.Mode.ONBOARD if cfg.type == "none" else p.Mode.ARMED
-        self.motor = exp.motor_params()
-        self.torque_limit = exp.plant.torque_limit_Nm
         self.last_x = (math.nan,) * 4
         self.last_out: Any = None
 
@@ -227,40 +220,12 @@ class Daemon:
             )
         return info
 
-    def _make_estimator(self, info: p.DeviceInfo) -> StateEstimator:
-        scales = SensorScales(
-            counts_per_rev=info.encoder_counts_per_rev,
-            gyro_full_scale_dps=info.gyro_full_scale_dps,
-            accel_full_scale_g=info.accel_full_scale_g,
-            mag_full_scale_uT=info.mag_full_scale_uT,
-        )
-        e = self.exp.estimator
-        return StateEstimator(
-            scales,
-            mahony_kp=e.mahony_kp,
-            mahony_ki=e.mahony_ki,
-            use_magnetometer=e.use_magnetometer,
-            wheel_bandwidth_hz=e.wheel_bandwidth_hz,
-            imu_height_m=e.imu_height_m,
-            wheel_radius_m=self.exp.plant.params.R,
-            accel_compensation_filter_s=e.accel_compensation_filter_s,
-        )
-
     # -- the loop ---------------------------------------------------------------------------------------
-
-    def _device_time(self, time_us: int) -> float:
-        if time_us < self._last_time_us and self._last_time_us - time_us > 0x80000000:
-            self._time_wraps += 1
-        self._last_time_us = time_us
-        full = time_us + (self._time_wraps << 32)
-        if self.t0_us is None:
-            self.t0_us = full
-        return (full - self.t0_us) * 1e-6
 
     def _on_telemetry(self, tel: p.Telemetry, seq: int, t_rx: float) -> None:
         prev_t = self.t
         first = self.telemetry_count == 0
-        self.t = self._device_time(tel.time_us)
+        self.t = self.device_clock.seconds(tel.time_us)
         self.telemetry_count += 1
         if not first and self.device_info is not None:
             period = 1.0 / max(1, self.device_info.telemetry_rate_Hz)
@@ -274,41 +239,16 @@ class Daemon:
         if self.armed and tel.status_flags & _DEVICE_STOP_FLAGS:
             flags = p.StatusFlags(tel.status_flags & _DEVICE_STOP_FLAGS)
             raise _Stop("device_safety", f"the device disarmed itself ({flags!r})")
-        est = self.estimator
-        assert est is not None
-        x = est.update(
-            self.t,
-            tel.encoder_left,
-            tel.encoder_right,
-            (tel.gyro_x, tel.gyro_y, tel.gyro_z),
-            (tel.accel_x, tel.accel_y, tel.accel_z),
-            (tel.mag_x, tel.mag_y, tel.mag_z),
-        )
+        step = self.pipeline.step(self.t, tel)
+        x = step.x
         x1, x2, x3, x4 = x
-        if self._wheel_offset is None:
-            # Encoders count from the device's reset: the wheel angle is measured from the start of the run,
-            # where it is plant.x0[0] (the paper's x1(0)).
-            self._wheel_offset = self.exp.plant.x0[0] - x1
-        x1 += self._wheel_offset
-        x = (x1, x2, x3, x4)
         self.last_x = x
-        rel = x2 - x4
-        if self.controller_kind == "none":
-            duty_l = duty_r = 0.0
-            u = u_cmd = 0.0
-            out = None
-            sat = False
-        else:
-            out = self.controller.step(self.t, x1, x2, x3, x4)
-            u = u_cmd = out.u
-            lim = self.torque_limit
-            if lim is not None and abs(u) > lim:
-                u = math.copysign(lim, u)
-            d = duty_for_torque(0.5 * u, rel, self.motor)
-            duty_l = duty_r = d.duty
-            sat = d.saturated or (lim is not None and abs(u_cmd) > lim)
+        out, u, u_cmd, sat = step.out, step.u, step.u_cmd, step.saturated
+        duty_l, duty_r = step.duty_left, step.duty_right
+        est = self.pipeline.estimator
         mode = int(self.mode) if self.exp.run.arm else int(p.Mode.DISARMED)
-        cmd = p.Command(round(duty_l * 1e4), round(duty_r * 1e4), mode, seq & 0xFF)
+        bp_l, bp_r = step.duty_bp
+        cmd = p.Command(bp_l, bp_r, mode, seq & 0xFF)
         cmd_seq = self.link.tx_seq
         raw = self.link.send(cmd)
         latency = (self.clock() - t_rx) * 1e6
@@ -326,16 +266,47 @@ class Daemon:
         self._write(PLANT_STATE, (self.t, x1, x2, x3, x4, self.exp.plant.params.R * x1, True))
         q = est.quaternion
         b = est.gyro_bias
-        self._write(ESTIMATOR_STATE, (self.t, q[0], q[1], q[2], q[3], b[0], b[1], b[2], est.encoder_angle,
-                                      est.encoder_rate, est.last_dt_s))  # fmt: skip
+        self._write(
+            ESTIMATOR_STATE,
+            (
+                self.t,
+                q[0],
+                q[1],
+                q[2],
+                q[3],
+                b[0],
+                b[1],
+                b[2],
+                est.encoder_angle,
+                est.encoder_rate,
+                est.last_dt_s,
+            ),
+        )
         if out is not None:
             xd = self.exp.reference.x_d
             self._write(
                 CONTROLLER_STATE,
-                (self.t, CONTROLLER_CODES[self.controller_kind], x1 - xd[0], x2 - xd[1], x3 - xd[2], x4 - xd[3],
-                 out.omega1, out.omega2, out.omega3, out.omega4, out.sigma, out.beta, out.gamma,
-                 out.switching_gain, out.u_equivalent, out.u_switching, u_cmd, u),
-            )  # fmt: skip
+                (
+                    self.t,
+                    CONTROLLER_CODES[self.controller_kind],
+                    x1 - xd[0],
+                    x2 - xd[1],
+                    x3 - xd[2],
+                    x4 - xd[3],
+                    out.omega1,
+                    out.omega2,
+                    out.omega3,
+                    out.omega4,
+                    out.sigma,
+                    out.beta,
+                    out.gamma,
+                    out.switching_gain,
+                    out.u_equivalent,
+                    out.u_switching,
+                    u_cmd,
+                    u,
+                ),
+            )
             self._rows["sigma"].append(out.sigma)
             self._rows["u"].append(u)
             self.last_out = out
@@ -344,9 +315,10 @@ class Daemon:
         self._rows["x"].append(x)
         if abs(x3) > self.exp.safety.tilt_limit_rad and self.armed:
             raise _Stop(
-                "tilt_limit", f"|θ| = {abs(x3):.3f} rad beyond safety.tilt_limit_rad = "
-                f"{self.exp.safety.tilt_limit_rad:g}: disarmed"
-            )  # fmt: skip
+                "tilt_limit",
+                f"|θ| = {abs(x3):.3f} rad beyond safety.tilt_limit_rad = "
+                f"{self.exp.safety.tilt_limit_rad:g}: disarmed",
+            )
 
     def _on_device_control(self, msg: p.DeviceControl) -> None:
         x1, x2, x3, x4 = self.last_x
@@ -355,9 +327,27 @@ class Daemon:
         u = float(msg.u_V) if hasattr(msg, "u_V") else float(getattr(msg, "u_Nm", nan))
         self._write(
             CONTROLLER_STATE,
-            (self.t, CONTROLLER_CODES["device"], x1 - xd[0], x2 - xd[1], x3 - xd[2], x4 - xd[3],
-             nan, nan, nan, nan, float(msg.sigma), nan, nan, nan, nan, nan, u, u),
-        )  # fmt: skip
+            (
+                self.t,
+                CONTROLLER_CODES["device"],
+                x1 - xd[0],
+                x2 - xd[1],
+                x3 - xd[2],
+                x4 - xd[3],
+                nan,
+                nan,
+                nan,
+                nan,
+                float(msg.sigma),
+                nan,
+                nan,
+                nan,
+                nan,
+                nan,
+                u,
+                u,
+            ),
+        )
         self._rows["sigma"].append(float(msg.sigma))
         self._rows["u"].append(u)
 
@@ -385,12 +375,27 @@ class Daemon:
         lat = self._window_latencies
         self._write(
             LINK_STATS,
-            (self.t, stats.get("frames_ok", 0), stats.get("crc_errors", 0), stats.get("framing_errors", 0),
-             stats.get("unknown_ids", 0), stats.get("oversize_frames", 0), stats.get("length_errors", 0),
-             stats.get("torn_samples", 0), stats.get("sequence_gaps", 0), stats.get("bytes_discarded", 0),
-             self.telemetry_count, self.telemetry_lost, self.commands_sent, self.loop_rate_hz,
-             _pct(lat, 50), _pct(lat, 99), max(lat) if lat else math.nan, self.round_trip_us),
-        )  # fmt: skip
+            (
+                self.t,
+                stats.get("frames_ok", 0),
+                stats.get("crc_errors", 0),
+                stats.get("framing_errors", 0),
+                stats.get("unknown_ids", 0),
+                stats.get("oversize_frames", 0),
+                stats.get("length_errors", 0),
+                stats.get("torn_samples", 0),
+                stats.get("sequence_gaps", 0),
+                stats.get("bytes_discarded", 0),
+                self.telemetry_count,
+                self.telemetry_lost,
+                self.commands_sent,
+                self.loop_rate_hz,
+                _pct(lat, 50),
+                _pct(lat, 99),
+                max(lat) if lat else math.nan,
+                self.round_trip_us,
+            ),
+        )
         self._window_latencies = []
         self._window_ticks = 0
         self._window_start_wall = now_wall
@@ -413,23 +418,25 @@ class Daemon:
         """Handshake, arm, loop, and always disarm and summarise. Raises HandshakeError (exit 2)."""
         exp = self.exp
         info = self.handshake()
-        self.estimator = self._make_estimator(info)
-        run_exp = exp
-        if exp.controller.type != "none" and exp.controller.rate_hz != info.telemetry_rate_Hz:
-            # The controller runs once per Telemetry sample: its rate is the device's telemetry rate.
-            run_exp = replace(exp, controller=replace(exp.controller, rate_hz=float(info.telemetry_rate_Hz)))
-            run_exp.source = exp.source
-        self.controller = make_controller(run_exp) if exp.controller.type != "none" else None
+        self.pipeline = ControlPipeline(exp, info)
         self.event(
-            "info", "connected",
+            "info",
+            "connected",
             f"{self.link.name}: device 0x{info.device_id:08x}, firmware {info.firmware_major}."
             f"{info.firmware_minor}.{info.firmware_patch}, protocol 0x{info.protocol_hash:08x}, "
             f"telemetry {info.telemetry_rate_Hz} Hz, reset cause {p.ResetCause(info.reset_cause).name}",
-        )  # fmt: skip
+        )
         outcome = Outcome("end", "", 0)
         silence = exp.safety.silence_timeout_ms * 1e-3
         status_period = 1.0 / exp.run.status_rate_hz if exp.run.status_rate_hz > 0 else math.inf
         previous_sigterm = _install_sigterm()
+        # The collector's pauses would land in the loop at random: freeze what exists, collect the young
+        # generation ourselves right after a Command went out, and restore the collector at the end.
+        gc_was_enabled = gc.isenabled()
+        gc.freeze()
+        gc.disable()
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(0.0002)  # a sink's thread yields the interpreter lock within 0.2 ms
         try:
             self.send(p.Command(0, 0, int(p.Mode.DISARMED), 0))
             now = self.clock()
@@ -441,11 +448,9 @@ class Daemon:
                 t_rx = self.clock()
                 raw = self.link.last_rx_raw
                 self._log_rx(items, raw, time.monotonic_ns())  # first: nothing read is lost on a stop
-                got_telemetry = False
                 for item in items:
                     msg = item.message
                     if isinstance(msg, p.Telemetry):
-                        got_telemetry = True
                         last_rx = t_rx
                         self._on_telemetry(msg, item.seq, t_rx)
                         if self.t >= exp.run.duration_s:
@@ -475,6 +480,7 @@ class Daemon:
                 if self.t - self._last_stats_t >= 0.1:
                     self._last_stats_t = self.t
                     self._link_stats(t_rx)
+                    gc.collect(0)
                 if t_rx - self._last_status_wall >= status_period:
                     self._last_status_wall = t_rx
                     self._status(t_rx)
@@ -489,6 +495,10 @@ class Daemon:
         finally:
             self.disarm()
             _restore_sigterm(previous_sigterm)
+            gc.unfreeze()
+            sys.setswitchinterval(switch_interval)
+            if gc_was_enabled:
+                gc.enable()
         if outcome.reason != "end":
             self.event("error" if outcome.exit_code else "info", outcome.reason, outcome.message)
         elif self.status_tty:
@@ -500,10 +510,20 @@ class Daemon:
     def _on_event(self, ev: p.Event) -> None:
         code = p.EventCode(ev.code) if ev.code in p.EventCode._value2member_map_ else ev.code
         name = code.name if isinstance(code, p.EventCode) else f"code {ev.code}"
-        severe = code in (p.EventCode.WATCHDOG_TRIP, p.EventCode.TILT_LIMIT, p.EventCode.LOW_BATTERY,
-                          p.EventCode.ESTOP, p.EventCode.IMU_FAULT, p.EventCode.ENCODER_FAULT)  # fmt: skip
-        self.event("error" if severe else "info", f"device_{name.lower()}", f"device event {name} (detail {ev.detail})",
-                   echo=severe)  # fmt: skip
+        severe = code in (
+            p.EventCode.WATCHDOG_TRIP,
+            p.EventCode.TILT_LIMIT,
+            p.EventCode.LOW_BATTERY,
+            p.EventCode.ESTOP,
+            p.EventCode.IMU_FAULT,
+            p.EventCode.ENCODER_FAULT,
+        )
+        self.event(
+            "error" if severe else "info",
+            f"device_{name.lower()}",
+            f"device event {name} (detail {ev.detail})",
+            echo=severe,
+        )
         if severe and self.armed:
             raise _Stop(
                 f"device_{name.lower()}", f"the device reported {name} (detail {ev.detail}): disarmed"
@@ -530,8 +550,15 @@ class Daemon:
         s: dict[str, Any] = {}
         if len(t):
             a = self.exp.analysis
-            s = summarise(t, x, u, sigma, np.asarray(self.exp.reference.x_d), sigma_threshold=a.sigma_threshold,
-                          settle_fraction=a.settle_fraction)  # fmt: skip
+            s = summarise(
+                t,
+                x,
+                u,
+                sigma,
+                np.asarray(self.exp.reference.x_d),
+                sigma_threshold=a.sigma_threshold,
+                settle_fraction=a.settle_fraction,
+            )
         lat = self.latencies_us
         stats = self.link.rx_stats()
         s.update(

@@ -24,9 +24,18 @@ from twiplab.expr import Expression
 from twiplab.model import Coefficients, linearise, make_fast_dynamics
 
 CONTROL_FIELDS = (
-    "u", "sigma", "omega1", "omega2", "omega3", "omega4", "beta", "gamma",
-    "switching_gain", "u_equivalent", "u_switching",
-)  # fmt: skip
+    "u",
+    "sigma",
+    "omega1",
+    "omega2",
+    "omega3",
+    "omega4",
+    "beta",
+    "gamma",
+    "switching_gain",
+    "u_equivalent",
+    "u_switching",
+)
 
 
 @dataclass

@@ -18,6 +18,7 @@ from twiplab.daemon import Daemon, HandshakeError
 from twiplab.link import CanLink, SerialLink
 from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
 from twiplab.log.records import META_EXPERIMENT, META_RUN, META_SUMMARY
+from twiplab.log.threaded import ThreadedSink
 from twiplab.transport import CanTransport, SerialTransport
 
 
@@ -68,16 +69,20 @@ def run(args: argparse.Namespace) -> int:
         out = default_log_path(exp.name)
         out.parent.mkdir(parents=True, exist_ok=True)
     link, truth, _server = open_link(exp)  # a missing or busy port is one line, exit 2, nothing written
-    log = LogWriter(out)
+    log = ThreadedSink(LogWriter(out))  # chunk compression and file writes stay out of the loop
     sinks: list[Any] = [log]
     try:
         log.metadata(META_EXPERIMENT, experiment_metadata(exp))
         log.metadata(
             META_RUN,
-            run_metadata("device", transport=exp.transport.kind, link=link.name,
-                         protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
-                         epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake"),
-        )  # fmt: skip
+            run_metadata(
+                "device",
+                transport=exp.transport.kind,
+                link=link.name,
+                protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
+                epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
+            ),
+        )
         sinks.extend(_live_sinks(exp, args, out))
         daemon = Daemon(exp, link, sinks, truth=truth)
         try:
@@ -94,9 +99,11 @@ def run(args: argparse.Namespace) -> int:
                 close()
         log.close()
         link.close()
-    print(f"{exp.name}: {outcome.message or outcome.reason} ({daemon.telemetry_count} samples, "
-          f"{daemon.telemetry_lost} lost, latency p50 {summary.get('latency_p50_us') or float('nan'):.0f} µs "
-          f"p99 {summary.get('latency_p99_us') or float('nan'):.0f} µs)")  # fmt: skip
+    print(
+        f"{exp.name}: {outcome.message or outcome.reason} ({daemon.telemetry_count} samples, "
+        f"{daemon.telemetry_lost} lost, latency p50 {summary.get('latency_p50_us') or float('nan'):.0f} µs "
+        f"p99 {summary.get('latency_p99_us') or float('nan'):.0f} µs)"
+    )
     if "reaching_time_s" in summary:
         print(format_summary({k: (float("nan") if v is None else v) for k, v in summary.items()}))
     print(f"log: {out}")

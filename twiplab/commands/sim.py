@@ -55,9 +55,11 @@ def run(args: argparse.Namespace) -> int:
             live.close()  # waits for the view to take everything (e.g. the .rrd to be written)
     for t, severity, _code, text in result.events:
         print(f"{severity}: t = {t:.3f} s: {text}", file=sys.stderr)
-    print(f"{exp.name}: {result.controller_kind} controller, {exp.simulation.duration_s:g} s "
-          f"at {exp.controller.rate_hz:g} Hz, simulated in {elapsed:.3f} s "
-          f"({exp.simulation.duration_s / elapsed:.0f}× real time)")  # fmt: skip
+    print(
+        f"{exp.name}: {result.controller_kind} controller, {exp.simulation.duration_s:g} s "
+        f"at {exp.controller.rate_hz:g} Hz, simulated in {elapsed:.3f} s "
+        f"({exp.simulation.duration_s / elapsed:.0f}× real time)"
+    )
     print(format_summary(result.summary))
     print(f"log: {out}")
     if live is not None:

@@ -292,8 +292,16 @@ class SimulatedStm32:
         h6 = h / 6.0
         x1, x2, x3, x4 = self.x
         t = self.t
+        smooth = tb is None and tw_fn is None
+        tbf = tb or _zero
+        twf = tw_fn or _zero
+
+        def g(tt: float, y1: float, y2: float, y3: float, y4: float) -> tuple[float, float, float, float]:
+            v = drive - damping * (y2 - y4) + tbf(tt, y1, y2, y3, y4)
+            return f(y2, y3, y4, v, twf(tt, y1, y2, y3, y4))
+
         for _ in range(n):
-            if tb is None and tw_fn is None:
+            if smooth:
                 a1, a2, a3, a4 = f(x2, x3, x4, drive - damping * (x2 - x4), 0.0)
                 y2, y3, y4 = x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4
                 b1, b2, b3, b4 = f(y2, y3, y4, drive - damping * (y2 - y4), 0.0)
@@ -302,14 +310,6 @@ class SimulatedStm32:
                 y2, y3, y4 = x2 + h * c2, x3 + h * c3, x4 + h * c4
                 d1, d2, d3, d4 = f(y2, y3, y4, drive - damping * (y2 - y4), 0.0)
             else:
-                zero = lambda *a: 0.0  # noqa: E731
-                tbf = tb or zero
-                twf = tw_fn or zero
-
-                def g(tt: float, y1: float, y2: float, y3: float, y4: float):
-                    v = drive - damping * (y2 - y4) + tbf(tt, y1, y2, y3, y4)
-                    return f(y2, y3, y4, v, twf(tt, y1, y2, y3, y4))
-
                 a1, a2, a3, a4 = g(t, x1, x2, x3, x4)
                 b1, b2, b3, b4 = g(t + h2, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4)
                 c1, c2, c3, c4 = g(t + h2, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4)
@@ -410,6 +410,10 @@ class SimulatedStm32:
     def mark_sent(self, seq: int) -> None:
         """The serving link tells the board which frame sequence number a Telemetry went out with."""
         self.last_telemetry_sent_t[seq & 0xFF] = self.t
+
+
+def _zero(t: float, x1: float, x2: float, x3: float, x4: float) -> float:
+    return 0.0
 
 
 def _i32(v: int) -> int:

@@ -87,8 +87,18 @@ class _Writer(Writer):
         size = len(payloads[0])
         if size and all(len(d) == size for d in payloads):
             rec = 31 + size
-            arr = np.empty(n, dtype=[("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"),
-                                     ("pt", "<u8"), ("data", f"V{size}")])  # fmt: skip
+            arr = np.empty(
+                n,
+                dtype=[
+                    ("op", "u1"),
+                    ("len", "<u8"),
+                    ("ch", "<u2"),
+                    ("seq", "<u4"),
+                    ("lt", "<u8"),
+                    ("pt", "<u8"),
+                    ("data", f"V{size}"),
+                ],
+            )
             arr["op"] = 5
             arr["len"] = 22 + size
             arr["ch"] = channel_id

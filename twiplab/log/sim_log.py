@@ -96,7 +96,7 @@ def emit_sim_result(
                 c["u"],
                 result.u_applied,
             ],
-        ),  # fmt: skip
+        ),
         (ACTUATOR, [t, result.u_applied, per_motor, per_motor, dl, dr, result.saturated, ones]),
         (
             DISTURBANCE,
@@ -111,7 +111,7 @@ def emit_sim_result(
                 result.matched_within,
                 result.unmatched_within,
             ],
-        ),  # fmt: skip
+        ),
     ]
     # Interleave topics in blocks of at most half a second, so the file is in time order chunk by chunk.
     block = max(1, int(round(0.25 * exp.controller.rate_hz)))

@@ -1,0 +1,132 @@
+"""Speed of ``twiplab run``: host latency and CPU against ``simdevice`` on a pty, and the lockstep speed.
+
+1. Realtime: ``twiplab simdevice experiments/paper_sil.yaml --pty --clock realtime`` in another process at
+   1 kHz; the daemon (in this process, MCAP logging on) runs for ``--seconds`` (default 60). Prints the
+   host's latency from a Telemetry frame's last byte read to its Command written (p50 / p99 / max), the
+   ticks missed (Telemetry samples lost, and samples whose Command took longer than one period), and the
+   daemon's CPU as a share of one core. Floor: p99 <= 1 ms and no tick missed; aim p99 <= 200 µs;
+   CPU <= 30 %. ``--view save`` repeats it with the live Rerun view on.
+2. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack, in-process) — the real-time factor
+   (target >= 20×).
+
+    python benchmarks/bench_daemon.py [--seconds 60] [--view off|save]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twiplab.commands.run import open_link
+from twiplab.config import load_experiment
+from twiplab.daemon import Daemon
+from twiplab.link import SerialLink
+from twiplab.log.mcap_log import LogWriter
+from twiplab.log.threaded import ThreadedSink
+from twiplab.transport import SerialTransport
+
+ROOT = Path(__file__).resolve().parents[1]
+SIL = ROOT / "experiments" / "paper_sil.yaml"
+
+
+def realtime(seconds: float, view: str, workdir: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "twiplab", "simdevice", str(SIL), "--pty", "--clock", "realtime"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    path = proc.stdout.readline().split(" serving on ")[1].split(" (")[0]
+    try:
+        exp = load_experiment(
+            SIL,
+            [
+                "transport.kind=serial",
+                f"transport.serial.port={path}",
+                f"run.duration_s={seconds}",
+                "run.status_rate_hz=0",
+            ],
+        )
+        link = SerialLink(SerialTransport(path, exp.transport.serial.baudrate))
+        out = workdir / f"rt_{view}.mcap"
+        sinks = []
+        log = ThreadedSink(LogWriter(out))
+        sinks.append(log)
+        if view != "off":
+            from twiplab.view.live import make_live_sink
+
+            exp.view.mode = view
+            live = make_live_sink(exp.view, out)
+            if live is not None:
+                sinks.append(live)
+        daemon = Daemon(exp, link, sinks, out=io.StringIO())
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        outcome = daemon.run()
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        for s in sinks[1:]:
+            s.close()
+        log.close()
+        link.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    lat = np.asarray(daemon.latencies_us)
+    period_us = 1e6 / daemon.device_info.telemetry_rate_Hz
+    late = int(np.count_nonzero(lat > period_us))
+    print(
+        f"realtime, pty, {daemon.device_info.telemetry_rate_Hz} Hz, {seconds:g} s, MCAP on, view {view}: "
+        f"stop '{outcome.reason}'"
+    )
+    print(
+        f"  latency (last Telemetry byte read -> Command written): p50 {np.percentile(lat, 50):.0f} µs, "
+        f"p99 {np.percentile(lat, 99):.0f} µs, max {lat.max():.0f} µs over {lat.size} ticks"
+    )
+    print(f"  ticks missed: {daemon.telemetry_lost} Telemetry lost, {late} Commands later than one period")
+    print(f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s)")
+    print(
+        f"  floor p99 <= 1000 µs and no tick missed: "
+        f"{'met' if np.percentile(lat, 99) <= 1000 and daemon.telemetry_lost == 0 and late == 0 else 'MISSED'}; "
+        f"aim p99 <= 200 µs: {'met' if np.percentile(lat, 99) <= 200 else 'not met'}; "
+        f"CPU <= 30 %: {'met' if cpu / wall <= 0.3 else 'MISSED'}"
+    )
+
+
+def lockstep(workdir: Path) -> None:
+    exp = load_experiment(SIL)
+    best = None
+    for i in range(3):
+        link, truth, _ = open_link(exp)
+        with LogWriter(workdir / f"ls{i}.mcap") as log:
+            d = Daemon(exp, link, [log], truth=truth, out=io.StringIO())
+            t0 = time.perf_counter()
+            d.run()
+            dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    factor = exp.run.duration_s / best
+    print(
+        f"lockstep, in-process, paper_sil ({exp.run.duration_s:g} s at {exp.device.telemetry_rate_hz} Hz, "
+        f"full stack + MCAP): best {best:.3f} s -> {factor:.1f}× real time "
+        f"(target >= 20×: {'met' if factor >= 20 else 'NOT met'})"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--view", default="off", choices=["off", "save"])
+    ap.add_argument("--skip-realtime", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        lockstep(Path(d))
+        if not args.skip_realtime:
+            realtime(args.seconds, args.view, Path(d))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,69 @@
+"""A sink that does its work in a background thread, so the control loop only appends to a queue.
+
+The MCAP writer's periodic work — encoding a block of rows, compressing and writing a chunk — takes a few
+milliseconds every 100–500 ms. Done in the 1 kHz loop, those pauses would delay the Commands that follow
+them. :class:`ThreadedSink` moves it to a thread: ``write`` is a ``deque.append`` (thread-safe, no lock),
+and the thread drains the queue every ``interval_s``. Closing drains everything, so nothing is lost on a
+normal end, an error, Ctrl-C or SIGTERM. (Use ``sys.setswitchinterval`` to bound how long the loop waits for
+the interpreter lock when data arrives; the daemon sets it to 0.2 ms while it runs.)
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+
+class ThreadedSink:
+    def __init__(self, inner: Any, interval_s: float = 0.02, name: str = "log-writer") -> None:
+        self.inner = inner
+        self.interval_s = interval_s
+        self._queue: deque[tuple] = deque()
+        self._wake = threading.Event()
+        self._stop = False
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def write(self, spec: Any, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
+        self._queue.append((0, spec, t_ns, values, sequence))
+
+    def write_columns(self, spec: Any, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+        self._queue.append((1, spec, t_ns, columns, 0))
+
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        self._queue.append((2, name, 0, values, 0))
+
+    def _drain(self) -> None:
+        q = self._queue
+        inner = self.inner
+        while q:
+            kind, a, t, v, seq = q.popleft()
+            if kind == 0:
+                inner.write(a, t, v, seq)
+            elif kind == 1:
+                inner.write_columns(a, t, v)
+            else:
+                inner.metadata(a, v)
+
+    def _run(self) -> None:
+        while not self._stop:
+            self._wake.wait(self.interval_s)
+            try:
+                self._drain()
+            except BaseException as exc:  # keep the loop alive; reported at close
+                self.error = exc
+                self._queue.clear()
+
+    def close(self) -> None:
+        self._stop = True
+        self._wake.set()
+        self._thread.join()
+        self._drain()
+        close = getattr(self.inner, "close", None)
+        if close is not None:
+            close()
+        if self.error is not None:
+            raise self.error
