@@ -16,7 +16,8 @@ Sequence (``protocols/README.md``, "Handshake"):
    DISARMED Commands first, then finalises the log.
 
 Safety stops: |θ̂| beyond ``safety.tilt_limit_rad``; no Telemetry for ``safety.silence_timeout_ms``; a burst of
-``safety.crc_burst_count`` rejected frames within ``safety.crc_burst_window_ms``; the device's own watchdog
+``safety.crc_burst_count`` rejected frames within ``safety.crc_burst_window_ms`` of device time (frozen
+while only garbage arrives, so such a burst stops the run); the device's own watchdog
 or tilt cut-off; a device reset (unless ``safety.on_device_reset: continue``).
 """
 
@@ -125,6 +126,7 @@ class Daemon:
         self._rows: dict[str, list[Any]] = {"t": [], "x": [], "u": [], "sigma": []}
         self._last_cmd_seq = 0
         self.pipeline: ControlPipeline | None = None
+        self._pending_items: list[p.Decoded] = []
         self.status_tty = hasattr(out, "isatty") and out.isatty()
         cfg = exp.controller
         self.controller_kind = cfg.type
@@ -203,13 +205,16 @@ class Daemon:
             while info is None and self.clock() < until:
                 items = self.link.receive(max(0.0, until - self.clock()))
                 self._log_rx(items, self.link.last_rx_raw, time.monotonic_ns())
-                for item in items:
+                for i, item in enumerate(items):
                     self._log_wire(item.message, item.seq)
                     if (
                         isinstance(item.message, p.DeviceInfo)
                         and item.message.handshake != p.Handshake.NO_HELLO
                     ):
                         info = item.message
+                        # what came after the answer in the same read belongs to the loop
+                        self._pending_items = items[i + 1 :]
+                        break
         self.device_info = info
         if info.protocol_hash != p.PROTOCOL_HASH or info.handshake != p.Handshake.MATCH:
             self.disarm()
@@ -444,10 +449,13 @@ class Daemon:
             self._window_start_wall = now
             self._last_status_wall = now
             while True:
-                items = self.link.receive(max(0.0, min(silence - (self.clock() - last_rx), 0.05)))
-                t_rx = self.clock()
-                raw = self.link.last_rx_raw
-                self._log_rx(items, raw, time.monotonic_ns())  # first: nothing read is lost on a stop
+                if self._pending_items:  # read during the handshake (and logged as raw bytes there)
+                    items, self._pending_items = self._pending_items, []
+                    t_rx = self.clock()
+                else:
+                    items = self.link.receive(max(0.0, min(silence - (self.clock() - last_rx), 0.05)))
+                    t_rx = self.clock()
+                    self._log_rx(items, self.link.last_rx_raw, time.monotonic_ns())  # first: nothing is lost
                 for item in items:
                     msg = item.message
                     if isinstance(msg, p.Telemetry):
@@ -470,7 +478,7 @@ class Daemon:
                             self.round_trip_us = float(msg.round_trip_us)
                     else:
                         self._log_wire(msg, item.seq)
-                self._check_rejected(t_rx)
+                self._check_rejected(self.t)  # device time: the same in lockstep as on hardware
                 if t_rx - last_rx > silence:
                     raise _Stop(
                         "telemetry_silence",

@@ -1,0 +1,194 @@
+"""The definition drives everything: generated files in sync, hash and CRC_EXTRA as documented."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import shutil
+import tomllib
+from pathlib import Path
+
+import pytest
+from crccheck.crc import Crc32
+
+from twiplab import protocol
+from twiplab.protocol import generate
+from twiplab.protocol.definition import DefinitionError, load_definition
+
+ROOT = Path(__file__).resolve().parents[1]
+TOML = ROOT / "protocols" / "twip.toml"
+
+
+def _raw_definition() -> dict:
+    with open(TOML, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def _attr(field: dict) -> str:
+    """The wire name rule of the spec: base name + '_' + raw unit (raw unit defaults to the unit)."""
+    raw_unit = field.get("raw_unit", field.get("unit", ""))
+    return f"{field['name']}_{raw_unit}" if raw_unit else field["name"]
+
+
+def test_generated_files_are_in_sync_with_the_definition(capsys: pytest.CaptureFixture[str]) -> None:
+    assert generate.main(["--check"]) == 0, capsys.readouterr().out
+
+
+def test_check_mode_reports_a_definition_edit_as_out_of_date(tmp_path: Path) -> None:
+    edited = tmp_path / "twip.toml"
+    text = TOML.read_text()
+    assert 'name = "telemetry_seq_echo"' in text
+    edited.write_text(text.replace('name = "telemetry_seq_echo"', 'name = "telemetry_echo"'))
+    assert generate.main(["--check", "--definition", str(edited)]) == 1
+
+
+def test_generator_writes_a_complete_tree_that_then_checks_clean(tmp_path: Path) -> None:
+    (tmp_path / "protocols").mkdir()
+    shutil.copy(ROOT / "protocols" / "README.md", tmp_path / "protocols" / "README.md")
+    assert generate.main(["--root", str(tmp_path)]) == 0
+    assert generate.main(["--root", str(tmp_path), "--check"]) == 0
+    for rel in ("twiplab/protocol/_generated.py", "protocols/c/twip_protocol.c", "protocols/twip.dbc"):
+        assert (tmp_path / rel).read_text() == (ROOT / rel).read_text()
+
+
+def test_protocol_hash_follows_the_documented_rule() -> None:
+    raw = _raw_definition()
+    proto = raw["protocol"]
+    lines = [f"{proto['name']} {proto['version']}"]
+    for msg in sorted(raw["message"], key=lambda m: m["id"]):
+        fields = ", ".join(f"{f['type']} {_attr(f)}" for f in msg["fields"])
+        lines.append(f"message {msg['id']} {msg['name']}: {fields}")
+    for param in sorted(raw["param"], key=lambda p: p["id"]):
+        name = f"{param['name']}_{param['unit']}" if param.get("unit") else param["name"]
+        lines.append(f"param {param['id']} {name}")
+    text = "\n".join(lines) + "\n"
+    expected = int.from_bytes(hashlib.sha256(text.encode("ascii")).digest()[:4], "big")
+    assert text == protocol.PROTOCOL_HASH_STRING
+    assert expected == protocol.PROTOCOL_HASH
+    readme = (ROOT / "protocols" / "README.md").read_text()
+    assert f"0x{expected:08X}" in readme
+    header = (ROOT / "protocols/c/twip_protocol.h").read_text()
+    assert f"#define TWIP_PROTOCOL_HASH 0x{expected:08X}ul" in header
+
+
+def test_crc_extra_follows_the_documented_rule() -> None:
+    """CRC_EXTRA = XOR of the 4 bytes of CRC-32("Name type field ... "), computed with crccheck."""
+    by_name = {info.name: info for info in protocol.MESSAGE_INFOS}
+    for msg in _raw_definition()["message"]:
+        layout = msg["name"] + " " + "".join(f"{f['type']} {_attr(f)} " for f in msg["fields"])
+        c = Crc32.calc(layout.encode("ascii"))
+        expected = (c ^ (c >> 8) ^ (c >> 16) ^ (c >> 24)) & 0xFF
+        assert by_name[msg["name"]].crc_extra == expected, msg["name"]
+
+
+def test_every_message_the_issue_asks_for_is_defined_with_its_fields() -> None:
+    names = {info.name: info for info in protocol.MESSAGE_INFOS}
+    required = {
+        "DeviceInfo": {
+            "protocol_hash",
+            "firmware_major",
+            "telemetry_rate_Hz",
+            "encoder_counts_per_rev",
+            "gyro_full_scale_dps",
+            "accel_full_scale_g",
+            "mag_full_scale_uT",
+            "device_id",
+            "reset_cause",
+        },
+        "Telemetry": {
+            "time_us",
+            "encoder_left",
+            "encoder_right",
+            "gyro_x",
+            "gyro_y",
+            "gyro_z",
+            "accel_x",
+            "accel_z",
+            "mag_x",
+            "mag_z",
+            "applied_duty_left_bp",
+            "applied_duty_right_bp",
+            "battery_voltage_mV",
+            "status_flags",
+            "last_command_seq",
+        },
+        "Command": {"duty_left_bp", "duty_right_bp", "mode", "telemetry_seq_echo"},
+        "Heartbeat": {"uptime_ms"},
+        "Event": {"code", "detail"},
+        "DeviceControl": {"sigma", "u_V"},
+        "ParamGet": {"param_id"},
+        "ParamSet": {"param_id", "value"},
+        "ParamValue": {"param_id", "value", "status"},
+        "HostHello": {"protocol_hash"},
+    }
+    for name, fields in required.items():
+        assert fields <= set(names[name].message_class._fields), name
+    types = {f.name: f.type for f in names["Telemetry"].fields}
+    assert types["encoder_left"] == types["encoder_right"] == "i32"
+    assert {types[f"{s}_{a}"] for s in ("gyro", "accel", "mag") for a in "xyz"} == {"i16"}
+    assert {f.type for f in names["Command"].fields if f.name.startswith("duty")} == {"i16"}
+    assert {
+        protocol.EventCode.WATCHDOG_TRIP,
+        protocol.EventCode.TILT_LIMIT,
+        protocol.EventCode.LOW_BATTERY,
+        protocol.EventCode.RESET,
+    } <= set(protocol.EventCode)
+    assert {"DISARMED", "ARMED", "ESTOP"} <= set(protocol.Mode.__members__)
+    watchdog = next(p for p in protocol.PARAMS if p.name == "watchdog_timeout_ms")
+    assert watchdog.default == 100.0
+
+
+def test_every_field_has_unit_scale_and_meaning_and_fits_its_limits() -> None:
+    d = load_definition()
+    assert d.max_frame_len < 254  # one COBS block, as the spec states
+    for m in d.messages:
+        assert m.payload_len <= d.max_payload_len
+        assert m.direction in ("device_to_host", "host_to_device")
+        for f in m.fields:
+            assert f.doc and f.scale > 0
+            assert re.fullmatch(r"[a-z][a-z0-9_]*(_[A-Za-z][A-Za-z0-9]*)?", f.name)
+        for part in m.can_parts:
+            assert 0 <= part.can_id <= 0x7FF and 1 <= part.length <= 7
+
+
+def test_frozen_handshake_messages_cannot_be_edited(tmp_path: Path) -> None:
+    text = TOML.read_text()
+    edited = tmp_path / "twip.toml"
+    needle = '{ name = "firmware_patch", type = "u8", doc = "firmware version, patch" },'
+    assert needle in text
+    edited.write_text(text.replace(needle, needle.replace('"u8"', '"u16"')))
+    with pytest.raises(DefinitionError, match="Frozen"):
+        load_definition(edited)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "complaint"),
+    [
+        (
+            'type = "u32", unit = "us", doc = "device time of the IMU',
+            'type = "u64", unit = "us", doc = "x',
+            "type",
+        ),
+        ("id = 0x11\n", "id = 0x10\n", "duplicate"),
+        ("can_id = 0x110\n", "can_id = 0x105\n", "CAN id"),
+        ("max_payload_len = 64", "max_payload_len = 40", "payload"),
+        ('enum = "ParamStatus"', 'enum = "NoSuchEnum"', "enum"),
+    ],
+)
+def test_inconsistent_definitions_are_refused(tmp_path: Path, old: str, new: str, complaint: str) -> None:
+    text = TOML.read_text()
+    assert old in text
+    edited = tmp_path / "twip.toml"
+    edited.write_text(text.replace(old, new, 1))
+    with pytest.raises(DefinitionError, match=complaint):
+        load_definition(edited)
+
+
+def test_readme_has_a_layout_table_for_every_message() -> None:
+    readme = (ROOT / "protocols" / "README.md").read_text()
+    for info in protocol.MESSAGE_INFOS:
+        section = readme.split(f"#### {info.name}\n", 1)[1].split("####", 1)[0]
+        for f in info.fields:
+            assert f"| {f.offset} | {f.type} | `{f.name}` |" in section, (info.name, f.name)
+        for part in info.can_parts:
+            assert f"| 0x{part.can_id:03X} | {part.length + 1} |" in section

@@ -1,0 +1,290 @@
+"""Serial framing: encode a message to wire bytes, and a streaming decoder for the byte stream.
+
+Frame before COBS: ``version u8 | msg_id u8 | seq u8 | payload | crc u32 (little-endian)``, where
+``crc = CRC-32/ISO-HDLC([CRC_EXTRA(msg_id)] + version..payload)``. On the wire: ``COBS(frame) + b"\\x00"``.
+Every TWIP frame is shorter than 254 bytes, so its COBS form has no 0xFF blocks: decoding is "drop the
+first byte, and put a 0x00 at every position the code-byte chain visits", a loop over the zeros of the
+frame rather than over its bytes.
+"""
+
+from __future__ import annotations
+
+import struct
+from binascii import crc32
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
+
+from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
+from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
+
+_MIN_FRAME_LEN = 3 + 4  # header + CRC: a frame with an empty payload
+CRC32_RESIDUE = 0x2144DF1C  # CRC-32/ISO-HDLC of any message followed by its own CRC (little-endian)
+_CODE = [bytes([n]) for n in range(256)]
+_CRC_STRUCT = struct.Struct("<I")
+_DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
+
+
+class Decoded(NamedTuple):
+    """One decoded message: the message object (raw values), its sequence number and its bytes.
+
+    ``frame`` is what it was decoded from: on serial the COBS-encoded frame with its 0x00 delimiter
+    (equal to ``encode_frame(message, seq)``); on CAN the data fields of its CAN frames, concatenated.
+    """
+
+    message: Message
+    seq: int
+    frame: bytes
+
+
+class FrameError(ValueError):
+    """Raised by :func:`decode_frame`; ``kind`` is the name of the :class:`DecoderStats` counter."""
+
+    def __init__(self, kind: str) -> None:
+        super().__init__(kind)
+        self.kind = kind
+
+
+@dataclass
+class DecoderStats:
+    """Counters of a :class:`StreamDecoder`. Every non-empty chunk between delimiters counts exactly once
+    in ``frames_ok`` or in one of the error counters."""
+
+    frames_ok: int = 0
+    crc_errors: int = 0
+    framing_errors: int = 0  # invalid COBS, or shorter than header + CRC
+    unknown_ids: int = 0
+    oversize_frames: int = 0  # more than MAX_ENCODED_LEN bytes before a delimiter
+    version_errors: int = 0  # CRC valid, version byte is not PROTOCOL_VERSION
+    length_errors: int = 0  # CRC valid, payload length wrong for the message id
+    sequence_gaps: int = 0  # frames missing according to the sequence numbers (all directions)
+    duplicate_frames: int = 0  # same sequence number as the previous frame of that direction
+    late_frames: int = 0  # sequence number behind the latest one (reordered)
+    bytes_received: int = 0
+    bytes_discarded: int = 0  # bytes of rejected frames, each with its delimiter
+    gaps_by_direction: dict[str, int] = field(default_factory=lambda: dict.fromkeys(_DIRECTIONS, 0))
+
+    @property
+    def errors(self) -> int:
+        """Rejected frames, all kinds."""
+        return (
+            self.crc_errors
+            + self.framing_errors
+            + self.unknown_ids
+            + self.oversize_frames
+            + self.version_errors
+            + self.length_errors
+        )
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "gaps_by_direction"}
+
+
+class _Codec(NamedTuple):
+    info: MessageInfo
+    cls: type
+    frame_struct: struct.Struct  # version, id, seq, payload fields
+    payload_struct: struct.Struct
+    crc_extra: int
+    seed: int  # CRC-32 of the CRC_EXTRA byte: the running value the frame CRC continues from
+    direction_index: int
+
+
+def _build_codecs() -> tuple[list[_Codec | None], dict[type, _Codec]]:
+    by_id: list[_Codec | None] = [None] * 256
+    by_class: dict[type, _Codec] = {}
+    for info in MESSAGE_INFOS:
+        codec = _Codec(
+            info=info,
+            cls=info.message_class,
+            frame_struct=struct.Struct("<BBB" + info.payload_format[1:]),
+            payload_struct=struct.Struct(info.payload_format),
+            crc_extra=info.crc_extra,
+            seed=crc32(bytes([info.crc_extra])),
+            direction_index=_DIRECTIONS.index(info.direction),
+        )
+        by_id[info.msg_id] = codec
+        by_class[info.message_class] = codec
+    return by_id, by_class
+
+
+_BY_ID, _BY_CLASS = _build_codecs()
+# Per message id, what the decoder's inner loop needs: class, payload unpacker, encoded frame length
+# without delimiter (decoded length + 1 COBS code byte), CRC_EXTRA, direction index.
+_DECODE_TABLE: list[tuple[type, Callable[..., tuple], int, int, int] | None] = [
+    None
+    if c is None
+    else (c.cls, c.payload_struct.unpack_from, c.payload_struct.size + 8, c.crc_extra, c.direction_index)
+    for c in _BY_ID
+]
+
+
+def message_info(message_type: type | Message) -> MessageInfo:
+    """The :class:`MessageInfo` of a message class or instance."""
+    cls = message_type if isinstance(message_type, type) else type(message_type)
+    return _BY_CLASS[cls].info
+
+
+def frame_crc(crc_extra: int, frame: bytes) -> int:
+    """The CRC of a frame (everything before the CRC field), seeded with the message's CRC_EXTRA."""
+    return crc32(frame, crc32(bytes([crc_extra])))
+
+
+def encode_frame(message: Message, seq: int) -> bytes:
+    """The complete wire frame of ``message`` with sequence number ``seq`` (0..255), ending in 0x00.
+
+    Raises ``ValueError`` when a raw value does not fit its wire type or ``seq`` is out of range.
+    """
+    try:
+        codec = _BY_CLASS[type(message)]
+    except KeyError:
+        raise TypeError(f"not a protocol message: {type(message).__name__}") from None
+    try:
+        body = codec.frame_struct.pack(PROTOCOL_VERSION, codec.info.msg_id, seq, *message)
+    except struct.error as exc:
+        raise ValueError(f"{codec.info.name} (seq {seq}): {exc}") from None
+    raw = body + _CRC_STRUCT.pack(crc32(body, codec.seed))
+    code = _CODE
+    return b"".join([code[len(p) + 1] + p for p in raw.split(b"\x00")]) + b"\x00"
+
+
+def decode_frame(wire: bytes) -> Decoded:
+    """Decode exactly one frame (with or without its trailing 0x00); raises :class:`FrameError`."""
+    if not wire.endswith(b"\x00"):
+        wire += b"\x00"
+    if b"\x00" in wire[:-1]:
+        raise FrameError("framing_errors")
+    decoder = StreamDecoder()
+    decoded = decoder.feed(wire)
+    if decoded:
+        return decoded[0]
+    for name in (
+        "oversize_frames",
+        "framing_errors",
+        "unknown_ids",
+        "crc_errors",
+        "version_errors",
+        "length_errors",
+    ):
+        if getattr(decoder.stats, name):
+            raise FrameError(name)
+    raise FrameError("framing_errors")  # an empty frame
+
+
+class StreamDecoder:
+    """Turns a serial byte stream, fed in chunks of any size, into :class:`Decoded` messages.
+
+    Never raises on bad input: every rejected frame is counted in :attr:`stats` and skipped, and the
+    decoder resynchronises at the next 0x00. Sequence numbers are tracked per direction (the device's
+    frames and the host's frames each carry their own counter).
+    """
+
+    def __init__(self) -> None:
+        self.stats = DecoderStats()
+        self._pending = b""  # bytes after the last delimiter
+        self._overflow = False  # discarding an oversize frame until the next delimiter
+        self._last_seq = [-1, -1]  # per direction index
+
+    def _reject(self, counter: str, length: int) -> None:
+        stats = self.stats
+        setattr(stats, counter, getattr(stats, counter) + 1)
+        stats.bytes_discarded += length + 1
+
+    def _track_irregular_sequence(self, direction: int, seq: int) -> None:
+        """Sequence bookkeeping off the fast path: the first frame, gaps, duplicates, late frames."""
+        previous = self._last_seq[direction]
+        if previous < 0:
+            self._last_seq[direction] = seq
+            return
+        delta = (seq - previous) & 0xFF
+        stats = self.stats
+        if delta == 0:
+            stats.duplicate_frames += 1
+        elif delta < 128:
+            stats.sequence_gaps += delta - 1
+            stats.gaps_by_direction[_DIRECTIONS[direction]] += delta - 1
+            self._last_seq[direction] = seq
+        else:
+            stats.late_frames += 1
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes received after the last delimiter, not yet decoded."""
+        return len(self._pending)
+
+    def feed(self, chunk: bytes | bytearray | memoryview) -> list[Decoded]:
+        """Decode every frame completed by ``chunk`` (any size, even empty); keeps the unfinished rest."""
+        if type(chunk) is not bytes:
+            chunk = bytes(chunk)
+        stats = self.stats
+        stats.bytes_received += len(chunk)
+        data = self._pending + chunk if self._pending else chunk
+        candidates = data.split(b"\x00")
+        pending = candidates.pop()
+        if self._overflow:
+            if not candidates:  # still inside the oversize frame
+                stats.bytes_discarded += len(pending)
+                self._pending = b""
+                return []
+            first = candidates[0]
+            stats.bytes_discarded += len(first) + 1
+            candidates[0] = b""
+            self._overflow = False
+        if len(pending) > MAX_ENCODED_LEN:
+            self._reject("oversize_frames", len(pending) - 1)  # its delimiter has not arrived yet
+            self._overflow = True
+            pending = b""
+        self._pending = pending
+        if not candidates:
+            return []
+
+        out: list[Decoded] = []
+        append = out.append
+        table = _DECODE_TABLE
+        last_seq = self._last_seq
+        max_len = MAX_ENCODED_LEN
+        min_len = _MIN_FRAME_LEN
+        version = PROTOCOL_VERSION
+        residue = CRC32_RESIDUE
+        new = tuple.__new__
+        decoded_type = Decoded
+        for enc in candidates:
+            n = len(enc)
+            if n <= min_len or n > max_len:
+                if n:  # n == 0: an idle delimiter, not an error
+                    self._reject("framing_errors" if n <= min_len else "oversize_frames", n)
+                continue
+            # COBS decode in place: every code byte after the first becomes the zero it stands for.
+            buf = bytearray(enc)
+            i = buf[0]
+            while i < n:
+                buf[i], i = 0, i + buf[i]
+            if i != n:
+                self._reject("framing_errors", n)
+                continue
+            entry = table[buf[2]]
+            if entry is None:
+                self._reject("unknown_ids", n)
+                continue
+            cls, unpack_from, expected_len, crc_extra, direction = entry
+            # buf[0] (the first code byte) is dropped by COBS; put CRC_EXTRA there, so buf is exactly
+            # the CRC's input followed by the CRC, whose CRC-32 is the constant residue.
+            buf[0] = crc_extra
+            if crc32(buf) != residue:
+                self._reject("crc_errors", n)
+                continue
+            if buf[1] != version:
+                self._reject("version_errors", n)
+                continue
+            if n != expected_len:
+                self._reject("length_errors", n)
+                continue
+            seq = buf[3]
+            previous = last_seq[direction]
+            if (seq - previous) & 0xFF == 1 and previous >= 0:
+                last_seq[direction] = seq
+            else:
+                self._track_irregular_sequence(direction, seq)
+            append(new(decoded_type, (new(cls, unpack_from(buf, 4)), seq, enc + b"\x00")))
+        stats.frames_ok += len(out)
+        return out
