@@ -24,6 +24,8 @@ COMMAND_MODULES = (
     "twiplab.commands.log",
     "twiplab.commands.view",
     "twiplab.commands.report",
+    "twiplab.commands.replay",
+    "twiplab.commands.fit",
 )
 
 

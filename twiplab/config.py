@@ -205,6 +205,8 @@ class FaultConfig:
     latency_ms: float = 0.0  # added before each Command is applied
     silent_after_s: float | None = None  # the device stops sending (and applying Commands) at this time
     reset_at_s: float | None = None  # the device resets (firmware restart) at this time
+    # the host → device line fails at this time: Commands no longer reach the firmware (its watchdog trips)
+    deaf_after_s: float | None = None
     seed: int = 1
 
     def validate(self, source: str, prefix: str) -> None:

@@ -13,7 +13,8 @@
   armed; the tilt cut-off disarms beyond ``tilt_limit_rad``; both latch a status flag and send an Event.
 * ONBOARD mode (log-only runs, ``controller.type: none`` on the host): the board runs its own estimator and
   the experiment's SMC and streams DeviceControl (σ, u) with every Telemetry.
-* Faults on request (``device.faults``): going silent, a reset mid-run, Command latency; frame drops and
+* Faults on request (``device.faults``): going silent, a reset mid-run, Command latency, a broken
+  receive line (``deaf_after_s``: Commands stop arriving, so the watchdog trips); frame drops and
   corruption are applied by the serving link (:class:`twiplab.link.FaultInjector`).
 
 Time: ``self.t`` is the plant's time in seconds. The clock that drives :meth:`advance` belongs to the
@@ -174,6 +175,9 @@ class SimulatedStm32:
         """React to one message from the host (received at the current device time)."""
         if self.silent:
             return
+        deaf = self.faults.deaf_after_s
+        if deaf is not None and self.t >= deaf:
+            return  # the receive line is broken: nothing from the host arrives
         self.rx_ok += 1
         if isinstance(msg, p.Command):
             self.last_command_t = self.t

@@ -11,8 +11,12 @@ class PipeTransport:
 
     ``on_idle`` (optional) is called when a read finds nothing buffered: the lockstep simulated device
     uses it to run its firmware step in the caller's thread, so no wall-clock time passes and no thread
-    is needed.
+    is needed. While nothing arrives it is called up to ``idle_steps`` times (each may advance the device
+    one period: a Telemetry the link dropped costs a period of device time, not a wall-clock timeout);
+    only a device that stays silent that long makes the read wait on the wall clock.
     """
+
+    idle_steps = 20
 
     def __init__(self, name: str = "pipe") -> None:
         self.name = name
@@ -29,7 +33,10 @@ class PipeTransport:
 
     def read(self, timeout: float) -> bytes:
         if not self._rx and self.on_idle is not None:
-            self.on_idle()
+            for _ in range(self.idle_steps):
+                self.on_idle()
+                if self._rx:
+                    break
         with self._cond:
             if not self._rx and timeout > 0 and not self.closed:
                 self._cond.wait(timeout)
