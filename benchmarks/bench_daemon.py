@@ -89,9 +89,10 @@ def realtime(seconds: float, view: str, workdir: Path) -> None:
     )
     print(f"  ticks missed: {daemon.telemetry_lost} Telemetry lost, {late} Commands later than one period")
     print(f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s)")
+    floor_met = np.percentile(lat, 99) <= 1000 and daemon.telemetry_lost == 0 and late == 0
     print(
         f"  floor p99 <= 1000 µs and no tick missed: "
-        f"{'met' if np.percentile(lat, 99) <= 1000 and daemon.telemetry_lost == 0 and late == 0 else 'MISSED'}; "
+        f"{'met' if floor_met else 'MISSED'}; "
         f"aim p99 <= 200 µs: {'met' if np.percentile(lat, 99) <= 200 else 'not met'}; "
         f"CPU <= 30 %: {'met' if cpu / wall <= 0.3 else 'MISSED'}"
     )

@@ -72,10 +72,12 @@ def main() -> None:
     ivp_time, ivp_x = solve_ivp_run(exp)
     ref_x = simulate(exp).x_final
     print(
-        f"nominal {duration:g} s at {exp.controller.rate_hz:g} Hz, RK4 × {exp.simulation.substeps}, log {size / 1e6:.2f} MB"
+        f"nominal {duration:g} s at {exp.controller.rate_hz:g} Hz, RK4 × {exp.simulation.substeps}, "
+        f"log {size / 1e6:.2f} MB"
     )
     print(
-        f"twiplab sim + MCAP log : best {best:.3f} s, median {median:.3f} s -> {duration / best:.0f}× real time "
+        f"twiplab sim + MCAP log : best {best:.3f} s, median {median:.3f} s -> "
+        f"{duration / best:.0f}× real time "
         f"(median {duration / median:.0f}×)"
     )
     print(f"  of which simulation  : best {min(sims):.3f} s -> {duration / min(sims):.0f}×")

@@ -120,7 +120,7 @@ def test_lockstep_runs_are_deterministic(tmp_path):
 
 
 def test_balances_and_counts_with_5_percent_corrupted_frames(tmp_path):
-    outcome, log, daemon = run_sil(
+    outcome, log, _daemon = run_sil(
         tmp_path, "run.duration_s=4.0", "device.faults.corrupt_fraction=0.05", "safety.crc_burst_count=50"
     )
     assert outcome.reason == "end", outcome.message

@@ -159,7 +159,9 @@ class ViewConfig:
     bind: str = "127.0.0.1"  # for serve
     web_port: int = 9090
     grpc_port: int = 9876
-    rate_hz: float = 50.0  # how often batched data is sent to the viewer
+    # how often batched data is sent to the viewer: each send costs the worker process CPU inside Rerun,
+    # and 10 Hz is smooth enough to watch (every sample is still sent; only the batching changes)
+    rate_hz: float = 10.0
 
 
 def _check_overrides(cls_name: str, build: Any, values: dict, source: str, key: str) -> None:

@@ -368,7 +368,8 @@ class Daemon:
         if len(self._rejected_times) >= self.exp.safety.crc_burst_count:
             raise _Stop(
                 "crc_burst",
-                f"{len(self._rejected_times)} rejected frames within {self.exp.safety.crc_burst_window_ms:g} ms "
+                f"{len(self._rejected_times)} rejected frames within "
+                f"{self.exp.safety.crc_burst_window_ms:g} ms "
                 f"on {self.link.name}: disarmed",
             )
 

@@ -34,7 +34,12 @@ from twiplab.log.mcap_log import Log
 from twiplab.view.entities import ERROR_FIELDS, STATE_FIELDS
 
 STATE_AXES = ("x1 = Ψ_W [rad]", "x2 = Ψ̇_W [rad/s]", "x3 = θ_p [rad]", "x4 = θ̇_p [rad/s]")
-ERROR_AXES = ("e1 = x1 − x1,d [rad]", "e2 = x2 − x2,d [rad/s]", "e3 = x3 − x3,d [rad]", "e4 = x4 − x4,d [rad/s]")
+ERROR_AXES = (
+    "e1 = x1 − x1,d [rad]",
+    "e2 = x2 − x2,d [rad/s]",
+    "e3 = x3 − x3,d [rad]",
+    "e4 = x4 − x4,d [rad/s]",
+)
 FIGURES = ("fig2_states.png", "fig3_errors.png", "fig4_control.png")
 _COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
@@ -60,7 +65,11 @@ class Run:
     settle_fraction: float = 0.02
     frames_lost: int | None = None
     notes: list[str] = field(default_factory=list)
+    cut_short: str | None = None  # where a log cut short ends (in the summary with the notes)
     metrics: dict[str, Any] = field(default_factory=dict)
+
+    def all_notes(self) -> list[str]:
+        return [*self.notes, *([self.cut_short] if self.cut_short else [])]
 
 
 def _matched(src_t: np.ndarray, dst_t: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -98,7 +107,11 @@ def run_from_log(log: Log) -> Run:
         c_t = ctrl.log_time_ns[c_order]
 
         def col(n: str) -> np.ndarray:
-            return _matched(c_t, t_ns, np.asarray(ctrl[n])[c_order]) if n in ctrl.columns else np.full(t.size, np.nan)
+            return (
+                _matched(c_t, t_ns, np.asarray(ctrl[n])[c_order])
+                if n in ctrl.columns
+                else np.full(t.size, np.nan)
+            )
 
         e = np.column_stack([col(f) for f in ERROR_FIELDS])
         sigma = col("sigma")
@@ -127,8 +140,9 @@ def run_from_log(log: Log) -> Run:
         frames_lost = 0
     else:
         frames_lost = None
-    if not log.complete and log.problem:
-        notes.append(f"log cut short ({log.problem}): reported up to t = {t[-1]:.3f} s")
+    cut_short = None
+    if not log.complete:
+        cut_short = f"log cut short ({log.problem or 'no footer'}): reported up to t = {t[-1]:.3f} s"
     r = Run(
         path=Path(log.path),
         label=f"{name} ({controller})",
@@ -147,6 +161,7 @@ def run_from_log(log: Log) -> Run:
         settle_fraction=float(analysis.get("settle_fraction", 0.02)),
         frames_lost=frames_lost,
         notes=notes,
+        cut_short=cut_short,
     )
     r.metrics = metrics(r)
     return r
@@ -188,7 +203,7 @@ def _labels(runs: list[Run]) -> None:
 
 
 def _mark_reaching(ax: Any, runs: list[Run], colours: list[str], text: bool) -> None:
-    for r, c in zip(runs, colours, strict=True):
+    for k, (r, c) in enumerate(zip(runs, colours, strict=True)):
         tr = r.metrics.get("reaching_time_s")
         if tr is not None and math.isfinite(tr):
             ax.axvline(tr, color=c, linestyle=":", linewidth=1.2)
@@ -197,7 +212,7 @@ def _mark_reaching(ax: Any, runs: list[Run], colours: list[str], text: bool) -> 
                     f"sliding starts\nt_r = {tr:.3f} s",
                     xy=(tr, 1.0),
                     xycoords=("data", "axes fraction"),
-                    xytext=(4, -4),
+                    xytext=(4, -4 - 22 * k),  # one label under the other when t_r are close
                     textcoords="offset points",
                     va="top",
                     fontsize=7,
@@ -310,17 +325,23 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _md(text: str) -> str:
+    return text.replace("|", "\\|")  # a literal | inside a Markdown table cell
+
+
 def summary_markdown(runs: list[Run]) -> str:
-    head = "| | " + " | ".join(r.label for r in runs) + " |"
+    head = "| | " + " | ".join(_md(r.label) for r in runs) + " |"
     lines = ["# twiplab report", "", head, "|---|" + "---|" * len(runs)]
     for key, text, unit in _ROWS:
-        label = text.replace("2 %", f"{runs[0].settle_fraction * 100:g} %") if key == "settling_time_s" else text
+        label = (
+            text.replace("2 %", f"{runs[0].settle_fraction * 100:g} %") if key == "settling_time_s" else text
+        )
         cells = " | ".join(_fmt(r.metrics.get(key)) for r in runs)
-        lines.append(f"| {label}{f' [{unit}]' if unit else ''} | {cells} |")
+        lines.append(f"| {_md(label)}{f' [{unit}]' if unit else ''} | {cells} |")
     lines += ["", "Logs:", ""]
     for r in runs:
         lines.append(f"- {r.label}: `{r.path}`" + (f" ({r.kind})" if r.kind else ""))
-        for n in r.notes:
+        for n in r.all_notes():
             lines.append(f"  - note: {n}")
     lines += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in FIGURES), ""]
     return "\n".join(lines)
@@ -344,7 +365,7 @@ def write_report(runs: list[Run], out_dir: str | Path) -> dict[str, Path]:
                 "kind": r.kind,
                 "settle_fraction": r.settle_fraction,
                 "metrics": json_safe(r.metrics),
-                "notes": r.notes,
+                "notes": r.all_notes(),
             }
             for r in runs
         ],

@@ -1,15 +1,32 @@
-"""``twiplab export run.mcap --csv out.csv``: one row per controller sample."""
+"""``twiplab export run.mcap --csv out.csv``: the state table, or any logged topics as CSV / Parquet.
+
+Two forms:
+
+* without ``--topics``: one row per ``/twip/state`` sample (t, psi, psi_dot, theta, theta_dot, u, sigma), to
+  the file given to ``--csv`` and/or ``--parquet``;
+* with ``--topics``: ``--csv`` / ``--parquet`` name a *directory* (created), with one file per topic,
+  ``<topic>.csv`` / ``<topic>.parquet`` where the topic's slashes become dots (``/twip/state`` →
+  ``twip.state.csv``). Each file has ``log_time_ns`` (the MCAP log time, ns of experiment time) and then
+  every field of the topic in the record's order, one row per message. Parquet keeps the logged types
+  (float64, int32, uint16, bool, string, binary); CSV writes floats in shortest round-trip form, booleans
+  as true/false and bytes as hex.
+"""
 
 from __future__ import annotations
 
 import argparse
 import csv
+import fnmatch
+import re
+import sys
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from twiplab.commands import output_path
-from twiplab.errors import LogFormatError
-from twiplab.log.mcap_log import read_log
+from twiplab.errors import LogFormatError, TwiplabError
+from twiplab.log.mcap_log import Log, TopicData
 
 STATE_COLUMNS = (
     ("t", "s"),
@@ -23,14 +40,42 @@ STATE_COLUMNS = (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser("export", help="export a log to CSV")
+    p = sub.add_parser(
+        "export",
+        help="export a log to CSV / Parquet: the state table, or any topics (one file per topic)",
+        description=__doc__.split("\n", 2)[2] if __doc__ else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("log", help="MCAP log")
-    p.add_argument("--csv", required=True, help="output CSV (t, psi, psi_dot, theta, theta_dot, u, sigma)")
+    p.add_argument(
+        "--csv",
+        metavar="PATH",
+        help="CSV output: a file (state table: t, psi, psi_dot, theta, theta_dot, u, sigma), or with "
+        "--topics a directory holding <topic>.csv per topic",
+    )
+    p.add_argument(
+        "--parquet",
+        metavar="PATH",
+        help="Parquet output: a file (the state table), or with --topics a directory of <topic>.parquet",
+    )
+    p.add_argument(
+        "--topics",
+        action="append",
+        metavar="LIST",
+        help="topics to export, comma-separated names or globs, repeatable: e.g. '/twip/*', "
+        "'/wire/telemetry,/link/stats', or 'all' (every topic that decodes)",
+    )
     return p
 
 
-def state_table(path: str) -> dict[str, np.ndarray]:
-    log = read_log(path, topics=["/twip/state", "/twip/control"])
+# -- the state table --------------------------------------------------------------------------------------
+
+
+def state_table(path: str | Log) -> dict[str, np.ndarray]:
+    """The classic table: one row per /twip/state sample, u and σ from /twip/control at the same time."""
+    from twiplab.view.fastlog import load_log
+
+    log = path if isinstance(path, Log) else load_log(path, topics=["/twip/state", "/twip/control"])
     state = log.topic("/twip/state")
     ctrl = log.topics.get("/twip/control")
     t_ns = state.log_time_ns
@@ -50,23 +95,139 @@ def state_table(path: str) -> dict[str, np.ndarray]:
     else:
         cols["u"] = np.full(len(t_ns), np.nan)
         cols["sigma"] = np.full(len(t_ns), np.nan)
-    if not log.complete and log.problem:
-        raise_or_warn = log.problem
-        print(f"warning: {path}: {raise_or_warn}; exported what it holds")
     return cols
 
 
-def run(args: argparse.Namespace) -> int:
-    out = output_path(args.csv)
-    cols = state_table(args.log)
+def _write_state_csv(out: Path, cols: dict[str, np.ndarray]) -> None:
     n = len(cols["t"])
-    if n == 0:
-        raise LogFormatError(f"{args.log}: no /twip/state samples to export")
     with open(out, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow([name for name, _ in STATE_COLUMNS])
-        arrays = [cols[name] for name, _ in STATE_COLUMNS]
+        arrays = [np.asarray(cols[name], dtype=np.float64).tolist() for name, _ in STATE_COLUMNS]
         for i in range(n):
-            w.writerow([repr(float(a[i])) for a in arrays])
-    print(f"{out}: {n} rows")
+            w.writerow([repr(a[i]) for a in arrays])
+
+
+# -- any topic ---------------------------------------------------------------------------------------------
+
+
+def topic_file_stem(topic: str) -> str:
+    """``/twip/state`` → ``twip.state`` (anything but letters, digits, ``_ - .`` becomes ``_``)."""
+    stem = ".".join(p for p in topic.split("/") if p) or "root"
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
+
+
+def select_topics(log: Log, patterns: list[str]) -> list[str]:
+    have = sorted(log.topics)
+    wanted: list[str] = []
+    unmatched = []
+    for item in patterns:
+        for pat in (p.strip() for p in item.split(",")):
+            if not pat:
+                continue
+            hits = have if pat in ("all", "*") else [t for t in have if fnmatch.fnmatchcase(t, pat)]
+            if not hits:
+                unmatched.append(pat)
+            wanted.extend(h for h in hits if h not in wanted)
+    if unmatched and not wanted:
+        topics = ", ".join(have) or "none"
+        raise LogFormatError(f"{log.path}: --topics {', '.join(unmatched)}: no such topic (topics: {topics})")
+    for pat in unmatched:
+        print(f"warning: --topics {pat}: matches no topic of {log.path}", file=sys.stderr)
+    return wanted
+
+
+def topic_table(data: TopicData) -> Any:
+    """A ``pyarrow.Table``: ``log_time_ns`` then every field, with the logged types."""
+    import pyarrow as pa
+
+    arrays = {"log_time_ns": pa.array(np.asarray(data.log_time_ns, dtype=np.int64))}
+    for name, values in data.columns.items():
+        key = name if name != "log_time_ns" else "field_log_time_ns"
+        arr = np.asarray(values)
+        if arr.dtype.kind == "O":
+            arrays[key] = pa.array(list(arr))
+        else:
+            arrays[key] = pa.array(arr)
+    return pa.table(arrays)
+
+
+def _csv_ready(table: Any) -> Any:
+    import pyarrow as pa
+
+    for i, f in enumerate(table.schema):
+        if pa.types.is_binary(f.type) or pa.types.is_large_binary(f.type):
+            col = pa.array([None if v is None else v.hex() for v in table.column(i).to_pylist()], pa.string())
+            table = table.set_column(i, f.name, col)
+    return table
+
+
+def export_topics(log: Log, topics: list[str], csv_dir: Path | None, parquet_dir: Path | None) -> list[Path]:
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    written: list[Path] = []
+    for d in (csv_dir, parquet_dir):
+        if d is not None:
+            if d.exists() and not d.is_dir():
+                raise TwiplabError(f"{d}: exists and is not a directory (with --topics, give a directory)")
+            d.mkdir(parents=True, exist_ok=True)
+    for topic in topics:
+        table = topic_table(log.topics[topic])
+        stem = topic_file_stem(topic)
+        if csv_dir is not None:
+            p = csv_dir / f"{stem}.csv"
+            pacsv.write_csv(_csv_ready(table), p)
+            written.append(p)
+        if parquet_dir is not None:
+            p = parquet_dir / f"{stem}.parquet"
+            pq.write_table(table, p)
+            written.append(p)
+        print(f"{topic}: {table.num_rows} rows, {table.num_columns} columns")
+    return written
+
+
+def run(args: argparse.Namespace) -> int:
+    from twiplab.view.fastlog import load_log, what_is_wrong
+
+    if not args.csv and not args.parquet:
+        raise TwiplabError("export: give --csv PATH and/or --parquet PATH")
+    if args.topics:
+        log = load_log(args.log)
+        topics = select_topics(log, args.topics)
+        written = export_topics(
+            log, topics, Path(args.csv) if args.csv else None, Path(args.parquet) if args.parquet else None
+        )
+        where = ", ".join(sorted({str(p.parent) for p in written}))
+        print(f"{len(written)} files in {where}")
+        _bad_input(args.log, what_is_wrong(log, topics), f"{where} holds what could be read")
+        return 0
+    csv_out = output_path(args.csv) if args.csv else None
+    pq_out = output_path(args.parquet) if args.parquet else None
+    wanted = ["/twip/state", "/twip/control"]
+    log = load_log(args.log, topics=wanted)
+    if "/twip/state" not in log.topics or len(log.topics["/twip/state"]) == 0:
+        raise LogFormatError(f"{args.log}: no /twip/state samples to export (use --topics for other topics)")
+    cols = state_table(log)
+    n = len(cols["t"])
+    if csv_out is not None:
+        _write_state_csv(csv_out, cols)
+        print(f"{csv_out}: {n} rows")
+    if pq_out is not None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        pq.write_table(
+            pa.table({name: np.asarray(cols[name], dtype=np.float64) for name, _ in STATE_COLUMNS}), pq_out
+        )
+        print(f"{pq_out}: {n} rows")
+    outs = " and ".join(str(p) for p in (csv_out, pq_out) if p is not None)
+    _bad_input(args.log, what_is_wrong(log, wanted), f"{outs} hold{'s' if ' and ' not in outs else ''} "
+               f"the {n} rows read")  # fmt: skip
     return 0
+
+
+def _bad_input(log_path: str, problem: str | None, written: str) -> None:
+    """After writing what could be read: the file's problem as one line, exit code 2."""
+    if problem:
+        raise LogFormatError(f"{log_path}: {problem}; {written}")

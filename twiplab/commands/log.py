@@ -48,8 +48,10 @@ def recover(src: Path, dst: Path) -> tuple[int, float, str]:
                 n += 1
         for name, meta in scan.metadata.items():
             w.add_metadata(name, meta)
-        w.add_metadata("twiplab.recovered", {"source": str(src), "why": scan.problem or "complete",
-                                              "end_offset": str(scan.end_offset)})  # fmt: skip
+        w.add_metadata(
+            "twiplab.recovered",
+            {"source": str(src), "why": scan.problem or "complete", "end_offset": str(scan.end_offset)},
+        )
         w.finish()
     return n, last * 1e-9, scan.problem or "the file was complete"
 

@@ -1,4 +1,4 @@
-"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 as PNG, summary.json, summary.md."""
+"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 (PNG), summary.json and .md."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from twiplab.errors import TwiplabError
+from twiplab.errors import LogFormatError, TwiplabError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -28,16 +28,28 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from twiplab.report import run_from_log, write_report
-    from twiplab.view.fastlog import load_log
+    from twiplab.view.fastlog import load_log, what_is_wrong
 
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise TwiplabError(f"{out}: exists and is not a directory")
     topics = ["/twip/state", "/twip/control", "/twip/actuator", "/link/stats"]
     runs = []
+    errors: list[str] = []  # one line per bad log; the others are still reported
     for path in args.logs:
-        log = load_log(path, topics)
-        runs.append(run_from_log(log))
+        try:
+            log = load_log(path, topics)
+            runs.append(run_from_log(log))
+        except LogFormatError as exc:
+            errors.append(str(exc))
+            continue
+        problem = what_is_wrong(log, topics)
+        if problem:
+            errors.append(f"{path}: {problem}; the report holds what precedes it")
+    if not runs:
+        for e in errors[:-1]:
+            print(f"twiplab: error: {e}", file=sys.stderr)
+        raise LogFormatError(errors[-1])
     paths = write_report(runs, out)
     for r in runs:
         for n in r.notes:
@@ -48,8 +60,13 @@ def run(args: argparse.Namespace) -> int:
             v = m.get(k)
             return "n/a" if v is None or v != v else f"{v:.4g}{unit}"
 
-        print(f"{r.label}: t_r {f('reaching_time_s', ' s')}, settling {f('settling_time_s', ' s')}, "
-              f"peak |θ| {f('peak_abs_pitch_rad', ' rad')}, peak |u| {f('peak_abs_u_Nm', ' N·m')}, "
-              f"frames lost {m.get('frames_lost') if m.get('frames_lost') is not None else 'n/a'}")  # fmt: skip
+        lost = m.get("frames_lost")
+        print(
+            f"{r.label}: t_r {f('reaching_time_s', ' s')}, settling {f('settling_time_s', ' s')}, "
+            f"peak |θ| {f('peak_abs_pitch_rad', ' rad')}, peak |u| {f('peak_abs_u_Nm', ' N·m')}, "
+            f"frames lost {lost if lost is not None else 'n/a'}"
+        )
     print(f"report: {', '.join(str(p) for p in paths.values())}")
-    return 0
+    for e in errors:  # bad input: said once per file, exit code 2 (the report holds what could be read)
+        print(f"twiplab: error: {e}", file=sys.stderr)
+    return 2 if errors else 0

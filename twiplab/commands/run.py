@@ -53,10 +53,13 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
     except ImportError:
         print("warning: live view is not available in this build", file=sys.stderr)
         return []
-    view = exp.view
-    view.mode = mode
-    sink = make_live_sink(view, log_path)
-    return [sink] if sink is not None else []
+    sink = make_live_sink(
+        exp.view, log_path, mode=mode, recording_name=f"{exp.name} · {exp.controller.type}", experiment=exp
+    )
+    if sink is None:
+        return []
+    print(f"view: {sink.target.describe()}")
+    return [sink]
 
 
 def run(args: argparse.Namespace) -> int:

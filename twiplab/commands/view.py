@@ -1,4 +1,4 @@
-"""``twiplab view run.mcap``: open a log in the Rerun viewer with twiplab's blueprint (or ``--save`` an .rrd)."""
+"""``twiplab view run.mcap``: a log in the Rerun viewer with twiplab's blueprint (or ``--save`` an .rrd)."""
 
 from __future__ import annotations
 
@@ -6,12 +6,13 @@ import argparse
 import sys
 
 from twiplab.commands import output_path
+from twiplab.errors import LogFormatError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "view",
-        help="show a log in the Rerun viewer (twiplab's blueprint: paper Figs. 2-4, σ, 3D robot, device data)",
+        help="show a log in the Rerun viewer (twiplab's blueprint: Figs. 2-4, σ, 3D robot, device data)",
         description="Show an MCAP log in the Rerun viewer with twiplab's blueprint. Every numeric field of "
         "every topic becomes a time series at <topic>/<field>; the known topics are arranged as the paper's "
         "Figures 2-4, σ with its boundary layer, raw IMU, encoders and link statistics, next to a 3D robot "
@@ -30,7 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "rerun+http://127.0.0.1:<grpc-port>/proxy)",
     )
     where.add_argument(
-        "--serve", action="store_true", help="serve a web viewer (rerun --serve-web on --bind, default 127.0.0.1)"
+        "--serve",
+        action="store_true",
+        help="serve a web viewer (rerun --serve-web on --bind, default 127.0.0.1)",
     )
     p.add_argument("--bind", help="address to serve on (default: the log's view.bind, else 127.0.0.1)")
     p.add_argument("--grpc-port", type=int, help="gRPC port (default: the log's view.grpc_port, else 9876)")
@@ -48,12 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from twiplab.view.convert import send_log
-    from twiplab.view.fastlog import load_log
+    from twiplab.view.fastlog import load_log, what_is_wrong
     from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
         out = output_path(args.save)
-    log = load_log(args.log)
+    log = load_log(args.log)  # nothing to show: one line, exit 2, nothing written
+    problem = what_is_wrong(log)
     view_cfg = (log.experiment().get("view") or {}) if log.metadata else {}
     bind = args.bind or view_cfg.get("bind") or "127.0.0.1"
     grpc_port = args.grpc_port or int(view_cfg.get("grpc_port") or 9876)
@@ -79,4 +83,7 @@ def run(args: argparse.Namespace) -> int:
         f"(3D robot at {args.robot_rate:g} Hz); panels: {tabs}"
     )
     print(f"view: {target.describe()}")
+    if problem:  # what could be read is shown; the file itself is reported as bad input
+        shown = f"{target.rrd_path} holds" if target.mode == "save" else "the view shows"
+        raise LogFormatError(f"{args.log}: {problem}; {shown} the {conv.rows} records read")
     return 0

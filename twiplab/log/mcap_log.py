@@ -434,6 +434,27 @@ def _iter_records(data: bytes, start: int, end: int) -> Iterator[tuple[int, int,
         pos = cend
 
 
+def chunk_records(data: bytes, start: int, dctx: Any, path: Any) -> bytes:
+    """The decompressed records of the Chunk record whose body starts at ``start``."""
+    b = _Buf(data, start)
+    b.u64()  # message start time
+    b.u64()  # message end time
+    usize = b.u64()
+    b.u32()  # uncompressed CRC
+    compression = b.string()
+    rlen = b.u64()
+    raw = data[b.pos : b.pos + rlen]
+    if compression == "zstd":
+        return dctx.decompress(raw, max_output_size=usize)
+    if compression == "":
+        return bytes(raw)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(raw)
+    raise LogFormatError(f"{path}: unsupported chunk compression {compression!r}")
+
+
 def scan_mcap(path: str | Path, *, want_topics: set[str] | None = None) -> ScanResult:
     """Read all records of an MCAP file, tolerating a file cut short anywhere."""
     p = Path(path)
@@ -483,24 +504,7 @@ def scan_mcap(path: str | Path, *, want_topics: set[str] | None = None) -> ScanR
     try:
         for op, s, e in _iter_records(data, pos, len(data)):
             if op == 0x06:  # Chunk
-                b = _Buf(data, s)
-                b.u64()
-                b.u64()
-                usize = b.u64()
-                b.u32()
-                compression = b.string()
-                rlen = b.u64()
-                raw = data[b.pos : b.pos + rlen]
-                if compression == "zstd":
-                    inner = dctx.decompress(raw, max_output_size=usize)
-                elif compression == "":
-                    inner = raw
-                elif compression == "lz4":
-                    import lz4.frame
-
-                    inner = lz4.frame.decompress(raw)
-                else:
-                    raise LogFormatError(f"{p}: unsupported chunk compression {compression!r}")
+                inner = chunk_records(data, s, dctx, p)
                 for iop, is_, ie in _iter_records(inner, 0, len(inner)):
                     handle(iop, inner, is_, ie)
             elif op == 0x0C:  # Metadata
@@ -593,6 +597,9 @@ def decode_messages(
     for cid, msgs in grouped.items():
         ch = channels.get(cid)
         if ch is None:
+            continue
+        if any(m.log_time >= 1 << 63 for m in msgs):  # a corrupt time (twiplab's are ns since t = 0)
+            undecodable[ch.topic] = "log times beyond 2^63 ns: not a twiplab record stream (corrupt?)"
             continue
         times = np.fromiter((m.log_time for m in msgs), dtype=np.int64, count=len(msgs))
         payloads = [m.data for m in msgs]

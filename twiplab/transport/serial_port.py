@@ -16,8 +16,7 @@ def _reason(exc: BaseException) -> str:
     if (
         code == errno.ENOENT
         or "No such file" in text
-        or ("could not open port" in text
-        and "[Errno 2]" in text)
+        or ("could not open port" in text and "[Errno 2]" in text)
     ):
         return "no such device"
     if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text or "[Errno 13]" in text:

@@ -1,0 +1,65 @@
+"""A whole log → Rerun (``twiplab view``): every topic sent as whole columns, with the shipped blueprint."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from twiplab.log.mcap_log import Log
+from twiplab.view.blueprint import Layout, build_blueprint, layout
+from twiplab.view.entities import ROBOT, EntityMapper, Send, apply
+from twiplab.view.stream import Target, open_recording
+
+
+@dataclass
+class Conversion:
+    entities: set[str]
+    layout: Layout
+    rows: int
+    robot_rate_hz: float
+    recording_name: str
+    seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+
+def log_sends(log: Log, robot_rate_hz: float = 50.0) -> tuple[EntityMapper, list[Send], int]:
+    """Everything to send for ``log`` (metadata first, then each topic's columns), and the mapper used."""
+    mapper = EntityMapper(robot_rate_hz=robot_rate_hz)
+    sends: list[Send] = []
+    for name, values in log.metadata.items():
+        sends.extend(mapper.metadata(name, values))
+    rows = 0
+    for topic, data in log.topics.items():
+        sends.extend(mapper.records(topic, data.log_time_ns, data.columns))
+        rows += len(data)
+    return mapper, sends, rows
+
+
+def send_log(log: Log, target: Target, robot_rate_hz: float = 50.0) -> Conversion:
+    """Send ``log`` to ``target`` (a file, a viewer) with the blueprint for what it holds."""
+    t0 = time.perf_counter()
+    mapper, sends, rows = log_sends(log, robot_rate_hz)
+    lay = layout(mapper.entities)
+    name = mapper.context.recording_name
+    if name == "twiplab log":
+        name = Path(log.path).name
+    rec = open_recording(target, build_blueprint(lay), name)
+    try:
+        apply(rec, sends)
+        rec.flush()
+    finally:
+        rec.disconnect()
+    conv = Conversion(mapper.entities, lay, rows, robot_rate_hz, name, time.perf_counter() - t0)
+    if not mapper.context.from_experiment and ROBOT in mapper.entities:
+        conv.notes.append(
+            "no twiplab experiment metadata: the 3D robot uses Table 1's R = 0.06 m, L = 0.09 m"
+        )
+    return conv
+
+
+def save_rrd(log: Log, out: str | Path, robot_rate_hz: float = 50.0) -> Conversion:
+    return send_log(log, Target(mode="save", rrd_path=Path(out)), robot_rate_hz)
+
+
+__all__ = ["Conversion", "log_sends", "save_rrd", "send_log"]
