@@ -5,7 +5,8 @@
    host's latency from a Telemetry frame's last byte read to its Command written (p50 / p99 / max), the
    ticks missed (Telemetry samples lost, and samples whose Command took longer than one period), and the
    daemon's CPU as a share of one core. Floor: p99 <= 1 ms and no tick missed; aim p99 <= 200 µs;
-   CPU <= 30 %. ``--view save`` repeats it with the live Rerun view on.
+   CPU <= 30 %. ``--view save`` repeats it with the live Rerun view on. Peer in the same run: a loop that
+   only reads the clock, whose stalls (and the hypervisor's steal time) are the machine's floor.
 2. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack, in-process) — the real-time factor
    (target >= 20×).
 
@@ -98,6 +99,39 @@ def realtime(seconds: float, view: str, workdir: Path) -> None:
     )
 
 
+def _steal_ticks() -> int | None:
+    """Clock ticks this VM's CPUs were runnable but not run by the hypervisor (Linux /proc/stat)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def machine_jitter(seconds: float) -> None:
+    """Peer: a loop that does nothing but read the clock. Its stalls are the machine's, not twiplab's; a
+    realtime latency figure cannot be better than this floor."""
+    steal0 = _steal_ticks()
+    end = time.perf_counter() + seconds
+    last = time.perf_counter()
+    gaps: list[float] = []
+    while True:
+        now = time.perf_counter()
+        if now > end:
+            break
+        if now - last > 0.0005:
+            gaps.append(now - last)
+        last = now
+    steal1 = _steal_ticks()
+    g = np.array(gaps) * 1e3
+    steal = "" if steal0 is None or steal1 is None else f"; hypervisor steal {steal1 - steal0} ticks"
+    print(
+        f"peer: busy loop reading the clock for {seconds:g} s: {int((g > 0.5).sum())} stalls > 0.5 ms, "
+        f"{int((g > 1.0).sum())} > 1 ms, {int((g > 50).sum())} > 50 ms, max {g.max() if g.size else 0:.1f} ms"
+        f"{steal}"
+    )
+
+
 def lockstep(workdir: Path) -> None:
     exp = load_experiment(SIL)
     best = None
@@ -122,11 +156,17 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--view", default="off", choices=["off", "save"])
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--jitter-seconds", type=float, default=15.0, help="length of the machine-jitter peer")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         lockstep(Path(d))
         if not args.skip_realtime:
+            machine_jitter(args.jitter_seconds)
+            steal0 = _steal_ticks()
             realtime(args.seconds, args.view, Path(d))
+            steal1 = _steal_ticks()
+            if steal0 is not None and steal1 is not None:
+                print(f"  hypervisor steal during the realtime run: {steal1 - steal0} ticks")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,13 @@ COMMAND_MODULES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _module_name(command: str) -> str:
+    return f"twiplab.commands.{command}"
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The CLI's parser; ``only`` (a command name): build just that subcommand, so ``twiplab replay`` does not
+    import what ``twiplab fit`` needs (start-up time is part of every command's time)."""
     parser = argparse.ArgumentParser(
         prog="twiplab",
         description="Host-side toolkit for a two-wheeled inverted pendulum balanced by regular-form SMC.",
@@ -37,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"twiplab {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
+    names = [_module_name(only)] if only is not None else COMMAND_MODULES
+    for name in names:
         module = importlib.import_module(name)
         p = module.add_parser(sub)
         p.set_defaults(_run=module.run)
@@ -45,7 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    known = first is not None and _module_name(first) in COMMAND_MODULES and argv.index(first) == 0
+    parser = build_parser(first if known else None)
     args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)

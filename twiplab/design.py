@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from twiplab.errors import DesignError
 from twiplab.model import Coefficients, Linearisation, is_controllable
@@ -202,6 +201,8 @@ def design_smc(
     if Q.shape != (3, 3) or not np.allclose(Q, Q.T) or np.any(np.linalg.eigvalsh(Q) <= 0):
         raise DesignError("Q must be a symmetric positive definite 3×3 matrix")
     # eq. (25): Ā11sᵀ P + P Ā11s = −Q  ⇔  solve_continuous_lyapunov(Ā11sᵀ, −Q)
+    import scipy.linalg  # here, not at import: scipy costs every command ~0.2 s of start-up
+
     P = scipy.linalg.solve_continuous_lyapunov(A11s.T, -Q)
     P = 0.5 * (P + P.T)
     return SmcDesign(

@@ -28,7 +28,10 @@ crash replays up to its last complete chunk.
 
 from __future__ import annotations
 
+import gc
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -77,6 +80,19 @@ _WIRE_TOPICS = (
     "/sim/truth",
     "/wire/host_hello",
 )
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """No cyclic garbage collection while hundreds of thousands of small acyclic objects (decoded messages,
+    rows) are made: the collector would walk them again and again (about 40 % of a replay's time)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 class ReplayError(TwiplabError):
@@ -160,7 +176,11 @@ def _recorded_hash(log: Log) -> int | None:
 
 def load_recording(path: str | Path, *, need_wire: bool = True) -> Recording:
     """Read a log and re-decode its raw frames. Raises :class:`ReplayError` (one line) if it cannot."""
-    path = Path(path)
+    with gc_paused():
+        return _load_recording(Path(path), need_wire)
+
+
+def _load_recording(path: Path, need_wire: bool) -> Recording:
     if not path.exists():
         raise ReplayError(f"{path}: no such file")
     if path.is_dir():
@@ -305,6 +325,11 @@ class ControllerReplay:
 
 def replay_controller(rec: Recording, overrides: list[str] | None = None) -> ControllerReplay:
     """This version's estimator and controller on the recorded Telemetry, against the recorded Commands."""
+    with gc_paused():
+        return _replay_controller(rec, overrides)
+
+
+def _replay_controller(rec: Recording, overrides: list[str] | None) -> ControllerReplay:
     exp = _experiment_of(rec.log, rec.path, overrides) if overrides else rec.experiment
     assert rec.info is not None
     n = rec.samples
@@ -447,6 +472,13 @@ def replay_plant(
     one period). Periods whose Telemetry the host never processed (dropped or corrupted frames) keep the
     previous Command, as the board does.
     """
+    with gc_paused():
+        return _replay_plant(rec, horizon_s, thresholds)
+
+
+def _replay_plant(
+    rec: Recording, horizon_s: float | None, thresholds: dict[str, float] | None
+) -> PlantReplay:
     from twiplab.device.simstm32 import SimulatedStm32
 
     assert rec.info is not None

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.linalg
 
 from twiplab.control.base import ControlOutput
 
@@ -14,6 +13,8 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float) -> np.ndarra
     """K of u = −K (x − x_d), from the continuous algebraic Riccati equation."""
     b = B.reshape(-1, 1)
     r = np.array([[float(R)]])
+    import scipy.linalg  # here, not at import: scipy costs every command ~0.2 s of start-up
+
     P = scipy.linalg.solve_continuous_are(A, b, Q, r)
     return (np.linalg.solve(r, b.T @ P)).ravel()
 
