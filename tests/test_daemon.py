@@ -175,11 +175,17 @@ def test_cli_hash_mismatch_is_exit_2(tmp_path):
 
 
 def test_log_only_run_logs_the_device_controller(tmp_path):
-    outcome, log, _ = run_sil(tmp_path, "run.duration_s=1.0", "controller.type=none")
+    outcome, log, _ = run_sil(tmp_path, "run.duration_s=2.5", "controller.type=none")
     assert outcome.reason == "end"
     ctrl = log.topic("/twip/control")
     assert set(ctrl["controller"].tolist()) == {4}  # device
-    assert np.isfinite(ctrl["sigma"]).all() and len(log.topic("/wire/device_control")) > 900
+    assert np.isfinite(ctrl["sigma"]).all() and len(log.topic("/wire/device_control")) > 2400
+    # the board's u is the total torque (N·m), logged as the controller's output and what the wheels got
+    dc = log.topic("/wire/device_control")
+    np.testing.assert_array_equal(ctrl["u_Nm"], dc["u_Nm"][: len(ctrl)])
+    assert np.abs(dc["u_Nm"]).max() > 0.1  # the board balanced the robot from 0.4363 rad
+    truth = log.topic("/sim/truth")
+    assert np.abs(truth["pitch_rad"][truth.t > 2.0]).max() < 0.05
     modes, _ = commands(log)
     assert int(p.Mode.ONBOARD) in set(modes.tolist())
 

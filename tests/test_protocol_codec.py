@@ -161,9 +161,9 @@ def test_physical_and_from_physical() -> None:
     assert (tiny.duty_left_bp, tiny.duty_right_bp) == (2, -2)
     with pytest.raises(ValueError):
         Command.from_physical(duty_left_pct=math.nan, duty_right_pct=0, mode=0, telemetry_seq_echo=0)
-    dc = DeviceControl.from_physical(telemetry_seq=3, sigma=0.1, u_V=1e40)
+    dc = DeviceControl.from_physical(telemetry_seq=3, sigma=0.1, u_Nm=1e40)
     assert dc.sigma == struct.unpack("<f", struct.pack("<f", 0.1))[0]  # held as the float32 it will be
-    assert dc.u_V == 3.4028234663852886e38  # clamped to FLT_MAX
+    assert dc.u_Nm == 3.4028234663852886e38  # clamped to FLT_MAX
     t = Telemetry.from_physical(
         **{k: 0 for k in Telemetry(*[0] * len(Telemetry._fields)).physical()}
         | {"battery_voltage_V": 11.8456, "imu_temperature_degC": -12.345}
@@ -193,9 +193,9 @@ def test_encode_refuses_values_outside_the_wire_type() -> None:
 
 
 def test_nan_payloads_survive_bit_exactly() -> None:
-    wire = encode_frame(DeviceControl(telemetry_seq=1, sigma=math.nan, u_V=-math.inf), 3)
+    wire = encode_frame(DeviceControl(telemetry_seq=1, sigma=math.nan, u_Nm=-math.inf), 3)
     decoded = decode_frame(wire)
-    assert math.isnan(decoded.message.sigma) and decoded.message.u_V == -math.inf
+    assert math.isnan(decoded.message.sigma) and decoded.message.u_Nm == -math.inf
     assert encode_frame(decoded.message, decoded.seq) == wire
 
 

@@ -115,7 +115,7 @@ def test_every_message_the_issue_asks_for_is_defined_with_its_fields() -> None:
         "Command": {"duty_left_bp", "duty_right_bp", "mode", "telemetry_seq_echo"},
         "Heartbeat": {"uptime_ms"},
         "Event": {"code", "detail"},
-        "DeviceControl": {"sigma", "u_V"},
+        "DeviceControl": {"sigma", "u_Nm"},
         "ParamGet": {"param_id"},
         "ParamSet": {"param_id", "value"},
         "ParamValue": {"param_id", "value", "status"},

@@ -329,7 +329,7 @@ class Daemon:
         x1, x2, x3, x4 = self.last_x
         nan = math.nan
         xd = self.exp.reference.x_d
-        u = float(msg.u_V) if hasattr(msg, "u_V") else float(getattr(msg, "u_Nm", nan))
+        u = float(msg.u_Nm)
         self._write(
             CONTROLLER_STATE,
             (

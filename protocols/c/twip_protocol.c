@@ -607,14 +607,14 @@ void twip_device_control_pack(const twip_device_control_t *msg, uint8_t *payload
 {
     payload[0] = (uint8_t)msg->telemetry_seq;
     twip_put_f32(&payload[1], msg->sigma);
-    twip_put_f32(&payload[5], msg->u_V);
+    twip_put_f32(&payload[5], msg->u_Nm);
 }
 
 void twip_device_control_unpack(const uint8_t *payload, twip_device_control_t *msg)
 {
     msg->telemetry_seq = twip_get_u8(&payload[0]);
     msg->sigma = twip_get_f32(&payload[1]);
-    msg->u_V = twip_get_f32(&payload[5]);
+    msg->u_Nm = twip_get_f32(&payload[5]);
 }
 
 size_t twip_device_control_encode(const twip_device_control_t *msg, uint8_t seq, uint8_t *out, size_t out_size)

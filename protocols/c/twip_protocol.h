@@ -16,7 +16,7 @@ extern "C" {
 #endif
 
 #define TWIP_PROTOCOL_VERSION 1u
-#define TWIP_PROTOCOL_HASH 0xF287EB54ul
+#define TWIP_PROTOCOL_HASH 0x72298CF0ul
 #define TWIP_HEADER_LEN 3u
 #define TWIP_CRC_LEN 4u
 #define TWIP_MAX_PAYLOAD_LEN 64u
@@ -222,13 +222,13 @@ typedef struct {
 /* DeviceControl: The on-board controller's sliding variable and output (ONBOARD mode, log-only runs), one per Telemetry. (device_to_host) */
 #define TWIP_DEVICE_CONTROL_ID 0x11u
 #define TWIP_DEVICE_CONTROL_LEN 9u
-#define TWIP_DEVICE_CONTROL_CRC_EXTRA 0xD9u
+#define TWIP_DEVICE_CONTROL_CRC_EXTRA 0x67u
 #define TWIP_DEVICE_CONTROL_CAN_ID 0x110u
 #define TWIP_DEVICE_CONTROL_CAN_PARTS 2u
 typedef struct {
     uint8_t telemetry_seq; /* u8: sequence number of the Telemetry sample this control step used */
     float sigma; /* f32: sliding variable sigma of the on-board controller */
-    float u_V; /* f32 [V]: control input u computed by the on-board controller (motor voltage command) */
+    float u_Nm; /* f32 [Nm]: control input u of eq. (40): total torque of both wheel motors (N*m) computed by the on-board controller */
 } twip_device_control_t;
 
 /* Command: Motor command; also feeds the device's watchdog. Sent by the host at its control rate. (host_to_device) */

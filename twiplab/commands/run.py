@@ -72,7 +72,11 @@ def run(args: argparse.Namespace) -> int:
         out = default_log_path(exp.name)
         out.parent.mkdir(parents=True, exist_ok=True)
     link, truth, _server = open_link(exp)  # a missing or busy port is one line, exit 2, nothing written
-    log = ThreadedSink(LogWriter(out))  # chunk compression and file writes stay out of the loop
+    writer = LogWriter(out)
+    # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in lockstep
+    # no deadline is at stake and handing the interpreter lock back and forth only slows the run down.
+    lockstep = exp.transport.kind == "sim" and exp.device.clock == "lockstep"
+    log: Any = writer if lockstep else ThreadedSink(writer)
     sinks: list[Any] = [log]
     try:
         log.metadata(META_EXPERIMENT, experiment_metadata(exp))

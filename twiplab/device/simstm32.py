@@ -434,7 +434,17 @@ def onboard_controller(
     smc_exp = replace(exp, controller=replace(exp.controller, type="smc"))
     smc_exp.source = exp.source
     ctrl = make_controller(smc_exp)
-    est = StateEstimator(board.sensor_params.scales, wheel_radius_m=exp.plant.params.R)
+    e = exp.estimator  # the firmware runs the same algorithms with the same settings as the host would
+    est = StateEstimator(
+        board.sensor_params.scales,
+        mahony_kp=e.mahony_kp,
+        mahony_ki=e.mahony_ki,
+        use_magnetometer=e.use_magnetometer,
+        wheel_bandwidth_hz=e.wheel_bandwidth_hz,
+        imu_height_m=e.imu_height_m,
+        wheel_radius_m=exp.plant.params.R,
+        accel_compensation_filter_s=e.accel_compensation_filter_s,
+    )
 
     def step(t: float, tel: p.Telemetry) -> tuple[float, float]:
         x = est.update(

@@ -18,7 +18,7 @@ from .quantize import quantize_f32, quantize_int
 
 PROTOCOL_NAME = "twip"
 PROTOCOL_VERSION = 1
-PROTOCOL_HASH = 0xF287EB54
+PROTOCOL_HASH = 0x72298CF0
 PROTOCOL_HASH_STRING = (
     'twip 1\n'
     'message 1 HostHello: u32 protocol_hash\n'
@@ -26,7 +26,7 @@ PROTOCOL_HASH_STRING = (
     'message 3 Heartbeat: u32 uptime_ms, u8 device_mode, u16 status_flags, u16 round_trip_us, u16 rx_frames_ok, u16 rx_frames_rejected, u8 cpu_load_pct\n'
     'message 4 Event: u32 time_us, u8 code, i16 detail\n'
     'message 16 Telemetry: u32 time_us, u16 status_flags, u8 device_mode, i32 encoder_left, i16 applied_duty_left_bp, u8 last_command_seq, i32 encoder_right, i16 applied_duty_right_bp, i16 gyro_x, i16 gyro_y, i16 gyro_z, i16 accel_x, i16 accel_y, i16 accel_z, i16 mag_x, i16 mag_y, i16 mag_z, u16 battery_voltage_mV, i16 imu_temperature_cdegC\n'
-    'message 17 DeviceControl: u8 telemetry_seq, f32 sigma, f32 u_V\n'
+    'message 17 DeviceControl: u8 telemetry_seq, f32 sigma, f32 u_Nm\n'
     'message 32 Command: i16 duty_left_bp, i16 duty_right_bp, u8 mode, u8 telemetry_seq_echo\n'
     'message 48 ParamGet: u16 param_id\n'
     'message 49 ParamSet: u16 param_id, f32 value\n'
@@ -509,15 +509,15 @@ class Telemetry(NamedTuple):
 class DeviceControl(NamedTuple):
     """The on-board controller's sliding variable and output (ONBOARD mode, log-only runs), one per Telemetry.
 
-    Serial id 0x11, device_to_host, 9-byte payload, CRC_EXTRA 0xD9; CAN 0x110, 0x111.
+    Serial id 0x11, device_to_host, 9-byte payload, CRC_EXTRA 0x67; CAN 0x110, 0x111.
     """
 
     telemetry_seq: int
     """u8: sequence number of the Telemetry sample this control step used"""
     sigma: float
     """f32: sliding variable sigma of the on-board controller"""
-    u_V: float
-    """f32 [V]: control input u computed by the on-board controller (motor voltage command)"""
+    u_Nm: float
+    """f32 [Nm]: control input u of eq. (40): total torque of both wheel motors (N*m) computed by the on-board controller"""
 
     MSG_ID = 0x11
 
@@ -526,16 +526,16 @@ class DeviceControl(NamedTuple):
         return {
             "telemetry_seq": self.telemetry_seq,
             "sigma": self.sigma,
-            "u_V": self.u_V,
+            "u_Nm": self.u_Nm,
         }
 
     @classmethod
-    def from_physical(cls, *, telemetry_seq: float, sigma: float, u_V: float) -> DeviceControl:
+    def from_physical(cls, *, telemetry_seq: float, sigma: float, u_Nm: float) -> DeviceControl:
         """Quantise physical values: round to nearest, clamp to the wire type's range."""
         return cls(
             quantize_int(telemetry_seq, 1.0, 0, 255),
             quantize_f32(sigma),
-            quantize_f32(u_V),
+            quantize_f32(u_Nm),
         )
 
 
@@ -808,7 +808,7 @@ MESSAGE_INFOS: tuple[MessageInfo, ...] = (
         direction='device_to_host',
         payload_format='<Bff',
         payload_len=9,
-        crc_extra=0xD9,
+        crc_extra=0x67,
         can_parts=(
             CanPartInfo(0x110, 0, 5),
             CanPartInfo(0x111, 5, 4),
@@ -816,7 +816,7 @@ MESSAGE_INFOS: tuple[MessageInfo, ...] = (
         fields=(
             FieldInfo('telemetry_seq', 'telemetry_seq', 'u8', '', '', 1.0, None, 0, 'sequence number of the Telemetry sample this control step used'),
             FieldInfo('sigma', 'sigma', 'f32', '', '', 1.0, None, 1, 'sliding variable sigma of the on-board controller'),
-            FieldInfo('u_V', 'u_V', 'f32', 'V', 'V', 1.0, None, 5, 'control input u computed by the on-board controller (motor voltage command)'),
+            FieldInfo('u_Nm', 'u_Nm', 'f32', 'Nm', 'Nm', 1.0, None, 5, 'control input u of eq. (40): total torque of both wheel motors (N*m) computed by the on-board controller'),
         ),
         doc="The on-board controller's sliding variable and output (ONBOARD mode, log-only runs), one per Telemetry.",
     ),
