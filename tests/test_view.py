@@ -461,3 +461,47 @@ def test_fast_reader_returns_what_the_reference_reader_returns(runs, bad_inputs,
         mixed,
     ):
         assert_same_log(read_log_fast(path), read_log(path))
+
+
+# -- serve ------------------------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int) -> set[str]:
+    """Local addresses (hex, as /proc/net/tcp writes them) listening on ``port``."""
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            addr, _, hexport = local.rpartition(":")
+            if state == "0A" and int(hexport, 16) == port:  # 0A: LISTEN
+                out.add(addr)
+    return out
+
+
+def test_serve_starts_a_web_viewer_bound_to_loopback_only(runs):
+    import re
+    import signal
+
+    grpc, web = _free_port(), _free_port()
+    r = run_cli("view", str(runs["sim"]["log"]), "--serve", "--grpc-port", str(grpc), "--web-port", str(web))
+    group = re.search(r"kill -- -(\d+)", r.stderr)
+    try:
+        assert r.returncode == 0, r.stderr
+        assert f"http://127.0.0.1:{web}/" in r.stderr and "bound to 127.0.0.1" in r.stderr
+        for port in (grpc, web):
+            assert _listening(port) == {"0100007F"}, port  # 127.0.0.1, and no other interface
+    finally:
+        if group is not None:
+            os.killpg(int(group.group(1)), signal.SIGTERM)

@@ -193,10 +193,10 @@ def start_web_server(t: Target, stderr: TextIO | None = None) -> None:
     else:
         proc.kill()
         raise TwiplabError(f"view serve: the Rerun server did not start listening on {hp[0]}:{hp[1]}")
-    t.server_pid = proc.pid
+    t.server_pid = proc.pid  # also its process group: the `rerun` launcher runs the viewer as a child
     print(
         f"twiplab: web viewer at {t.web_url} (bound to {t.bind}; the server keeps running after this "
-        f"command: stop it with `kill {proc.pid}`)",
+        f"command: stop it with `kill -- -{proc.pid}`, its process group)",
         file=err,
     )
 
