@@ -14,3 +14,6 @@ expect:
   plant:
     horizon_s: 0.1
     rms_below: {pitch_rad: 0.04, wheel_angle_rad: 0.08}
+  closed_loop:  # re-run with the same faults (they are part of the recorded experiment)
+    outcome: end
+    rms_below: {pitch_rad: 0.05}

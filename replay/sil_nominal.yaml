@@ -13,3 +13,6 @@ expect:
     rms_below: {pitch_rad: 0.04, pitch_rate_rad_s: 0.3, wheel_angle_rad: 0.08, encoder_left_rad: 0.02}
     thresholds: {pitch_rad: 0.1}
     diverges_after_s: {pitch_rad: 2.0}  # |Δθ| never beyond 0.1 rad within the recording
+  closed_loop:  # the same experiment re-run from the recording's estimated initial state
+    outcome: end
+    rms_below: {pitch_rad: 0.03, wheel_angle_rad: 0.05}

@@ -13,3 +13,5 @@ expect:
   plant:
     horizon_s: 0.1
     rms_below: {pitch_rad: 0.04}
+  closed_loop:
+    outcome: device_reset  # the re-run's board resets at the same time, and the daemon stops again

@@ -14,3 +14,5 @@ expect:
   plant:
     horizon_s: 0.1
     rms_below: {pitch_rad: 0.04}
+  closed_loop:
+    outcome: device_watchdog_trip

@@ -220,6 +220,8 @@ def test_end_to_end_over_a_pty_with_simdevice_in_another_process(tmp_path):
             f"transport.serial.port={path}",
             "--set",
             "run.duration_s=1.5",
+            "--set",
+            "safety.silence_timeout_ms=500",  # a stall of this shared machine must not end the run early
         )
         assert r.returncode == 0, r.stderr
         log = read_log(out)
@@ -234,7 +236,8 @@ def test_end_to_end_over_a_pty_with_simdevice_in_another_process(tmp_path):
 
 def test_end_to_end_over_a_python_can_virtual_bus(tmp_path):
     channel = f"twiplab-e2e-{os.getpid()}"
-    exp = load_experiment(SIL, ["run.duration_s=1.0", "transport.kind=can"])
+    # (not a test of the silence timeout: a stall of this shared machine must not end the run early)
+    exp = load_experiment(SIL, ["run.duration_s=1.0", "transport.kind=can", "safety.silence_timeout_ms=500"])
     server = can_server(exp, CanTransport("virtual", channel), "lockstep")
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
@@ -276,6 +279,8 @@ def test_sigterm_disarms_and_finalises_the_log(tmp_path):
                 "run.duration_s=30",
                 "--set",
                 "run.status_rate_hz=20",
+                "--set",
+                "safety.silence_timeout_ms=500",  # the test is of the signal, not of a stall of this machine
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -319,6 +324,8 @@ def test_sigkill_then_log_recover(tmp_path):
                 "run.duration_s=30",
                 "--set",
                 "run.status_rate_hz=10",
+                "--set",
+                "safety.silence_timeout_ms=500",  # the test is of the signal, not of a stall of this machine
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

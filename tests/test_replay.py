@@ -76,10 +76,11 @@ def test_expectations_that_do_not_hold_are_reported():
             "controller": {"exact": False},
             "plant": {"rms_below": {"pitch_rad": 1e-9}},
             "recording": {"outcome": "device_reset", "events": ["WATCHDOG_TRIP"]},
+            "closed_loop": {"outcome": "device_reset", "rms_below": {"pitch_rad": 1e-9}},
         },
         results,
     )
-    assert len(failures) == 4, failures
+    assert len(failures) == 6, failures
 
 
 def test_plant_mode_sees_a_robot_unlike_the_model(tmp_path):
@@ -173,6 +174,7 @@ def test_a_can_session_replays_exactly(tmp_path):
         "transport.kind=can",
         "transport.can.interface=virtual",
         f"transport.can.channel={channel}",
+        "safety.silence_timeout_ms=500",  # not a test of the silence timeout: a stall must not end it early
     ]
     exp = load_experiment(SIL, overrides)
     server = can_server(exp, CanTransport("virtual", channel), "lockstep")

@@ -105,6 +105,11 @@ class Daemon:
         self.out = out
         self.truth = truth
         self.clock = clock
+        # Silence is timed on the device's own clock when the transport offers one (a lockstep simulated
+        # device runs only while the host waits, so wall-clock gaps say nothing about it: a stall of this
+        # machine must not read as a silent device); on hardware, on the wall clock.
+        device_time = getattr(getattr(link, "transport", None), "device_time", None)
+        self.silence_clock = device_time if callable(device_time) else clock
         self.t = 0.0  # experiment time of the newest Telemetry
         self.device_clock = DeviceClock()
         self.device_info: p.DeviceInfo | None = None
@@ -447,6 +452,7 @@ class Daemon:
             self.send(p.Command(0, 0, int(p.Mode.DISARMED), 0))
             now = self.clock()
             last_rx = now
+            last_heard = self.silence_clock()
             self._window_start_wall = now
             self._last_status_wall = now
             while True:
@@ -461,6 +467,7 @@ class Daemon:
                     msg = item.message
                     if isinstance(msg, p.Telemetry):
                         last_rx = t_rx
+                        last_heard = self.silence_clock()
                         self._on_telemetry(msg, item.seq, t_rx)
                         if self.t >= exp.run.duration_s:
                             raise _Stop("end", f"{exp.run.duration_s:g} s done", 0)
@@ -480,10 +487,11 @@ class Daemon:
                     else:
                         self._log_wire(msg, item.seq)
                 self._check_rejected(self.t)  # device time: the same in lockstep as on hardware
-                if t_rx - last_rx > silence:
+                quiet = self.silence_clock() - last_heard
+                if quiet > silence:
                     raise _Stop(
                         "telemetry_silence",
-                        f"no Telemetry from {self.link.name} for {(t_rx - last_rx) * 1e3:.0f} ms "
+                        f"no Telemetry from {self.link.name} for {quiet * 1e3:.0f} ms "
                         f"(safety.silence_timeout_ms = {exp.safety.silence_timeout_ms:g}): disarmed",
                     )
                 if self.t - self._last_stats_t >= 0.1:

@@ -702,6 +702,7 @@ def check_expectations(expect: dict[str, Any], results: dict[str, Any]) -> list[
         controller: {exact: true, max_abs: {duty_left_bp: 0, ...}}
         plant: {rms_below: {pitch_rad: 0.02, ...}, diverges_after_s: {pitch_rad: 0.3, ...}}
         recording: {outcome: device_reset, events: [RESET], rx_errors_at_least: 10, samples_at_least: 900}
+        closed_loop: {set: [controller.type=lqr], outcome: end, rms_below: {pitch_rad: 0.05}}
 
     Returns one line per unmet expectation (empty: all hold).
     """
@@ -729,6 +730,16 @@ def check_expectations(expect: dict[str, Any], results: dict[str, Any]) -> list[
                 got = q[name]["first_t_s"]
                 if got is not None and not got > after:
                     failures.append(f"plant: {name} diverges at {got:.3f} s, not after {after:g} s")
+        elif mode == "closed_loop":
+            if "outcome" in spec and spec["outcome"] != res["replayed_outcome"]:
+                failures.append(
+                    f"closed_loop: the re-run ended with {res['replayed_outcome']!r}, "
+                    f"expected {spec['outcome']!r}"
+                )
+            for name, bound in spec.get("rms_below", {}).items():
+                got = res["state_differences"][name]["rms"]
+                if not got < bound:
+                    failures.append(f"closed_loop: RMS Δ {name} = {got:.4g} not below {bound:g}")
         elif mode == "recording":
             if "outcome" in spec and spec["outcome"] != res.get("outcome"):
                 failures.append(f"recording: outcome {res.get('outcome')!r}, expected {spec['outcome']!r}")

@@ -160,6 +160,15 @@ def run_check(spec_path: Path, out: Any = sys.stdout) -> tuple[list[str], dict[s
         plant = expect["plant"]
         res = r.replay_plant(rec, horizon_s=plant.get("horizon_s"), thresholds=plant.get("thresholds"))
         results["plant"] = res.to_json()
+    if "closed_loop" in expect:
+        import tempfile
+
+        spec_cl = expect["closed_loop"]
+        with tempfile.TemporaryDirectory() as d:
+            out_log = Path(d) / "closed_loop.mcap"
+            cl = r.replay_closed_loop(log, [str(s) for s in spec_cl.get("set", [])], out_log)
+            again = r.recording_facts(r.load_recording(out_log))
+        results["closed_loop"] = {**cl.to_json(), "replayed_outcome": again["outcome"]}
     return r.check_expectations(expect, results), results
 
 

@@ -146,6 +146,7 @@ def in_process(exp: Experiment) -> tuple[ByteTransport, DeviceServer]:
     server = serial_server(exp, device_end)
     if server.clock == "lockstep":
         host_end.on_idle = server.service
+        host_end.device_time = lambda: server.board.t
     else:
         threading.Thread(target=server.run, name="simdevice", daemon=True).start()
     return host_end, server
