@@ -25,6 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from twiplab import protocol as p
 from twiplab import replay as r
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,7 +49,7 @@ def main() -> int:
     args = ap.parse_args()
     work = args.workdir or Path(tempfile.gettempdir()) / "twiplab-bench-replay"
     work.mkdir(parents=True, exist_ok=True)
-    log = work / f"sil_{args.seconds:g}s.mcap"
+    log = work / f"sil_{args.seconds:g}s_{p.PROTOCOL_HASH:08x}.mcap"  # remade when the protocol changes
     t0 = time.perf_counter()
     if not log.exists():
         cmd = [sys.executable, "-m", "twiplab", "run", str(SIL), "--set", f"run.duration_s={args.seconds}",
