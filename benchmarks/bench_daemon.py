@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
 
 
-def realtime(seconds: float, view: str, workdir: Path) -> None:
+def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "twiplab", "simdevice", str(SIL), "--pty", "--clock", "realtime"],
         stdout=subprocess.PIPE,
@@ -52,6 +52,7 @@ def realtime(seconds: float, view: str, workdir: Path) -> None:
                 f"transport.serial.port={path}",
                 f"run.duration_s={seconds}",
                 "run.status_rate_hz=0",
+                f"safety.silence_timeout_ms={silence_ms}",
             ],
         )
         link = SerialLink(SerialTransport(path, exp.transport.serial.baudrate))
@@ -156,6 +157,14 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--view", default="off", choices=["off", "save"])
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument(
+        "--silence-ms",
+        type=float,
+        default=50.0,
+        help="safety.silence_timeout_ms for the realtime run (the product's 50 ms stops it at the first "
+        "stall "
+        "of a noisy machine; a larger value keeps measuring through them)",
+    )
     ap.add_argument("--jitter-seconds", type=float, default=15.0, help="length of the machine-jitter peer")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
@@ -163,7 +172,7 @@ def main() -> None:
         if not args.skip_realtime:
             machine_jitter(args.jitter_seconds)
             steal0 = _steal_ticks()
-            realtime(args.seconds, args.view, Path(d))
+            realtime(args.seconds, args.view, Path(d), args.silence_ms)
             steal1 = _steal_ticks()
             if steal0 is not None and steal1 is not None:
                 print(f"  hypervisor steal during the realtime run: {steal1 - steal0} ticks")

@@ -161,6 +161,7 @@ class FdTransport:
     def __init__(self, fd: int, name: str) -> None:
         self.fd = fd
         self.name = name
+        self.dropped_bytes = 0
 
     def read(self, timeout: float) -> bytes:
         r, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
@@ -172,13 +173,15 @@ class FdTransport:
             return b""
 
     def write(self, data: bytes) -> None:
+        """Like a UART's transmitter, never blocks the firmware: when nobody reads the other side and the
+        pty's buffer is full, the rest of the frame is lost (counted in ``dropped_bytes``)."""
         view = memoryview(data)
         while view:
             try:
                 n = os.write(self.fd, view)
             except BlockingIOError:
-                select.select([], [self.fd], [], 0.01)
-                continue
+                self.dropped_bytes += len(view)
+                return
             view = view[n:]
 
     def close(self) -> None:
