@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from tests.conftest import EXPERIMENTS
+from tests.conftest import EXPERIMENTS, run_cli
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.device.simstm32 import SimulatedStm32
@@ -162,3 +162,14 @@ def test_same_seed_same_readings(seed):
             x.handle(p.Command(1000, 1000, int(p.Mode.ARMED), k), k)
             x.advance()
     assert of_type(a.take_outbox(), p.Telemetry) == of_type(c.take_outbox(), p.Telemetry)
+
+
+def test_simdevice_with_no_host_attached_keeps_running_and_stops_at_its_duration():
+    """Nobody reads the pty: like a UART, the board drops what it cannot send instead of blocking, so its
+    clock, watchdog and --duration keep working (it used to block for good once the pty buffer filled)."""
+    done = run_cli(
+        "simdevice", str(EXPERIMENTS / "paper_sil.yaml"), "--pty", "--clock", "realtime", "--duration", "1.0",
+        timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "serving on /dev/" in done.stdout
