@@ -505,3 +505,22 @@ def test_serve_starts_a_web_viewer_bound_to_loopback_only(runs):
     finally:
         if group is not None:
             os.killpg(int(group.group(1)), signal.SIGTERM)
+
+
+def test_view_without_a_display_keeps_the_live_recording_beside_the_log(runs, tmp_path, rerun_cli):
+    log = tmp_path / "run.mcap"
+    log.write_bytes(runs["device"]["log"].read_bytes())
+    live = tmp_path / "run.rrd"
+    live.write_bytes(runs["device"]["live"].read_bytes())  # what `twiplab run --view save` left there
+    r = subprocess.run(
+        [sys.executable, "-m", "twiplab", "view", str(log)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=_env_without_display(),
+    )
+    assert r.returncode == 0, r.stderr
+    assert live.read_bytes() == runs["device"]["live"].read_bytes()
+    other = tmp_path / "run.view.rrd"
+    assert f"saving the view to {other}" in r.stderr
+    verify(rerun_cli, other)

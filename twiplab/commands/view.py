@@ -67,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
         rrd = out
     else:
         mode = "serve" if args.serve else ("connect" if args.connect is not None else "spawn")
-        rrd = rrd_beside(args.log)
+        rrd = rrd_beside(args.log)  # where a fallback to save writes
+        if rrd.exists():  # e.g. the live view's recording of this run: keep it
+            rrd = rrd.with_suffix(".view.rrd")
     url = args.connect or view_cfg.get("url") or None
     target = resolve(
         mode, rrd_path=rrd, url=url, bind=bind, grpc_port=grpc_port, web_port=web_port, stderr=sys.stderr
