@@ -12,6 +12,16 @@ from hypothesis import HealthCheck, settings
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
 
+# The value range of each integer wire type (independent of the codec under test).
+INT_RANGES = {
+    "u8": (0, 255),
+    "u16": (0, 65535),
+    "u32": (0, 2**32 - 1),
+    "i8": (-128, 127),
+    "i16": (-32768, 32767),
+    "i32": (-(2**31), 2**31 - 1),
+}
+
 settings.register_profile(
     "twiplab", max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )

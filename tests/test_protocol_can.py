@@ -10,20 +10,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.conftest import INT_RANGES as RANGES
 from twiplab import protocol
 from twiplab.protocol.can import CanReassembler, can_ids, to_can_frames
 
 ROOT = Path(__file__).resolve().parents[1]
 VECTORS = json.loads((ROOT / "protocols/vectors/vectors.json").read_text())
 CLASSES = {info.name: info.message_class for info in protocol.MESSAGE_INFOS}
-RANGES = {
-    "u8": (0, 255),
-    "u16": (0, 65535),
-    "u32": (0, 2**32 - 1),
-    "i8": (-128, 127),
-    "i16": (-32768, 32767),
-    "i32": (-(2**31), 2**31 - 1),
-}
 
 
 DBC = cantools.database.load_file(str(ROOT / "protocols" / "twip.dbc"))

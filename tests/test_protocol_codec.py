@@ -32,14 +32,6 @@ MESSAGES = {m["name"]: m for m in DEFINITION["message"]}
 CLASSES = {info.name: info.message_class for info in protocol.MESSAGE_INFOS}
 # Independent of the codec: little-endian layout of each wire type.
 PACK = {"u8": "<B", "u16": "<H", "u32": "<I", "i8": "<b", "i16": "<h", "i32": "<i", "f32": "<f"}
-RANGES = {
-    "u8": (0, 255),
-    "u16": (0, 65535),
-    "u32": (0, 2**32 - 1),
-    "i8": (-128, 127),
-    "i16": (-32768, 32767),
-    "i32": (-(2**31), 2**31 - 1),
-}
 
 
 def _attr(field: dict) -> str:

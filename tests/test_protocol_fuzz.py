@@ -10,17 +10,10 @@ from binascii import crc32
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.conftest import INT_RANGES as RANGES
 from twiplab import protocol
 from twiplab.protocol import Decoded, StreamDecoder, encode_frame
 
-RANGES = {
-    "u8": (0, 255),
-    "u16": (0, 65535),
-    "u32": (0, 2**32 - 1),
-    "i8": (-128, 127),
-    "i16": (-32768, 32767),
-    "i32": (-(2**31), 2**31 - 1),
-}
 MAX_ENCODED = 72  # the spec's maximum frame after COBS, without the delimiter
 KNOWN_IDS = {info.msg_id for info in protocol.MESSAGE_INFOS}
 FAST = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])

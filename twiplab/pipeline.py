@@ -70,19 +70,25 @@ def controller_experiment(exp: Experiment, telemetry_rate_hz: float) -> Experime
     return out
 
 
+def make_estimator(exp: Experiment, scales: SensorScales) -> StateEstimator:
+    """The state estimator with the experiment's ``estimator`` settings (the host's, and the simulated
+    firmware's for ONBOARD mode)."""
+    e = exp.estimator
+    return StateEstimator(
+        scales,
+        mahony_kp=e.mahony_kp,
+        mahony_ki=e.mahony_ki,
+        use_magnetometer=e.use_magnetometer,
+        wheel_bandwidth_hz=e.wheel_bandwidth_hz,
+        imu_height_m=e.imu_height_m,
+        wheel_radius_m=exp.plant.params.R,
+        accel_compensation_filter_s=e.accel_compensation_filter_s,
+    )
+
+
 class ControlPipeline:
     def __init__(self, exp: Experiment, info: p.DeviceInfo) -> None:
-        e = exp.estimator
-        self.estimator = StateEstimator(
-            sensor_scales(info),
-            mahony_kp=e.mahony_kp,
-            mahony_ki=e.mahony_ki,
-            use_magnetometer=e.use_magnetometer,
-            wheel_bandwidth_hz=e.wheel_bandwidth_hz,
-            imu_height_m=e.imu_height_m,
-            wheel_radius_m=exp.plant.params.R,
-            accel_compensation_filter_s=e.accel_compensation_filter_s,
-        )
+        self.estimator = make_estimator(exp, sensor_scales(info))
         self.kind = exp.controller.type
         self.controller = (
             make_controller(controller_experiment(exp, info.telemetry_rate_Hz))

@@ -616,8 +616,8 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
     import json
 
     from twiplab.analysis import json_safe
-    from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
-    from twiplab.log.records import META_EXPERIMENT, META_RUN, META_SUMMARY
+    from twiplab.log.mcap_log import LogWriter
+    from twiplab.log.records import META_SUMMARY
 
     if kind != "device":
         from twiplab.control import make_controller
@@ -627,23 +627,13 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
         result = simulate(exp, make_controller(exp))
         write_sim_log(result, exp, out)
         return "simulation done"
-    from twiplab.commands.run import open_link
+    from twiplab.commands.run import open_link, write_run_header
     from twiplab.daemon import Daemon
 
     link, truth, _server = open_link(exp)
     try:
         with LogWriter(out) as log:
-            log.metadata(META_EXPERIMENT, experiment_metadata(exp))
-            log.metadata(
-                META_RUN,
-                run_metadata(
-                    "device",
-                    transport=exp.transport.kind,
-                    link=link.name,
-                    protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
-                    replay_of=exp.source,
-                ),
-            )
+            write_run_header(log, exp, link, replay_of=exp.source)
             outcome = Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
             log.metadata(META_SUMMARY, {"json": json.dumps(json_safe(outcome.summary))})
     finally:

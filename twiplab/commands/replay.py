@@ -138,7 +138,7 @@ def _print_closed_loop(res: Any) -> None:
         print(f"  report: {', '.join(str(v) for v in res.report.values())}")
 
 
-def run_check(spec_path: Path, out: Any = sys.stdout) -> tuple[list[str], dict[str, Any]]:
+def run_check(spec_path: Path) -> tuple[list[str], dict[str, Any]]:
     """Run what a replay/*.yaml asks for; (failures, results)."""
     from twiplab import replay as r
 

@@ -62,6 +62,22 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
     return [sink]
 
 
+def write_run_header(log: Any, exp: Experiment, link: SerialLink | CanLink, **extra: str) -> None:
+    """The metadata every device log starts with: the experiment, and what ran it over which link."""
+    log.metadata(META_EXPERIMENT, experiment_metadata(exp))
+    log.metadata(
+        META_RUN,
+        run_metadata(
+            "device",
+            transport=exp.transport.kind,
+            link=link.name,
+            protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
+            epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
+            **extra,
+        ),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     exp = load_experiment(args.experiment, args.overrides)
     if exp.controller.type != "none":
@@ -79,17 +95,7 @@ def run(args: argparse.Namespace) -> int:
     log: Any = writer if lockstep else ThreadedSink(writer)
     sinks: list[Any] = [log]
     try:
-        log.metadata(META_EXPERIMENT, experiment_metadata(exp))
-        log.metadata(
-            META_RUN,
-            run_metadata(
-                "device",
-                transport=exp.transport.kind,
-                link=link.name,
-                protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
-                epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
-            ),
-        )
+        write_run_header(log, exp, link)
         sinks.extend(_live_sinks(exp, args, out))
         daemon = Daemon(exp, link, sinks, truth=truth)
         try:

@@ -429,22 +429,13 @@ def onboard_controller(
 ) -> Callable[[float, p.Telemetry], tuple[float, float]]:
     """The board's own estimator + SMC for ONBOARD mode: returns (σ, u) and sets the board's duties."""
     from twiplab.control import make_controller
-    from twiplab.estimation import StateEstimator
+    from twiplab.pipeline import make_estimator
 
     smc_exp = replace(exp, controller=replace(exp.controller, type="smc"))
     smc_exp.source = exp.source
     ctrl = make_controller(smc_exp)
-    e = exp.estimator  # the firmware runs the same algorithms with the same settings as the host would
-    est = StateEstimator(
-        board.sensor_params.scales,
-        mahony_kp=e.mahony_kp,
-        mahony_ki=e.mahony_ki,
-        use_magnetometer=e.use_magnetometer,
-        wheel_bandwidth_hz=e.wheel_bandwidth_hz,
-        imu_height_m=e.imu_height_m,
-        wheel_radius_m=exp.plant.params.R,
-        accel_compensation_filter_s=e.accel_compensation_filter_s,
-    )
+    # the firmware runs the same algorithms with the same settings as the host would
+    est = make_estimator(exp, board.sensor_params.scales)
 
     def step(t: float, tel: p.Telemetry) -> tuple[float, float]:
         x = est.update(

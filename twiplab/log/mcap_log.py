@@ -434,6 +434,27 @@ def _iter_records(data: bytes, start: int, end: int) -> Iterator[tuple[int, int,
         pos = cend
 
 
+def parse_schema(buf: bytes, start: int) -> tuple[int, tuple[str, str, bytes]]:
+    """A Schema record's body: (id, (name, encoding, data))."""
+    b = _Buf(buf, start)
+    sid = b.u16()
+    name = b.string()
+    enc = b.string()
+    return sid, (name, enc, b.bytes32())
+
+
+def parse_channel(buf: bytes, start: int, schemas: dict[int, tuple[str, str, bytes]]) -> ChannelInfo:
+    """A Channel record's body, with its schema (empty if the schema is unknown)."""
+    b = _Buf(buf, start)
+    cid = b.u16()
+    sid = b.u16()
+    topic = b.string()
+    menc = b.string()
+    meta = b.strmap()
+    sname, senc, sdata = schemas.get(sid, ("", "", b""))
+    return ChannelInfo(cid, topic, menc, sname, senc, sdata, meta)
+
+
 def chunk_records(data: bytes, start: int, dctx: Any, path: Any) -> bytes:
     """The decompressed records of the Chunk record whose body starts at ``start``."""
     b = _Buf(data, start)
@@ -482,21 +503,13 @@ def scan_mcap(path: str | Path, *, want_topics: set[str] | None = None) -> ScanR
             if wanted is None or cid in wanted:
                 messages.append(RawMessage(cid, seq, lt, pt, buf[s + 22 : e]))
         elif op == 0x03:  # Schema
-            b = _Buf(buf, s)
-            sid = b.u16()
-            name = b.string()
-            enc = b.string()
-            schemas[sid] = (name, enc, b.bytes32())
+            sid, schema = parse_schema(buf, s)
+            schemas[sid] = schema
         elif op == 0x04:  # Channel
-            b = _Buf(buf, s)
-            cid = b.u16()
-            sid = b.u16()
-            topic = b.string()
-            menc = b.string()
-            meta = b.strmap()
-            sname, senc, sdata = schemas.get(sid, ("", "", b""))
+            ch = parse_channel(buf, s, schemas)
+            cid, topic = ch.id, ch.topic
             if cid not in channels:
-                channels[cid] = ChannelInfo(cid, topic, menc, sname, senc, sdata, meta)
+                channels[cid] = ch
                 if wanted is not None and topic in want_topics:  # type: ignore[operator]
                     wanted.add(cid)
 

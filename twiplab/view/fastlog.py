@@ -40,6 +40,8 @@ from twiplab.log.mcap_log import (
     chunk_records,
     decode_messages,
     default_specs,
+    parse_channel,
+    parse_schema,
     scan_mcap,
 )
 from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
@@ -79,21 +81,13 @@ class _Scanner:
                 p.raw.append(RawMessage(cid, seq, lt, pt, bytes(buf[s + 22 : e])))
             return True
         if op == 0x03:
-            b = _Buf(buf, s)
-            sid = b.u16()
-            name = b.string()
-            enc = b.string()
-            self.schemas[sid] = (name, enc, b.bytes32())
+            sid, schema = parse_schema(buf, s)
+            self.schemas[sid] = schema
         elif op == 0x04:
-            b = _Buf(buf, s)
-            cid = b.u16()
-            sid = b.u16()
-            topic = b.string()
-            menc = b.string()
-            meta = b.strmap()
-            sname, senc, sdata = self.schemas.get(sid, ("", "", b""))
+            ch = parse_channel(buf, s, self.schemas)
+            cid, topic = ch.id, ch.topic
             if cid not in self.channels:
-                self.channels[cid] = ChannelInfo(cid, topic, menc, sname, senc, sdata, meta)
+                self.channels[cid] = ch
                 if self.wanted is not None and topic in self.want:  # type: ignore[operator]
                     self.wanted.add(cid)
         return False
