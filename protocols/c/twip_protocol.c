@@ -209,6 +209,8 @@ static const uint8_t twip_command_can_part_len[1] = {6};
 static const uint8_t twip_param_get_can_part_len[1] = {2};
 static const uint8_t twip_param_set_can_part_len[1] = {6};
 static const uint8_t twip_param_value_can_part_len[1] = {7};
+static const uint8_t twip_hil_actuation_can_part_len[3] = {4, 6, 3};
+static const uint8_t twip_hil_sensors_can_part_len[7] = {4, 4, 6, 6, 6, 6, 2};
 
 typedef struct {
     uint8_t msg_id;
@@ -231,6 +233,8 @@ static const twip_message_desc_t twip_messages[TWIP_MESSAGE_COUNT] = {
     {TWIP_PARAM_GET_ID, TWIP_PARAM_GET_LEN, TWIP_PARAM_GET_CRC_EXTRA, TWIP_PARAM_GET_CAN_PARTS, TWIP_PARAM_GET_CAN_ID, 110u, twip_param_get_can_part_len},
     {TWIP_PARAM_SET_ID, TWIP_PARAM_SET_LEN, TWIP_PARAM_SET_CRC_EXTRA, TWIP_PARAM_SET_CAN_PARTS, TWIP_PARAM_SET_CAN_ID, 112u, twip_param_set_can_part_len},
     {TWIP_PARAM_VALUE_ID, TWIP_PARAM_VALUE_LEN, TWIP_PARAM_VALUE_CRC_EXTRA, TWIP_PARAM_VALUE_CAN_PARTS, TWIP_PARAM_VALUE_CAN_ID, 118u, twip_param_value_can_part_len},
+    {TWIP_HIL_ACTUATION_ID, TWIP_HIL_ACTUATION_LEN, TWIP_HIL_ACTUATION_CRC_EXTRA, TWIP_HIL_ACTUATION_CAN_PARTS, TWIP_HIL_ACTUATION_CAN_ID, 125u, twip_hil_actuation_can_part_len},
+    {TWIP_HIL_SENSORS_ID, TWIP_HIL_SENSORS_LEN, TWIP_HIL_SENSORS_CRC_EXTRA, TWIP_HIL_SENSORS_CAN_PARTS, TWIP_HIL_SENSORS_CAN_ID, 138u, twip_hil_sensors_can_part_len},
 };
 
 static const twip_message_desc_t *twip_find_message(uint8_t msg_id)
@@ -702,4 +706,72 @@ size_t twip_param_value_encode(const twip_param_value_t *msg, uint8_t seq, uint8
     uint8_t payload[TWIP_PARAM_VALUE_LEN];
     twip_param_value_pack(msg, payload);
     return twip_frame_encode(TWIP_PARAM_VALUE_ID, seq, payload, TWIP_PARAM_VALUE_LEN, out, out_size);
+}
+
+void twip_hil_actuation_pack(const twip_hil_actuation_t *msg, uint8_t *payload)
+{
+    twip_put_u32(&payload[0], (uint32_t)msg->step);
+    twip_put_u32(&payload[4], (uint32_t)msg->period_us);
+    twip_put_u16(&payload[8], (uint16_t)msg->duty_left_bp);
+    twip_put_u16(&payload[10], (uint16_t)msg->duty_right_bp);
+    payload[12] = (uint8_t)msg->armed;
+}
+
+void twip_hil_actuation_unpack(const uint8_t *payload, twip_hil_actuation_t *msg)
+{
+    msg->step = twip_get_u32(&payload[0]);
+    msg->period_us = twip_get_u32(&payload[4]);
+    msg->duty_left_bp = twip_get_i16(&payload[8]);
+    msg->duty_right_bp = twip_get_i16(&payload[10]);
+    msg->armed = twip_get_u8(&payload[12]);
+}
+
+size_t twip_hil_actuation_encode(const twip_hil_actuation_t *msg, uint8_t seq, uint8_t *out, size_t out_size)
+{
+    uint8_t payload[TWIP_HIL_ACTUATION_LEN];
+    twip_hil_actuation_pack(msg, payload);
+    return twip_frame_encode(TWIP_HIL_ACTUATION_ID, seq, payload, TWIP_HIL_ACTUATION_LEN, out, out_size);
+}
+
+void twip_hil_sensors_pack(const twip_hil_sensors_t *msg, uint8_t *payload)
+{
+    twip_put_u32(&payload[0], (uint32_t)msg->step);
+    twip_put_u32(&payload[4], (uint32_t)msg->encoder_left);
+    twip_put_u32(&payload[8], (uint32_t)msg->encoder_right);
+    twip_put_u16(&payload[12], (uint16_t)msg->gyro_x);
+    twip_put_u16(&payload[14], (uint16_t)msg->gyro_y);
+    twip_put_u16(&payload[16], (uint16_t)msg->gyro_z);
+    twip_put_u16(&payload[18], (uint16_t)msg->accel_x);
+    twip_put_u16(&payload[20], (uint16_t)msg->accel_y);
+    twip_put_u16(&payload[22], (uint16_t)msg->accel_z);
+    twip_put_u16(&payload[24], (uint16_t)msg->mag_x);
+    twip_put_u16(&payload[26], (uint16_t)msg->mag_y);
+    twip_put_u16(&payload[28], (uint16_t)msg->mag_z);
+    twip_put_u16(&payload[30], (uint16_t)msg->battery_voltage_mV);
+    twip_put_u16(&payload[32], (uint16_t)msg->imu_temperature_cdegC);
+}
+
+void twip_hil_sensors_unpack(const uint8_t *payload, twip_hil_sensors_t *msg)
+{
+    msg->step = twip_get_u32(&payload[0]);
+    msg->encoder_left = twip_get_i32(&payload[4]);
+    msg->encoder_right = twip_get_i32(&payload[8]);
+    msg->gyro_x = twip_get_i16(&payload[12]);
+    msg->gyro_y = twip_get_i16(&payload[14]);
+    msg->gyro_z = twip_get_i16(&payload[16]);
+    msg->accel_x = twip_get_i16(&payload[18]);
+    msg->accel_y = twip_get_i16(&payload[20]);
+    msg->accel_z = twip_get_i16(&payload[22]);
+    msg->mag_x = twip_get_i16(&payload[24]);
+    msg->mag_y = twip_get_i16(&payload[26]);
+    msg->mag_z = twip_get_i16(&payload[28]);
+    msg->battery_voltage_mV = twip_get_u16(&payload[30]);
+    msg->imu_temperature_cdegC = twip_get_i16(&payload[32]);
+}
+
+size_t twip_hil_sensors_encode(const twip_hil_sensors_t *msg, uint8_t seq, uint8_t *out, size_t out_size)
+{
+    uint8_t payload[TWIP_HIL_SENSORS_LEN];
+    twip_hil_sensors_pack(msg, payload);
+    return twip_frame_encode(TWIP_HIL_SENSORS_ID, seq, payload, TWIP_HIL_SENSORS_LEN, out, out_size);
 }

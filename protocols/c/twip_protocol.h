@@ -16,17 +16,17 @@ extern "C" {
 #endif
 
 #define TWIP_PROTOCOL_VERSION 1u
-#define TWIP_PROTOCOL_HASH 0x72298CF0ul
+#define TWIP_PROTOCOL_HASH 0x8D555207ul
 #define TWIP_HEADER_LEN 3u
 #define TWIP_CRC_LEN 4u
 #define TWIP_MAX_PAYLOAD_LEN 64u
 #define TWIP_MAX_FRAME_LEN 71u   /* header + payload + CRC, before COBS */
 #define TWIP_MAX_ENCODED_LEN 72u /* after COBS, without the 0x00 delimiter */
 #define TWIP_MAX_WIRE_LEN 73u    /* after COBS, with the 0x00 delimiter */
-#define TWIP_MESSAGE_COUNT 10u
+#define TWIP_MESSAGE_COUNT 12u
 #define TWIP_CAN_DATA_LEN 8u
 #define TWIP_CAN_MAX_PARTS 7u
-#define TWIP_CAN_BUFFER_LEN 125u
+#define TWIP_CAN_BUFFER_LEN 172u
 #define TWIP_PARAM_ALL 0xFFFFu
 
 /* Status codes (frame decoder, receiver, CAN reassembler). */
@@ -277,6 +277,43 @@ typedef struct {
     uint8_t status; /* u8: outcome of the request; ParamStatus */
 } twip_param_value_t;
 
+/* HilActuation: HIL: the firmware's PWM output for the next control period; the plant advances period_us and answers HilSensors. (device_to_host) */
+#define TWIP_HIL_ACTUATION_ID 0x40u
+#define TWIP_HIL_ACTUATION_LEN 13u
+#define TWIP_HIL_ACTUATION_CRC_EXTRA 0x78u
+#define TWIP_HIL_ACTUATION_CAN_ID 0x400u
+#define TWIP_HIL_ACTUATION_CAN_PARTS 3u
+typedef struct {
+    uint32_t step; /* u32: exchange counter since the firmware's reset (echoed by HilSensors) */
+    uint32_t period_us; /* u32 [us]: plant time to advance with these duties (0: just sample) */
+    int16_t duty_left_bp; /* i16 [bp]: left motor PWM duty, +-10000 = +-100 %; physical duty_left_pct = raw * 0.01 pct */
+    int16_t duty_right_bp; /* i16 [bp]: right motor PWM duty, +-10000 = +-100 %; physical duty_right_pct = raw * 0.01 pct */
+    uint8_t armed; /* u8: 1 if the H-bridges are enabled, 0 if the wheels coast */
+} twip_hil_actuation_t;
+
+/* HilSensors: HIL: the plant's sensor readings at the end of the period HilActuation asked for (raw counts, as the sensors give them). (host_to_device) */
+#define TWIP_HIL_SENSORS_ID 0x41u
+#define TWIP_HIL_SENSORS_LEN 34u
+#define TWIP_HIL_SENSORS_CRC_EXTRA 0x9Fu
+#define TWIP_HIL_SENSORS_CAN_ID 0x410u
+#define TWIP_HIL_SENSORS_CAN_PARTS 7u
+typedef struct {
+    uint32_t step; /* u32: the HilActuation.step this answers */
+    int32_t encoder_left; /* i32: left encoder counter (wheel relative to body, positive forward) */
+    int32_t encoder_right; /* i32: right encoder counter */
+    int16_t gyro_x; /* i16: gyro x, raw counts */
+    int16_t gyro_y; /* i16: gyro y, raw counts */
+    int16_t gyro_z; /* i16: gyro z, raw counts */
+    int16_t accel_x; /* i16: accelerometer x, raw counts */
+    int16_t accel_y; /* i16: accelerometer y, raw counts */
+    int16_t accel_z; /* i16: accelerometer z, raw counts */
+    int16_t mag_x; /* i16: magnetometer x, raw counts */
+    int16_t mag_y; /* i16: magnetometer y, raw counts */
+    int16_t mag_z; /* i16: magnetometer z, raw counts */
+    uint16_t battery_voltage_mV; /* u16 [mV]: battery voltage; physical battery_voltage_V = raw * 0.001 V */
+    int16_t imu_temperature_cdegC; /* i16 [cdegC]: IMU die temperature; physical imu_temperature_degC = raw * 0.01 degC */
+} twip_hil_sensors_t;
+
 /* ---- CRC and COBS --------------------------------------------------------------------------- */
 
 /* CRC-32/ISO-HDLC: poly 0x04C11DB7 reflected, init 0xFFFFFFFF, xorout 0xFFFFFFFF, check 0xCBF43926.
@@ -379,6 +416,12 @@ size_t twip_param_set_encode(const twip_param_set_t *msg, uint8_t seq, uint8_t *
 void twip_param_value_pack(const twip_param_value_t *msg, uint8_t *payload);
 void twip_param_value_unpack(const uint8_t *payload, twip_param_value_t *msg);
 size_t twip_param_value_encode(const twip_param_value_t *msg, uint8_t seq, uint8_t *out, size_t out_size);
+void twip_hil_actuation_pack(const twip_hil_actuation_t *msg, uint8_t *payload);
+void twip_hil_actuation_unpack(const uint8_t *payload, twip_hil_actuation_t *msg);
+size_t twip_hil_actuation_encode(const twip_hil_actuation_t *msg, uint8_t seq, uint8_t *out, size_t out_size);
+void twip_hil_sensors_pack(const twip_hil_sensors_t *msg, uint8_t *payload);
+void twip_hil_sensors_unpack(const uint8_t *payload, twip_hil_sensors_t *msg);
+size_t twip_hil_sensors_encode(const twip_hil_sensors_t *msg, uint8_t seq, uint8_t *out, size_t out_size);
 
 #ifdef __cplusplus
 }

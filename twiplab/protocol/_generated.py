@@ -18,7 +18,7 @@ from .quantize import quantize_f32, quantize_int
 
 PROTOCOL_NAME = "twip"
 PROTOCOL_VERSION = 1
-PROTOCOL_HASH = 0x72298CF0
+PROTOCOL_HASH = 0x8D555207
 PROTOCOL_HASH_STRING = (
     'twip 1\n'
     'message 1 HostHello: u32 protocol_hash\n'
@@ -31,6 +31,8 @@ PROTOCOL_HASH_STRING = (
     'message 48 ParamGet: u16 param_id\n'
     'message 49 ParamSet: u16 param_id, f32 value\n'
     'message 50 ParamValue: u16 param_id, f32 value, u8 status\n'
+    'message 64 HilActuation: u32 step, u32 period_us, i16 duty_left_bp, i16 duty_right_bp, u8 armed\n'
+    'message 65 HilSensors: u32 step, i32 encoder_left, i32 encoder_right, i16 gyro_x, i16 gyro_y, i16 gyro_z, i16 accel_x, i16 accel_y, i16 accel_z, i16 mag_x, i16 mag_y, i16 mag_z, u16 battery_voltage_mV, i16 imu_temperature_cdegC\n'
     'param 1 watchdog_timeout_ms\n'
     'param 2 telemetry_rate_Hz\n'
     'param 3 heartbeat_rate_Hz\n'
@@ -663,7 +665,125 @@ class ParamValue(NamedTuple):
         )
 
 
-Message: TypeAlias = HostHello | DeviceInfo | Heartbeat | Event | Telemetry | DeviceControl | Command | ParamGet | ParamSet | ParamValue
+class HilActuation(NamedTuple):
+    """HIL: the firmware's PWM output for the next control period; the plant advances period_us and answers HilSensors.
+
+    Serial id 0x40, device_to_host, 13-byte payload, CRC_EXTRA 0x78; CAN 0x400, 0x401, 0x402.
+    """
+
+    step: int
+    """u32: exchange counter since the firmware's reset (echoed by HilSensors)"""
+    period_us: int
+    """u32 [us]: plant time to advance with these duties (0: just sample)"""
+    duty_left_bp: int
+    """i16 [bp]: left motor PWM duty, +-10000 = +-100 %; physical duty_left_pct = raw * 0.01 pct"""
+    duty_right_bp: int
+    """i16 [bp]: right motor PWM duty, +-10000 = +-100 %; physical duty_right_pct = raw * 0.01 pct"""
+    armed: int
+    """u8: 1 if the H-bridges are enabled, 0 if the wheels coast"""
+
+    MSG_ID = 0x40
+
+    def physical(self) -> dict[str, float]:
+        """The values in physical units, keyed by name + physical unit."""
+        return {
+            "step": self.step,
+            "period_us": self.period_us,
+            "duty_left_pct": self.duty_left_bp * 0.01,
+            "duty_right_pct": self.duty_right_bp * 0.01,
+            "armed": self.armed,
+        }
+
+    @classmethod
+    def from_physical(cls, *, step: float, period_us: float, duty_left_pct: float, duty_right_pct: float, armed: float) -> HilActuation:
+        """Quantise physical values: round to nearest, clamp to the wire type's range."""
+        return cls(
+            quantize_int(step, 1.0, 0, 4294967295),
+            quantize_int(period_us, 1.0, 0, 4294967295),
+            quantize_int(duty_left_pct, 0.01, -32768, 32767),
+            quantize_int(duty_right_pct, 0.01, -32768, 32767),
+            quantize_int(armed, 1.0, 0, 255),
+        )
+
+
+class HilSensors(NamedTuple):
+    """HIL: the plant's sensor readings at the end of the period HilActuation asked for (raw counts, as the sensors give them).
+
+    Serial id 0x41, host_to_device, 34-byte payload, CRC_EXTRA 0x9F; CAN 0x410, 0x411, 0x412, 0x413, 0x414, 0x415, 0x416.
+    """
+
+    step: int
+    """u32: the HilActuation.step this answers"""
+    encoder_left: int
+    """i32: left encoder counter (wheel relative to body, positive forward)"""
+    encoder_right: int
+    """i32: right encoder counter"""
+    gyro_x: int
+    """i16: gyro x, raw counts"""
+    gyro_y: int
+    """i16: gyro y, raw counts"""
+    gyro_z: int
+    """i16: gyro z, raw counts"""
+    accel_x: int
+    """i16: accelerometer x, raw counts"""
+    accel_y: int
+    """i16: accelerometer y, raw counts"""
+    accel_z: int
+    """i16: accelerometer z, raw counts"""
+    mag_x: int
+    """i16: magnetometer x, raw counts"""
+    mag_y: int
+    """i16: magnetometer y, raw counts"""
+    mag_z: int
+    """i16: magnetometer z, raw counts"""
+    battery_voltage_mV: int
+    """u16 [mV]: battery voltage; physical battery_voltage_V = raw * 0.001 V"""
+    imu_temperature_cdegC: int
+    """i16 [cdegC]: IMU die temperature; physical imu_temperature_degC = raw * 0.01 degC"""
+
+    MSG_ID = 0x41
+
+    def physical(self) -> dict[str, float]:
+        """The values in physical units, keyed by name + physical unit."""
+        return {
+            "step": self.step,
+            "encoder_left": self.encoder_left,
+            "encoder_right": self.encoder_right,
+            "gyro_x": self.gyro_x,
+            "gyro_y": self.gyro_y,
+            "gyro_z": self.gyro_z,
+            "accel_x": self.accel_x,
+            "accel_y": self.accel_y,
+            "accel_z": self.accel_z,
+            "mag_x": self.mag_x,
+            "mag_y": self.mag_y,
+            "mag_z": self.mag_z,
+            "battery_voltage_V": self.battery_voltage_mV * 0.001,
+            "imu_temperature_degC": self.imu_temperature_cdegC * 0.01,
+        }
+
+    @classmethod
+    def from_physical(cls, *, step: float, encoder_left: float, encoder_right: float, gyro_x: float, gyro_y: float, gyro_z: float, accel_x: float, accel_y: float, accel_z: float, mag_x: float, mag_y: float, mag_z: float, battery_voltage_V: float, imu_temperature_degC: float) -> HilSensors:
+        """Quantise physical values: round to nearest, clamp to the wire type's range."""
+        return cls(
+            quantize_int(step, 1.0, 0, 4294967295),
+            quantize_int(encoder_left, 1.0, -2147483648, 2147483647),
+            quantize_int(encoder_right, 1.0, -2147483648, 2147483647),
+            quantize_int(gyro_x, 1.0, -32768, 32767),
+            quantize_int(gyro_y, 1.0, -32768, 32767),
+            quantize_int(gyro_z, 1.0, -32768, 32767),
+            quantize_int(accel_x, 1.0, -32768, 32767),
+            quantize_int(accel_y, 1.0, -32768, 32767),
+            quantize_int(accel_z, 1.0, -32768, 32767),
+            quantize_int(mag_x, 1.0, -32768, 32767),
+            quantize_int(mag_y, 1.0, -32768, 32767),
+            quantize_int(mag_z, 1.0, -32768, 32767),
+            quantize_int(battery_voltage_V, 0.001, 0, 65535),
+            quantize_int(imu_temperature_degC, 0.01, -32768, 32767),
+        )
+
+
+Message: TypeAlias = HostHello | DeviceInfo | Heartbeat | Event | Telemetry | DeviceControl | Command | ParamGet | ParamSet | ParamValue | HilActuation | HilSensors
 
 MESSAGE_INFOS: tuple[MessageInfo, ...] = (
     MessageInfo(
@@ -893,5 +1013,64 @@ MESSAGE_INFOS: tuple[MessageInfo, ...] = (
             FieldInfo('status', 'status', 'u8', '', '', 1.0, 'ParamStatus', 6, 'outcome of the request'),
         ),
         doc="A parameter's value, answering ParamGet or ParamSet.",
+    ),
+    MessageInfo(
+        name='HilActuation',
+        snake_name='hil_actuation',
+        message_class=HilActuation,
+        msg_id=0x40,
+        direction='device_to_host',
+        payload_format='<IIhhB',
+        payload_len=13,
+        crc_extra=0x78,
+        can_parts=(
+            CanPartInfo(0x400, 0, 4),
+            CanPartInfo(0x401, 4, 6),
+            CanPartInfo(0x402, 10, 3),
+        ),
+        fields=(
+            FieldInfo('step', 'step', 'u32', '', '', 1.0, None, 0, "exchange counter since the firmware's reset (echoed by HilSensors)"),
+            FieldInfo('period_us', 'period_us', 'u32', 'us', 'us', 1.0, None, 4, 'plant time to advance with these duties (0: just sample)'),
+            FieldInfo('duty_left_bp', 'duty_left_pct', 'i16', 'bp', 'pct', 0.01, None, 8, 'left motor PWM duty, +-10000 = +-100 %'),
+            FieldInfo('duty_right_bp', 'duty_right_pct', 'i16', 'bp', 'pct', 0.01, None, 10, 'right motor PWM duty, +-10000 = +-100 %'),
+            FieldInfo('armed', 'armed', 'u8', '', '', 1.0, None, 12, '1 if the H-bridges are enabled, 0 if the wheels coast'),
+        ),
+        doc="HIL: the firmware's PWM output for the next control period; the plant advances period_us and answers HilSensors.",
+    ),
+    MessageInfo(
+        name='HilSensors',
+        snake_name='hil_sensors',
+        message_class=HilSensors,
+        msg_id=0x41,
+        direction='host_to_device',
+        payload_format='<IiihhhhhhhhhHh',
+        payload_len=34,
+        crc_extra=0x9F,
+        can_parts=(
+            CanPartInfo(0x410, 0, 4),
+            CanPartInfo(0x411, 4, 4),
+            CanPartInfo(0x412, 8, 6),
+            CanPartInfo(0x413, 14, 6),
+            CanPartInfo(0x414, 20, 6),
+            CanPartInfo(0x415, 26, 6),
+            CanPartInfo(0x416, 32, 2),
+        ),
+        fields=(
+            FieldInfo('step', 'step', 'u32', '', '', 1.0, None, 0, 'the HilActuation.step this answers'),
+            FieldInfo('encoder_left', 'encoder_left', 'i32', '', '', 1.0, None, 4, 'left encoder counter (wheel relative to body, positive forward)'),
+            FieldInfo('encoder_right', 'encoder_right', 'i32', '', '', 1.0, None, 8, 'right encoder counter'),
+            FieldInfo('gyro_x', 'gyro_x', 'i16', '', '', 1.0, None, 12, 'gyro x, raw counts'),
+            FieldInfo('gyro_y', 'gyro_y', 'i16', '', '', 1.0, None, 14, 'gyro y, raw counts'),
+            FieldInfo('gyro_z', 'gyro_z', 'i16', '', '', 1.0, None, 16, 'gyro z, raw counts'),
+            FieldInfo('accel_x', 'accel_x', 'i16', '', '', 1.0, None, 18, 'accelerometer x, raw counts'),
+            FieldInfo('accel_y', 'accel_y', 'i16', '', '', 1.0, None, 20, 'accelerometer y, raw counts'),
+            FieldInfo('accel_z', 'accel_z', 'i16', '', '', 1.0, None, 22, 'accelerometer z, raw counts'),
+            FieldInfo('mag_x', 'mag_x', 'i16', '', '', 1.0, None, 24, 'magnetometer x, raw counts'),
+            FieldInfo('mag_y', 'mag_y', 'i16', '', '', 1.0, None, 26, 'magnetometer y, raw counts'),
+            FieldInfo('mag_z', 'mag_z', 'i16', '', '', 1.0, None, 28, 'magnetometer z, raw counts'),
+            FieldInfo('battery_voltage_mV', 'battery_voltage_V', 'u16', 'mV', 'V', 0.001, None, 30, 'battery voltage'),
+            FieldInfo('imu_temperature_cdegC', 'imu_temperature_degC', 'i16', 'cdegC', 'degC', 0.01, None, 32, 'IMU die temperature'),
+        ),
+        doc="HIL: the plant's sensor readings at the end of the period HilActuation asked for (raw counts, as the sensors give them).",
     ),
 )

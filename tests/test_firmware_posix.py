@@ -1,0 +1,220 @@
+"""The C firmware (firmware/core on the generated codec, native POSIX port) obeys protocols/README.md:
+the same contract the simulated board follows, tested through a real pty."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+from tests.firmware_support import Board, build_posix
+from twiplab import protocol as p
+
+F = p.StatusFlags
+
+
+@pytest.fixture(scope="module")
+def exe(tmp_path_factory):
+    return build_posix(tmp_path_factory.mktemp("fw"))
+
+
+@pytest.fixture
+def board(exe):
+    b = Board(exe)
+    yield b
+    b.close()
+
+
+def is_event(code):
+    return lambda m: isinstance(m, p.Event) and m.code == code
+
+
+def test_boot_announces_itself_and_answers_every_hello(board):
+    # (the boot DeviceInfo went out before this host opened the port: see the reset test)
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry))  # Telemetry runs from reset, before any hello
+    assert tel.device_mode == p.Mode.DISARMED and not tel.status_flags & F.HANDSHAKE_OK
+    info = board.hello()
+    assert info.handshake == p.Handshake.MATCH and info.protocol_hash == p.PROTOCOL_HASH
+    assert info.reset_cause == p.ResetCause.POWER_ON
+    assert (info.encoder_counts_per_rev, info.telemetry_rate_Hz, info.watchdog_timeout_ms) == (1920, 500, 100)
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry) and m.status_flags & F.HANDSHAKE_OK)
+    # a later mismatching hello withdraws the handshake
+    assert board.hello(p.PROTOCOL_HASH ^ 1).handshake == p.Handshake.MISMATCH
+    board.wait(lambda m: isinstance(m, p.Telemetry) and not m.status_flags & F.HANDSHAKE_OK)
+
+
+@pytest.mark.parametrize("hello", [None, p.PROTOCOL_HASH ^ 0x100])
+def test_arming_is_refused_without_a_matching_handshake(board, hello):
+    if hello is not None:
+        assert board.hello(hello).handshake == p.Handshake.MISMATCH
+    board.command(p.Mode.ARMED, 3000, 3000)
+    refused = board.wait(is_event(p.EventCode.ARM_REFUSED))
+    assert refused.detail & F.HANDSHAKE_OK
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+    assert tel.device_mode == p.Mode.DISARMED and tel.applied_duty_left_bp == 0
+
+
+def test_arms_applies_clipped_duties_and_disarms(board):
+    board.hello()
+    board.command(p.Mode.ARMED, 9900, -2500)
+    armed = board.wait(is_event(p.EventCode.ARMED))
+    assert armed.detail == p.Mode.ARMED
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry) and m.device_mode == p.Mode.ARMED)
+    assert tel.status_flags & F.ARMED
+    assert (tel.applied_duty_left_bp, tel.applied_duty_right_bp) == (9500, -2500)  # duty_limit_pct 95
+    board.command(p.Mode.DISARMED)
+    board.wait(is_event(p.EventCode.DISARMED))
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry) and m.device_mode == p.Mode.DISARMED)
+    assert tel.applied_duty_left_bp == 0 and not tel.status_flags & F.ARMED
+
+
+def test_every_parameter_of_the_definition(board):
+    board.send(p.ParamGet(p.PARAM_ALL))
+    values = {}
+    while len(values) < len(p.PARAMS):
+        v = board.wait(lambda m: isinstance(m, p.ParamValue))
+        values[v.param_id] = v
+    for info in p.PARAMS:
+        got = values[info.id]
+        assert got.status == p.ParamStatus.OK and got.value == pytest.approx(info.default, rel=1e-6), (
+            info.name
+        )
+        # out of range is refused with the current value
+        board.send(p.ParamSet(info.id, float(info.maximum) * 2 + 1))
+        v = board.wait(lambda m, i=info.id: isinstance(m, p.ParamValue) and m.param_id == i)
+        assert v.status == p.ParamStatus.OUT_OF_RANGE and v.value == pytest.approx(info.default, rel=1e-6)
+        new = float(info.allowed[0]) if info.allowed else float(info.minimum)
+        board.send(p.ParamSet(info.id, new))
+        v = board.wait(lambda m, i=info.id: isinstance(m, p.ParamValue) and m.param_id == i)
+        assert v.status == p.ParamStatus.OK and v.value == pytest.approx(new, rel=1e-6), info.name
+        assert board.wait(is_event(p.EventCode.PARAM_CHANGED)).detail == info.id
+        board.send(p.ParamGet(info.id))
+        v = board.wait(lambda m, i=info.id: isinstance(m, p.ParamValue) and m.param_id == i)
+        assert v.value == pytest.approx(new, rel=1e-6)
+    board.send(p.ParamGet(999))
+    assert board.wait(lambda m: isinstance(m, p.ParamValue)).status == p.ParamStatus.UNKNOWN_PARAM
+    board.send(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, float("nan")))
+    assert board.wait(lambda m: isinstance(m, p.ParamValue)).status == p.ParamStatus.OUT_OF_RANGE
+    board.send(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 100.5))  # an integer parameter
+    assert board.wait(lambda m: isinstance(m, p.ParamValue)).status == p.ParamStatus.OUT_OF_RANGE
+
+
+def test_parameters_that_need_a_disarmed_board_are_refused_while_armed(board):
+    board.hello()
+    board.command(p.Mode.ARMED)
+    board.wait(is_event(p.EventCode.ARMED))
+    board.send(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 200.0))
+    board.command(p.Mode.ARMED)
+    v = board.wait(lambda m: isinstance(m, p.ParamValue))
+    assert v.status == p.ParamStatus.REJECTED_WHILE_ARMED and v.value == 100.0
+    board.send(p.ParamSet(p.Param.DUTY_LIMIT_PCT, 50.0))  # writable always
+    board.command(p.Mode.ARMED)
+    assert board.wait(lambda m: isinstance(m, p.ParamValue)).status == p.ParamStatus.OK
+
+
+def test_watchdog_disarms_a_silent_host_within_its_timeout_and_latches(board):
+    board.hello()
+    board.send(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 40.0))
+    board.wait(lambda m: isinstance(m, p.ParamValue))
+    board.command(p.Mode.ARMED, 1000, 1000)
+    board.wait(is_event(p.EventCode.ARMED))
+    trip = board.wait(is_event(p.EventCode.WATCHDOG_TRIP))  # the host says nothing more
+    assert 40 <= trip.detail <= 40 + 2 * 2  # ms since the last Command, at most one 2 ms period late
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+    assert tel.device_mode == p.Mode.DISARMED and tel.status_flags & F.WATCHDOG_TRIPPED
+    assert tel.applied_duty_left_bp == 0
+    board.command(p.Mode.ARMED)  # straight from the fault to ARMED: refused
+    assert board.wait(is_event(p.EventCode.ARM_REFUSED)).detail & F.WATCHDOG_TRIPPED
+    board.command(p.Mode.DISARMED)
+    board.command(p.Mode.ARMED)
+    board.wait(is_event(p.EventCode.ARMED))
+
+
+def test_tilt_cutoff_disarms_a_board_beyond_the_limit(exe):
+    b = Board(exe, "--bench-pitch-rad", "0.9")
+    try:
+        b.hello()
+        b.command(p.Mode.ARMED, 2000, 2000)
+        b.wait(is_event(p.EventCode.ARMED))
+        cut = b.wait(is_event(p.EventCode.TILT_LIMIT), feed=lambda: b.command(p.Mode.ARMED, 2000, 2000))
+        assert cut.detail == pytest.approx(900, abs=5)  # pitch in mrad
+        tel = b.wait(lambda m: isinstance(m, p.Telemetry))
+        assert tel.status_flags & F.TILT_CUTOFF and tel.device_mode == p.Mode.DISARMED
+        # the condition is still there: DISARMED cannot clear it for good, arming is refused again
+        b.command(p.Mode.DISARMED)
+        b.command(p.Mode.ARMED)
+        b.wait(is_event(p.EventCode.ARMED))
+        b.wait(is_event(p.EventCode.TILT_LIMIT), feed=lambda: b.command(p.Mode.ARMED))
+    finally:
+        b.close()
+
+
+def test_low_battery_for_one_second_disarms(exe):
+    b = Board(exe, "--battery-mV", "9000", "--clock", "lockstep")
+    try:
+        b.hello()
+        b.command(p.Mode.ARMED)
+        b.wait(is_event(p.EventCode.ARMED))
+        low = b.wait(is_event(p.EventCode.LOW_BATTERY), timeout_s=30, feed=lambda: b.command(p.Mode.ARMED))
+        assert low.detail == 9000
+        tels = [m for m in b.received if isinstance(m, p.Telemetry) and m.device_mode == p.Mode.ARMED]
+        assert tels[-1].time_us - tels[0].time_us >= 998_000  # below the cut-off for 1 s of device time
+    finally:
+        b.close()
+
+
+def test_estop_is_latched_until_disarmed(board):
+    board.hello()
+    board.command(p.Mode.ARMED)
+    board.wait(is_event(p.EventCode.ARMED))
+    board.command(p.Mode.ESTOP)
+    board.wait(is_event(p.EventCode.ESTOP))
+    board.command(p.Mode.ARMED)
+    assert board.wait(is_event(p.EventCode.ARM_REFUSED)).detail & F.ESTOP
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+    assert tel.device_mode == p.Mode.ESTOP and tel.status_flags & F.ESTOP
+
+
+def test_onboard_without_a_design_is_refused(board):
+    board.hello()
+    board.command(p.Mode.ONBOARD)
+    board.wait(is_event(p.EventCode.ARM_REFUSED))
+    assert board.wait(lambda m: isinstance(m, p.Telemetry)).device_mode == p.Mode.DISARMED
+
+
+def test_corrupted_frames_are_counted_and_cost_only_themselves(board):
+    good = p.encode_frame(p.HostHello(p.PROTOCOL_HASH), 0)
+    bad_crc = bytearray(good)
+    bad_crc[4] ^= 0x40
+    board.link.transport.write(b"\x13\x37garbage\x00" + bytes(bad_crc) + b"\xff" * 100 + b"\x00" + good)
+    assert board.wait(lambda m: isinstance(m, p.DeviceInfo) and m.handshake == p.Handshake.MATCH)
+    board.wait(lambda m: isinstance(m, p.Telemetry) and m.status_flags & F.RX_ERRORS)
+    hb = board.wait(lambda m: isinstance(m, p.Heartbeat), timeout_s=2)
+    assert hb.rx_frames_rejected == 3 and hb.rx_frames_ok == 1
+    board.wait(lambda m: isinstance(m, p.Telemetry) and not m.status_flags & F.RX_ERRORS)
+
+
+def test_reset_restarts_the_contract(board):
+    board.hello()
+    board.command(p.Mode.ARMED)
+    board.wait(is_event(p.EventCode.ARMED))
+    board.proc.send_signal(signal.SIGHUP)  # the port's reset button
+    info = board.wait(lambda m: isinstance(m, p.DeviceInfo))
+    assert info.handshake == p.Handshake.NO_HELLO and info.reset_cause == p.ResetCause.SOFTWARE
+    assert board.wait(lambda m: isinstance(m, p.Event)).code == p.EventCode.RESET
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+    assert tel.device_mode == p.Mode.DISARMED and tel.time_us < 100_000  # device time restarts too
+    board.command(p.Mode.ARMED)  # the handshake does not survive a reset
+    assert board.wait(is_event(p.EventCode.ARM_REFUSED)).detail & F.HANDSHAKE_OK
+
+
+def test_heartbeat_reports_mode_counters_and_round_trip(board):
+    board.hello()
+    tel_seq = None
+
+    def echo() -> None:
+        board.send(p.Command(0, 0, int(p.Mode.ARMED), tel_seq or 0))
+
+    board.wait(lambda m: isinstance(m, p.Telemetry))
+    hb = board.wait(lambda m: isinstance(m, p.Heartbeat) and m.device_mode == p.Mode.ARMED, feed=echo)
+    assert hb.status_flags & F.ARMED and hb.rx_frames_ok >= 2 and hb.rx_frames_rejected == 0
