@@ -17,6 +17,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("design", help="print the controller design (paper eqs. 7-40) for an experiment")
     p.add_argument("experiment", help="experiment YAML file")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    p.add_argument(
+        "--emit-c",
+        metavar="DIR",
+        help="write the design as single-precision C for the firmware (twip_design.h/.c) into DIR",
+    )
     add_set_option(p)
     return p
 
@@ -62,6 +67,17 @@ def report(d: SmcDesign, exp_name: str, lqr_k: np.ndarray | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     exp = load_experiment(args.experiment, args.overrides)
+    if args.emit_c:
+        from pathlib import Path
+
+        from twiplab.emit_c import emit_design
+
+        emitted = emit_design(exp, Path(args.emit_c))
+        print(
+            f"design: wrote {emitted.header} and {emitted.source} "
+            f"(experiment {exp.name}, hash 0x{emitted.experiment_hash:08x})"
+        )
+        return 0
     d = smc_design_for(exp)
     k = lqr_gain_for(exp)
     if args.json:
