@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -40,14 +41,18 @@ def build_posix(build_dir: Path, design: Path | None = None) -> Path:
 class Board:
     """The native firmware in a subprocess, with the test as its host on the pty."""
 
-    def __init__(self, exe: Path, *args: str) -> None:
-        self.proc = subprocess.Popen(
-            [str(exe), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline()  # "twip-firmware: serving on /dev/pts/N (clock)"
-        assert line.startswith("twip-firmware: serving on "), line
-        self.path = line.split(" serving on ")[1].split(" (")[0]
+    def __init__(self, exe: Path | None, *args: str, port: str | None = None) -> None:
+        self.proc: subprocess.Popen[str] | None = None
+        if exe is not None:
+            self.proc = subprocess.Popen(
+                [str(exe), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+            assert self.proc.stdout is not None
+            line = self.proc.stdout.readline()  # "twip-firmware: serving on /dev/pts/N (clock)"
+            assert line.startswith("twip-firmware: serving on "), line
+            port = line.split(" serving on ")[1].split(" (")[0]
+        assert port is not None
+        self.path = port
         self.link = SerialLink(SerialTransport(self.path))
         self.received: list[Any] = []
         self._pending: list[Any] = []
@@ -59,6 +64,11 @@ class Board:
         while time.monotonic() < end:
             self.link.receive(0.01)
         self._pending.clear()
+
+    @classmethod
+    def attach(cls, port: str) -> Board:
+        """The test as the host of a board someone else started."""
+        return cls(None, port=port)
 
     def send(self, msg: Any) -> None:
         self.link.send(msg)
@@ -88,6 +98,38 @@ class Board:
 
     def close(self) -> None:
         self.link.close()
-        if self.proc.poll() is None:
+        if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
             self.proc.wait(10)
+
+
+class HilRig:
+    """`twiplab simdevice EXP --hil` (the plant) and a firmware executable connected to it (the board)."""
+
+    def __init__(self, experiment: Path, firmware: list[str], *overrides: str) -> None:
+        sets = [a for o in overrides for a in ("--set", o)]
+        self.plant = subprocess.Popen(
+            [sys.executable, "-m", "twiplab", "simdevice", str(experiment), "--hil", *sets],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert self.plant.stdout is not None
+        line = self.plant.stdout.readline()  # "simdevice: HIL plant on socket://127.0.0.1:PORT"
+        assert line.startswith("simdevice: HIL plant on socket://"), line
+        self.hil_address = line.rsplit("//", 1)[1].strip()
+        self.board = subprocess.Popen(
+            [*firmware, "--hil", self.hil_address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        assert self.board.stdout is not None
+        line = self.board.stdout.readline()
+        assert line.startswith("twip-firmware: serving on "), line + (
+            self.board.stderr.read() if self.board.stderr else ""
+        )
+        self.port = line.split(" serving on ")[1].split(" (")[0]
+
+    def close(self) -> None:
+        for proc in (self.board, self.plant):
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(10)

@@ -198,6 +198,7 @@ def test_reset_restarts_the_contract(board):
     board.hello()
     board.command(p.Mode.ARMED)
     board.wait(is_event(p.EventCode.ARMED))
+    assert board.proc is not None
     board.proc.send_signal(signal.SIGHUP)  # the port's reset button
     info = board.wait(lambda m: isinstance(m, p.DeviceInfo))
     assert info.handshake == p.Handshake.NO_HELLO and info.reset_cause == p.ResetCause.SOFTWARE

@@ -25,6 +25,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     where.add_argument(
         "--can", metavar="INTERFACE:CHANNEL", help="serve on a python-can bus, e.g. socketcan:vcan0"
     )
+    p.add_argument(
+        "--hil",
+        action="store_true",
+        help="serve only the plant, to a firmware in the loop (HIL link on --tcp PORT, default any free port)",
+    )
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="override device.clock")
     p.add_argument("--bind", default="127.0.0.1", help="address for --tcp (default 127.0.0.1)")
     p.add_argument("--duration", type=float, help="stop after this many seconds of wall time")
@@ -45,6 +50,16 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     try:
+        if args.hil:
+            from twiplab.device.hil import serve_hil
+
+            listener = socket.create_server((args.bind, args.tcp or 0))
+            port = listener.getsockname()[1]
+            print(f"simdevice: HIL plant on socket://{args.bind}:{port}", flush=True)
+            conn, peer = listener.accept()
+            listener.close()
+            serve_hil(exp, conn, f"hil {peer[0]}:{peer[1]}")
+            return 0
         if args.can:
             interface, _, channel = args.can.partition(":")
             if not channel:
