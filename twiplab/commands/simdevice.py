@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--hil",
         action="store_true",
-        help="serve only the plant, to a firmware in the loop (HIL link on --tcp PORT, default any free port)",
+        help="serve only the plant to a firmware in the loop (HIL link on --tcp PORT, default: a free port)",
     )
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="override device.clock")
     p.add_argument("--bind", default="127.0.0.1", help="address for --tcp (default 127.0.0.1)")
