@@ -8,7 +8,7 @@ WARN = -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -Wshadow -Wst
 CFLAGS ?= -O2 -g
 ROOT := $(dir $(abspath $(lastword $(MAKEFILE_LIST))))
 PROTO := $(ROOT)../protocols/c
-CORE_SRC := $(ROOT)core/twip_fw.c $(PROTO)/twip_protocol.c
+CORE_SRC := $(ROOT)core/twip_fw.c $(ROOT)core/twip_hil.c $(ROOT)core/twip_loop.c $(PROTO)/twip_protocol.c
 ifneq ($(DESIGN),)
 ONBOARD_SRC := $(ROOT)core/twip_onboard_design.c $(abspath $(DESIGN))/twip_design.c
 ONBOARD_DEF := -DTWIP_HAVE_DESIGN -I$(abspath $(DESIGN))
@@ -17,15 +17,32 @@ ONBOARD_SRC := $(ROOT)core/twip_onboard_none.c
 ONBOARD_DEF :=
 endif
 INC := -I$(ROOT)core -I$(PROTO)
-POSIX_SRC := $(ROOT)ports/posix/main.c $(ROOT)ports/posix/hil_client.c
+POSIX_SRC := $(ROOT)ports/posix/main.c
 
-.PHONY: all posix clean
+.PHONY: all posix qemu clean
 all: posix
+
+# ---- QEMU netduinoplus2 (STM32F405, Cortex-M4F) --------------------------------------------------------
+ARM_CC ?= arm-none-eabi-gcc
+ARM_SIZE ?= arm-none-eabi-size
+ARM_FLAGS = -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -ffunction-sections -fdata-sections \
+	-fstack-usage -Os -g
+ARM_LD = -T$(ROOT)ports/qemu/link.ld -nostartfiles --specs=nano.specs --specs=nosys.specs -Wl,--gc-sections
+QEMU_SRC := $(ROOT)ports/qemu/startup.c $(ROOT)ports/qemu/main.c
+
+qemu: $(BUILD)/qemu/twip_qemu.elf
+
+$(BUILD)/qemu/twip_qemu.elf: $(CORE_SRC) $(ONBOARD_SRC) $(QEMU_SRC) $(wildcard $(ROOT)core/*.h) $(ROOT)ports/qemu/stm32f4.h \
+		$(ROOT)ports/qemu/link.ld $(PROTO)/twip_protocol.h $(wildcard $(DESIGN)/*.h)
+	@mkdir -p $(dir $@)
+	cd $(dir $@) && $(ARM_CC) $(WARN) $(ARM_FLAGS) $(INC) $(ONBOARD_DEF) -I$(ROOT)ports/qemu -o $(notdir $@) \
+		$(CORE_SRC) $(ONBOARD_SRC) $(QEMU_SRC) $(ARM_LD) -lm
+	$(ARM_SIZE) $@
 
 posix: $(BUILD)/posix/twip_posix
 
 $(BUILD)/posix/twip_posix: $(CORE_SRC) $(ONBOARD_SRC) $(POSIX_SRC) $(wildcard $(ROOT)core/*.h) \
-		$(PROTO)/twip_protocol.h $(ROOT)ports/posix/hil_client.h $(wildcard $(DESIGN)/*.h)
+		$(PROTO)/twip_protocol.h $(wildcard $(DESIGN)/*.h)
 	@mkdir -p $(dir $@)
 	$(CC) $(WARN) $(CFLAGS) $(INC) $(ONBOARD_DEF) -I$(ROOT)ports/posix -o $@ $(CORE_SRC) $(ONBOARD_SRC) $(POSIX_SRC) -lm
 

@@ -112,14 +112,23 @@ def test_parameters_that_need_a_disarmed_board_are_refused_while_armed(board):
     assert board.wait(lambda m: isinstance(m, p.ParamValue)).status == p.ParamStatus.OK
 
 
-def test_watchdog_disarms_a_silent_host_within_its_timeout_and_latches(board):
+def test_watchdog_disarms_a_silent_host_within_its_timeout_and_latches(exe):
+    # on the lockstep clock device time is exact (a stall of this shared machine is not a late watchdog)
+    b = Board(exe, "--clock", "lockstep")
+    try:
+        watchdog_case(b)
+    finally:
+        b.close()
+
+
+def watchdog_case(board: Board) -> None:
     board.hello()
     board.send(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 40.0))
     board.wait(lambda m: isinstance(m, p.ParamValue))
     board.command(p.Mode.ARMED, 1000, 1000)
     board.wait(is_event(p.EventCode.ARMED))
     trip = board.wait(is_event(p.EventCode.WATCHDOG_TRIP))  # the host says nothing more
-    assert 40 <= trip.detail <= 40 + 2 * 2  # ms since the last Command, at most one 2 ms period late
+    assert 40 <= trip.detail <= 40 + 2  # ms since the last Command, at most one 2 ms period late
     tel = board.wait(lambda m: isinstance(m, p.Telemetry))
     assert tel.device_mode == p.Mode.DISARMED and tel.status_flags & F.WATCHDOG_TRIPPED
     assert tel.applied_duty_left_bp == 0

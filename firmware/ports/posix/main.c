@@ -12,6 +12,10 @@
 #define _XOPEN_SOURCE 700
 #include <errno.h>
 #include <fcntl.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <sys/socket.h>
 #include <math.h>
 #include <poll.h>
 #include <signal.h>
@@ -22,19 +26,20 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "hil_client.h"
 #include "twip_fw.h"
+#include "twip_hil.h"
+#include "twip_loop.h"
 #include "twip_onboard.h"
 
 typedef struct {
     int host_fd;
-    int lockstep;
-    uint64_t virtual_us;
+    int hil_fd;
+    twip_loop_t loop;
     float bench_pitch_rad;
     uint16_t battery_mV;
     int16_t duty_bp[2];
     twip_fw_t *fw;
-    hil_client_t *hil;
+    twip_hil_t *hil;
 } posix_ctx_t;
 
 static volatile sig_atomic_t g_reset_requested;
@@ -62,7 +67,7 @@ static uint64_t monotonic_us(void)
 static uint32_t hal_time_us(void *c)
 {
     posix_ctx_t *ctx = c;
-    return (uint32_t)(ctx->lockstep ? ctx->virtual_us : monotonic_us());
+    return ctx->loop.lockstep ? ctx->loop.virtual_us : (uint32_t)monotonic_us();
 }
 
 static size_t hal_host_read(void *c, uint8_t *buf, size_t cap)
@@ -97,7 +102,7 @@ static int hal_imu_read(void *c, twip_imu_sample_t *out)
 {
     posix_ctx_t *ctx = c;
     if (ctx->hil != NULL) {
-        return hil_client_imu(ctx->hil, out);
+        return twip_hil_imu(ctx->hil, out);
     }
     {
         float g_per_count = ctx->fw->params[TWIP_PARAM_ACCEL_FULL_SCALE_G] / 32768.0f;
@@ -116,7 +121,7 @@ static int hal_encoders_read(void *c, int32_t *left, int32_t *right)
 {
     posix_ctx_t *ctx = c;
     if (ctx->hil != NULL) {
-        return hil_client_encoders(ctx->hil, left, right);
+        return twip_hil_encoders(ctx->hil, left, right);
     }
     *left = 0;
     *right = 0;
@@ -127,7 +132,7 @@ static uint16_t hal_battery_mV(void *c)
 {
     posix_ctx_t *ctx = c;
     if (ctx->hil != NULL) {
-        return hil_client_battery_mV(ctx->hil);
+        return twip_hil_battery_mV(ctx->hil);
     }
     return ctx->battery_mV;
 }
@@ -137,6 +142,66 @@ static void hal_pwm_write(void *c, int16_t left_bp, int16_t right_bp)
     posix_ctx_t *ctx = c;
     ctx->duty_bp[0] = left_bp;
     ctx->duty_bp[1] = right_bp;
+}
+
+/* ---- the HIL link: a TCP connection to `twiplab simdevice --hil` ---------------------------------- */
+
+static int hil_connect(const char *host_port)
+{
+    char host[128];
+    const char *colon = strrchr(host_port, ':');
+    struct addrinfo hints;
+    struct addrinfo *res = NULL;
+    int one = 1;
+    int fd;
+    if (colon == NULL || (size_t)(colon - host_port) >= sizeof host) {
+        errno = EINVAL;
+        return -1;
+    }
+    memcpy(host, host_port, (size_t)(colon - host_port));
+    host[colon - host_port] = '\0';
+    memset(&hints, 0, sizeof hints);
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    if (getaddrinfo(host, colon + 1, &hints, &res) != 0 || res == NULL) {
+        errno = EHOSTUNREACH;
+        return -1;
+    }
+    fd = socket(res->ai_family, res->ai_socktype, res->ai_protocol);
+    if (fd < 0 || connect(fd, res->ai_addr, res->ai_addrlen) != 0) {
+        freeaddrinfo(res);
+        return -1;
+    }
+    freeaddrinfo(res);
+    setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    return fd;
+}
+
+static void hil_write(void *c, const uint8_t *buf, size_t len)
+{
+    posix_ctx_t *ctx = c;
+    while (len > 0u) {
+        ssize_t n = write(ctx->hil_fd, buf, len);
+        if (n <= 0) {
+            return;
+        }
+        buf += n;
+        len -= (size_t)n;
+    }
+}
+
+static int hil_read(void *c, uint8_t *buf, size_t cap, uint32_t timeout_ms)
+{
+    posix_ctx_t *ctx = c;
+    struct pollfd pfd;
+    ssize_t n;
+    pfd.fd = ctx->hil_fd;
+    pfd.events = POLLIN;
+    if (poll(&pfd, 1, (int)timeout_ms) <= 0) {
+        return 0;
+    }
+    n = read(ctx->hil_fd, buf, cap);
+    return n > 0 ? (int)n : -1;
 }
 
 static int open_pty(char *path, size_t cap, int *slave_fd)
@@ -177,28 +242,27 @@ int main(int argc, char **argv)
 {
     static twip_fw_t fw;
     static twip_onboard_state_t onboard_state;
+    static twip_hil_t hil;
     posix_ctx_t ctx;
     twip_hal_t hal;
     char path[128];
     int slave_fd = -1;
     int i;
+    int lockstep = 0;
     const char *hil_addr = NULL;
     uint32_t device_id = 0x7F17A000u;
     double duration_s = -1.0;
     uint64_t start_us;
-    uint64_t next_step_us;
-    uint64_t wait_started_us;
-    uint32_t commands_at_step = 0u;
-    hil_client_t hil;
 
     memset(&ctx, 0, sizeof ctx);
     ctx.battery_mV = 12000u;
+    ctx.hil_fd = -1;
     for (i = 1; i < argc; ++i) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (strcmp(a, "--clock") == 0 && v != NULL) {
             if (strcmp(v, "lockstep") == 0) {
-                ctx.lockstep = 1;
+                lockstep = 1;
             } else if (strcmp(v, "realtime") != 0) {
                 fprintf(stderr, "twip_posix: --clock %s: expected realtime or lockstep\n", v);
                 return 2;
@@ -220,10 +284,16 @@ int main(int argc, char **argv)
         ++i;
     }
     if (hil_addr != NULL) {
-        if (hil_client_connect(&hil, hil_addr) != 0) {
+        twip_hil_channel_t channel;
+        ctx.hil_fd = hil_connect(hil_addr);
+        if (ctx.hil_fd < 0) {
             fprintf(stderr, "twip_posix: --hil %s: %s\n", hil_addr, strerror(errno));
             return 2;
         }
+        channel.write = hil_write;
+        channel.read = hil_read;
+        channel.ctx = &ctx;
+        twip_hil_init(&hil, &channel);
         ctx.hil = &hil;
     }
     ctx.host_fd = open_pty(path, sizeof path, &slave_fd);
@@ -243,67 +313,44 @@ int main(int argc, char **argv)
     hal.battery_mV = hal_battery_mV;
     hal.pwm_write = hal_pwm_write;
     ctx.fw = &fw;
+    start_us = monotonic_us();
+    twip_loop_init(&ctx.loop, lockstep, 50000u, (uint32_t)start_us);
     twip_onboard_attach(&fw, &onboard_state);
     twip_fw_init(&fw, &hal, &ctx, TWIP_RESET_CAUSE_POWER_ON, device_id);
-    printf("twip-firmware: serving on %s (%s)\n", path, ctx.lockstep ? "lockstep" : "realtime");
+    printf("twip-firmware: serving on %s (%s)\n", path, lockstep ? "lockstep" : "realtime");
     fflush(stdout);
 
-    start_us = monotonic_us();
-    next_step_us = start_us;
-    wait_started_us = start_us;
     while (!g_stop_requested) {
         uint64_t now = monotonic_us();
         struct pollfd pfd;
-        int timeout_ms;
         if (duration_s >= 0.0 && (double)(now - start_us) * 1e-6 >= duration_s) {
             break;
         }
         if (g_reset_requested) {
             g_reset_requested = 0;
             twip_fw_init(&fw, &hal, &ctx, TWIP_RESET_CAUSE_SOFTWARE, device_id);
-            commands_at_step = fw.commands_received;
+            twip_loop_restart(&ctx.loop, &fw);
         }
         twip_fw_poll(&fw);
-        if (ctx.hil != NULL) {
-            hil_client_set_pwm(&hil, ctx.duty_bp[0], ctx.duty_bp[1], twip_fw_armed(&fw));
-        }
-        if (ctx.lockstep) {
-            /* one period per Command; 50 ms without one: the host lost a Telemetry, advance anyway */
-            if (fw.commands_received != commands_at_step || now - wait_started_us >= 50000u) {
-                commands_at_step = fw.commands_received;
-                wait_started_us = now;
-                ctx.virtual_us += twip_fw_period_us(&fw);
-                if (ctx.hil != NULL && hil_client_exchange(&hil, twip_fw_period_us(&fw)) != 0) {
+        if (twip_loop_due(&ctx.loop, &fw, (uint32_t)now)) {
+            if (ctx.hil != NULL) {
+                twip_hil_set_pwm(&hil, ctx.duty_bp[0], ctx.duty_bp[1], twip_fw_armed(&fw));
+                if (twip_hil_exchange(&hil, twip_fw_period_us(&fw)) != 0) {
                     fprintf(stderr, "twip_posix: HIL link lost\n");
                     break;
                 }
-                twip_fw_step(&fw);
-                continue;
             }
-            timeout_ms = 1;
-        } else {
-            if (now >= next_step_us) {
-                if (ctx.hil != NULL && hil_client_exchange(&hil, twip_fw_period_us(&fw)) != 0) {
-                    fprintf(stderr, "twip_posix: HIL link lost\n");
-                    break;
-                }
-                twip_fw_step(&fw);
-                next_step_us += twip_fw_period_us(&fw);
-                if (now > next_step_us + 100000u) { /* fell far behind (suspended?): resynchronise */
-                    next_step_us = now + twip_fw_period_us(&fw);
-                }
-                continue;
-            }
-            timeout_ms = (int)((next_step_us - now) / 1000u);
+            twip_fw_step(&fw);
+            continue;
         }
         pfd.fd = ctx.host_fd;
         pfd.events = POLLIN;
-        poll(&pfd, 1, timeout_ms);
+        poll(&pfd, 1, lockstep ? 1 : (int)((ctx.loop.next_step_us - (uint32_t)now) / 1000u));
     }
     hal_pwm_write(&ctx, 0, 0);
     if (ctx.hil != NULL) {
-        hil_client_set_pwm(&hil, 0, 0, 0);
-        hil_client_close(&hil);
+        twip_hil_set_pwm(&hil, 0, 0, 0);
+        close(ctx.hil_fd);
     }
     close(ctx.host_fd);
     if (slave_fd >= 0) {
