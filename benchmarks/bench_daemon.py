@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +64,7 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> Non
         if view != "off":
             from twiplab.view.live import make_live_sink
 
-            exp.view.mode = view
+            exp = replace(exp, view=replace(exp.view, mode=view))
             live = make_live_sink(exp.view, out)
             if live is not None:
                 sinks.append(live)

@@ -168,24 +168,25 @@ def design_smc(
     """Carry out Section 3's design; raises :class:`DesignError` if an assumption or (22) fails."""
     c = coefficients
     if not is_controllable(lin.A, lin.B):
-        raise DesignError("Assumption 1 fails: (A, B) is not controllable")
+        raise DesignError("Assumption 1 fails: (A, B) is not controllable", key="plant.params")
     Theta = (c.n1 + c.n2) / (c.n2 + c.n4)
     T_r = np.eye(4)
     T_r[1, 3] = Theta
     A_bar = T_r @ lin.A @ np.linalg.inv(T_r)
     B_bar = T_r @ lin.B
     if abs(B_bar[3]) < 1e-12:
-        raise DesignError("Assumption 3 fails: B2 is zero")
+        raise DesignError("Assumption 3 fails: B2 is zero", key="plant.params")
     a23 = c.n3 / (c.n2 + c.n4)
     if abs(a23) < 1e-12:
-        raise DesignError("Assumption 4 fails: n3/(n2 + n4) is zero")
+        raise DesignError("Assumption 4 fails: n3/(n2 + n4) is zero", key="plant.params")
     d1, d2, d3 = (float(v) for v in delta)
     lemma = check_lemma1((d1, d2, d3), Theta)
     if not lemma.holds:
         raise DesignError(
             f"δ = ({d1:g}, {d2:g}, {d3:g}) violates Lemma 1, inequality (22): "
             + "; ".join(lemma.violated())
-            + f" does not hold (Θ = {Theta:.4f})"
+            + f" does not hold (Θ = {Theta:.4f})",
+            key="controller.delta",
         )
     A11s = np.array(
         [
@@ -196,10 +197,10 @@ def design_smc(
     )
     eig = np.linalg.eigvals(A11s)
     if not np.all(eig.real < 0):
-        raise DesignError(f"Ā11^s is not Hurwitz: eigenvalues {eig}")
+        raise DesignError(f"Ā11^s is not Hurwitz: eigenvalues {eig}", key="controller.delta")
     Q = np.eye(3) if Q is None else np.asarray(Q, dtype=float)
     if Q.shape != (3, 3) or not np.allclose(Q, Q.T) or np.any(np.linalg.eigvalsh(Q) <= 0):
-        raise DesignError("Q must be a symmetric positive definite 3×3 matrix")
+        raise DesignError("Q must be a symmetric positive definite 3×3 matrix", key="controller.Q")
     # eq. (25): Ā11sᵀ P + P Ā11s = −Q  ⇔  solve_continuous_lyapunov(Ā11sᵀ, −Q)
     import scipy.linalg  # here, not at import: scipy costs every command ~0.2 s of start-up
 

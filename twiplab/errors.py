@@ -21,7 +21,24 @@ class ConfigError(TwiplabError):
 
 
 class DesignError(TwiplabError):
-    """The controller design is refused (e.g. Lemma 1's inequality (22) does not hold)."""
+    """The controller design is refused (e.g. Lemma 1's inequality (22) does not hold); ``key`` is the
+    experiment setting it refers to (e.g. ``controller.delta``)."""
+
+    def __init__(self, problem: str, key: str = "controller") -> None:
+        self.key = key
+        self.problem = problem
+        super().__init__(problem)
+
+
+class ExpressionError(TwiplabError):
+    """An experiment expression (β, γ, τ_B, τ_W) gave NaN, ±inf or a math error during a run: the key,
+    the time and what happened. A run that meets one stops cleanly (disarmed, log finalised)."""
+
+    def __init__(self, key: str, t: float, problem: str) -> None:
+        self.key = key
+        self.t = t
+        self.problem = problem
+        super().__init__(f"{key or 'expression'}: {problem} at t = {t:.6g} s")
 
 
 class LogFormatError(TwiplabError):

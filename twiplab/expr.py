@@ -8,6 +8,12 @@ the functions below are accepted. No attribute access, subscripts, names outside
 keyword arguments can get through, so a file cannot run arbitrary Python. The checked tree is then
 compiled to a plain function of floats (fast enough to run inside the RK4 integrator at 1 kHz).
 
+Hostile text is refused fast and in one line: at most 2,000 characters, 64 levels of nesting and 1,000
+nodes; ``**`` only with a constant exponent of magnitude ≤ 64 (``9**9**9`` is refused, not computed); every
+number is computed as a float (no unbounded integers); echoed text is cut to ~80 characters. At run time an
+expression that gives NaN, ±inf or a math error raises :class:`~twiplab.errors.ExpressionError` naming its
+key and the time.
+
 Variables: ``t`` (s); ``x1 x2 x3 x4`` (paper state: Ψ_W rad, Ψ̇_W rad/s, θ_p rad, θ̇_p rad/s) with the
 aliases ``wheel_angle wheel_rate pitch pitch_rate``; constants ``pi`` and ``e``.
 """
@@ -19,7 +25,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from twiplab.errors import ConfigError
+from twiplab.errors import ConfigError, ExpressionError
 
 
 def _sign(v: float) -> float:
@@ -30,6 +36,8 @@ def _sat(v: float) -> float:
     return max(-1.0, min(1.0, v))
 
 
+# arity of each function: (fewest, most) arguments
+_ARITY = {"atan2": (2, 2), "hypot": (1, 8), "min": (2, 16), "max": (2, 16)}
 FUNCTIONS: dict[str, Callable[..., float]] = {
     "sin": math.sin,
     "cos": math.cos,
@@ -55,21 +63,40 @@ CONSTANTS = {"pi": math.pi, "e": math.e}
 STATE_ALIASES = {"wheel_angle": "x1", "wheel_rate": "x2", "pitch": "x3", "pitch_rate": "x4"}
 VARIABLES = ("t", "x1", "x2", "x3", "x4")
 
+MAX_CHARS = 2000
+MAX_DEPTH = 64
+MAX_NODES = 1000
+MAX_EXPONENT = 64.0
+NUMBER_LIMIT = 1e300
+
 _BINOPS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.Mod)
 _UNARY = (ast.UAdd, ast.USub)
 _COMPARE = (ast.Lt, ast.LtE, ast.Gt, ast.GtE)
 
 
+def _short(text: str, limit: int = 80) -> str:
+    """``text`` quoted and cut to ``limit`` characters (an error line never echoes a huge input)."""
+    text = text if len(text) <= 4 * limit else text[: 4 * limit]
+    q = repr(text)
+    return q if len(q) <= limit else q[: limit - 2] + "…'"
+
+
 @dataclass(frozen=True)
 class Expression:
-    """A checked expression: ``fn(t, x1, x2, x3, x4) -> float``."""
+    """A checked expression: ``fn(t, x1, x2, x3, x4) -> float``; ``fn`` raises :class:`ExpressionError`
+    (naming ``key`` and t) where the value is NaN, ±inf or a math error."""
 
     text: str
     fn: Callable[[float, float, float, float, float], float]
     names: frozenset[str]
+    key: str = ""
 
     def __call__(self, t: float, x1: float, x2: float, x3: float, x4: float) -> float:
         return self.fn(t, x1, x2, x3, x4)
+
+    def __reduce__(self) -> tuple[object, tuple[str, str, str]]:
+        # pickled as its text (the compiled function is rebuilt), e.g. for worker processes
+        return (parse_expression, (self.text, "<expression>", self.key))
 
 
 class _Check(ast.NodeVisitor):
@@ -84,7 +111,9 @@ class _Check(ast.NodeVisitor):
 
     def visit_Constant(self, node: ast.Constant) -> None:
         if isinstance(node.value, bool) or not isinstance(node.value, int | float):
-            raise ValueError(f"literal {node.value!r} is not a number")
+            raise ValueError(f"literal {_short(repr(node.value), 40)} is not a number")
+        if not abs(node.value) <= NUMBER_LIMIT:  # also NaN
+            raise ValueError(f"number {_short(repr(node.value), 40)} is out of range")
 
     def visit_Name(self, node: ast.Name) -> None:
         name = node.id
@@ -96,11 +125,17 @@ class _Check(ast.NodeVisitor):
             raise ValueError(f"function {name!r} used without calling it")
         else:
             allowed = ", ".join((*VARIABLES, *STATE_ALIASES))
-            raise ValueError(f"unknown variable {name!r} (allowed: {allowed})")
+            raise ValueError(f"unknown variable {_short(name, 40)} (allowed: {allowed})")
 
     def visit_BinOp(self, node: ast.BinOp) -> None:
         if not isinstance(node.op, _BINOPS):
             raise ValueError(f"operator {type(node.op).__name__} is not allowed")
+        if isinstance(node.op, ast.Pow):
+            exponent = _constant_value(node.right)
+            if exponent is None:
+                raise ValueError("** needs a constant exponent (e.g. x4**2)")
+            if abs(exponent) > MAX_EXPONENT:
+                raise ValueError(f"** exponent {exponent:g} is too large (at most {MAX_EXPONENT:g})")
         self.visit(node.left)
         self.visit(node.right)
 
@@ -124,22 +159,77 @@ class _Check(ast.NodeVisitor):
     def visit_Call(self, node: ast.Call) -> None:
         if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
             what = node.func.id if isinstance(node.func, ast.Name) else type(node.func).__name__
-            raise ValueError(f"unknown function {what!r} (allowed: {', '.join(sorted(FUNCTIONS))})")
+            raise ValueError(f"unknown function {_short(what, 40)} (allowed: {', '.join(sorted(FUNCTIONS))})")
+        name = node.func.id
         if node.keywords:
-            raise ValueError(f"{node.func.id}() takes no keyword arguments")
-        if not node.args:
-            raise ValueError(f"{node.func.id}() needs an argument")
+            raise ValueError(f"{name}() takes no keyword arguments")
+        lo, hi = _ARITY.get(name, (1, 1))
+        if not lo <= len(node.args) <= hi:
+            want = str(lo) if lo == hi else f"{lo} to {hi}"
+            raise ValueError(f"{name}() takes {want} argument{'s' if hi > 1 else ''}, got {len(node.args)}")
         for a in node.args:
             if isinstance(a, ast.Starred):
                 raise ValueError("starred arguments are not allowed")
             self.visit(a)
 
 
-class _Rename(ast.NodeTransformer):
+def _constant_value(node: ast.AST) -> float | None:
+    """The value of a number literal, optionally signed (None: not a constant)."""
+    sign = 1.0
+    while isinstance(node, ast.UnaryOp) and isinstance(node.op, _UNARY):
+        if isinstance(node.op, ast.USub):
+            sign = -sign
+        node = node.operand
+    if (
+        isinstance(node, ast.Constant)
+        and isinstance(node.value, int | float)
+        and not isinstance(node.value, bool)
+    ):
+        return sign * float(node.value)
+    return None
+
+
+def _measure(tree: ast.AST) -> tuple[int, int]:
+    """(depth, nodes) of a tree, without recursion."""
+    deepest, count = 0, 0
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        deepest = max(deepest, depth)
+        if count > MAX_NODES or deepest > MAX_DEPTH:
+            break
+        stack.extend((child, depth + 1) for child in ast.iter_child_nodes(node))
+    return deepest, count
+
+
+class _Rewrite(ast.NodeTransformer):
+    """State aliases to x1..x4; every number to a float (arithmetic stays in floats: bounded and fast)."""
+
     def visit_Name(self, node: ast.Name) -> ast.AST:
         if node.id in STATE_ALIASES:
             return ast.copy_location(ast.Name(id=STATE_ALIASES[node.id], ctx=ast.Load()), node)
         return node
+
+    def visit_Constant(self, node: ast.Constant) -> ast.AST:
+        return ast.copy_location(ast.Constant(value=float(node.value)), node)  # type: ignore[arg-type]
+
+
+def _guarded(
+    raw: Callable[[float, float, float, float, float], float], key: str, text: str
+) -> Callable[[float, float, float, float, float], float]:
+    shown = _short(text, 60)
+
+    def fn(t: float, x1: float, x2: float, x3: float, x4: float) -> float:
+        try:
+            value = raw(t, x1, x2, x3, x4)
+        except (ArithmeticError, ValueError) as exc:
+            raise ExpressionError(key, t, f"{shown} failed ({exc})") from None
+        if value - value != 0.0:  # NaN or ±inf
+            raise ExpressionError(key, t, f"{shown} gave {value}")
+        return value
+
+    return fn
 
 
 def parse_expression(text: str | float | int, source: str = "<expression>", key: str = "") -> Expression:
@@ -148,19 +238,30 @@ def parse_expression(text: str | float | int, source: str = "<expression>", key:
         raise ConfigError(
             source, key, f"expected an expression string or a number, got {type(text).__name__}"
         )
+    if not isinstance(text, str) and not abs(text) <= NUMBER_LIMIT:
+        raise ConfigError(source, key, f"expected a finite number, got {text!r}")
     text = str(text).strip()
     if not text:
         raise ConfigError(source, key, "empty expression")
+    if len(text) > MAX_CHARS:
+        raise ConfigError(source, key, f"expression longer than {MAX_CHARS} characters")
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
-        raise ConfigError(source, key, f"expression {text!r} does not parse: {exc.msg}") from None
+        raise ConfigError(source, key, f"expression {_short(text)} does not parse: {exc.msg}") from None
+    except (RecursionError, MemoryError, ValueError, OverflowError):
+        raise ConfigError(source, key, f"expression {_short(text)} is nested too deeply") from None
+    depth, nodes = _measure(tree)
+    if depth > MAX_DEPTH:
+        raise ConfigError(source, key, f"expression {_short(text)} is nested deeper than {MAX_DEPTH} levels")
+    if nodes > MAX_NODES:
+        raise ConfigError(source, key, f"expression {_short(text)} has more than {MAX_NODES} parts")
     checker = _Check()
     try:
         checker.visit(tree)
     except ValueError as exc:
-        raise ConfigError(source, key, f"expression {text!r}: {exc}") from None
-    tree = ast.fix_missing_locations(_Rename().visit(tree))
+        raise ConfigError(source, key, f"expression {_short(text)}: {exc}") from None
+    tree = ast.fix_missing_locations(_Rewrite().visit(tree))
     lam = ast.Expression(
         body=ast.Lambda(
             args=ast.arguments(
@@ -175,21 +276,18 @@ def parse_expression(text: str | float | int, source: str = "<expression>", key:
     )
     ast.fix_missing_locations(lam)
     namespace = {"__builtins__": {}, **FUNCTIONS, **CONSTANTS}
-    fn = eval(compile(lam, f"<{key or 'expression'}>", "eval"), namespace)  # checked tree only
-    expr = Expression(text=text, fn=fn, names=frozenset(checker.names))
     try:
-        value = expr(0.0, 0.0, 0.0, 0.0, 0.0)
-        float(value)
-    except (ArithmeticError, ValueError, TypeError) as exc:
+        raw = eval(compile(lam, f"<{key or 'expression'}>", "eval"), namespace)  # checked tree only
+    except (RecursionError, MemoryError, ValueError):
+        raise ConfigError(source, key, f"expression {_short(text)} is too complex") from None
+    expr = Expression(text=text, fn=_guarded(raw, key, text), names=frozenset(checker.names), key=key)
+    try:
+        float(expr(0.0, 0.0, 0.0, 0.0, 0.0))
+    except (ExpressionError, TypeError) as exc:
         # Evaluation at the origin may legitimately fail (e.g. log(x2)); probe a generic point too.
         try:
             float(expr(0.1, 0.1, 0.1, 0.1, 0.1))
-        except (ArithmeticError, ValueError, TypeError):
-            raise ConfigError(source, key, f"expression {text!r} cannot be evaluated: {exc}") from None
+        except (ExpressionError, TypeError):
+            why = exc.problem if isinstance(exc, ExpressionError) else str(exc)
+            raise ConfigError(source, key, f"expression cannot be evaluated: {why}") from None
     return expr
-
-
-def constant(value: float) -> Expression:
-    """An expression that is always ``value``."""
-    v = float(value)
-    return Expression(text=repr(v), fn=lambda t, x1, x2, x3, x4: v, names=frozenset())

@@ -65,9 +65,7 @@ def controller_experiment(exp: Experiment, telemetry_rate_hz: float) -> Experime
     """The controller runs once per Telemetry sample: its rate is the device's telemetry rate."""
     if exp.controller.rate_hz == telemetry_rate_hz:
         return exp
-    out = replace(exp, controller=replace(exp.controller, rate_hz=float(telemetry_rate_hz)))
-    out.source, out.text = exp.source, exp.text
-    return out
+    return replace(exp, controller=replace(exp.controller, rate_hz=float(telemetry_rate_hz)))
 
 
 def make_estimator(exp: Experiment, scales: SensorScales) -> StateEstimator:

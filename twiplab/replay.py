@@ -39,12 +39,11 @@ from typing import Any
 import numpy as np
 
 from twiplab import protocol as p
-from twiplab.config import Experiment, FaultConfig, apply_overrides
+from twiplab.config import Experiment, FaultConfig, experiment_from_log_metadata
 from twiplab.errors import TwiplabError
 from twiplab.link import split_can_raw
 from twiplab.log.mcap_log import Log, read_log
 from twiplab.pipeline import ControlPipeline, DeviceClock, sensor_scales
-from twiplab.schema_load import load_dataclass
 from twiplab.view.fastlog import read_log_fast
 
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
@@ -136,15 +135,10 @@ class Recording:
 
 
 def _experiment_of(log: Log, path: Path, overrides: list[str] | None = None) -> Experiment:
-    resolved = log.experiment()
-    if not resolved:
-        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
-    data = apply_overrides(resolved, list(overrides or []))
-    exp = load_dataclass(Experiment, data, f"{path} (recorded experiment)")
     meta = log.metadata.get("twiplab.experiment", {})
-    exp.source = meta.get("source", str(path))
-    exp.text = meta.get("yaml", "")
-    return exp
+    if not meta.get("resolved"):
+        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
+    return experiment_from_log_metadata(meta, f"{path} (recorded experiment)", overrides or ())
 
 
 def _decode(kind: str, chunks: Any) -> tuple[list[p.Decoded], dict[str, int]]:
@@ -660,7 +654,7 @@ def replay_closed_loop(
         exp = replace(
             exp, transport=replace(exp.transport, kind="sim"), device=replace(exp.device, clock="lockstep")
         )
-    exp.source, exp.text = str(rec.path), rec.log.metadata.get("twiplab.experiment", {}).get("yaml", "")
+    exp = replace(exp, source=str(rec.path))
     out = Path(output)
     message = rerun_experiment(exp, out, rec.kind)
     new = read_log(out)

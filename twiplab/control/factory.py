@@ -11,7 +11,6 @@ from twiplab.control.pid import PidController
 from twiplab.control.smc import SlidingModeController
 from twiplab.design import SmcDesign, design_smc
 from twiplab.errors import ConfigError, DesignError
-from twiplab.expr import parse_expression
 from twiplab.model import Coefficients, linearise
 
 
@@ -22,15 +21,15 @@ def smc_design_for(exp: Experiment) -> SmcDesign:
     try:
         return design_smc(c, lin, exp.controller.delta, Q)
     except DesignError as exc:
-        raise ConfigError(
-            exp.source, "controller.delta" if "δ" in str(exc) else "controller", str(exc)
-        ) from None
+        raise ConfigError(exp.source, exc.key, exc.problem) from None
 
 
 def lqr_gain_for(exp: Experiment) -> np.ndarray:
     lin = linearise(Coefficients.from_parameters(exp.plant.params))
     q = exp.controller.lqr.Q
-    Q = np.diag(q) if not isinstance(q[0], list) else np.array(q, dtype=float)
+    Q = np.array(q, dtype=float)
+    if Q.ndim == 1:
+        Q = np.diag(Q)
     try:
         return lqr_gain(lin.A, lin.B, np.asarray(Q, dtype=float), exp.controller.lqr.R)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -41,20 +40,17 @@ def make_controller(exp: Experiment) -> Controller:
     cfg = exp.controller
     x_d = exp.reference.x_d
     if cfg.type == "smc":
-        # (a configuration copied with dataclasses.replace has not parsed its expressions yet)
-        beta = cfg.beta_expr or parse_expression(cfg.beta, exp.source, "controller.beta")
-        gamma = cfg.gamma_expr or parse_expression(cfg.gamma, exp.source, "controller.gamma")
         return SlidingModeController(
             smc_design_for(exp),
             cfg.rho,
-            beta,
-            gamma,
+            cfg.beta_expr,
+            cfg.gamma_expr,
             cfg.switching,
             cfg.boundary_layer,
             x_d,
         )
     if cfg.type == "lqr":
-        return LqrController(lqr_gain_for(exp), x_d)
+        return LqrController([float(k) for k in lqr_gain_for(exp).ravel()], x_d)
     if cfg.type == "pid":
         p = cfg.pid
         return PidController(

@@ -432,7 +432,6 @@ def onboard_controller(
     from twiplab.pipeline import make_estimator
 
     smc_exp = replace(exp, controller=replace(exp.controller, type="smc"))
-    smc_exp.source = exp.source
     ctrl = make_controller(smc_exp)
     # the firmware runs the same algorithms with the same settings as the host would
     est = make_estimator(exp, board.sensor_params.scales)
