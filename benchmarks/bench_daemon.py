@@ -29,8 +29,8 @@ from twiplab.commands.run import open_link
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon
 from twiplab.link import SerialLink
-from twiplab.log.mcap_log import LogWriter
 from twiplab.log.threaded import ThreadedSink
+from twiplab.log.writer import LogWriter
 from twiplab.transport import SerialTransport
 
 ROOT = Path(__file__).resolve().parents[1]

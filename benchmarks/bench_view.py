@@ -68,16 +68,16 @@ def bench_file(workdir: Path, minutes: float) -> None:
 
 def device_rows(workdir: Path) -> list[tuple]:
     """(spec, t_ns, values) of a simulated-device run, in time order (what the daemon writes)."""
-    from twiplab.log.mcap_log import default_specs
-    from twiplab.view.fastlog import read_log_fast
+    from twiplab.log import read_log
+    from twiplab.log.catalog import all_specs
 
     log = workdir / "sil.mcap"
     if not log.exists():
         r = sh("run", str(ROOT / "experiments/paper_sil.yaml"), "-o", str(log))
         if r.returncode:
             sys.exit(r.stderr)
-    data = read_log_fast(log)
-    specs = {s.topic: s for s in default_specs()}
+    data = read_log(log)
+    specs = {s.topic: s for s in all_specs()}
     rows = []
     for topic, td in data.topics.items():
         spec = specs.get(topic)
@@ -199,8 +199,8 @@ def bench_daemon(workdir: Path, seconds: float, repeats: int = 2) -> None:
     from twiplab.control import make_controller
     from twiplab.daemon import Daemon
     from twiplab.link import SerialLink
-    from twiplab.log.mcap_log import LogWriter
     from twiplab.log.threaded import ThreadedSink
+    from twiplab.log.writer import LogWriter
     from twiplab.transport import SerialTransport
     from twiplab.view.live import make_live_sink
 

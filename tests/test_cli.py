@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import EXPERIMENTS
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 
 
 def test_sim_writes_log_and_prints_summary(cli, tmp_path):

@@ -19,7 +19,7 @@ from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError
 from twiplab.device.server import can_server, open_pty
 from twiplab.link import CanLink
-from twiplab.log.mcap_log import LogWriter, read_log
+from twiplab.log import LogWriter, read_log
 from twiplab.transport import CanTransport
 
 SIL = EXPERIMENTS / "paper_sil.yaml"

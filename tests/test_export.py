@@ -14,7 +14,7 @@ import pytest
 
 from tests.conftest import EXPERIMENTS, run_cli
 from tests.test_view import one_error_line, write_foreign_mcap
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
 STATE_TABLE = ("t", "psi", "psi_dot", "theta", "theta_dot", "u", "sigma")

@@ -22,7 +22,7 @@ from tests.conftest import EXPERIMENTS, run_cli
 from twiplab.cli import main
 from twiplab.config import load_experiment
 from twiplab.fit import model_accelerations
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 from twiplab.model import Coefficients, TwipParameters, xdot
 
 SIL = EXPERIMENTS / "paper_sil.yaml"

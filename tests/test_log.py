@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 
 from tests.conftest import EXPERIMENTS
 from twiplab.config import load_experiment
-from twiplab.log.mcap_log import LogWriter, read_log
+from twiplab.log import LogWriter, read_log
 from twiplab.log.records import CONTROLLER_STATE, CORE_RECORDS, EVENT, PLANT_STATE
 from twiplab.log.schema import FieldSpec, RecordCodec, RecordSpec, message_class_from_schema
 from twiplab.log.sim_log import write_sim_log
@@ -40,12 +40,16 @@ def test_mcap_library_reads_every_message_with_its_protobuf_schema(sim_log):
             assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
             cls = message_class_from_schema(schema.name, schema.data)
             seen.setdefault(channel.topic, []).append((message.log_time, cls.FromString(message.data)))
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
         state = seen["/twip/state"]
         assert len(state) == len(result.t)
+        # log_time is wall-clock ns since the Unix epoch: the stated epoch of t = 0, plus experiment time
+        epoch = int(meta["twiplab.clock"]["log_time_epoch_ns"])
+        assert abs(epoch - int(meta["twiplab.run"]["start_unix_ns"])) < 60e9
         t0, first = state[0]
-        assert t0 == 0 and first.pitch_rad == pytest.approx(0.4363)
+        assert t0 == epoch and first.pitch_rad == pytest.approx(0.4363) and first.t_s == 0.0
         t_last, last = state[-1]
-        assert t_last == round(result.t[-1] * 1e9)
+        assert t_last == epoch + round(result.t[-1] * 1e9) and last.t_s == result.t[-1]
         assert last.wheel_angle_rad == pytest.approx(result.x[-1, 0])
         chunks = list(summary.chunk_indexes)
         assert all(c.compression == "zstd" for c in chunks)

@@ -9,7 +9,7 @@ import pytest
 
 from twiplab import protocol
 from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
-from twiplab.protocol import log_record_specs, to_log_values
+from twiplab.log.wire_records import log_record_specs, to_log_values
 
 ROOT = Path(__file__).resolve().parents[1]
 VECTORS = json.loads((ROOT / "protocols/vectors/vectors.json").read_text())

@@ -22,7 +22,7 @@ from twiplab import replay as r
 from twiplab.commands.replay import run_check
 from twiplab.config import load_experiment
 from twiplab.device.server import can_server
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 from twiplab.transport import CanTransport
 
 REPLAY = ROOT / "replay"

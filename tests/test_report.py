@@ -20,7 +20,7 @@ import pytest
 from tests.conftest import EXPERIMENTS, run_cli
 from tests.test_view import one_error_line, write_foreign_mcap
 from twiplab import cli
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 
 NOMINAL = EXPERIMENTS / "paper_sim_nominal.yaml"
 SIL = EXPERIMENTS / "paper_sil.yaml"

@@ -24,12 +24,10 @@ from rerun.chunk import RrdReader
 
 from tests.conftest import EXPERIMENTS, run_cli
 from twiplab.config import ViewConfig, load_experiment
-from twiplab.log.mcap_log import LogWriter, read_log
+from twiplab.log import read_log
 from twiplab.log.records import EVENT, PLANT_STATE
-from twiplab.log.schema import FieldSpec, RecordSpec
 from twiplab.sim import simulate
 from twiplab.view.blueprint import layout
-from twiplab.view.fastlog import read_log_fast
 from twiplab.view.live import RerunSink, make_live_sink
 
 SIM = EXPERIMENTS / "paper_sim.yaml"
@@ -425,42 +423,6 @@ def test_view_of_an_mcap_from_another_tool_shows_its_numbers_and_says_what_it_is
     np.testing.assert_array_equal(x, 0.5 * np.arange(100))
     _, y = rrd_series(out, "/other/pose/nested.y")
     np.testing.assert_array_equal(y, -np.arange(100.0))
-
-
-# -- the reader behind view, report and export -------------------------------------------------------------
-
-
-def assert_same_log(a, b) -> None:
-    assert (a.complete, a.problem) == (b.complete, b.problem)
-    assert a.metadata == b.metadata and a.undecodable == b.undecodable
-    assert sorted(a.topics) == sorted(b.topics)
-    for topic, ta in a.topics.items():
-        tb = b.topics[topic]
-        np.testing.assert_array_equal(ta.log_time_ns, tb.log_time_ns)
-        assert list(ta.columns) == list(tb.columns)
-        for name in ta.columns:
-            na, nb = np.asarray(ta[name]), np.asarray(tb[name])
-            assert np.array_equal(na, nb, equal_nan=na.dtype.kind == "f"), (topic, name)
-            assert np.asarray(ta[name]).dtype == np.asarray(tb[name]).dtype, (topic, name)
-
-
-def test_fast_reader_returns_what_the_reference_reader_returns(runs, bad_inputs, tmp_path):
-    probe = RecordSpec(
-        "Probe", "/probe", (FieldSpec("a", "f64"), FieldSpec("b", "i32"), FieldSpec("c", "string"))
-    )
-    mixed = tmp_path / "mixed.mcap"  # a twiplab record and one this version of twiplab does not know
-    with LogWriter(mixed) as w:
-        for k in range(50):
-            w.write(PLANT_STATE, k * 1_000_000, (k * 1e-3, 0.1 * k, 0.0, 0.4 - 0.01 * k, 0.0, 0.0, True))
-            w.write(probe, k * 1_000_000, (k * 0.25, -k, f"row {k}"))
-    for path in (
-        runs["device"]["log"],
-        runs["sim"]["log"],
-        bad_inputs["truncated"],
-        bad_inputs["foreign"],
-        mixed,
-    ):
-        assert_same_log(read_log_fast(path), read_log(path))
 
 
 # -- serve ------------------------------------------------------------------------------------------------

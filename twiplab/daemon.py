@@ -2,7 +2,7 @@
 
 The thin loop that joins the parts: a :class:`~twiplab.link.Link` to the device, the
 :class:`~twiplab.estimation.StateEstimator`, a controller from :mod:`twiplab.control`, the inverse motor
-model of :mod:`twiplab.motor`, and sinks (the MCAP :class:`~twiplab.log.mcap_log.LogWriter`, a live view).
+model of :mod:`twiplab.motor`, and sinks (the MCAP :class:`~twiplab.log.writer.LogWriter`, a live view).
 
 Sequence (``protocols/README.md``, "Handshake"):
 
@@ -43,10 +43,12 @@ from twiplab.link import CanLink, SerialLink
 from twiplab.log.device_records import ESTIMATOR_STATE, LINK_RX, LINK_STATS, LINK_TX, SIM_TRUTH
 from twiplab.log.records import ACTUATOR, CONTROLLER_CODES, CONTROLLER_STATE, EVENT, PLANT_STATE
 from twiplab.log.schema import RecordSpec
+from twiplab.log.sink import Sink
+from twiplab.log.wire_records import log_record_specs, to_log_values
 from twiplab.pipeline import ControlPipeline, DeviceClock
 
 WIRE_SPECS: dict[type, RecordSpec] = {
-    info.message_class: spec for info, spec in zip(p.MESSAGE_INFOS, p.log_record_specs(), strict=True)
+    info.message_class: spec for info, spec in zip(p.MESSAGE_INFOS, log_record_specs(), strict=True)
 }
 
 _DEVICE_STOP_FLAGS = p.StatusFlags.WATCHDOG_TRIPPED | p.StatusFlags.TILT_CUTOFF | p.StatusFlags.ESTOP
@@ -76,12 +78,6 @@ class _Stop(Exception):
         self.exit_code = exit_code
 
 
-class Sink:  # the interface the daemon writes to (LogWriter and the live view implement it)
-    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None: ...
-
-    def metadata(self, name: str, values: dict[str, str]) -> None: ...
-
-
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
@@ -93,7 +89,7 @@ class Daemon:
         self,
         exp: Experiment,
         link: SerialLink | CanLink,
-        sinks: Sequence[Any],
+        sinks: Sequence[Sink],
         *,
         out: IO[str] = sys.stderr,
         truth: Any = None,
@@ -159,7 +155,7 @@ class Daemon:
         """A decoded wire message; the frame's sequence number goes in the MCAP message's ``sequence``."""
         spec = WIRE_SPECS.get(type(msg))
         if spec is not None:
-            self._write(spec, p.to_log_values(msg), None, seq)
+            self._write(spec, to_log_values(msg), None, seq)
 
     def event(self, severity: str, code: str, message: str, *, echo: bool = True) -> None:
         self.events.append((self.t, severity, code, message))

@@ -114,7 +114,7 @@ from scipy.signal import deconvolve, savgol_coeffs, savgol_filter
 from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.errors import LogFormatError, TwiplabError
-from twiplab.log.mcap_log import Log
+from twiplab.log import Log
 from twiplab.model import Coefficients, TwipParameters
 from twiplab.motor import DCMotorParams
 from twiplab.sensors import encoder_rad_per_count, gyro_rad_s_per_count

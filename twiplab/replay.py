@@ -42,10 +42,9 @@ from twiplab import protocol as p
 from twiplab.config import Experiment, FaultConfig, apply_overrides
 from twiplab.errors import TwiplabError
 from twiplab.link import split_can_raw
-from twiplab.log.mcap_log import Log, read_log
+from twiplab.log import Log, read_log
 from twiplab.pipeline import ControlPipeline, DeviceClock, sensor_scales
 from twiplab.schema_load import load_dataclass
-from twiplab.view.fastlog import read_log_fast
 
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
 
@@ -185,7 +184,7 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
         raise ReplayError(f"{path}: no such file")
     if path.is_dir():
         raise ReplayError(f"{path}: is a directory, expected an MCAP log")
-    log = read_log_fast(path, _WIRE_TOPICS) if need_wire else read_log_fast(path)
+    log = read_log(path, _WIRE_TOPICS if need_wire else None, need_messages=False)
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
     exp = _experiment_of(log, path)
     rec = Recording(path=path, log=log, experiment=exp, kind=kind)
@@ -616,8 +615,8 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
     import json
 
     from twiplab.analysis import json_safe
-    from twiplab.log.mcap_log import LogWriter
     from twiplab.log.records import META_SUMMARY
+    from twiplab.log.writer import LogWriter
 
     if kind != "device":
         from twiplab.control import make_controller

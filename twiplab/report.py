@@ -30,7 +30,7 @@ import numpy as np
 
 from twiplab.analysis import json_safe, summarise
 from twiplab.errors import LogFormatError
-from twiplab.log.mcap_log import Log
+from twiplab.log import Log
 from twiplab.view.entities import ERROR_FIELDS, STATE_FIELDS
 
 STATE_AXES = ("x1 = Ψ_W [rad]", "x2 = Ψ̇_W [rad/s]", "x3 = θ_p [rad]", "x4 = θ̇_p [rad/s]")

@@ -26,7 +26,7 @@ import numpy as np
 
 from twiplab.commands import output_path
 from twiplab.errors import LogFormatError, TwiplabError
-from twiplab.log.mcap_log import Log, TopicData
+from twiplab.log import Log, TopicData
 
 STATE_COLUMNS = (
     ("t", "s"),
@@ -73,9 +73,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def state_table(path: str | Log) -> dict[str, np.ndarray]:
     """The classic table: one row per /twip/state sample, u and σ from /twip/control at the same time."""
-    from twiplab.view.fastlog import load_log
+    from twiplab.log import read_log
 
-    log = path if isinstance(path, Log) else load_log(path, topics=["/twip/state", "/twip/control"])
+    log = path if isinstance(path, Log) else read_log(path, topics=["/twip/state", "/twip/control"])
     state = log.topic("/twip/state")
     ctrl = log.topics.get("/twip/control")
     t_ns = state.log_time_ns
@@ -188,12 +188,12 @@ def export_topics(log: Log, topics: list[str], csv_dir: Path | None, parquet_dir
 
 
 def run(args: argparse.Namespace) -> int:
-    from twiplab.view.fastlog import load_log, what_is_wrong
+    from twiplab.log import read_log, what_is_wrong
 
     if not args.csv and not args.parquet:
         raise TwiplabError("export: give --csv PATH and/or --parquet PATH")
     if args.topics:
-        log = load_log(args.log)
+        log = read_log(args.log)
         topics = select_topics(log, args.topics)
         written = export_topics(
             log, topics, Path(args.csv) if args.csv else None, Path(args.parquet) if args.parquet else None
@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     csv_out = output_path(args.csv) if args.csv else None
     pq_out = output_path(args.parquet) if args.parquet else None
     wanted = ["/twip/state", "/twip/control"]
-    log = load_log(args.log, topics=wanted)
+    log = read_log(args.log, topics=wanted)
     if "/twip/state" not in log.topics or len(log.topics["/twip/state"]) == 0:
         raise LogFormatError(f"{args.log}: no /twip/state samples to export (use --topics for other topics)")
     cols = state_table(log)

@@ -29,7 +29,7 @@ from twiplab.fit import (
     fitted_experiment_data,
     recording_from_log,
 )
-from twiplab.log.mcap_log import Log, read_log
+from twiplab.log import Log, read_log
 
 _TOPICS = ("/wire/telemetry", "/wire/device_info", "/twip/state")
 

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
-
-from twiplab import __version__
 from twiplab.commands import output_path
-from twiplab.errors import LogFormatError
-from twiplab.log.mcap_log import scan_mcap
+from twiplab.log import read_log
+from twiplab.log.recover import recover_log
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -25,55 +23,32 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
-def recover(src: Path, dst: Path) -> tuple[int, float, str]:
-    scan = scan_mcap(src)
-    if not scan.channels and not scan.messages:
-        raise LogFormatError(f"{src}: nothing readable ({scan.problem})")
-    with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="", library=f"twiplab {__version__} (recovered)")
-        schema_ids: dict[tuple[str, bytes], int] = {}
-        channel_ids: dict[int, int] = {}
-        for cid, ch in sorted(scan.channels.items()):
-            key = (ch.schema_name, ch.schema_data)
-            if key not in schema_ids:
-                schema_ids[key] = w.register_schema(ch.schema_name, ch.schema_encoding, ch.schema_data)
-            channel_ids[cid] = w.register_channel(ch.topic, ch.message_encoding, schema_ids[key], ch.metadata)
-        last = 0
-        n = 0
-        for m in scan.messages:
-            if m.channel_id in channel_ids:
-                w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-                last = max(last, m.log_time)
-                n += 1
-        for name, meta in scan.metadata.items():
-            w.add_metadata(name, meta)
-        w.add_metadata(
-            "twiplab.recovered",
-            {"source": str(src), "why": scan.problem or "complete", "end_offset": str(scan.end_offset)},
-        )
-        w.finish()
-    return n, last * 1e-9, scan.problem or "the file was complete"
-
-
 def run(args: argparse.Namespace) -> int:
     src = Path(args.log)
     if args.log_command == "recover":
         dst = output_path(args.output) if args.output else src.with_suffix(".recovered.mcap")
-        n, t_end, why = recover(src, dst)
-        print(f"{dst}: {n} messages recovered, up to t = {t_end:.3f} s ({src}: {why})")
+        r = recover_log(src, dst)
+        print(
+            f"{dst}: {r.messages} messages recovered, up to t = {r.last_t_s:.3f} s "
+            f"({src}: {r.problem or 'the file was complete'})"
+        )
+        if r.damage:  # data lost beyond the cut: say which parts, exit 2
+            print(
+                f"{src}: {len(r.damage)} damaged part(s) skipped: {'; '.join(map(str, r.damage))}",
+                file=sys.stderr,
+            )
+            return 2
         return 0
-    scan = scan_mcap(src)
-    counts: dict[int, list[int]] = {}
-    for m in scan.messages:
-        c = counts.setdefault(m.channel_id, [0, m.log_time, m.log_time])
-        c[0] += 1
-        c[1] = min(c[1], m.log_time)
-        c[2] = max(c[2], m.log_time)
-    print(f"{src}: {'complete' if scan.complete else 'INCOMPLETE: ' + (scan.problem or '')}")
-    for cid, ch in sorted(scan.channels.items(), key=lambda kv: kv[1].topic):
-        n, t0, t1 = counts.get(cid, [0, 0, 0])
-        print(f"  {ch.topic:<24} {ch.schema_name:<28} {n:>8} msgs  {t0 * 1e-9:8.3f} .. {t1 * 1e-9:8.3f} s")
-    for name in scan.metadata:
+    log = read_log(src, need_messages=False)
+    print(f"{src}: {'complete' if log.complete else 'INCOMPLETE: ' + (log.problem or '')}")
+    for ch in sorted(log.channels.values(), key=lambda c: c.topic):
+        td = log.topics.get(ch.topic)
+        n, t0, t1 = (len(td), td.t[0], td.t[-1]) if td is not None and len(td) else (0, 0.0, 0.0)
+        print(f"  {ch.topic:<24} {ch.schema_name:<28} {n:>8} msgs  {t0:8.3f} .. {t1:8.3f} s")
+    for name in log.metadata:
         print(f"  metadata: {name}")
+    problem = log.what_is_wrong()
+    if problem:
+        print(f"{src}: {problem}", file=sys.stderr)
+        return 2
     return 0

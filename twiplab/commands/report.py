@@ -27,8 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twiplab.log import read_log, what_is_wrong
     from twiplab.report import run_from_log, write_report
-    from twiplab.view.fastlog import load_log, what_is_wrong
 
     out = Path(args.output)
     if out.exists() and not out.is_dir():
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     errors: list[str] = []  # one line per bad log; the others are still reported
     for path in args.logs:
         try:
-            log = load_log(path, topics)
+            log = read_log(path, topics)
             runs.append(run_from_log(log))
         except LogFormatError as exc:
             errors.append(str(exc))

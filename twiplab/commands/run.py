@@ -16,9 +16,9 @@ from twiplab.config import Experiment, load_experiment
 from twiplab.control import make_controller
 from twiplab.daemon import Daemon, HandshakeError
 from twiplab.link import CanLink, SerialLink
-from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
 from twiplab.log.records import META_EXPERIMENT, META_RUN, META_SUMMARY
 from twiplab.log.threaded import ThreadedSink
+from twiplab.log.writer import LogWriter, experiment_metadata, run_metadata
 from twiplab.transport import CanTransport, SerialTransport
 
 
@@ -72,7 +72,7 @@ def write_run_header(log: Any, exp: Experiment, link: SerialLink | CanLink, **ex
             transport=exp.transport.kind,
             link=link.name,
             protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
-            epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
+            epoch="t = 0 at the first Telemetry after the handshake",
             **extra,
         ),
     )
@@ -107,9 +107,7 @@ def run(args: argparse.Namespace) -> int:
             s.metadata(META_SUMMARY, {"json": json.dumps(summary)})
     finally:
         for s in sinks[1:]:
-            close = getattr(s, "close", None)
-            if close is not None:
-                close()
+            s.close()
         log.close()
         link.close()
     print(

@@ -50,13 +50,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twiplab.log import read_log, what_is_wrong
     from twiplab.view.convert import send_log
-    from twiplab.view.fastlog import load_log, what_is_wrong
     from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
         out = output_path(args.save)
-    log = load_log(args.log)  # nothing to show: one line, exit 2, nothing written
+    log = read_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
     view_cfg = (log.experiment().get("view") or {}) if log.metadata else {}
     bind = args.bind or view_cfg.get("bind") or "127.0.0.1"

@@ -1,7 +1,7 @@
 """Topics the daemon adds to the common schema when it talks to a device (simulated or real).
 
 The decoded wire messages are logged on ``/wire/<message>`` with schemas generated from the protocol
-definition (:func:`twiplab.protocol.log_record_specs`). The records here are the daemon's own:
+definition (:mod:`twiplab.log.wire_records`). The records here are the daemon's own:
 
 =====================  ==================  ==========================================================
 topic                  record              what

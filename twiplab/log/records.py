@@ -1,9 +1,9 @@
 """The typed topics of a twiplab log — one schema for simulation, simulated device and hardware.
 
-Time: every message's ``log_time`` (and ``publish_time``) is nanoseconds of *experiment time*: t = 0 is the
-first controller sample of the run (in ``twiplab sim``) or the first Telemetry sample after arming (in
-``twiplab run``, measured on the device's clock). Wall-clock start time is in the ``twiplab.run``
-metadata record. Units are part of every field name.
+Time: every record's ``t_s`` is *experiment time*: t = 0 is the first controller sample of the run (in
+``twiplab sim``) or the first Telemetry sample after arming (in ``twiplab run``, measured on the device's
+clock). The MCAP ``log_time`` (and ``publish_time``) is wall-clock ns since the Unix epoch: the epoch of
+t = 0 (``twiplab.clock`` metadata) plus experiment time. Units are part of every field name.
 
 Topics written by every run (sim, simdevice, hardware):
 
@@ -29,7 +29,6 @@ from twiplab.log.schema import FieldSpec, RecordSpec
 F = FieldSpec
 
 CONTROLLER_CODES = {"none": 0, "smc": 1, "lqr": 2, "pid": 3, "device": 4}
-CONTROLLER_NAMES = {v: k for k, v in CONTROLLER_CODES.items()}
 
 PLANT_STATE = RecordSpec(
     name="PlantState",
@@ -119,7 +118,12 @@ EVENT = RecordSpec(
 
 CORE_RECORDS: tuple[RecordSpec, ...] = (PLANT_STATE, CONTROLLER_STATE, ACTUATOR, DISTURBANCE, EVENT)
 
+# The field tables users look up by meaning (names and units come from the records above, once)
+STATE_FIELDS: tuple[str, ...] = PLANT_STATE.field_names[1:5]  # x1..x4 = Ψ_W, Ψ̇_W, θ_p, θ̇_p (eq. 3)
+ERROR_FIELDS: tuple[str, ...] = CONTROLLER_STATE.field_names[2:6]  # e1..e4 = x − x_d (eq. 10)
+
 # Metadata record names (MCAP metadata, string → string maps)
+META_CLOCK = "twiplab.clock"  # {"log_time_epoch_ns", "clock": wall|fixed}: the first record of every log
 META_EXPERIMENT = "twiplab.experiment"  # {"name", "source", "yaml", "resolved" (JSON)}
 META_RUN = "twiplab.run"  # {"kind": sim|device|replay, "twiplab_version", "start_unix_ns", "epoch", ...}
 META_SUMMARY = "twiplab.summary"  # {"json": summary JSON}, written at the end

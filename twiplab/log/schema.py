@@ -22,7 +22,7 @@ field comment keeps the original type and unit.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,7 +47,6 @@ _SCALARS: dict[str, tuple[int, str | None, int]] = {
     "bytes": (_FDP.TYPE_BYTES, None, 2),
 }
 
-SCALAR_TYPES = frozenset(_SCALARS)
 _NUMPY_CODES = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4", "?": "?"}
 
 
@@ -82,6 +81,17 @@ class RecordSpec:
     @property
     def field_names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.fields)
+
+    def field(self, name: str) -> FieldSpec:
+        """The field called ``name`` (its type, unit and meaning); KeyError naming the record if none."""
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"{self.name} has no field {name!r}")
+
+    def unit(self, name: str) -> str:
+        """The unit of field ``name`` ("" when it has none)."""
+        return self.field(name).unit
 
 
 def _varint(value: int) -> bytes:
@@ -161,6 +171,11 @@ class RecordCodec:
         return self._struct is not None
 
     @property
+    def tags(self) -> list[bytes]:
+        """The protobuf tag bytes in front of each field of a fixed-layout message, in field order."""
+        return list(self._template[0::2])
+
+    @property
     def message_class(self) -> type:
         if self._message_class is None:
             self._message_class = message_class_from_schema(self.spec.full_name, schema_bytes(self.spec))
@@ -217,9 +232,6 @@ class RecordCodec:
             return self._struct.pack(*buf)
         return self.message_class(**dict(zip(self.spec.field_names, values, strict=True))).SerializeToString()
 
-    def encode_dict(self, values: Mapping[str, Any]) -> bytes:
-        return self.encode([values[name] for name in self.spec.field_names])
-
     def decode(self, data: bytes) -> dict[str, Any]:
         """Decode one message to ``{field: value}``; absent fields take their protobuf default."""
         if self._struct is not None and len(data) == self._struct.size:
@@ -231,7 +243,3 @@ class RecordCodec:
                 return dict(zip(self.spec.field_names, raw[1::2], strict=True))
         msg = self.message_class.FromString(data)
         return {name: getattr(msg, name) for name in self.spec.field_names}
-
-
-def codecs(specs: Iterable[RecordSpec]) -> dict[str, RecordCodec]:
-    return {spec.topic: RecordCodec(spec) for spec in specs}

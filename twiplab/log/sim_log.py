@@ -6,13 +6,11 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Protocol
 
 import numpy as np
 
 from twiplab.analysis import json_safe
 from twiplab.config import Experiment
-from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
 from twiplab.log.records import (
     ACTUATOR,
     CONTROLLER_CODES,
@@ -24,20 +22,11 @@ from twiplab.log.records import (
     META_SUMMARY,
     PLANT_STATE,
 )
-from twiplab.log.schema import RecordSpec
+from twiplab.log.sink import Sink
+from twiplab.log.writer import LogWriter, experiment_metadata, run_metadata
 from twiplab.sim import SimResult
 
 DutyFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
-class Sink(Protocol):
-    """Where records go: the MCAP :class:`LogWriter`, a live Rerun view, ... (same calls, same records)."""
-
-    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None: ...
-
-    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any]) -> None: ...
-
-    def metadata(self, name: str, values: dict[str, str]) -> None: ...
 
 
 def write_sim_log(

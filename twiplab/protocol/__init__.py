@@ -58,7 +58,6 @@ from .codec import (
 )
 from .handshake import device_accepts_arming, hash_mismatch_message, host_hello
 from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, CanPartInfo, FieldInfo, MessageInfo, ParamInfo
-from .records import log_record_specs, to_log_values
 
 __all__ = [
     "CAN_BITRATE",
@@ -108,7 +107,5 @@ __all__ = [
     "frame_crc",
     "hash_mismatch_message",
     "host_hello",
-    "log_record_specs",
     "message_info",
-    "to_log_values",
 ]

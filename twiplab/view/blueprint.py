@@ -44,7 +44,7 @@ from twiplab.view.entities import (
     topic_entity,
 )
 
-TELEMETRY = "/wire/telemetry/"  # Telemetry fields (twiplab.protocol.log_record_specs()): raw counts
+TELEMETRY = "/wire/telemetry/"  # Telemetry fields (twiplab.log.wire_records): raw counts
 
 
 @dataclass

@@ -6,7 +6,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from twiplab.log.mcap_log import Log
+from twiplab.log import Log
 from twiplab.view.blueprint import Layout, build_blueprint, layout
 from twiplab.view.entities import ROBOT, EntityMapper, Send, apply
 from twiplab.view.stream import Target, open_recording

@@ -260,8 +260,8 @@ def make_live_sink(
     name = recording_name or (Path(log_path).stem if log_path is not None else "twiplab live")
     sink = RerunSink(target, name, rate_hz=float(getattr(view_config, "rate_hz", 10.0)), stderr=stderr)
     if experiment is not None:
-        from twiplab.log.mcap_log import experiment_metadata
         from twiplab.log.records import META_EXPERIMENT
+        from twiplab.log.writer import experiment_metadata
 
         sink.metadata(META_EXPERIMENT, experiment_metadata(experiment))
     return sink

@@ -1,4 +1,7 @@
-"""Log schemas of the wire messages: one :class:`~twiplab.log.schema.RecordSpec` per message.
+"""Log schemas of the wire messages: one :class:`~twiplab.log.schema.RecordSpec` per protocol message.
+
+Built from the protocol definition (``protocols/twip.toml`` through :mod:`twiplab.protocol`); the protocol
+package itself knows nothing of logs.
 
 The records hold the RAW wire values (so a log replays bit-exactly); each field is named with its raw
 unit (``battery_voltage_mV``) and its doc states the scale to the physical value. The frame's sequence
@@ -10,9 +13,7 @@ from __future__ import annotations
 from functools import cache
 
 from twiplab.log.schema import FieldSpec, RecordSpec
-
-from ._generated import MESSAGE_INFOS, Message
-from .info import FieldInfo, MessageInfo
+from twiplab.protocol import MESSAGE_INFOS, FieldInfo, Message, MessageInfo
 
 LOG_PACKAGE = "twiplab.wire"
 TOPIC_PREFIX = "/wire/"

@@ -1,0 +1,874 @@
+"""The one reader of twiplab's MCAP logs (and of any MCAP with protobuf or JSON channels).
+
+:func:`read_log` returns a :class:`Log`: every topic as numpy columns, the metadata, and what is wrong with
+the file. It needs no summary section, so it reads files cut short by a crash up to their last complete
+record, and it checks every CRC the file carries (each chunk's, the data section's, the summary's): a
+damaged chunk is named in :attr:`Log.damage` and skipped, and reading goes on with the next undamaged
+record (found again by its structure and CRC when a length field itself is damaged).
+
+The failure rule is the same for every caller: :class:`~twiplab.errors.LogFormatError` (one line naming the
+file) only when the file holds nothing the caller can use (missing, unreadable, not MCAP, no messages of
+the wanted topics); otherwise the log is returned with whatever could be read, and
+:meth:`Log.what_is_wrong` is the one line a command prints (exit code 2) after showing it.
+
+Speed: the top-level records are walked in Python, but inside a chunk each *run* of back-to-back Message
+records of one channel and one size (what :class:`~twiplab.log.writer.LogWriter` writes: a block of a
+channel's fixed-layout records) is taken in one step: the run's extent is found by checking every record's
+opcode, length and channel id with numpy (exact: record k+1 starts where record k's length says), and its
+payloads and log times are gathered as strided numpy views. Other protobuf channels are decoded with the
+protobuf runtime from the schema stored in the file, JSON channels as their numeric fields.
+
+Time: MCAP ``log_time`` is wall-clock ns since the Unix epoch from the ``twiplab.clock`` metadata on
+(:data:`~twiplab.log.records.META_CLOCK` states the epoch); :attr:`TopicData.log_time_ns` is experiment
+time (log_time minus that epoch), so older logs, whose log_time was experiment time, read the same.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zstandard
+from mcap.opcode import Opcode
+
+from twiplab.errors import LogFormatError
+from twiplab.log.catalog import all_specs
+from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
+from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+MAX_CHUNK_BYTES = 1 << 28  # an uncompressed chunk larger than this is refused as damaged (twiplab's ≤ 1 MiB)
+_MESSAGE_HEAD = 31  # opcode(1) + length(8) + channel(2) + sequence(4) + log_time(8) + publish_time(8)
+_COMPRESSIONS = ("", "zstd", "lz4")
+_TOP_LEVEL = {int(op) for op in Opcode}
+
+
+# =========================================================================================================
+# What a reader returns
+# =========================================================================================================
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    metadata: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Damage:
+    """A damaged part of the file, skipped: where (bytes), and what is wrong."""
+
+    start: int
+    end: int
+    what: str
+
+    def __str__(self) -> str:
+        return f"bytes {self.start}-{self.end}: {self.what}"
+
+
+@dataclass
+class TopicData:
+    """One topic's messages as columns; ``log_time_ns`` is experiment time (ns), ``t`` the same in s."""
+
+    topic: str
+    schema_name: str
+    log_time_ns: np.ndarray
+    columns: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.log_time_ns)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.log_time_ns * 1e-9
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+@dataclass
+class Log:
+    path: Path
+    topics: dict[str, TopicData]
+    metadata: dict[str, dict[str, str]]
+    complete: bool  # the data section ended (DataEnd reached): not cut short
+    problem: str | None  # where and why reading stopped early (cut short), None if it did not
+    channels: dict[int, ChannelInfo]
+    undecodable: dict[str, str] = field(default_factory=dict)  # topic -> why
+    damage: list[Damage] = field(default_factory=list)  # damaged parts skipped (CRC, structure)
+    chunks_read: int = 0
+    file_size: int = 0
+    epoch_ns: int = 0  # MCAP log_time of experiment time t = 0
+
+    def topic(self, name: str) -> TopicData:
+        try:
+            return self.topics[name]
+        except KeyError:
+            have = ", ".join(sorted(self.topics)) or "none"
+            raise LogFormatError(f"{self.path}: no topic {name} in this log (topics: {have})") from None
+
+    def experiment(self) -> dict[str, Any]:
+        """The resolved experiment recorded in the log (``{}`` if none); one line if it is unreadable."""
+        meta = self.metadata.get(META_EXPERIMENT, {})
+        if "resolved" not in meta:
+            return {}
+        try:
+            value = json.loads(meta["resolved"])
+        except ValueError:
+            raise LogFormatError(f"{self.path}: the recorded experiment is damaged (not JSON)") from None
+        if not isinstance(value, dict):
+            raise LogFormatError(f"{self.path}: the recorded experiment is damaged (not a mapping)")
+        return value
+
+    @property
+    def summary(self) -> dict[str, Any] | None:
+        meta = self.metadata.get(META_SUMMARY)
+        if not meta or "json" not in meta:
+            return None
+        try:
+            value = json.loads(meta["json"])
+        except ValueError:
+            return None
+        return value if isinstance(value, dict) else None
+
+    def what_is_wrong(self, topics: Iterable[str] | None = None) -> str | None:
+        """What is wrong with this log, as one clause; None if nothing is (see the module docstring)."""
+        return what_is_wrong(self, topics)
+
+
+# =========================================================================================================
+# Record parsing (spec: https://mcap.dev/spec)
+# =========================================================================================================
+
+
+class _Buf:
+    """A cursor over one record's body; every read is bounds-checked against ``end``."""
+
+    __slots__ = ("data", "end", "pos")
+
+    def __init__(self, data: bytes | memoryview, pos: int, end: int) -> None:
+        self.data = data
+        self.pos = pos
+        self.end = end
+
+    def _take(self, n: int) -> int:
+        p = self.pos
+        if n < 0 or p + n > self.end:
+            raise ValueError("field runs past the record")
+        self.pos = p + n
+        return p
+
+    def u16(self) -> int:
+        return int(struct.unpack_from("<H", self.data, self._take(2))[0])
+
+    def u32(self) -> int:
+        return int(struct.unpack_from("<I", self.data, self._take(4))[0])
+
+    def u64(self) -> int:
+        return int(struct.unpack_from("<Q", self.data, self._take(8))[0])
+
+    def raw(self, n: int) -> bytes:
+        p = self._take(n)
+        return bytes(self.data[p : p + n])
+
+    def string(self) -> str:
+        return self.raw(self.u32()).decode("utf-8")
+
+    def bytes32(self) -> bytes:
+        return self.raw(self.u32())
+
+    def strmap(self) -> dict[str, str]:
+        n = self.u32()
+        end = self.pos + n
+        if end > self.end:
+            raise ValueError("map runs past the record")
+        out = {}
+        while self.pos < end:
+            k = self.string()
+            out[k] = self.string()
+        if self.pos != end:
+            raise ValueError("map length does not match its entries")
+        return out
+
+    def done(self) -> None:
+        if self.pos != self.end:
+            raise ValueError("record length does not match its fields")
+
+
+def _metadata(data: bytes, s: int, e: int) -> tuple[str, dict[str, str]]:
+    b = _Buf(data, s, e)
+    name = b.string()
+    values = b.strmap()
+    b.done()
+    return name, values
+
+
+def _schema(data: bytes, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
+    b = _Buf(data, s, e)
+    sid = b.u16()
+    name, encoding, body = b.string(), b.string(), b.bytes32()
+    b.done()
+    return sid, (name, encoding, body)
+
+
+def _channel(data: bytes, s: int, e: int) -> tuple[int, int, str, str, dict[str, str]]:
+    b = _Buf(data, s, e)
+    cid, sid = b.u16(), b.u16()
+    topic, encoding, meta = b.string(), b.string(), b.strmap()
+    b.done()
+    return cid, sid, topic, encoding, meta
+
+
+@dataclass
+class _ChunkHeader:
+    start_ns: int
+    end_ns: int
+    uncompressed_size: int
+    crc: int
+    compression: str
+    data_start: int
+    data_end: int
+
+
+def _chunk_header(data: bytes, s: int, e: int) -> _ChunkHeader:
+    b = _Buf(data, s, e)
+    t0, t1, usize, crc = b.u64(), b.u64(), b.u64(), b.u32()
+    clen = b.u32()
+    if clen > 8:
+        raise ValueError("compression name too long")
+    b.pos -= 4
+    compression = b.string()
+    rlen = b.u64()
+    start = b._take(rlen)
+    b.done()
+    if compression not in _COMPRESSIONS:
+        raise ValueError(f"unsupported chunk compression {compression!r}")
+    if usize > MAX_CHUNK_BYTES:
+        raise ValueError(f"claims {usize} bytes uncompressed (more than {MAX_CHUNK_BYTES})")
+    return _ChunkHeader(t0, t1, usize, crc, compression, start, start + rlen)
+
+
+def _decompress(data: bytes, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) -> bytes:
+    raw = data[h.data_start : h.data_end]
+    if h.compression == "zstd":
+        size = zstandard.frame_content_size(raw)
+        if size not in (-1, h.uncompressed_size):
+            raise ValueError(f"zstd frame holds {size} bytes, the chunk says {h.uncompressed_size}")
+        out = dctx.decompress(raw, max_output_size=h.uncompressed_size)
+    elif h.compression == "lz4":
+        import lz4.frame
+
+        out = lz4.frame.LZ4FrameDecompressor().decompress(raw, max_length=h.uncompressed_size)
+    else:
+        out = bytes(raw)
+    if len(out) != h.uncompressed_size:
+        raise ValueError(f"decompresses to {len(out)} bytes, the chunk says {h.uncompressed_size}")
+    if h.crc and zlib.crc32(out) != h.crc:
+        raise ValueError("CRC mismatch (the chunk's data is altered)")
+    return out
+
+
+# =========================================================================================================
+# The scan
+# =========================================================================================================
+
+
+@dataclass
+class _Parts:
+    """Where one channel's messages are: runs of same-size records in decompressed chunks, and single ones."""
+
+    buffers: list[bytes] = field(default_factory=list)
+    # per buffer: (offset, n, record size) of each run
+    runs: list[list[tuple[int, int, int]]] = field(default_factory=list)
+    raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (sequence, log_time, payload)
+    order: list[tuple[bool, int]] = field(default_factory=list)  # (True, buffer i) / (False, raw i)
+
+
+_HEAD = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2")])  # a Message record's first 11 bytes
+
+
+def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
+    """How many back-to-back Message records of content ``length`` on channel ``cid`` start at ``pos``.
+
+    Exact, not a guess: record k starts at pos + k·rs because every record before it has length ``length``,
+    and each one's opcode, length and channel id are checked. Checked in growing windows, so records of
+    varying size (one-record runs) cost O(1) each.
+    """
+    total = (len(buf) - pos) // rs
+    done = 1
+    window = 128
+    while done < total:
+        k = min(window, total - done)
+        head = np.ndarray((k,), _HEAD, buf, pos + done * rs, (rs,))
+        ok = (head["op"] == Opcode.MESSAGE) & (head["len"] == length) & (head["ch"] == cid)
+        if not ok.all():
+            return done + int(np.argmin(ok))
+        done += k
+        window *= 8
+    return done
+
+
+class _Scan:
+    """Everything read from one file; records of a chunk are committed only when the whole chunk is sound."""
+
+    def __init__(self, want: set[str] | None) -> None:
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channel_records: dict[int, tuple[int, str, str, dict[str, str]]] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.parts: dict[int, _Parts] = {}
+        self.want = want
+        self.damage: list[Damage] = []
+        self.chunks = 0  # sound chunks read
+        self.seen = 0  # chunk records met
+        self.complete = False
+        self.problem: str | None = None
+        self.library = ""
+
+    def message(self, data: bytes, s: int, e: int) -> None:
+        if e - s < 22:
+            raise ValueError("message record too short")
+        cid, seq, lt = struct.unpack_from("<HIQ", data, s)
+        p = self.parts.setdefault(cid, _Parts())
+        p.order.append((False, len(p.raw)))
+        p.raw.append((seq, lt, bytes(data[s + 22 : e])))
+
+    def chunk(self, inner: bytes) -> None:
+        """Walk one decompressed chunk (raises ValueError if any record is malformed: nothing committed)."""
+        size = len(inner)
+        pos = 0
+        unpack = struct.unpack_from
+        runs: list[tuple[int, int, int, int]] = []  # (cid, offset, n, record size)
+        schemas: dict[int, tuple[str, str, bytes]] = {}
+        channels: dict[int, tuple[int, str, str, dict[str, str]]] = {}
+        while pos < size:
+            if pos + 9 > size:
+                raise ValueError("a record inside the chunk is cut")
+            op, length = unpack("<BQ", inner, pos)
+            rs = 9 + length
+            if pos + rs > size:
+                raise ValueError("a record inside the chunk runs past it")
+            if op == Opcode.MESSAGE:
+                if length < 22:
+                    raise ValueError("message record too short")
+                (cid,) = unpack("<H", inner, pos + 9)
+                m = _run_length(inner, pos, rs, length, cid)
+                runs.append((cid, pos, m, rs))
+                pos += m * rs
+                continue
+            if op == Opcode.SCHEMA:
+                sid, schema = _schema(inner, pos + 9, pos + rs)
+                schemas[sid] = schema
+            elif op == Opcode.CHANNEL:
+                cid, sid, topic, enc, meta = _channel(inner, pos + 9, pos + rs)
+                channels[cid] = (sid, topic, enc, meta)
+            elif op not in _TOP_LEVEL:
+                raise ValueError(f"unknown record opcode 0x{op:02x} inside the chunk")
+            pos += rs
+        self.schemas.update(schemas)
+        for cid, ch in channels.items():
+            self.channel_records.setdefault(cid, ch)
+        for cid, off, n, rs in runs:
+            p = self.parts.setdefault(cid, _Parts())
+            if p.order and p.order[-1][0] and p.buffers[p.order[-1][1]] is inner:
+                p.runs[p.order[-1][1]].append((off, n, rs))
+            else:
+                p.order.append((True, len(p.runs)))
+                p.buffers.append(inner)
+                p.runs.append([(off, n, rs)])
+        self.chunks += 1
+
+    def channels(self) -> dict[int, ChannelInfo]:
+        out = {}
+        for cid, (sid, topic, enc, meta) in self.channel_records.items():
+            sname, senc, sdata = self.schemas.get(sid, ("", "", b""))
+            out[cid] = ChannelInfo(cid, topic, enc, sname, senc, sdata, meta)
+        return out
+
+
+def _plausible(data: bytes, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
+    """Whether a sound record starts at ``pos`` (used to find the next record after damage)."""
+    n = len(data)
+    if pos + 9 > n:
+        return False
+    op, length = struct.unpack_from("<BQ", data, pos)
+    s, e = pos + 9, pos + 9 + length
+    if e > n:
+        return False
+    try:
+        if op == Opcode.CHUNK:
+            _decompress(data, _chunk_header(data, s, e), dctx)
+        elif op == Opcode.METADATA:
+            _metadata(data, s, e)
+        elif op == Opcode.DATA_END:
+            return length == 4
+        elif op == Opcode.MESSAGE_INDEX:
+            b = _Buf(data, s, e)
+            b.u16()
+            k = b.u32()
+            return k % 16 == 0 and length == 6 + k
+        else:
+            return False
+    except (ValueError, zstandard.ZstdError, RuntimeError, UnicodeDecodeError, MemoryError):
+        return False
+    return True
+
+
+def _resync(data: bytes, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
+    """The offset of the next sound chunk, metadata or DataEnd record after ``start`` (None: none)."""
+    find = data.find
+    candidates = [find(bytes([op]), start) for op in (Opcode.CHUNK, Opcode.METADATA, Opcode.DATA_END)]
+    while True:
+        live = [c for c in candidates if c >= 0]
+        if not live:
+            return None
+        pos = min(live)
+        if _plausible(data, pos, dctx):
+            return pos
+        candidates = [find(bytes([data[c]]), c + 1) if c == pos else c for c in candidates]
+
+
+def _scan(data: bytes, want: set[str] | None) -> _Scan:
+    sc = _Scan(want)
+    dctx = zstandard.ZstdDecompressor()
+    n = len(data)
+    pos = len(MCAP_MAGIC)
+    end_read = pos  # end of the last record read
+    while pos < n:
+        bad: str | None = None
+        if pos + 9 > n:
+            sc.problem = f"file ends inside a record at byte {pos} of {n}"
+            break
+        op, length = struct.unpack_from("<BQ", data, pos)
+        s, e = pos + 9, pos + 9 + length
+        if op not in _TOP_LEVEL or op == Opcode.FOOTER:
+            bad = f"no record can start here (opcode 0x{op:02x})"
+        elif e > n:
+            bad = f"a record claims {length} bytes, past the end of the file"
+        else:
+            try:
+                if op == Opcode.CHUNK:
+                    h = _chunk_header(data, s, e)
+                    sc.seen += 1
+                    try:
+                        sc.chunk(_decompress(data, h, dctx))
+                    except (ValueError, zstandard.ZstdError, RuntimeError, MemoryError) as exc:
+                        sc.damage.append(Damage(pos, e, f"chunk {sc.seen} damaged, skipped: {exc}"))
+                elif op == Opcode.MESSAGE:
+                    sc.message(data, s, e)
+                elif op == Opcode.METADATA:
+                    name, values = _metadata(data, s, e)
+                    sc.metadata[name] = values
+                elif op == Opcode.SCHEMA:
+                    sid, schema = _schema(data, s, e)
+                    sc.schemas[sid] = schema
+                elif op == Opcode.CHANNEL:
+                    cid, sid, topic, enc, meta = _channel(data, s, e)
+                    sc.channel_records.setdefault(cid, (sid, topic, enc, meta))
+                elif op == Opcode.HEADER:
+                    b = _Buf(data, s, e)
+                    b.string()
+                    sc.library = b.string()
+                elif op == Opcode.DATA_END:
+                    (crc,) = struct.unpack_from("<I", data, s) if length >= 4 else (0,)
+                    if crc and zlib.crc32(memoryview(data)[:pos]) != crc and not sc.damage:
+                        what = "data section CRC mismatch: altered outside the chunks (metadata?)"
+                        sc.damage.append(Damage(0, pos, what))
+                    sc.complete = True
+                    end_read = e
+                    _read_summary(data, e, sc)
+                    break
+            except (ValueError, UnicodeDecodeError) as exc:
+                bad = f"damaged record: {exc}"
+        if bad is None:
+            pos = end_read = e
+            continue
+        nxt = _resync(data, pos + 1, dctx)
+        if nxt is None:
+            if e > n and op in _TOP_LEVEL:  # most likely cut short by a crash inside this record
+                sc.problem = f"file ends inside a record at byte {pos} of {n}"
+            else:
+                sc.problem = f"unreadable from byte {pos} of {n} ({bad})"
+            break
+        sc.damage.append(Damage(pos, nxt, f"unreadable, skipped ({bad})"))
+        pos = nxt
+    else:
+        sc.problem = f"no footer: the file ends at byte {n} without a summary (cut short?)"
+    del end_read
+    return sc
+
+
+def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
+    """Schemas and channels repeated in the summary section (they name channels of damaged chunks)."""
+    n = len(data)
+    if n < start + 8 + 29 or not data.endswith(MCAP_MAGIC):
+        return
+    fpos = n - 8 - 29
+    op, length = struct.unpack_from("<BQ", data, fpos)
+    if op != Opcode.FOOTER or length != 20:
+        return
+    summary_start, _, crc = struct.unpack_from("<QQI", data, fpos + 9)
+    if summary_start == 0 or not start <= summary_start <= fpos:
+        return
+    if crc and zlib.crc32(memoryview(data)[summary_start : fpos + 9 + 16]) != crc:
+        sc.damage.append(Damage(summary_start, n, "summary section CRC mismatch: summary ignored"))
+        return
+    pos = summary_start
+    while pos + 9 <= fpos:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        s, e = pos + 9, pos + 9 + length
+        if e > fpos:
+            return
+        try:
+            if op == Opcode.SCHEMA:
+                sid, schema = _schema(data, s, e)
+                sc.schemas.setdefault(sid, schema)
+            elif op == Opcode.CHANNEL:
+                cid, sid, topic, enc, meta = _channel(data, s, e)
+                sc.channel_records.setdefault(cid, (sid, topic, enc, meta))
+        except (ValueError, UnicodeDecodeError):
+            return
+        pos = e
+
+
+# =========================================================================================================
+# Decoding to columns
+# =========================================================================================================
+
+
+def _strided(buf: bytes, start: int, count: int, stride: int, width: int) -> np.ndarray:
+    """``count`` rows of ``width`` bytes, ``stride`` bytes apart from ``start`` (copied; bounds checked)."""
+    if count and start + (count - 1) * stride + width > len(buf):
+        raise ValueError("rows run past the buffer")
+    return np.ndarray((count, width), np.uint8, buf, start, (stride, 1)).copy()
+
+
+def _times(parts: _Parts) -> np.ndarray:
+    out: list[np.ndarray] = []
+    for vec, i in parts.order:
+        if not vec:
+            out.append(np.array([parts.raw[i][1]], dtype=np.uint64))
+            continue
+        buf = parts.buffers[i]
+        for start, n, rs in parts.runs[i]:
+            out.append(_strided(buf, start + 15, n, rs, 8).view("<u8").reshape(-1))
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.uint64)
+
+
+def _sequences(parts: _Parts) -> list[int]:
+    out: list[int] = []
+    for vec, i in parts.order:
+        if not vec:
+            out.append(parts.raw[i][0])
+            continue
+        buf = parts.buffers[i]
+        for start, n, rs in parts.runs[i]:
+            out.extend(_strided(buf, start + 11, n, rs, 4).view("<u4").reshape(-1).tolist())
+    return out
+
+
+def _payloads(parts: _Parts) -> list[bytes]:
+    out: list[bytes] = []
+    for vec, i in parts.order:
+        if not vec:
+            out.append(parts.raw[i][2])
+            continue
+        buf = parts.buffers[i]
+        for start, n, rs in parts.runs[i]:
+            out.extend(buf[o + _MESSAGE_HEAD : o + rs] for o in range(start, start + n * rs, rs))
+    return out
+
+
+def _fixed_columns(codec: RecordCodec, parts: _Parts) -> dict[str, np.ndarray] | None:
+    """The columns of a fixed-layout record, gathered in bulk; None if any message is in another layout."""
+    dtype = codec.numpy_dtype
+    width = dtype.itemsize
+    rows: list[np.ndarray] = []
+    for vec, i in parts.order:
+        if not vec:
+            payload = parts.raw[i][2]
+            if len(payload) != width:
+                return None
+            rows.append(np.frombuffer(payload, dtype=np.uint8).reshape(1, width))
+            continue
+        buf = parts.buffers[i]
+        for start, n, rs in parts.runs[i]:
+            if rs - _MESSAGE_HEAD != width:
+                return None
+            rows.append(_strided(buf, start + _MESSAGE_HEAD, n, rs, width))
+    raw = np.ascontiguousarray(np.concatenate(rows)) if rows else np.zeros((0, width), np.uint8)
+    pos = 0
+    for tag, f in zip(codec.tags, codec.spec.fields, strict=True):
+        expect = np.frombuffer(tag, dtype=np.uint8)
+        if raw.shape[0] and not np.all(raw[:, pos : pos + expect.size] == expect):
+            return None
+        pos += expect.size + dtype[f.name].itemsize
+    arr = raw.reshape(-1).view(dtype)
+    return {f.name: np.ascontiguousarray(arr[f.name]) for f in codec.spec.fields}
+
+
+def _column(values: list[Any]) -> np.ndarray:
+    if values and not isinstance(values[0], str | bytes):
+        try:
+            return np.asarray(values)
+        except (ValueError, TypeError):
+            pass
+    return np.array(values, dtype=object)
+
+
+def _protobuf_columns(
+    ch: ChannelInfo, payloads: list[bytes]
+) -> tuple[dict[str, np.ndarray], np.ndarray, str | None]:
+    """Columns of the messages that decode, their indexes, and why some or all did not."""
+    cls = message_class_from_schema(ch.schema_name, ch.schema_data)
+    names = [f.name for f in cls.DESCRIPTOR.fields]
+    values: dict[str, list[Any]] = {n: [] for n in names}
+    keep: list[int] = []
+    for k, b in enumerate(payloads):
+        try:
+            msg = cls.FromString(b)
+        except Exception:
+            continue
+        keep.append(k)
+        for n in names:
+            values[n].append(getattr(msg, n))
+    bad = len(payloads) - len(keep)
+    why = f"{bad} of {len(payloads)} messages did not decode" if bad else None
+    return {n: _column(v) for n, v in values.items()}, np.asarray(keep, dtype=np.int64), why
+
+
+def _flatten(obj: object, prefix: str, out: dict[str, object]) -> None:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
+    elif isinstance(obj, bool | int | float) and prefix:
+        out[prefix] = obj
+
+
+def _json_columns(payloads: list[bytes]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Numeric and boolean fields of JSON messages (nested objects flattened as ``a.b``), NaN where absent."""
+    rows: list[dict[str, object]] = []
+    keep: list[int] = []
+    for k, b in enumerate(payloads):
+        try:
+            obj = json.loads(b)
+        except (ValueError, UnicodeDecodeError, RecursionError):
+            continue
+        flat: dict[str, object] = {}
+        _flatten(obj, "", flat)
+        rows.append(flat)
+        keep.append(k)
+    names: dict[str, None] = {}
+    for r in rows:
+        names.update(dict.fromkeys(r))
+    cols = {n: np.array([float(r.get(n, np.nan)) for r in rows]) for n in names}  # type: ignore[arg-type]
+    return cols, np.asarray(keep, dtype=np.int64)
+
+
+def _known(specs: Iterable[RecordSpec]) -> dict[tuple[str, bytes], RecordSpec]:
+    return {(s.full_name, schema_bytes(s)): s for s in specs}
+
+
+def _decode(
+    sc: _Scan, channels: dict[int, ChannelInfo], epoch_ns: int
+) -> tuple[dict[str, TopicData], dict[str, str]]:
+    known = _known(all_specs())
+    topics: dict[str, TopicData] = {}
+    undecodable: dict[str, str] = {}
+    for cid, parts in sc.parts.items():
+        ch = channels.get(cid)
+        if ch is None:
+            continue
+        if sc.want is not None and ch.topic not in sc.want:
+            continue
+        raw_times = _times(parts)
+        if raw_times.size and int(raw_times.max()) >= 1 << 63:
+            undecodable[ch.topic] = "log times beyond 2^63 ns (corrupt records)"
+            continue
+        times = raw_times.astype(np.int64) - epoch_ns
+        spec = known.get((ch.schema_name, ch.schema_data))
+        cols: dict[str, np.ndarray] | None = None
+        if spec is not None and RecordCodec(spec).fixed_layout:
+            cols = _fixed_columns(RecordCodec(spec), parts)
+        if cols is None:
+            payloads = _payloads(parts)
+            why: str | None = None
+            if ch.message_encoding == "protobuf" and ch.schema_encoding == "protobuf":
+                try:
+                    cols, keep, why = _protobuf_columns(ch, payloads)
+                except Exception as exc:
+                    undecodable[ch.topic] = f"schema {ch.schema_name!r} unusable: {str(exc)[:80]}"
+                    continue
+            elif ch.message_encoding == "json":
+                cols, keep = _json_columns(payloads)
+                if not cols:
+                    undecodable[ch.topic] = "JSON messages without numeric fields"
+                    continue
+                if len(keep) < len(payloads):
+                    why = f"{len(payloads) - len(keep)} of {len(payloads)} messages are not JSON"
+            else:
+                undecodable[ch.topic] = (
+                    f"message encoding {ch.message_encoding!r} / schema {ch.schema_encoding!r} not supported"
+                )
+                continue
+            if why:
+                undecodable[ch.topic] = why
+            if len(keep) < len(times):
+                times = times[keep]
+            if not len(keep):
+                continue
+        topics[ch.topic] = TopicData(ch.topic, ch.schema_name, times, cols)
+    return topics, undecodable
+
+
+def _epoch(metadata: dict[str, dict[str, str]]) -> int:
+    value = metadata.get(META_CLOCK, {}).get("log_time_epoch_ns", "0")
+    try:
+        return max(0, min(int(value), (1 << 63) - 1))
+    except ValueError:
+        return 0
+
+
+# =========================================================================================================
+# The entry points
+# =========================================================================================================
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The file's bytes, or one line (LogFormatError) saying why they cannot be read as a log."""
+    p = Path(path)
+    try:
+        if not p.exists():
+            raise LogFormatError(f"{p}: no such file")
+        if p.is_dir():
+            raise LogFormatError(f"{p}: is a directory, expected an .mcap log")
+        if not p.is_file():
+            raise LogFormatError(f"{p}: not a regular file, expected an .mcap log")
+        data = p.read_bytes()
+    except PermissionError:
+        raise LogFormatError(f"{p}: permission denied") from None
+    except OSError as exc:
+        raise LogFormatError(f"{p}: cannot be read ({exc.strerror or exc})") from None
+    if not data.startswith(MCAP_MAGIC):
+        kind = "empty" if not data else "not an MCAP file (no MCAP magic at the start)"
+        raise LogFormatError(f"{p}: {kind}")
+    return data
+
+
+def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_messages: bool = True) -> Log:
+    """Read a log (or the ``topics`` of it) into columns; see the module docstring for the failure rule.
+
+    ``need_messages=False`` returns a log without messages (metadata only, say) instead of refusing it.
+    """
+    p = Path(path)
+    data = read_bytes(p)
+    want = set(topics) if topics is not None else None
+    sc = _scan(data, want)
+    channels = sc.channels()
+    epoch = _epoch(sc.metadata)
+    decoded, undecodable = _decode(sc, channels, epoch)
+    log = Log(
+        path=p,
+        topics=decoded,
+        metadata=sc.metadata,
+        complete=sc.complete,
+        problem=sc.problem,
+        channels=channels,
+        undecodable=undecodable,
+        damage=sc.damage,
+        chunks_read=sc.chunks,
+        file_size=len(data),
+        epoch_ns=epoch,
+    )
+    orphans = sum(len(_times(pt)) for c, pt in sc.parts.items() if c not in channels)
+    if orphans:
+        log.undecodable["(unknown channel)"] = f"{orphans} messages of channels defined in a damaged part"
+    if need_messages and not log.topics:
+        if want is not None and channels:
+            have = sorted({c.topic for c in channels.values()})
+            what = f"no messages on {', '.join(sorted(want))} (its topics: {', '.join(have)})"
+        else:
+            what = "no messages twiplab can show"
+        why = what_is_wrong(log, topics)
+        if channels and not _is_twiplab_log(log) and "not a twiplab log" not in (why or ""):
+            what = f"not a twiplab log: {what}"
+        raise LogFormatError(f"{p}: {what}" + (f": {why}" if why else ""))
+    return log
+
+
+# =========================================================================================================
+# What is wrong, in one line
+# =========================================================================================================
+
+
+def foreign_channels(log: Log, topics: Iterable[str] | None = None) -> list[ChannelInfo]:
+    """Channels (of ``topics``, or all) whose schema is none of twiplab's records: written by another tool."""
+    known = _known(all_specs())
+    want = set(topics) if topics is not None else None
+    seen: set[str] = set()
+    out = []
+    for ch in log.channels.values():
+        if (want is None or ch.topic in want) and ch.topic not in seen:
+            seen.add(ch.topic)
+            if (ch.schema_name, ch.schema_data) not in known:
+                out.append(ch)
+    return out
+
+
+def _is_twiplab_log(log: Log) -> bool:
+    return any(name.startswith("twiplab.") for name in log.metadata) or len(foreign_channels(log)) < len(
+        {c.topic for c in log.channels.values()}
+    )
+
+
+def _list(items: list[str], most: int = 3) -> str:
+    return ", ".join(items[:most]) + (f" and {len(items) - most} more" if len(items) > most else "")
+
+
+def _last_time_s(log: Log) -> float | None:
+    ends = [int(td.log_time_ns.max()) for td in log.topics.values() if len(td)]
+    return max(ends) * 1e-9 if ends else None
+
+
+def what_is_wrong(log: Log, topics: Iterable[str] | None = None) -> str | None:
+    """What is wrong with a log that could be read (in part), as one clause; None if nothing is.
+
+    * damaged parts skipped: which (bytes, chunk) and why;
+    * cut short or unreadable from some byte on: where it ends (the byte, and the last record's time);
+    * channels (of ``topics``, or all) that are not twiplab records, and how they are shown;
+    * topics that do not decode.
+    """
+    parts: list[str] = []
+    if log.damage:
+        parts.append(f"{len(log.damage)} damaged part(s) skipped: {_list([str(d) for d in log.damage], 2)}")
+    if not log.complete:
+        t_end = _last_time_s(log)
+        where = (
+            f"the last message read is at t = {t_end:.3f} s" if t_end is not None else "no message before it"
+        )
+        parts.append(f"{log.problem or 'no footer (cut short?)'}; {where}")
+    foreign = foreign_channels(log, topics)
+    if foreign:
+        desc = []
+        for ch in foreign:
+            kind = f"{ch.message_encoding or '?'} schema {ch.schema_name or '(none)'!r}"
+            td = log.topics.get(ch.topic)
+            shown = f"shown: its {len(td.columns)} fields" if td is not None else "not shown"
+            desc.append(f"{ch.topic} ({kind}, {shown})")
+        lead = "not a twiplab log" if not _is_twiplab_log(log) else "channels twiplab does not know"
+        parts.append(f"{lead}: {_list(desc)}")
+    foreign_topics = {c.topic for c in foreign}
+    bad = [f"{t}: {why}" for t, why in sorted(log.undecodable.items()) if t not in foreign_topics]
+    if bad:
+        parts.append(f"not decodable: {_list(bad)}")
+    return "; ".join(parts) or None

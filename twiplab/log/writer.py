@@ -1,0 +1,347 @@
+"""Writing twiplab's MCAP logs: the ``mcap`` library's writer, with bulk appending of records.
+
+Chunks (zstd) are closed by the writer itself so that no row waits longer than ``flush_interval_s`` of log
+time before it is in a closed chunk on the file: a crash (even SIGKILL) loses at most that much. Every chunk
+is followed by its message indexes and carries its CRC, as the library's own writer does, so any MCAP reader
+(the ``mcap`` library's ``make_reader``, ``rerun mcap info --recover``, ``twiplab log recover``) reads every
+complete chunk of a file cut short; the data section and summary carry CRCs too.
+
+``log_time`` is wall-clock time, ns since the Unix epoch: ``epoch_ns`` (the wall clock when the writer was
+opened, unless given: deterministic logs pass a fixed one) plus the experiment time each ``write`` gives.
+The epoch is the first metadata record, ``twiplab.clock``; the reader subtracts it again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, IndexType, Writer
+
+from twiplab import __version__
+from twiplab.log.records import META_CLOCK
+from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
+
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+
+
+class _Writer(Writer):
+    """The ``mcap`` library's writer, with :meth:`add_records` adding many messages of a channel at once.
+
+    The library builds each Message record with six small writes and a dataclass; at 1 kHz × a dozen
+    topics that would dominate the control loop. ``add_records`` appends the same record bytes in one
+    write (built with numpy for fixed-size payloads) and updates the library's statistics and message
+    indexes exactly as ``Writer.add_message`` does; chunking, compression, the summary and the footer stay
+    the library's. The tests read the files back with the library's reader and ``rerun mcap check``. It relies
+    on private attributes of the ``mcap`` version pinned in pyproject.toml (tests/test_log.py checks the
+    writer against it) and falls back to ``add_message`` where they are absent.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._fast = all(
+            hasattr(self, a)
+            for a in ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__index_types")
+        )
+
+    def add_records(
+        self, channel_id: int, log_times: Sequence[int], sequences: Sequence[int], payloads: Sequence[bytes]
+    ) -> int:
+        """Add messages (publish_time = log_time); returns the bytes added."""
+        n = len(log_times)
+        if n == 0:
+            return 0
+        builder = self._Writer__chunk_builder if self._fast else None  # type: ignore[attr-defined]
+        if builder is None:
+            for t, sq, d in zip(log_times, sequences, payloads, strict=True):
+                super().add_message(channel_id, t, d, t, sq)
+            return sum(31 + len(d) for d in payloads)
+        t_min, t_max = min(log_times), max(log_times)
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or t_min < stats.message_start_time:
+            stats.message_start_time = t_min
+        if t_max > stats.message_end_time:
+            stats.message_end_time = t_max
+        stats.channel_message_counts[channel_id] += n
+        stats.message_count += n
+        if builder.num_messages == 0 or t_min < builder.message_start_time:
+            builder.message_start_time = t_min
+        if t_max > builder.message_end_time:
+            builder.message_end_time = t_max
+        builder.num_messages += n
+        index = None
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            index = builder.message_indices.get(channel_id)
+            if index is None:
+                index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = builder.record_writer._buffer
+        base = buf.tell()
+        size = len(payloads[0])
+        if size and all(len(d) == size for d in payloads):
+            rec = 31 + size
+            arr = np.empty(
+                n,
+                dtype=[
+                    ("op", "u1"),
+                    ("len", "<u8"),
+                    ("ch", "<u2"),
+                    ("seq", "<u4"),
+                    ("lt", "<u8"),
+                    ("pt", "<u8"),
+                    ("data", f"V{size}"),
+                ],
+            )
+            arr["op"] = Opcode.MESSAGE
+            arr["len"] = 22 + size
+            arr["ch"] = channel_id
+            arr["seq"] = sequences
+            arr["lt"] = log_times
+            arr["pt"] = log_times
+            arr["data"] = np.frombuffer(b"".join(payloads), dtype=f"V{size}")
+            blob = arr.tobytes()
+            if index is not None:
+                index.records.extend(zip(log_times, range(base, base + n * rec, rec), strict=True))
+        else:
+            parts = []
+            offsets = []
+            off = base
+            pack = _MESSAGE_RECORD.pack
+            for t, sq, d in zip(log_times, sequences, payloads, strict=True):
+                parts.append(pack(Opcode.MESSAGE, 22 + len(d), channel_id, sq, t, t))
+                parts.append(d)
+                offsets.append(off)
+                off += 31 + len(d)
+            blob = b"".join(parts)
+            if index is not None:
+                index.records.extend(zip(log_times, offsets, strict=True))
+        buf.write(blob)
+        return len(blob)
+
+
+class _Pending:
+    """Rows of one channel waiting to be written."""
+
+    __slots__ = ("cid", "codec", "seqs", "times", "values")
+
+    def __init__(self, cid: int, codec: RecordCodec) -> None:
+        self.cid = cid
+        self.codec = codec
+        self.times: list[int] = []
+        self.seqs: list[int] = []
+        self.values: list[Sequence[Any]] = []
+
+
+class LogWriter:
+    """An MCAP log of typed twiplab records.
+
+    ``write`` only appends the row to a per-channel buffer (a few hundred nanoseconds, cheap enough for a
+    1 kHz loop); every ``block_s`` of log time the buffered rows are encoded in bulk and added to the chunk
+    in progress. A chunk is closed (and flushed to the file with its message indexes) before it would hold
+    rows spanning ``flush_interval_s − block_s`` or ``max_chunk_bytes``: the rows not yet on the file (the
+    open chunk and the pending block) never span more than ``flush_interval_s`` of log time.
+    """
+
+    def __init__(
+        self,
+        path: str | Path | IO[bytes],
+        *,
+        flush_interval_s: float = 0.5,
+        max_chunk_bytes: int = 1 << 20,
+        compression: CompressionType = CompressionType.ZSTD,
+        epoch_ns: int | None = None,
+    ) -> None:
+        if not (math.isfinite(flush_interval_s) and 0.002 <= flush_interval_s <= 3600):
+            raise ValueError(f"flush_interval_s must be within 0.002..3600 s, not {flush_interval_s!r}")
+        if isinstance(path, str | Path):
+            self.path: Path | None = Path(path)
+            self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
+            self._owns_file = True
+        else:
+            self.path = None
+            self._file = path
+            self._owns_file = False
+        # The library's own size trigger is set above ours: we close chunks ourselves, so we know when.
+        # All indexes (message indexes after each chunk: what lets any reader recover a cut file) and CRCs.
+        self._writer = _Writer(
+            self._file,
+            chunk_size=max_chunk_bytes * 4,
+            compression=compression,
+            index_types=IndexType.ALL,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        self._writer.start(profile="", library=f"twiplab {__version__}")
+        block_s = min(0.1, flush_interval_s / 5)
+        self._max_chunk_ns = int((flush_interval_s - block_s) * 1e9)
+        self._max_chunk_bytes = max_chunk_bytes
+        self._block_ns = int(block_s * 1e9)
+        self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
+        if not 0 <= self.epoch_ns < 1 << 62:
+            raise ValueError(f"epoch_ns out of range: {epoch_ns}")
+        self._chunk_start_ns: int | None = None
+        self._chunk_bytes = 0
+        self._channels: dict[str, tuple[int, RecordCodec]] = {}
+        self._pending: dict[str, _Pending] = {}
+        self._pending_start_ns: int | None = None
+        self._pending_rows = 0
+        self._schemas: dict[str, int] = {}
+        self.messages_written = 0
+        self.closed = False
+        self.metadata(
+            META_CLOCK,
+            {
+                "log_time_epoch_ns": str(self.epoch_ns),
+                "clock": "wall" if epoch_ns is None else "fixed",
+                "meaning": "MCAP log_time = log_time_epoch_ns + experiment time (ns); t_s: experiment time",
+            },
+        )
+
+    # -- channels ----------------------------------------------------------------------------------------
+
+    def _schema_id(self, spec: RecordSpec) -> int:
+        sid = self._schemas.get(spec.full_name)
+        if sid is None:
+            sid = self._writer.register_schema(
+                name=spec.full_name, encoding="protobuf", data=schema_bytes(spec)
+            )
+            self._schemas[spec.full_name] = sid
+        return sid
+
+    def channel(self, spec: RecordSpec) -> tuple[int, RecordCodec]:
+        entry = self._channels.get(spec.topic)
+        if entry is None:
+            cid = self._writer.register_channel(
+                topic=spec.topic, message_encoding="protobuf", schema_id=self._schema_id(spec)
+            )
+            entry = (cid, RecordCodec(spec))
+            self._channels[spec.topic] = entry
+        return entry
+
+    # -- messages ------------------------------------------------------------------------------------------
+
+    def _room_for(self, t_first: int, t_last: int, size: int) -> None:
+        """Close the chunk in progress if a block spanning t_first..t_last would make it too long or large."""
+        start = self._chunk_start_ns
+        if start is not None and (
+            t_last - start >= self._max_chunk_ns
+            or start - t_first >= self._max_chunk_ns
+            or self._chunk_bytes + size >= self._max_chunk_bytes
+        ):
+            self.flush_chunk()
+            start = None
+        if start is None:
+            self._chunk_start_ns = t_first
+
+    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
+        """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
+        t_ns = t_ns + self.epoch_ns
+        pending = self._pending.get(spec.topic)
+        if pending is None:
+            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
+        pending.times.append(t_ns)
+        pending.seqs.append(sequence)
+        pending.values.append(values)
+        self._pending_rows += 1
+        start = self._pending_start_ns
+        if start is None:
+            self._pending_start_ns = t_ns
+        elif t_ns - start >= self._block_ns or self._pending_rows >= 20000:
+            self.write_pending()
+
+    def write_pending(self) -> None:
+        """Encode the buffered rows and add them to the chunk in progress."""
+        blocks = []
+        t_first, t_last, size = None, None, 0
+        for pending in self._pending.values():
+            if not pending.times:
+                continue
+            codec = pending.codec
+            if codec.fixed_layout:
+                payloads = codec.encode_columns(list(zip(*pending.values, strict=True)))
+            else:
+                payloads = [codec.encode(v) for v in pending.values]
+            size += sum(len(d) + 31 for d in payloads)
+            lo, hi = min(pending.times), max(pending.times)
+            t_first = lo if t_first is None else min(t_first, lo)
+            t_last = hi if t_last is None else max(t_last, hi)
+            blocks.append((pending.cid, pending.times, pending.seqs, payloads))
+            pending.times, pending.seqs, pending.values = [], [], []
+        self._pending_start_ns = None
+        self._pending_rows = 0
+        if not blocks:
+            return
+        self._room_for(t_first, t_last, size)  # type: ignore[arg-type]
+        for cid, times, seqs, payloads in blocks:
+            self._chunk_bytes += self._writer.add_records(cid, times, seqs, payloads)
+            self.messages_written += len(times)
+
+    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+        """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
+        if not len(t_ns):
+            return
+        cid, codec = self.channel(spec)
+        times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
+        payloads = codec.encode_columns(columns)
+        self._room_for(min(times), max(times), sum(len(d) + 31 for d in payloads))
+        self._chunk_bytes += self._writer.add_records(cid, times, [0] * len(times), payloads)
+        self.messages_written += len(times)
+
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        """A metadata record, on the file at once (a crash in the first chunk keeps it)."""
+        self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+        self._file.flush()
+
+    def flush_chunk(self) -> None:
+        """Close the chunk in progress and push it to the file."""
+        if self._chunk_start_ns is not None:
+            self._writer.flush()
+        self._chunk_start_ns = None
+        self._chunk_bytes = 0
+
+    def flush(self) -> None:
+        """Write every buffered row, close the chunk and push everything to the file."""
+        self.write_pending()
+        self.flush_chunk()
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.write_pending()
+        self._writer.finish()
+        if self._owns_file:
+            self._file.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def experiment_metadata(exp: Any) -> dict[str, str]:
+    return {
+        "name": exp.name,
+        "source": exp.source,
+        "yaml": exp.text,
+        "resolved": json.dumps(exp.resolved(), sort_keys=True),
+    }
+
+
+def run_metadata(kind: str, **extra: Any) -> dict[str, str]:
+    meta = {
+        "kind": kind,
+        "twiplab_version": __version__,
+        "start_unix_ns": str(time.time_ns()),
+        "epoch": "t = 0 at the first controller sample",
+    }
+    meta.update({k: str(v) for k, v in extra.items()})
+    return meta
