@@ -19,6 +19,7 @@ from twiplab.protocol.definition import Definition, MessageDef, load_definition
 
 ROOT = Path(__file__).resolve().parents[1]
 C_DIR = ROOT / "protocols" / "c"
+C_SOURCES = [str(C_DIR / "twip_protocol.c"), str(C_DIR / "twip_runtime.c")]  # generated part, fixed runtime
 VECTORS = json.loads((ROOT / "protocols/vectors/vectors.json").read_text())
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 GCC = shutil.which("gcc")
@@ -384,7 +385,7 @@ def harness(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "-I",
         str(C_DIR),
         str(source),
-        str(C_DIR / "twip_protocol.c"),
+        *C_SOURCES,
         "-o",
         str(exe),
     ]
@@ -399,19 +400,21 @@ def harness(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @needs_gcc
 def test_codec_compiles_with_strict_c99_flags(tmp_path: Path) -> None:
     extra = ["-Wconversion", "-Wsign-conversion", "-Wshadow", "-Wcast-qual", "-Wstrict-prototypes"]
-    result = subprocess.run(
-        [GCC, *STRICT, *extra, "-c", str(C_DIR / "twip_protocol.c"), "-o", str(tmp_path / "twip.o")],
-        capture_output=True,
-        text=True,
-    )
-    assert result.returncode == 0, result.stderr
+    for source in C_SOURCES:
+        result = subprocess.run(
+            [GCC, *STRICT, *extra, "-I", str(C_DIR), "-c", source, "-o", str(tmp_path / "twip.o")],
+            capture_output=True,
+            text=True,
+        )
+        assert result.returncode == 0, result.stderr
 
 
 def test_codec_uses_only_the_allowed_headers_and_no_heap() -> None:
-    for path in (C_DIR / "twip_protocol.h", C_DIR / "twip_protocol.c"):
+    codec = {"twip_protocol.h", "twip_runtime.h", "twip_bytes.h"}
+    for path in sorted(C_DIR.glob("*.[ch]")):
         text = path.read_text()
         includes = set(re.findall(r"#include\s+[<\"]([^>\"]+)[>\"]", text))
-        assert includes <= {"stdint.h", "stddef.h", "string.h", "twip_protocol.h"}, path
+        assert includes <= {"stdint.h", "stddef.h", "string.h", *codec}, path
         assert not re.search(r"\b(malloc|calloc|realloc|free|alloca)\s*\(", text), path
 
 
@@ -536,27 +539,21 @@ def test_c_decoder_rejects_what_python_rejects(harness: Path) -> None:
     ARM_GCC is None, reason="gcc-arm-none-eabi not installed (apt-get install gcc-arm-none-eabi)"
 )
 def test_cortex_m4_build_and_code_size(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    obj = tmp_path / "twip_protocol.o"
     flags = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-Os"]
-    result = subprocess.run(
-        [
-            ARM_GCC,
-            *STRICT,
-            *flags,
-            "-ffunction-sections",
-            "-c",
-            str(C_DIR / "twip_protocol.c"),
-            "-o",
-            str(obj),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert result.returncode == 0, result.stderr
     size_tool = shutil.which("arm-none-eabi-size")
     assert size_tool is not None
-    size = subprocess.run([size_tool, str(obj)], capture_output=True, text=True, check=True).stdout
-    text_bytes = int(size.splitlines()[1].split()[0])
+    objects = []
+    for source in C_SOURCES:
+        obj = tmp_path / (Path(source).stem + ".o")
+        result = subprocess.run(
+            [ARM_GCC, *STRICT, *flags, "-ffunction-sections", "-I", str(C_DIR), "-c", source, "-o", str(obj)],
+            capture_output=True,
+            text=True,
+        )
+        assert result.returncode == 0, result.stderr
+        objects.append(str(obj))
+    size = subprocess.run([size_tool, *objects], capture_output=True, text=True, check=True).stdout
+    text_bytes = sum(int(line.split()[0]) for line in size.splitlines()[1:])
     with capsys.disabled():
-        print(f"\nCortex-M4 -Os code size of protocols/c/twip_protocol.c:\n{size}", end="")
+        print(f"\nCortex-M4 -Os code size of the C codec (protocols/c/):\n{size}", end="")
     assert text_bytes < 8 * 1024  # the codec must stay small next to the firmware

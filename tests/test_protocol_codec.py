@@ -204,7 +204,7 @@ def test_decoded_carries_message_seq_and_frame() -> None:
     wire = encode_frame(msg, 200)
     (item,) = StreamDecoder().feed(wire)
     assert (item.message, item.seq, item.frame) == (msg, 200, wire)
-    assert item.message.MSG_ID == protocol.message_info(msg).msg_id == 0x03
+    assert protocol.message_info(item.message).msg_id == 0x03
 
 
 def test_messages_of_different_types_with_equal_values_are_told_apart() -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import re
-import shutil
 import tomllib
 from pathlib import Path
 
@@ -43,11 +42,15 @@ def test_check_mode_reports_a_definition_edit_as_out_of_date(tmp_path: Path) -> 
 
 
 def test_generator_writes_a_complete_tree_that_then_checks_clean(tmp_path: Path) -> None:
-    (tmp_path / "protocols").mkdir()
-    shutil.copy(ROOT / "protocols" / "README.md", tmp_path / "protocols" / "README.md")
     assert generate.main(["--root", str(tmp_path)]) == 0
     assert generate.main(["--root", str(tmp_path), "--check"]) == 0
-    for rel in ("twiplab/protocol/_generated.py", "protocols/c/twip_protocol.c", "protocols/twip.dbc"):
+    for rel in (
+        "twiplab/protocol/_generated.py",
+        "protocols/c/twip_protocol.c",
+        "protocols/c/twip_runtime.c",
+        "protocols/twip.dbc",
+        "protocols/README.md",
+    ):
         assert (tmp_path / rel).read_text() == (ROOT / rel).read_text()
 
 

@@ -527,19 +527,13 @@ class Daemon:
     def _on_event(self, ev: p.Event) -> None:
         code = p.EventCode(ev.code) if ev.code in p.EventCode._value2member_map_ else ev.code
         name = code.name if isinstance(code, p.EventCode) else f"code {ev.code}"
-        severe = code in (
-            p.EventCode.WATCHDOG_TRIP,
-            p.EventCode.TILT_LIMIT,
-            p.EventCode.LOW_BATTERY,
-            p.EventCode.ESTOP,
-            p.EventCode.IMU_FAULT,
-            p.EventCode.ENCODER_FAULT,
-        )
+        severity = p.EVENT_CODE_SEVERITY.get(ev.code, "warning")  # a code this host does not know: warn
+        severe = severity == "error"
         self.event(
-            "error" if severe else "info",
+            severity,
             f"device_{name.lower()}",
             f"device event {name} (detail {ev.detail})",
-            echo=severe,
+            echo=severity != "info",
         )
         if severe and self.armed:
             raise _Stop(

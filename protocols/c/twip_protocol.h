@@ -4,16 +4,13 @@
  * CRC-32/ISO-HDLC over [CRC_EXTRA(msg_id)] followed by version..payload.
  * On the wire: COBS(frame) followed by one 0x00 delimiter. All multi-byte fields little-endian.
  * No dynamic allocation; depends only on <stdint.h>, <stddef.h> and <string.h>.
+ * Build: compile twip_protocol.c and twip_runtime.c (the fixed runtime: CRC, COBS, frames, CAN).
  * See protocols/README.md for the specification. */
 #ifndef TWIP_PROTOCOL_H
 #define TWIP_PROTOCOL_H
 
 #include <stddef.h>
 #include <stdint.h>
-
-#ifdef __cplusplus
-extern "C" {
-#endif
 
 #define TWIP_PROTOCOL_VERSION 1u
 #define TWIP_PROTOCOL_HASH 0x72298CF0ul
@@ -29,18 +26,11 @@ extern "C" {
 #define TWIP_CAN_BUFFER_LEN 125u
 #define TWIP_PARAM_ALL 0xFFFFu
 
-/* Status codes (frame decoder, receiver, CAN reassembler). */
-typedef enum {
-    TWIP_OK = 0,              /* a complete, valid frame */
-    TWIP_PENDING = 1,         /* nothing to report yet (byte or CAN part accepted) */
-    TWIP_ERR_OVERSIZE = -1,   /* longer than TWIP_MAX_ENCODED_LEN */
-    TWIP_ERR_FRAMING = -2,    /* invalid COBS, or shorter than header + CRC */
-    TWIP_ERR_UNKNOWN_ID = -3, /* message id (or CAN id) not in the definition */
-    TWIP_ERR_CRC = -4,        /* CRC mismatch */
-    TWIP_ERR_VERSION = -5,    /* CRC valid, version byte differs */
-    TWIP_ERR_LENGTH = -6,     /* CRC valid, payload length (or CAN DLC) wrong for the id */
-    TWIP_ERR_TORN = -7        /* CAN: an incomplete sample was abandoned */
-} twip_status_t;
+#include "twip_runtime.h" /* status codes, CRC, COBS, frames, receiver, CAN */
+
+#ifdef __cplusplus
+extern "C" {
+#endif
 
 /* Mode (enum): Operating mode: requested by Command.mode, reported by Telemetry.device_mode and Heartbeat.device_mode. */
 #define TWIP_MODE_DISARMED 0u /* motors off (duty 0); the only mode that clears latched faults */
@@ -60,7 +50,7 @@ typedef enum {
 #define TWIP_STATUS_FLAGS_ENCODER_FAULT 0x0100u /* encoder counter fault (impossible step) in this sample */
 #define TWIP_STATUS_FLAGS_RX_ERRORS 0x0200u /* the device rejected at least one received frame since the previous Telemetry */
 
-/* EventCode (enum): Event.code; the severity of each code is fixed and stated in its meaning. */
+/* EventCode (enum): Event.code. Each code has a fixed severity: error = a fault that disarmed the device (the host stops the run), warning = the device refused or lost something, info = a state change. */
 #define TWIP_EVENT_CODE_RESET 1u /* info: device started; detail = ResetCause */
 #define TWIP_EVENT_CODE_ARMED 2u /* info: motors armed; detail = Mode */
 #define TWIP_EVENT_CODE_DISARMED 3u /* info: disarmed by Command; detail = 0 */
@@ -276,76 +266,6 @@ typedef struct {
     float value; /* f32: current value, in the parameter's unit */
     uint8_t status; /* u8: outcome of the request; ParamStatus */
 } twip_param_value_t;
-
-/* ---- CRC and COBS --------------------------------------------------------------------------- */
-
-/* CRC-32/ISO-HDLC: poly 0x04C11DB7 reflected, init 0xFFFFFFFF, xorout 0xFFFFFFFF, check 0xCBF43926.
- * Continue a previous result with crc = twip_crc32(crc, ...); start with crc = 0. */
-uint32_t twip_crc32(uint32_t crc, const uint8_t *data, size_t len);
-/* The frame CRC: CRC-32 over crc_extra followed by frame[0..len). */
-uint32_t twip_frame_crc(uint8_t crc_extra, const uint8_t *frame, size_t len);
-
-#define TWIP_COBS_ERROR ((size_t)-1)
-/* COBS-encode src into dst (no delimiter). Returns the encoded length, or 0 if dst is too small. */
-size_t twip_cobs_encode(const uint8_t *src, size_t len, uint8_t *dst, size_t dst_size);
-/* COBS-decode src (without delimiter). Returns the decoded length or TWIP_COBS_ERROR. */
-size_t twip_cobs_decode(const uint8_t *src, size_t len, uint8_t *dst, size_t dst_size);
-
-/* ---- Frames ------------------------------------------------------------------------------- */
-
-typedef struct {
-    uint8_t msg_id;
-    uint8_t seq;
-    uint8_t payload_len;
-    uint8_t payload[TWIP_MAX_PAYLOAD_LEN];
-} twip_frame_t;
-
-/* Payload length and CRC_EXTRA of a message id; returns 0 for an unknown id. */
-int twip_message_lookup(uint8_t msg_id, uint8_t *payload_len, uint8_t *crc_extra);
-/* Build a complete wire frame (COBS + 0x00 delimiter) in out. Returns its length, or 0 if msg_id is
- * unknown, payload_len is not the id's length, or out_size < the frame (TWIP_MAX_WIRE_LEN is enough). */
-size_t twip_frame_encode(uint8_t msg_id, uint8_t seq, const uint8_t *payload, size_t payload_len,
-                         uint8_t *out, size_t out_size);
-/* Decode the bytes between two 0x00 delimiters. Checks, in this order: oversize, framing, unknown id,
- * CRC, version, length. Fills frame only on TWIP_OK. */
-twip_status_t twip_frame_decode(const uint8_t *encoded, size_t len, twip_frame_t *frame);
-
-/* Byte-at-a-time receiver (e.g. from a UART ISR or a DMA ring buffer). */
-typedef struct {
-    uint8_t buf[TWIP_MAX_ENCODED_LEN];
-    size_t len;
-    uint8_t overflow;
-} twip_receiver_t;
-void twip_receiver_init(twip_receiver_t *rx);
-/* Push one byte. Returns TWIP_PENDING until a 0x00 ends a non-empty frame, then that frame's status
- * (TWIP_OK: *frame holds it). An overlong frame reports TWIP_ERR_OVERSIZE once, at its delimiter. */
-twip_status_t twip_receiver_push(twip_receiver_t *rx, uint8_t byte, twip_frame_t *frame);
-
-/* ---- CAN ---------------------------------------------------------------------------------- */
-
-typedef struct {
-    uint16_t id;   /* 11-bit identifier */
-    uint8_t dlc;
-    uint8_t data[TWIP_CAN_DATA_LEN];
-} twip_can_frame_t;
-
-/* Split a payload into CAN frames: data[0] = seq, then the part's fields. Returns the number of
- * frames written, 0 if msg_id is unknown or max_frames is too small. */
-size_t twip_can_pack(uint8_t msg_id, uint8_t seq, const uint8_t *payload, twip_can_frame_t *frames,
-                     size_t max_frames);
-typedef struct {
-    uint8_t next_part[TWIP_MESSAGE_COUNT]; /* 0 = idle */
-    uint8_t seq[TWIP_MESSAGE_COUNT];
-    uint8_t discarding[TWIP_MESSAGE_COUNT];
-    uint8_t discard_seq[TWIP_MESSAGE_COUNT];
-    uint8_t payload[TWIP_CAN_BUFFER_LEN];
-} twip_can_reassembler_t;
-void twip_can_reassembler_init(twip_can_reassembler_t *r);
-/* Feed one received CAN frame. TWIP_OK: *frame holds a complete message. TWIP_PENDING: part kept.
- * TWIP_ERR_TORN: a sample was abandoned (if this frame is a part 0 it starts a new sample, else it
- * and the rest of its sample are dropped). TWIP_ERR_UNKNOWN_ID, TWIP_ERR_LENGTH (DLC): frame ignored. */
-twip_status_t twip_can_receive(twip_can_reassembler_t *r, uint16_t can_id, const uint8_t *data,
-                               uint8_t dlc, twip_frame_t *frame);
 
 /* ---- Messages ----------------------------------------------------------------------------- */
 

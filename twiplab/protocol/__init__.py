@@ -17,6 +17,7 @@ from . import can
 from ._generated import (
     CAN_BITRATE,
     CRC_LEN,
+    EVENT_CODE_SEVERITY,
     HEADER_LEN,
     MAX_ENCODED_LEN,
     MAX_FRAME_LEN,
@@ -64,6 +65,7 @@ __all__ = [
     "CAN_BITRATE",
     "CRC_LEN",
     "DEVICE_TO_HOST",
+    "EVENT_CODE_SEVERITY",
     "HEADER_LEN",
     "HOST_TO_DEVICE",
     "MAX_ENCODED_LEN",

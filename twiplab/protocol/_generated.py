@@ -99,43 +99,59 @@ class StatusFlags(IntFlag):
 
 
 class EventCode(IntEnum):
-    """Event.code; the severity of each code is fixed and stated in its meaning."""
+    """Event.code. Each code has a fixed severity: error = a fault that disarmed the device (the host stops the run), warning = the device refused or lost something, info = a state change."""
 
     RESET = 1
-    """info: device started; detail = ResetCause"""
+    """device started; detail = ResetCause"""
 
     ARMED = 2
-    """info: motors armed; detail = Mode"""
+    """motors armed; detail = Mode"""
 
     DISARMED = 3
-    """info: disarmed by Command; detail = 0"""
+    """disarmed by Command; detail = 0"""
 
     WATCHDOG_TRIP = 4
-    """error: no Command for watchdog_timeout_ms; detail = ms since the last Command"""
+    """no Command for watchdog_timeout_ms; detail = ms since the last Command"""
 
     TILT_LIMIT = 5
-    """error: tilt cut-off; detail = pitch in mrad"""
+    """tilt cut-off; detail = pitch in mrad"""
 
     LOW_BATTERY = 6
-    """error: battery low; detail = battery voltage in mV"""
+    """battery low; detail = battery voltage in mV"""
 
     ESTOP = 7
-    """error: ESTOP commanded; detail = 0"""
+    """ESTOP commanded; detail = 0"""
 
     ARM_REFUSED = 8
-    """warning: arming refused; detail = StatusFlags that forbid it (0x0020 = no matching handshake)"""
+    """arming refused; detail = StatusFlags that forbid it (0x0020 = no matching handshake)"""
 
     IMU_FAULT = 9
-    """error: IMU fault; detail = driver error code"""
+    """IMU fault; detail = driver error code"""
 
     ENCODER_FAULT = 10
-    """error: encoder fault; detail = 0 left, 1 right"""
+    """encoder fault; detail = 0 left, 1 right"""
 
     PARAM_CHANGED = 11
-    """info: a parameter was set; detail = param id"""
+    """a parameter was set; detail = param id"""
 
     RX_OVERFLOW = 12
-    """warning: receive buffer overflow; detail = bytes dropped (saturated at 32767)"""
+    """receive buffer overflow; detail = bytes dropped (saturated at 32767)"""
+
+
+EVENT_CODE_SEVERITY: dict[int, str] = {  # EventCode value -> info, warning or error
+    EventCode.RESET: 'info',
+    EventCode.ARMED: 'info',
+    EventCode.DISARMED: 'info',
+    EventCode.WATCHDOG_TRIP: 'error',
+    EventCode.TILT_LIMIT: 'error',
+    EventCode.LOW_BATTERY: 'error',
+    EventCode.ESTOP: 'error',
+    EventCode.ARM_REFUSED: 'warning',
+    EventCode.IMU_FAULT: 'error',
+    EventCode.ENCODER_FAULT: 'error',
+    EventCode.PARAM_CHANGED: 'info',
+    EventCode.RX_OVERFLOW: 'warning',
+}
 
 
 class ResetCause(IntEnum):
@@ -234,8 +250,6 @@ class HostHello(NamedTuple):
     protocol_hash: int
     """u32: the host's PROTOCOL_HASH"""
 
-    MSG_ID = 0x01
-
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
         return {
@@ -284,8 +298,6 @@ class DeviceInfo(NamedTuple):
     """u8: result of the latest HostHello; Handshake"""
     watchdog_timeout_ms: int
     """u16 [ms]: current watchdog timeout"""
-
-    MSG_ID = 0x02
 
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
@@ -348,8 +360,6 @@ class Heartbeat(NamedTuple):
     cpu_load_pct: int
     """u8 [pct]: control loop CPU load over the last interval"""
 
-    MSG_ID = 0x03
-
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
         return {
@@ -388,8 +398,6 @@ class Event(NamedTuple):
     """u8: what happened; EventCode"""
     detail: int
     """i16: code-specific detail (see EventCode)"""
-
-    MSG_ID = 0x04
 
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
@@ -454,8 +462,6 @@ class Telemetry(NamedTuple):
     imu_temperature_cdegC: int
     """i16 [cdegC]: IMU die temperature; physical imu_temperature_degC = raw * 0.01 degC"""
 
-    MSG_ID = 0x10
-
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
         return {
@@ -519,8 +525,6 @@ class DeviceControl(NamedTuple):
     u_Nm: float
     """f32 [Nm]: control input u of eq. (40): total torque of both wheel motors (N*m) computed by the on-board controller"""
 
-    MSG_ID = 0x11
-
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
         return {
@@ -554,8 +558,6 @@ class Command(NamedTuple):
     telemetry_seq_echo: int
     """u8: sequence number of the latest Telemetry the host had received"""
 
-    MSG_ID = 0x20
-
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
         return {
@@ -585,8 +587,6 @@ class ParamGet(NamedTuple):
     param_id: int
     """u16: parameter id, 65535 = all"""
 
-    MSG_ID = 0x30
-
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
         return {
@@ -611,8 +611,6 @@ class ParamSet(NamedTuple):
     """u16: parameter id"""
     value: float
     """f32: new value, in the parameter's unit"""
-
-    MSG_ID = 0x31
 
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""
@@ -642,8 +640,6 @@ class ParamValue(NamedTuple):
     """f32: current value, in the parameter's unit"""
     status: int
     """u8: outcome of the request; ParamStatus"""
-
-    MSG_ID = 0x32
 
     def physical(self) -> dict[str, float]:
         """The values in physical units, keyed by name + physical unit."""

@@ -28,7 +28,7 @@ _DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
 
 class _Part(NamedTuple):
     info: MessageInfo
-    index: int  # index of the message in MESSAGE_INFOS
+    message_index: int  # index of the message in MESSAGE_INFOS
     part: int
     parts: int
     dlc: int
@@ -120,7 +120,7 @@ class CanReassembler:
             return []
         data = bytes(data)
         seq = data[0]
-        a = self._assemblies[part.index]
+        a = self._assemblies[part.message_index]
         if a.discard_seq == seq:  # a part of a sample already counted as torn
             stats.parts_discarded += 1
             return []
@@ -155,7 +155,7 @@ class CanReassembler:
         a.next_part = 0
         chunks, a.chunks = a.chunks, []
         payload = b"".join(c[1:] for c in chunks)
-        message = tuple.__new__(part.info.message_class, part.payload_struct.unpack(payload))
+        message: Message = tuple.__new__(part.info.message_class, part.payload_struct.unpack(payload))
         self._track_sequence(part.info.direction, seq)
         stats.messages_ok += 1
         return [Decoded(message, seq, b"".join(chunks))]

@@ -67,11 +67,15 @@ def unit_suffixed(base: str, unit: str) -> str:
     return f"{base}_{unit}" if unit else base
 
 
+SEVERITIES = ("info", "warning", "error")
+
+
 @dataclass(frozen=True)
 class EnumValue:
     name: str
     value: int
     doc: str
+    severity: str | None = None  # one of SEVERITIES, for enums whose values carry one (EventCode)
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,10 @@ class EnumDef:
     kind: str  # "enum" or "flags"
     doc: str
     values: tuple[EnumValue, ...]
+
+    @property
+    def has_severity(self) -> bool:
+        return any(v.severity is not None for v in self.values)
 
 
 @dataclass(frozen=True)
@@ -287,8 +295,11 @@ def _load_enum(raw: dict[str, Any]) -> EnumDef:
     values = []
     seen: set[int] = set()
     for v in _require(raw, "values", where):
-        _check_keys(v, {"name", "value", "doc"}, where)
+        _check_keys(v, {"name", "value", "doc", "severity"}, where)
         vname, value = _require(v, "name", where), _require(v, "value", where)
+        severity = v.get("severity")
+        if severity is not None and severity not in SEVERITIES:
+            raise DefinitionError(f"{where}: severity of {vname} must be one of {', '.join(SEVERITIES)}")
         if not _CONST.match(vname):
             raise DefinitionError(f"{where}: value name {vname!r} must be UPPER_CASE")
         if value in seen:
@@ -296,7 +307,9 @@ def _load_enum(raw: dict[str, Any]) -> EnumDef:
         if kind == "flags" and (value <= 0 or value & (value - 1)):
             raise DefinitionError(f"{where}: flag {vname} must be a single bit")
         seen.add(value)
-        values.append(EnumValue(vname, int(value), v.get("doc", "")))
+        values.append(EnumValue(vname, int(value), v.get("doc", ""), severity))
+    if any(v.severity is None for v in values) and any(v.severity is not None for v in values):
+        raise DefinitionError(f"{where}: give every value a severity, or none")
     return EnumDef(name, kind, raw.get("doc", ""), tuple(values))
 
 
