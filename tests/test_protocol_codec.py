@@ -238,5 +238,5 @@ def test_handshake_judges_the_device_info() -> None:
     assert not protocol.device_accepts_arming(same._replace(handshake=protocol.Handshake.NO_HELLO))
     other = same._replace(protocol_hash=0x12345678, handshake=protocol.Handshake.MISMATCH)
     text = protocol.hash_mismatch_message(other)
-    assert text is not None and f"0x{protocol.PROTOCOL_HASH:08X}" in text and "0x12345678" in text
+    assert text is not None and f"host 0x{protocol.PROTOCOL_HASH:08x}, device 0x12345678;" in text
     assert not protocol.device_accepts_arming(other)

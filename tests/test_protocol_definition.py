@@ -176,6 +176,8 @@ def test_frozen_handshake_messages_cannot_be_edited(tmp_path: Path) -> None:
         ("can_id = 0x110\n", "can_id = 0x105\n", "CAN id"),
         ("max_payload_len = 64", "max_payload_len = 40", "payload"),
         ('enum = "ParamStatus"', 'enum = "NoSuchEnum"', "enum"),
+        ('value = 1, severity = "info"', 'value = 1, severity = "fatal"', "severity of RESET"),
+        ('value = 1, severity = "info", doc', "value = 1, doc", "every value a severity"),
     ],
 )
 def test_inconsistent_definitions_are_refused(tmp_path: Path, old: str, new: str, complaint: str) -> None:
@@ -195,3 +197,36 @@ def test_readme_has_a_layout_table_for_every_message() -> None:
             assert f"| {f.offset} | {f.type} | `{f.name}` |" in section, (info.name, f.name)
         for part in info.can_parts:
             assert f"| 0x{part.can_id:03X} | {part.length + 1} |" in section
+
+
+def test_event_severities_come_from_the_definition() -> None:
+    """Every EventCode has the severity twip.toml gives it; the generated table is what the host uses."""
+    (codes,) = (e for e in _raw_definition()["enum"] if e["name"] == "EventCode")
+    expected = {v["value"]: v["severity"] for v in codes["values"]}
+    assert dict(protocol.EVENT_CODE_SEVERITY) == expected
+    assert set(protocol.EVENT_CODE_SEVERITY) == set(protocol.EventCode)
+    assert protocol.EVENT_CODE_SEVERITY[protocol.EventCode.WATCHDOG_TRIP] == "error"
+    assert protocol.EVENT_CODE_SEVERITY[protocol.EventCode.ARM_REFUSED] == "warning"
+
+
+def test_the_spec_quotes_the_mismatch_line_the_host_prints() -> None:
+    readme = (ROOT / "protocols" / "README.md").read_text()
+    zero = protocol.DeviceInfo(*([0] * len(protocol.DeviceInfo._fields)))
+    line = protocol.hash_mismatch_message(zero._replace(protocol_hash=0x0BADF00D))
+    assert line is not None and f"\n   {line}\n" in readme
+
+
+def test_the_spec_template_refuses_an_unknown_placeholder() -> None:
+    with pytest.raises(KeyError, match="no_such_value"):
+        generate.spec.render(load_definition(), "a {{ no_such_value }} b")
+    assert generate.spec.render(load_definition(), "v{{version}}, {{param.tilt_limit_rad.default}} rad") == (
+        "v1, 0.7 rad"
+    )
+
+
+def test_the_c_runtime_in_protocols_is_the_generator_s_copy() -> None:
+    runtime = ROOT / "twiplab" / "protocol" / "generate" / "c_runtime"
+    names = sorted(path.name for path in runtime.iterdir())
+    assert names == ["twip_bytes.h", "twip_runtime.c", "twip_runtime.h"]
+    for name in names:
+        assert (ROOT / "protocols" / "c" / name).read_bytes() == (runtime / name).read_bytes()

@@ -1,4 +1,8 @@
-"""The handshake of protocols/README.md, section 5: what the host sends and how it judges the answer."""
+"""The handshake of protocols/README.md, section 5: what the host sends and how it judges the answer.
+
+This module is the one source of the host's handshake timing and of its hash-mismatch message (the spec
+quotes :data:`HASH_MISMATCH_FORMAT`, generated from it).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,11 @@ from ._generated import PROTOCOL_HASH, DeviceInfo, Handshake, HostHello
 
 HELLO_INTERVAL_S = 0.25  # resend HostHello this often until a DeviceInfo arrives
 HELLO_TIMEOUT_S = 2.0  # then give up: no device
+
+HASH_MISMATCH_FORMAT = (
+    "protocol hash mismatch: host 0x{host:08x}, device 0x{device:08x}; refusing to arm "
+    "(flash firmware built from the same protocols/twip.toml, or use the twiplab that matches the firmware)"
+)
 
 
 def host_hello() -> HostHello:
@@ -17,10 +26,7 @@ def hash_mismatch_message(device_info: DeviceInfo) -> str | None:
     """``None`` if the device runs this protocol; otherwise the text to print before refusing to arm."""
     if device_info.protocol_hash == PROTOCOL_HASH:
         return None
-    return (
-        f"protocol hash mismatch: host 0x{PROTOCOL_HASH:08X} device 0x{device_info.protocol_hash:08X}; "
-        "flash firmware built from the same protocols/twip.toml (refusing to arm)"
-    )
+    return HASH_MISMATCH_FORMAT.format(host=PROTOCOL_HASH, device=device_info.protocol_hash)
 
 
 def device_accepts_arming(device_info: DeviceInfo) -> bool:

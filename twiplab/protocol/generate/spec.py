@@ -14,6 +14,7 @@ from pathlib import Path
 from ..cobs import cobs_encode
 from ..crc import crc32
 from ..definition import CRC_LEN, HEADER_LEN, Definition, EnumDef, ParamDef
+from ..handshake import HASH_MISMATCH_FORMAT, HELLO_INTERVAL_S, HELLO_TIMEOUT_S
 from .common import GENERATED_NOTE, num, short_number
 
 PATH = Path("protocols/README.md")
@@ -54,6 +55,9 @@ def placeholders(d: Definition) -> dict[str, str]:
         "min_frame_len": str(HEADER_LEN + CRC_LEN),
         "can_kbit": str(d.can_bitrate // 1000),
         "protocol_hash": f"0x{d.protocol_hash:08X}",
+        "hello_interval_ms": short_number(HELLO_INTERVAL_S * 1e3),
+        "hello_timeout_s": short_number(HELLO_TIMEOUT_S),
+        "hash_mismatch_example": HASH_MISMATCH_FORMAT.format(host=d.protocol_hash, device=0x0BADF00D),
     }
     for p in d.params:
         values[f"param.{p.name}.id"] = str(p.id)
