@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +30,8 @@ from twiplab.commands.run import open_link
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon
 from twiplab.link import SerialLink
-from twiplab.log.mcap_log import LogWriter
 from twiplab.log.threaded import ThreadedSink
+from twiplab.log.writer import LogWriter
 from twiplab.transport import SerialTransport
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,7 +64,7 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> Non
         if view != "off":
             from twiplab.view.live import make_live_sink
 
-            exp.view.mode = view
+            exp = replace(exp, view=replace(exp.view, mode=view))
             live = make_live_sink(exp.view, out)
             if live is not None:
                 sinks.append(live)

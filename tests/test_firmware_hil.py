@@ -14,7 +14,7 @@ import pytest
 from tests.conftest import EXPERIMENTS, run_cli
 from tests.firmware_support import Board, HilRig, build_posix
 from twiplab import protocol as p
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
 # a stall of this shared machine must not end a cross-process run early (not a test of the silence timeout)

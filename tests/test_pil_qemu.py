@@ -17,7 +17,7 @@ from tests.firmware_support import Board, need
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.firmware_build import build_qemu_firmware
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 
 PIL = EXPERIMENTS / "pil_qemu.yaml"
 QEMU_DEVICE_ID = 0x51E40500

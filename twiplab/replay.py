@@ -39,13 +39,11 @@ from typing import Any
 import numpy as np
 
 from twiplab import protocol as p
-from twiplab.config import Experiment, FaultConfig, apply_overrides
+from twiplab.config import Experiment, FaultConfig, experiment_from_log_metadata
 from twiplab.errors import TwiplabError
 from twiplab.link import split_can_raw
-from twiplab.log.mcap_log import Log, read_log
+from twiplab.log import Log, read_log
 from twiplab.pipeline import ControlPipeline, DeviceClock, sensor_scales
-from twiplab.schema_load import load_dataclass
-from twiplab.view.fastlog import read_log_fast
 
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
 
@@ -136,15 +134,10 @@ class Recording:
 
 
 def _experiment_of(log: Log, path: Path, overrides: list[str] | None = None) -> Experiment:
-    resolved = log.experiment()
-    if not resolved:
-        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
-    data = apply_overrides(resolved, list(overrides or []))
-    exp = load_dataclass(Experiment, data, f"{path} (recorded experiment)")
     meta = log.metadata.get("twiplab.experiment", {})
-    exp.source = meta.get("source", str(path))
-    exp.text = meta.get("yaml", "")
-    return exp
+    if not meta.get("resolved"):
+        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
+    return experiment_from_log_metadata(meta, f"{path} (recorded experiment)", overrides or ())
 
 
 def _decode(kind: str, chunks: Any) -> tuple[list[p.Decoded], dict[str, int]]:
@@ -185,7 +178,7 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
         raise ReplayError(f"{path}: no such file")
     if path.is_dir():
         raise ReplayError(f"{path}: is a directory, expected an MCAP log")
-    log = read_log_fast(path, _WIRE_TOPICS) if need_wire else read_log_fast(path)
+    log = read_log(path, _WIRE_TOPICS if need_wire else None, need_messages=False)
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
     exp = _experiment_of(log, path)
     rec = Recording(path=path, log=log, experiment=exp, kind=kind)
@@ -616,8 +609,8 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
     import json
 
     from twiplab.analysis import json_safe
-    from twiplab.log.mcap_log import LogWriter
     from twiplab.log.records import META_SUMMARY
+    from twiplab.log.writer import LogWriter
 
     if kind != "device":
         from twiplab.control import make_controller
@@ -660,7 +653,7 @@ def replay_closed_loop(
         exp = replace(
             exp, transport=replace(exp.transport, kind="sim"), device=replace(exp.device, clock="lockstep")
         )
-    exp.source, exp.text = str(rec.path), rec.log.metadata.get("twiplab.experiment", {}).get("yaml", "")
+    exp = replace(exp, source=str(rec.path))
     out = Path(output)
     message = rerun_experiment(exp, out, rec.kind)
     new = read_log(out)
