@@ -1,5 +1,5 @@
-/* startup.c - vector table and reset handler for the STM32F405 (QEMU netduinoplus2): copy .data, zero
- * .bss, enable the FPU (CP10/CP11 full access), then main(). */
+/* startup.c - vector table and reset handler for the STM32F405/F407 (QEMU netduinoplus2 and the board):
+ * copy .data, zero .bss, enable the FPU (CP10/CP11 full access), then main(). */
 #include <stdint.h>
 
 #include "stm32f4.h"

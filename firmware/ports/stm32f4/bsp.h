@@ -1,0 +1,31 @@
+/* bsp.h - what both STM32F4 ports (QEMU netduinoplus2, STM32F407 board) share: the SysTick clock, USARTs
+ * that receive by interrupt into ring buffers and transmit polled, and sleeping until an interrupt. */
+#ifndef BSP_H
+#define BSP_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define BSP_CORE_CLOCK_HZ 168000000u
+
+typedef struct {
+    volatile uint8_t buf[256];
+    volatile uint8_t head; /* written by the interrupt */
+    volatile uint8_t tail; /* written by the main loop */
+    volatile uint32_t overflows;
+} bsp_ring_t;
+
+extern bsp_ring_t bsp_rx_usart1;
+extern bsp_ring_t bsp_rx_usart2;
+
+void bsp_systick_init(void);
+uint32_t bsp_ms(void);
+uint32_t bsp_clock_us(void); /* microseconds since bsp_systick_init (wraps after 71 min) */
+/* Enable a USART (8N1, receive interrupt on); brr is its baud rate register value. */
+void bsp_usart_init(uint32_t base, uint32_t brr);
+void bsp_usart_write(uint32_t base, const uint8_t *buf, size_t len);
+size_t bsp_ring_read(bsp_ring_t *ring, uint8_t *buf, size_t cap);
+int bsp_ring_empty(const bsp_ring_t *ring);
+void bsp_wait_for_interrupt(void);
+
+#endif
