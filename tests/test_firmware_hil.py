@@ -74,6 +74,27 @@ def test_onboard_mode_runs_the_emitted_design_and_balances(tmp_path):
     assert late.any() and np.max(np.abs(state["pitch_rad"][late])) < 0.05
 
 
+def test_tilt_cutoff_on_the_boards_own_pitch_estimate_disarms_a_falling_robot(exe):
+    rig = HilRig(SIL, [str(exe), "--clock", "lockstep"])
+    try:
+        board = Board.attach(rig.port)
+        board.hello()
+        board.command(p.Mode.ARMED)  # zero torque: released at 0.4363 rad, the robot falls
+        board.wait(lambda m: isinstance(m, p.Event) and m.code == p.EventCode.ARMED)
+        cut = board.wait(
+            lambda m: isinstance(m, p.Event) and m.code == p.EventCode.TILT_LIMIT,
+            timeout_s=60,
+            feed=lambda: board.command(p.Mode.ARMED),
+        )
+        assert 700 <= cut.detail <= 760  # mrad: just past tilt_limit_rad = 0.7, within one tick
+        tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+        assert tel.device_mode == p.Mode.DISARMED and tel.status_flags & p.StatusFlags.TILT_CUTOFF
+        assert tel.applied_duty_left_bp == 0
+        board.link.close()
+    finally:
+        rig.close()
+
+
 def test_board_disarms_on_its_own_watchdog_when_the_host_is_killed(tmp_path, exe):
     rig = HilRig(SIL, [str(exe), "--clock", "lockstep"])
     host = subprocess.Popen(

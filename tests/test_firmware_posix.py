@@ -3,6 +3,7 @@ the same contract the simulated board follows, tested through a real pty."""
 
 from __future__ import annotations
 
+import itertools
 import signal
 
 import pytest
@@ -139,23 +140,54 @@ def watchdog_case(board: Board) -> None:
     board.wait(is_event(p.EventCode.ARMED))
 
 
-def test_tilt_cutoff_disarms_a_board_beyond_the_limit(exe):
-    b = Board(exe, "--bench-pitch-rad", "0.9")
+def test_arming_is_refused_while_the_board_is_tilted_beyond_the_limit(exe):
+    b = Board(exe, "--bench-pitch-rad", "0.9")  # tilt_limit_rad 0.7
     try:
         b.hello()
         b.command(p.Mode.ARMED, 2000, 2000)
-        b.wait(is_event(p.EventCode.ARMED))
-        cut = b.wait(is_event(p.EventCode.TILT_LIMIT), feed=lambda: b.command(p.Mode.ARMED, 2000, 2000))
-        assert cut.detail == pytest.approx(900, abs=5)  # pitch in mrad
+        refused = b.wait(is_event(p.EventCode.ARM_REFUSED))
+        assert refused.detail == F.TILT_CUTOFF  # tilted: a block, not a latched fault
         tel = b.wait(lambda m: isinstance(m, p.Telemetry))
-        assert tel.status_flags & F.TILT_CUTOFF and tel.device_mode == p.Mode.DISARMED
-        # the condition is still there: DISARMED cannot clear it for good, arming is refused again
-        b.command(p.Mode.DISARMED)
-        b.command(p.Mode.ARMED)
-        b.wait(is_event(p.EventCode.ARMED))
-        b.wait(is_event(p.EventCode.TILT_LIMIT), feed=lambda: b.command(p.Mode.ARMED))
+        assert tel.device_mode == p.Mode.DISARMED and not tel.status_flags & F.TILT_CUTOFF
+        assert tel.applied_duty_left_bp == 0
     finally:
         b.close()
+
+
+def test_arm_refused_is_repeated_at_most_every_100_ms_and_at_once_when_its_reason_changes(exe):
+    b = Board(exe, "--clock", "lockstep")  # device time: one 2 ms period per Command
+    try:
+        for _ in range(150):  # 300 ms of a host asking to arm without a handshake
+            b.command(p.Mode.ARMED)
+            b.wait(lambda m: isinstance(m, p.Telemetry))
+        b.hello()
+        b.send(p.HostHello(p.PROTOCOL_HASH ^ 1))  # the reason stays the same: no new Event
+        b.command(p.Mode.ESTOP)
+        b.command(p.Mode.ARMED)  # now an ESTOP is in the way too: at once
+        b.wait(is_event(p.EventCode.ESTOP))
+        last = b.wait(lambda m: isinstance(m, p.Event) and m.detail & F.ESTOP)
+        refusals = [m for m in b.received if isinstance(m, p.Event) and m.code == p.EventCode.ARM_REFUSED]
+        times = [m.time_us for m in refusals[:-1]]
+        assert len(times) in (3, 4) and all(t2 - t1 >= 100_000 for t1, t2 in itertools.pairwise(times))
+        assert last.code == p.EventCode.ARM_REFUSED and last.detail == F.HANDSHAKE_OK | F.ESTOP
+    finally:
+        b.close()
+
+
+def test_a_mismatching_hello_while_armed_disarms_at_once(exe):
+    board = Board(exe, "--clock", "lockstep")  # (no watchdog trip while this test thinks)
+    try:
+        board.hello()
+        board.command(p.Mode.ARMED, 1000, 1000)
+        board.wait(is_event(p.EventCode.ARMED))
+        assert board.hello(p.PROTOCOL_HASH ^ 1).handshake == p.Handshake.MISMATCH
+        tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+        assert any(is_event(p.EventCode.DISARMED)(m) for m in board.received)  # Event DISARMED at once
+        tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+        assert tel.device_mode == p.Mode.DISARMED and not tel.status_flags & F.HANDSHAKE_OK
+        assert tel.applied_duty_left_bp == 0
+    finally:
+        board.close()
 
 
 def test_low_battery_for_one_second_disarms(exe):

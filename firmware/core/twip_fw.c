@@ -11,6 +11,7 @@
     (TWIP_STATUS_FLAGS_DUTY_SATURATED | TWIP_STATUS_FLAGS_RX_ERRORS | TWIP_STATUS_FLAGS_IMU_FAULT |   \
      TWIP_STATUS_FLAGS_ENCODER_FAULT)
 #define LOW_BATTERY_HOLD_US 1000000u
+#define ARM_REFUSED_REPEAT_US 100000u /* while the host keeps asking, at most one ARM_REFUSED per 100 ms */
 #define PITCH_FILTER_TIME_S 0.5f /* the cut-off's complementary filter trusts the accelerometer below ~0.3 Hz */
 #define DEG_TO_RAD 0.017453292519943295f
 #define STANDARD_GRAVITY 9.80665f
@@ -198,6 +199,17 @@ static int16_t clip_duty(twip_fw_t *fw, int32_t duty_bp)
     return (int16_t)duty_bp;
 }
 
+static void refuse_arming(twip_fw_t *fw, uint16_t detail)
+{
+    /* the first refused Command, then at most every 100 ms, and at once when the reason changes */
+    if (!fw->refused_sent || detail != fw->refused_detail || fw->now_us - fw->refused_us >= ARM_REFUSED_REPEAT_US) {
+        fw->refused_sent = 1u;
+        fw->refused_detail = detail;
+        fw->refused_us = fw->now_us;
+        send_event(fw, TWIP_EVENT_CODE_ARM_REFUSED, (int32_t)detail);
+    }
+}
+
 static void handle_command(twip_fw_t *fw, const twip_command_t *cmd, uint8_t seq)
 {
     uint32_t now = device_time(fw);
@@ -236,19 +248,23 @@ static void handle_command(twip_fw_t *fw, const twip_command_t *cmd, uint8_t seq
         if (fw->handshake != TWIP_HANDSHAKE_MATCH) {
             forbidding |= TWIP_STATUS_FLAGS_HANDSHAKE_OK;
         }
+        if (!fw->pitch_valid || !(fabsf(fw->pitch_rad) <= fw->params[TWIP_PARAM_TILT_LIMIT_RAD])) {
+            forbidding |= TWIP_STATUS_FLAGS_TILT_CUTOFF; /* tilted (or no attitude yet): not a fault, a block */
+        }
         if (twip_fw_armed(fw) && fw->mode != cmd->mode) {
             /* switching ARMED <-> ONBOARD without disarming is refused: the host must disarm first */
-            send_event(fw, TWIP_EVENT_CODE_ARM_REFUSED, (int32_t)TWIP_STATUS_FLAGS_ARMED);
+            refuse_arming(fw, (uint16_t)TWIP_STATUS_FLAGS_ARMED);
             return;
         }
         if (cmd->mode == TWIP_MODE_ONBOARD && fw->onboard.step == NULL) {
-            send_event(fw, TWIP_EVENT_CODE_ARM_REFUSED, (int32_t)forbidding); /* no on-board controller */
+            refuse_arming(fw, forbidding); /* this build has no on-board controller */
             return;
         }
         if (forbidding) {
-            send_event(fw, TWIP_EVENT_CODE_ARM_REFUSED, (int32_t)forbidding);
+            refuse_arming(fw, forbidding);
             return;
         }
+        fw->refused_sent = 0u;
         fw->mode = cmd->mode;
         if (cmd->mode == TWIP_MODE_ONBOARD && fw->onboard.reset != NULL) {
             fw->onboard.reset(fw->onboard.ctx);
@@ -338,6 +354,11 @@ static void handle_frame(twip_fw_t *fw, const twip_frame_t *frame)
         } else {
             fw->handshake = TWIP_HANDSHAKE_MISMATCH;
             fw->flags = (uint16_t)(fw->flags & ~TWIP_STATUS_FLAGS_HANDSHAKE_OK);
+            if (twip_fw_armed(fw)) { /* another host with another definition has taken the link */
+                fw->mode = TWIP_MODE_DISARMED;
+                motors_off(fw);
+                send_event(fw, TWIP_EVENT_CODE_DISARMED, 0);
+            }
         }
         send_device_info(fw);
         break;
@@ -493,12 +514,14 @@ void twip_fw_step(twip_fw_t *fw)
     memset(&imu, 0, sizeof imu);
     imu_err = hal->imu_read(fw->hal_ctx, &imu);
     if (imu_err != 0) {
-        if (!(fw->flags & TWIP_STATUS_FLAGS_IMU_FAULT)) {
+        if (!fw->imu_fault_reported) {
+            fw->imu_fault_reported = 1u;
             send_event(fw, TWIP_EVENT_CODE_IMU_FAULT, imu_err);
         }
         fw->flags |= TWIP_STATUS_FLAGS_IMU_FAULT;
         fw->pitch_valid = 0u; /* no attitude: the cut-off disarms an armed board */
     } else {
+        fw->imu_fault_reported = 0u;
         update_pitch(fw, &imu, dt_s);
     }
     if (hal->encoders_read(fw->hal_ctx, &enc_left, &enc_right) != 0) {

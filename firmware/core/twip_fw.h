@@ -76,6 +76,10 @@ typedef struct {
     uint16_t rx_rejected;
     uint32_t steps;
     uint32_t commands_received; /* valid Commands since reset (a lockstep port advances on them) */
+    uint8_t refused_sent;       /* ARM_REFUSED sent since the last arming */
+    uint16_t refused_detail;    /* ... with this detail */
+    uint32_t refused_us;        /* ... at this device time */
+    uint8_t imu_fault_reported; /* Event IMU_FAULT sent for the current fault */
 } twip_fw_t;
 
 void twip_fw_init(twip_fw_t *fw, const twip_hal_t *hal, void *hal_ctx, uint8_t reset_cause,
