@@ -19,7 +19,7 @@ import yaml
 
 from twiplab import __version__
 from twiplab.commands import add_set_option, output_path
-from twiplab.config import Experiment, load_experiment, load_experiment_text
+from twiplab.config import Experiment, experiment_from_log_metadata, load_experiment, load_experiment_text
 from twiplab.errors import ConfigError, LogFormatError, TwiplabError
 from twiplab.fit import (
     FitOptions,
@@ -90,14 +90,14 @@ def _read(path: str) -> Log:
 
 
 def _recorded_experiment(log: Log, path: str, overrides: list[str]) -> Experiment:
-    resolved = log.experiment()
-    if not resolved:
+    meta = log.metadata.get("twiplab.experiment", {})
+    if not meta.get("resolved"):
         raise LogFormatError(
             f"{path}: no experiment recorded in this log (metadata twiplab.experiment); "
             "pass --experiment FILE"
         )
     try:
-        return load_experiment_text(yaml.safe_dump(resolved), f"{path} (recorded experiment)", overrides)
+        return experiment_from_log_metadata(meta, f"{path} (recorded experiment)", overrides)
     except ConfigError as exc:
         if exc.source.startswith("--set"):
             raise

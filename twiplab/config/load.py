@@ -94,14 +94,14 @@ _SafeLoader.yaml_implicit_resolvers = {
 _SafeLoader.add_implicit_resolver(_BOOL, re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
 _SafeLoader.add_implicit_resolver(
     _INT,
-    re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]{0,30})|[-+]?0x[0-9a-fA-F_]{1,30}|[-+]?0o[0-7_]{1,30})$"),
+    re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|[-+]?0x[0-9a-fA-F_]+|[-+]?0o[0-7_]+)$"),
     list("-+0123456789"),
 )
 _SafeLoader.add_implicit_resolver(
     _FLOAT,
     re.compile(
-        r"""^(?:[-+]?(?:[0-9][0-9_]{0,300})?\.[0-9_]{0,300}(?:[eE][-+]?[0-9]{1,4})?
-        |[-+]?[0-9][0-9_]{0,300}[eE][-+]?[0-9]{1,4}
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)?\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
         |[-+]?\.(?:inf|Inf|INF)
         |\.(?:nan|NaN|NAN))$""",
         re.X,
