@@ -1,4 +1,4 @@
-"""The experiment configuration: immutable data, derived expressions, --set, YAML words, recorded experiments."""
+"""The experiment configuration: immutable data, derived expressions, --set, YAML words, recorded logs."""
 
 from __future__ import annotations
 

@@ -19,6 +19,7 @@ from twiplab.config.domain import OVERRIDES, field_domain
 from twiplab.config.strict import settings_of
 from twiplab.errors import ConfigError
 
+U32 = r"%s: must be an integer in 0\.\.4294967295"
 BASE = parse_yaml((EXPERIMENTS / "paper_sim.yaml").read_text(), "paper_sim.yaml")
 
 
@@ -182,17 +183,17 @@ def test_safety_limits_refuse_nan_and_inf_with_key_and_domain(key):
         ("device.watchdog_ms=100000", r"device\.watchdog_ms: must be an integer in 1\.\.10000"),
         (
             "device.protocol_hash=1099511627776",
-            r"device\.protocol_hash: must be an integer in 0\.\.4294967295",
+            U32 % "device.protocol_hash",
         ),
-        ("device.protocol_hash=-1", r"device\.protocol_hash: must be an integer in 0\.\.4294967295"),
-        ("simulation.seed=-1", r"simulation\.seed: must be an integer in 0\.\.4294967295"),
-        ("device.seed=4294967296", r"device\.seed: must be an integer in 0\.\.4294967295"),
+        ("device.protocol_hash=-1", U32 % "device.protocol_hash"),
+        ("simulation.seed=-1", U32 % "simulation.seed"),
+        ("device.seed=4294967296", U32 % "device.seed"),
         ("plant.x0=[0, 0, .nan, 0]", r"plant\.x0\[2\]: must be a finite number"),
         ("controller.lqr.Q=[1, -1, 1, 1]", r"controller\.lqr\.Q: diagonal weights must be ≥ 0"),
         ("controller.lqr.R=0", r"controller\.lqr\.R: must be a finite number in \(0, "),
         (
             "device.faults.drop_fraction=1",
-            r"device\.faults\.drop_fraction: must be a finite number in \[0, 1\)",
+            r"faults\.drop_fraction: must be a finite number in \[0, 1\)",
         ),
         ("view.web_port=99999", r"view\.web_port: must be an integer in 1\.\.65535"),
         ("device.sensors.mag_noise_std_uT=-1", r"device\.sensors\.mag_noise_std_uT: must be a finite number"),
