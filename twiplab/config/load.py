@@ -137,8 +137,8 @@ def parse_override(item: str) -> tuple[list[str], Any]:
             OVERRIDE_SOURCE, show(item, 60)[1:-1], "expected KEY=VALUE, e.g. controller.rho=3.0"
         )
     key, _, raw = item.partition("=")
-    path = [p for p in key.strip().split(".") if p]
-    if not path:
+    path = key.strip().split(".")
+    if not key.strip():
         raise ConfigError(OVERRIDE_SOURCE, show(item, 60)[1:-1], "empty key")
     if len(path) > 8 or not all(_KEY_PART.match(p) for p in path):
         raise ConfigError(
@@ -174,13 +174,15 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
 def _override_keys(overrides: Iterable[str]) -> list[str]:
     keys = []
     for item in overrides:
-        key = item.partition("=")[0].strip()
-        keys.append(".".join(p for p in key.split(".") if p))
+        keys.append(item.partition("=")[0].strip())
     return keys
 
 
 def _from_set(key: str, set_keys: list[str]) -> bool:
-    return any(key == k or key.startswith((f"{k}.", f"{k}[")) for k in set_keys)
+    """Whether an error at ``key`` concerns a key set with --set (the key, an item of it, or its section)."""
+    if not key or key.startswith("("):
+        return False
+    return any(key == k or key.startswith((f"{k}.", f"{k}[")) or k.startswith(f"{key}.") for k in set_keys)
 
 
 def experiment_from_data(data: Any, source: str, overrides: Iterable[str] = ()) -> Experiment:
