@@ -26,6 +26,8 @@ COMMAND_MODULES = (
     "twiplab.commands.report",
     "twiplab.commands.replay",
     "twiplab.commands.fit",
+    "twiplab.commands.init",
+    "twiplab.commands.config",
 )
 
 

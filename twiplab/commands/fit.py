@@ -8,6 +8,7 @@ the fixed parameters from the experiment recorded in the first log (or ``--exper
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -19,7 +20,15 @@ import yaml
 
 from twiplab import __version__
 from twiplab.commands import add_set_option, output_path
-from twiplab.config import Experiment, experiment_from_log_metadata, load_experiment, load_experiment_text
+from twiplab.config import (
+    Experiment,
+    experiment_from_data,
+    experiment_from_log_metadata,
+    load_experiment,
+    load_experiment_text,
+)
+from twiplab.config.roundtrip import edit_experiment_text
+from twiplab.config.template import differences
 from twiplab.errors import ConfigError, LogFormatError, TwiplabError
 from twiplab.fit import (
     FitOptions,
@@ -152,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
             raise TwiplabError(
                 f"{out}: not written: the fitted motor is not physical ({'; '.join(result.warnings)})"
             )
-        written = _write_experiment(out, resolved, result, names)
+        written = _write_experiment(out, exp, resolved, result, names)
     for w in result.warnings:
         print(f"twiplab: warning: {w}", file=sys.stderr)
     if args.json:
@@ -239,11 +248,29 @@ def format_result(result: FitResult, names: str, base: str, options: FitOptions,
     return "\n".join(lines)
 
 
-def _write_experiment(out: Path, resolved: dict[str, Any], result: FitResult, names: str) -> Path:
+def _fitted_text(exp: Experiment, data: dict[str, Any], out: Path) -> str:
+    """The source experiment's text with only what differs set (its comments kept); without a text that
+    loads, every setting."""
+    wanted = experiment_from_data(copy.deepcopy(data), str(out))
+    if exp.text:
+        try:
+            base = load_experiment_text(exp.text, exp.source)
+        except ConfigError:
+            base = None
+        if base is not None:
+            text = edit_experiment_text(exp.text, differences(wanted, base))
+            if load_experiment_text(text, str(out)).resolved() == wanted.resolved():
+                return text
+    return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+
+
+def _write_experiment(
+    out: Path, exp: Experiment, resolved: dict[str, Any], result: FitResult, names: str
+) -> Path:
     data = fitted_experiment_data(resolved, result, names)
     header = [
         f"# Written by `twiplab fit` (twiplab {__version__}) from {names}.",
-        "# The recorded experiment with the fitted values substituted:",
+        "# The source experiment with the fitted values substituted (everything else as it was):",
     ]
     for q in result.parameters:
         header.append(f"#   {q.name} = {q.estimate:.6g} ± {q.ci95:.2g} {q.unit} (95 %) -> {q.written_as}")
@@ -252,7 +279,7 @@ def _write_experiment(out: Path, resolved: dict[str, Any], result: FitResult, na
         "# unchanged supply_voltage_V, gear_ratio, armature_resistance_ohm and gearbox_efficiency;",
         "# disturbance.tau_B and tau_W are the fitted friction (they replace the recorded disturbances).",
     ]
-    text = "\n".join(header) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+    text = "\n".join(header) + "\n" + _fitted_text(exp, data, out)
     load_experiment_text(text, str(out))  # what is written loads (a failure here is a bug, not the user's)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     try:

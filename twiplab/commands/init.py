@@ -1,0 +1,69 @@
+"""``twiplab init [--from NAME|FILE] [-o EXP.yaml]``: a commented experiment template with every key."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from twiplab.commands import add_set_option, output_path
+from twiplab.config import Experiment, experiment_from_data, load_experiment
+from twiplab.config.template import template
+from twiplab.errors import TwiplabError
+
+SHIPPED = Path(__file__).resolve().parents[2] / "experiments"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "init",
+        help="write a commented experiment template with every key",
+        description="Write an experiment file with every key, its value, its documentation and its domain as "
+        "comments: the defaults, or a shipped experiment (--from paper_sim | lab_serial | lab_can) or any "
+        "experiment file. Example: twiplab init --from lab_serial -o my_robot.yaml",
+    )
+    p.add_argument(
+        "--from",
+        dest="origin",
+        metavar="NAME|FILE",
+        help="start from a shipped experiment (paper_sim, paper_sil, lab_serial, lab_can, ...) or a file",
+    )
+    p.add_argument("-o", "--output", metavar="EXP.yaml", help="write here (default: print to stdout)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    add_set_option(p)
+    return p
+
+
+def _source(origin: str | None, overrides: list[str]) -> tuple[Experiment, str]:
+    if origin is None:
+        return experiment_from_data(
+            {"controller": {"type": "smc"}}, "the defaults", overrides
+        ), "the defaults"
+    shipped = SHIPPED / f"{origin}.yaml"
+    if "/" not in origin and not origin.endswith((".yaml", ".yml")):
+        if not shipped.is_file():
+            names = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.yaml"))) or "none found"
+            raise TwiplabError(f"--from {origin}: no shipped experiment of that name (shipped: {names})")
+        return load_experiment(shipped, overrides), f"experiments/{origin}.yaml"
+    return load_experiment(origin, overrides), origin
+
+
+def run(args: argparse.Namespace) -> int:
+    out = output_path(args.output) if args.output else None
+    if out is not None and out.exists() and not args.force:
+        raise TwiplabError(f"{out}: exists; pass --force to replace it")
+    exp, origin = _source(args.origin, args.overrides)
+    text = template(exp, origin)
+    if out is None:
+        sys.stdout.write(text)
+        return 0
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise TwiplabError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    print(f"wrote {out}")
+    return 0
