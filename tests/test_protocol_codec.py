@@ -204,7 +204,7 @@ def test_decoded_carries_message_seq_and_frame() -> None:
     wire = encode_frame(msg, 200)
     (item,) = StreamDecoder().feed(wire)
     assert (item.message, item.seq, item.frame) == (msg, 200, wire)
-    assert item.message.MSG_ID == protocol.message_info(msg).msg_id == 0x03
+    assert protocol.message_info(item.message).msg_id == 0x03
 
 
 def test_messages_of_different_types_with_equal_values_are_told_apart() -> None:
@@ -238,5 +238,5 @@ def test_handshake_judges_the_device_info() -> None:
     assert not protocol.device_accepts_arming(same._replace(handshake=protocol.Handshake.NO_HELLO))
     other = same._replace(protocol_hash=0x12345678, handshake=protocol.Handshake.MISMATCH)
     text = protocol.hash_mismatch_message(other)
-    assert text is not None and f"0x{protocol.PROTOCOL_HASH:08X}" in text and "0x12345678" in text
+    assert text is not None and f"host 0x{protocol.PROTOCOL_HASH:08x}, device 0x12345678;" in text
     assert not protocol.device_accepts_arming(other)
