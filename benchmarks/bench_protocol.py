@@ -4,7 +4,8 @@
 
 Prints figures; not a test. Compares the streaming decoder on Telemetry frames, fed in 4 KiB chunks,
 with pymavlink's MAVLink 2 parser (``parse_buffer``) on HIGHRES_IMU frames of similar size, in the same
-process; target: >= 3x pymavlink's frames/s (aim 6x). Encoding a Command: target < 5 us per call.
+process; target: >= 6x pymavlink's frames/s. The numpy bulk decoder (what replay uses on a recorded
+stream) on the same frames, against the streaming decoder. Encoding a Command: target < 5 us per call.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from importlib.metadata import version
 
 from twiplab import protocol
 from twiplab.protocol import Command, Mode, StreamDecoder, Telemetry, encode_frame
+from twiplab.protocol.bulk import decode_stream_bulk
 from twiplab.protocol.can import CanReassembler, to_can_frames
 
 CHUNK = 4096
@@ -93,6 +95,18 @@ def bench_twip(count: int, repeat: int) -> tuple[float, float, int]:
 
     fps = best_rate(run, repeat)
     return fps, fps * len(stream) / count / 1e6, len(stream) // count
+
+
+def bench_bulk(count: int, repeat: int) -> float:
+    """Frames/s of :func:`decode_stream_bulk` over the whole recorded stream (arrays, no objects)."""
+    stream = b"".join(encode_frame(m, s) for m, s in realistic_telemetry(count))
+
+    def run() -> int:
+        bulk = decode_stream_bulk(stream)
+        assert len(bulk.fields["Telemetry"]) == count and bulk.stats.errors == 0
+        return count
+
+    return best_rate(run, repeat)
 
 
 def bench_pymavlink(count: int, repeat: int) -> tuple[float, float, int] | None:
@@ -222,8 +236,13 @@ def main() -> None:
             f"  pymavlink {version('pymavlink')} parse_buffer, HIGHRES_IMU ({msize} B/frame): "
             f"{mfps:10,.0f} frames/s  {mmbps:6.2f} MB/s"
         )
-        verdict = "meets" if fps >= 3 * mfps else "MISSES"
-        print(f"  ratio: {fps / mfps:.1f}x pymavlink frames/s ({verdict} the >= 3x target; aim 6x)")
+        verdict = "meets" if fps >= 6 * mfps else "MISSES"
+        print(f"  ratio: {fps / mfps:.1f}x pymavlink frames/s ({verdict} the >= 6x target)")
+    bulk_fps = bench_bulk(args.frames, args.repeat)
+    print(
+        f"  decode_stream_bulk (numpy arrays, whole stream): {bulk_fps:10,.0f} frames/s = "
+        f"{bulk_fps / fps:.1f}x StreamDecoder"
+    )
     can_rate = bench_can(args.frames // 4, args.repeat)
     print(f"  CanReassembler, Telemetry samples from 7 CAN frames each: {can_rate:,.0f} samples/s")
 

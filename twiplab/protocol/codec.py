@@ -2,9 +2,8 @@
 
 Frame before COBS: ``version u8 | msg_id u8 | seq u8 | payload | crc u32 (little-endian)``, where
 ``crc = CRC-32/ISO-HDLC([CRC_EXTRA(msg_id)] + version..payload)``. On the wire: ``COBS(frame) + b"\\x00"``.
-Every TWIP frame is shorter than 254 bytes, so its COBS form has no 0xFF blocks: decoding is "drop the
-first byte, and put a 0x00 at every position the code-byte chain visits", a loop over the zeros of the
-frame rather than over its bytes.
+The stream decoder COBS-decodes each candidate with the ``cobs`` package's C implementation (one call per
+frame instead of a Python loop over its zeros), then checks the CRC-32 against the residue constant.
 """
 
 from __future__ import annotations
@@ -14,6 +13,9 @@ from binascii import crc32
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
+
+from cobs.cobs import DecodeError
+from cobs.cobs import decode as cobs_decode
 
 from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
 from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
@@ -110,11 +112,11 @@ def _build_codecs() -> tuple[list[_Codec | None], dict[type, _Codec]]:
 
 _BY_ID, _BY_CLASS = _build_codecs()
 # Per message id, what the decoder's inner loop needs: class, payload unpacker, encoded frame length
-# without delimiter (decoded length + 1 COBS code byte), CRC_EXTRA, direction index.
+# without delimiter (decoded length + 1 COBS code byte), CRC seed (CRC-32 of CRC_EXTRA), direction index.
 _DECODE_TABLE: list[tuple[type, Callable[..., tuple], int, int, int] | None] = [
     None
     if c is None
-    else (c.cls, c.payload_struct.unpack_from, c.payload_struct.size + 8, c.crc_extra, c.direction_index)
+    else (c.cls, c.payload_struct.unpack_from, c.payload_struct.size + 8, c.seed, c.direction_index)
     for c in _BY_ID
 ]
 
@@ -254,37 +256,32 @@ class StreamDecoder:
                 if n:  # n == 0: an idle delimiter, not an error
                     self._reject("framing_errors" if n <= min_len else "oversize_frames", n)
                 continue
-            # COBS decode in place: every code byte after the first becomes the zero it stands for.
-            buf = bytearray(enc)
-            i = buf[0]
-            while i < n:
-                buf[i], i = 0, i + buf[i]
-            if i != n:
+            try:
+                buf = cobs_decode(enc)
+            except DecodeError:
                 self._reject("framing_errors", n)
                 continue
-            entry = table[buf[2]]
+            entry = table[buf[1]]
             if entry is None:
                 self._reject("unknown_ids", n)
                 continue
-            cls, unpack_from, expected_len, crc_extra, direction = entry
-            # buf[0] (the first code byte) is dropped by COBS; put CRC_EXTRA there, so buf is exactly
-            # the CRC's input followed by the CRC, whose CRC-32 is the constant residue.
-            buf[0] = crc_extra
-            if crc32(buf) != residue:
+            cls, unpack_from, expected_len, seed, direction = entry
+            # CRC-32 continued from CRC_EXTRA over the frame and its own CRC: the constant residue.
+            if crc32(buf, seed) != residue:
                 self._reject("crc_errors", n)
                 continue
-            if buf[1] != version:
+            if buf[0] != version:
                 self._reject("version_errors", n)
                 continue
             if n != expected_len:
                 self._reject("length_errors", n)
                 continue
-            seq = buf[3]
+            seq = buf[2]
             previous = last_seq[direction]
             if (seq - previous) & 0xFF == 1 and previous >= 0:
                 last_seq[direction] = seq
             else:
                 self._track_irregular_sequence(direction, seq)
-            append(new(decoded_type, (new(cls, unpack_from(buf, 4)), seq, enc + b"\x00")))
+            append(new(decoded_type, (new(cls, unpack_from(buf, 3)), seq, enc + b"\x00")))
         stats.frames_ok += len(out)
         return out

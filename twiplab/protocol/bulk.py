@@ -1,0 +1,235 @@
+"""Bulk decoding of a recorded serial byte stream with numpy: one structured array per message.
+
+A replay or a log reader holds the whole received stream at once (``/link/rx``), so it does not need
+one Python object per frame. :func:`decode_stream_bulk` finds every frame between 0x00 delimiters,
+COBS-decodes all of them together (following the code-byte chains of every frame at once), checks the
+CRC-32 of all frames of one message id together (every message has a fixed length, so the frames of one
+id are the rows of a 2-D byte array), and views the payload bytes of the good frames through a
+structured dtype (:func:`message_dtype`), one array of raw field values per message.
+
+It accepts and rejects exactly what :class:`~twiplab.protocol.codec.StreamDecoder` does when fed the same
+bytes, with the same counters (the tests prove it on random and damaged streams), and
+:meth:`BulkDecoded.decoded` gives the same list of :class:`~twiplab.protocol.codec.Decoded`.
+"""
+
+from __future__ import annotations
+
+from binascii import crc32
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
+from .codec import CRC32_RESIDUE, Decoded, DecoderStats
+from .crc import CRC32_TABLE
+from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
+
+_DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
+_MIN_FRAME_LEN = 3 + 4  # header + CRC
+_NUMPY_TYPES = {
+    "u8": "<u1", "u16": "<u2", "u32": "<u4", "i8": "<i1", "i16": "<i2", "i32": "<i4", "f32": "<f4"
+}  # fmt: skip
+_TABLE = np.array(CRC32_TABLE, dtype=np.uint32)
+_INFO_BY_ID: dict[int, MessageInfo] = {info.msg_id: info for info in MESSAGE_INFOS}
+
+
+def message_dtype(info: MessageInfo) -> np.dtype:
+    """The packed little-endian structured dtype of a message's payload, one field per wire field."""
+    return np.dtype([(f.name, _NUMPY_TYPES[f.type]) for f in info.fields])
+
+
+@dataclass
+class BulkDecoded:
+    """The messages of a byte stream, as arrays.
+
+    ``fields[name]`` holds the raw values of every accepted frame of message ``name`` in stream order (a
+    structured array with :func:`message_dtype`), ``seq[name]`` their sequence numbers and
+    ``position[name]`` the index of each among all accepted frames (to merge messages back into stream
+    order). ``starts``/``ends`` are the byte ranges of the accepted frames in the input (the delimiter at
+    ``ends``), ``names`` their message names, in stream order.
+    """
+
+    fields: dict[str, np.ndarray]
+    seq: dict[str, np.ndarray]
+    position: dict[str, np.ndarray]
+    names: list[str]
+    starts: np.ndarray
+    ends: np.ndarray
+    stats: DecoderStats
+    data: bytes
+
+    def messages(self, name: str) -> list[Message]:
+        """The accepted frames of message ``name`` as message objects (raw values), in stream order."""
+        cls = next(info.message_class for info in MESSAGE_INFOS if info.name == name)
+        array = self.fields.get(name)
+        if array is None:
+            return []
+        new = tuple.__new__
+        return [new(cls, row) for row in array.tolist()]
+
+    def decoded(self) -> list[Decoded]:
+        """What ``StreamDecoder().feed(data)`` returns: every accepted frame, in stream order."""
+        out: list[Decoded | None] = [None] * len(self.names)
+        new = tuple.__new__
+        data = self.data
+        starts, ends = self.starts.tolist(), self.ends.tolist()
+        for name in self.fields:
+            for k, message, seq in zip(
+                self.position[name].tolist(), self.messages(name), self.seq[name].tolist(), strict=True
+            ):
+                out[k] = new(Decoded, (message, seq, data[starts[k] : ends[k] + 1]))
+        return [d for d in out if d is not None]
+
+
+def _crc_ok(rows: npt.NDArray[np.uint8], seed: int) -> npt.NDArray[np.bool_]:
+    """Per row: CRC-32 continued from ``seed`` over the row (frame + its CRC) equals the residue.
+
+    The table-driven CRC of section 3 of the spec, one byte column at a time for all rows at once."""
+    columns = np.ascontiguousarray(rows.T)
+    register = np.full(rows.shape[0], seed ^ 0xFFFFFFFF, dtype=np.uint32)
+    index = np.empty_like(register)
+    looked_up = np.empty_like(register)
+    for column in columns:
+        np.bitwise_xor(register, column, out=index)
+        np.bitwise_and(index, 0xFF, out=index)
+        np.right_shift(register, 8, out=register)
+        np.take(_TABLE, index, out=looked_up)
+        np.bitwise_xor(register, looked_up, out=register)
+    return register == np.uint32(CRC32_RESIDUE ^ 0xFFFFFFFF)
+
+
+def _track_sequences(seqs: list[int], stats: DecoderStats, direction: str) -> None:
+    """The sequence bookkeeping of StreamDecoder (gaps, duplicates, late frames) for one direction."""
+    if len(seqs) < 2:
+        return
+    s = np.asarray(seqs, dtype=np.int64)
+    delta = (s[1:] - s[:-1]) & 0xFF
+    if ((delta >= 1) & (delta < 128)).all():  # the usual case: no duplicate, no late frame
+        gaps = int((delta - 1).sum())
+        stats.sequence_gaps += gaps
+        stats.gaps_by_direction[direction] += gaps
+        return
+    last = seqs[0]
+    for seq in seqs[1:]:
+        d = (seq - last) & 0xFF
+        if d == 0:
+            stats.duplicate_frames += 1
+        elif d < 128:
+            stats.sequence_gaps += d - 1
+            stats.gaps_by_direction[direction] += d - 1
+            last = seq
+        else:
+            stats.late_frames += 1
+
+
+def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -> BulkDecoded:
+    """Decode a whole recorded stream (bytes, or its chunks in order) at once. Never raises on bad input."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        data = b"".join(bytes(chunk) for chunk in data)
+    data = bytes(data)
+    stats = DecoderStats()
+    stats.bytes_received = len(data)
+    wire = np.frombuffer(data, dtype=np.uint8)
+    delimiters = np.flatnonzero(wire == 0)
+    starts = np.concatenate(([0], delimiters[:-1] + 1)).astype(np.int64)
+    ends = delimiters.astype(np.int64)
+    lengths = ends - starts
+    pending = len(data) - (int(delimiters[-1]) + 1 if len(delimiters) else 0)
+    if pending > MAX_ENCODED_LEN:  # the unfinished rest is already an oversize frame
+        stats.oversize_frames += 1
+        stats.bytes_discarded += pending
+
+    def reject(counter: str, n: npt.NDArray[np.int64]) -> None:
+        setattr(stats, counter, getattr(stats, counter) + len(n))
+        stats.bytes_discarded += int(n.sum()) + len(n)
+
+    reject("framing_errors", lengths[(lengths > 0) & (lengths <= _MIN_FRAME_LEN)])
+    reject("oversize_frames", lengths[lengths > MAX_ENCODED_LEN])
+    candidate = np.flatnonzero((lengths > _MIN_FRAME_LEN) & (lengths <= MAX_ENCODED_LEN))
+    start, end = starts[candidate], ends[candidate]
+
+    # COBS: every code byte after the first stands for a zero; follow all chains at once.
+    frames = wire.copy()
+    position = start.copy()
+    active = np.arange(len(candidate))
+    valid = np.ones(len(candidate), dtype=bool)
+    while len(active):
+        here = position[active]
+        nxt = here + wire[here]
+        stop = end[active]
+        valid[active[nxt > stop]] = False
+        going = nxt < stop
+        frames[nxt[going]] = 0
+        active = active[going]
+        position[active] = nxt[going]
+    reject("framing_errors", lengths[candidate[~valid]])
+    start, end = start[valid], end[valid]
+    ids = frames[start + 2]
+
+    known = np.zeros(256, dtype=bool)
+    known[list(_INFO_BY_ID)] = True
+    reject("unknown_ids", (end - start)[~known[ids]])
+    fields: dict[str, np.ndarray] = {}
+    seq: dict[str, np.ndarray] = {}
+    accepted: dict[str, np.ndarray] = {}  # message name -> start offsets of its accepted frames
+    for msg_id in np.unique(ids[known[ids]]).tolist():
+        info = _INFO_BY_ID[msg_id]
+        seed = crc32(bytes([info.crc_extra]))
+        mine = ids == msg_id
+        s, e = start[mine], end[mine]
+        decoded_len = _MIN_FRAME_LEN + info.payload_len
+        regular = (e - s - 1) == decoded_len  # the id's fixed length: checked together, as rows
+        for a, b in zip(s[~regular].tolist(), e[~regular].tolist(), strict=True):
+            frame = frames[a + 1 : b].tobytes()
+            if crc32(frame, seed) != CRC32_RESIDUE:
+                reject("crc_errors", np.array([b - a]))
+            elif frame[0] != PROTOCOL_VERSION:
+                reject("version_errors", np.array([b - a]))
+            else:
+                reject("length_errors", np.array([b - a]))
+        s, e = s[regular], e[regular]
+        rows = frames[(s + 1)[:, None] + np.arange(decoded_len)]
+        crc_ok = _crc_ok(rows, seed)
+        version_ok = rows[:, 0] == PROTOCOL_VERSION
+        reject("crc_errors", (e - s)[~crc_ok])
+        reject("version_errors", (e - s)[crc_ok & ~version_ok])
+        good = crc_ok & version_ok
+        rows = rows[good]
+        payload = np.ascontiguousarray(rows[:, 3 : 3 + info.payload_len])
+        fields[info.name] = payload.view(message_dtype(info)).reshape(len(rows))
+        seq[info.name] = rows[:, 2].copy()
+        accepted[info.name] = s[good]
+
+    # Stream order: rank every accepted frame by its start offset.
+    names = list(accepted)
+    all_starts = np.concatenate([accepted[n] for n in names]) if names else np.zeros(0, dtype=np.int64)
+    order = np.argsort(all_starts, kind="stable")
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    positions: dict[str, np.ndarray] = {}
+    label = np.empty(len(order), dtype=np.int64)
+    seqs_in_order = np.empty(len(order), dtype=np.int64)
+    offset = 0
+    for index, name in enumerate(names):
+        positions[name] = rank[offset : offset + len(accepted[name])]
+        label[positions[name]] = index
+        seqs_in_order[positions[name]] = seq[name]
+        offset += len(accepted[name])
+    sorted_starts = all_starts[order]
+    names_in_order = [names[k] for k in label.tolist()]
+    stats.frames_ok = len(order)
+    direction_of = {info.name: info.direction for info in MESSAGE_INFOS}
+    for direction in _DIRECTIONS:
+        mask = np.array([direction_of[n] == direction for n in names], dtype=bool)
+        in_direction = mask[label] if len(names) else np.zeros(0, dtype=bool)
+        _track_sequences(seqs_in_order[in_direction].tolist(), stats, direction)
+    return BulkDecoded(
+        fields, seq, positions, names_in_order, sorted_starts, _frame_ends(sorted_starts, ends), stats, data
+    )
+
+
+def _frame_ends(frame_starts: npt.NDArray[np.int64], delimiters: npt.NDArray[np.int64]) -> np.ndarray:
+    """The delimiter that ends each frame: the first delimiter at or after its start."""
+    return delimiters[np.searchsorted(delimiters, frame_starts)]
