@@ -53,7 +53,7 @@ extern "C" {
 /* EventCode (enum): Event.code. Each code has a fixed severity: error = a fault that disarmed the device (the host stops the run), warning = the device refused or lost something, info = a state change. */
 #define TWIP_EVENT_CODE_RESET 1u /* info: device started; detail = ResetCause */
 #define TWIP_EVENT_CODE_ARMED 2u /* info: motors armed; detail = Mode */
-#define TWIP_EVENT_CODE_DISARMED 3u /* info: disarmed by Command; detail = 0 */
+#define TWIP_EVENT_CODE_DISARMED 3u /* info: disarmed by a DISARMED Command (detail = 0) or by a mismatching HostHello (detail = 1) */
 #define TWIP_EVENT_CODE_WATCHDOG_TRIP 4u /* error: no Command for watchdog_timeout_ms; detail = ms since the last Command */
 #define TWIP_EVENT_CODE_TILT_LIMIT 5u /* error: tilt cut-off; detail = pitch in mrad */
 #define TWIP_EVENT_CODE_LOW_BATTERY 6u /* error: battery low; detail = battery voltage in mV */

@@ -108,7 +108,7 @@ class EventCode(IntEnum):
     """motors armed; detail = Mode"""
 
     DISARMED = 3
-    """disarmed by Command; detail = 0"""
+    """disarmed by a DISARMED Command (detail = 0) or by a mismatching HostHello (detail = 1)"""
 
     WATCHDOG_TRIP = 4
     """no Command for watchdog_timeout_ms; detail = ms since the last Command"""

@@ -167,6 +167,11 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
     reject("framing_errors", lengths[candidate[~valid]])
     start, end = start[valid], end[valid]
     ids = frames[start + 2]
+    windows = {
+        length: np.lib.stride_tricks.sliding_window_view(frames, length)
+        for length in {_MIN_FRAME_LEN + info.payload_len for info in MESSAGE_INFOS}
+        if length <= len(frames)
+    }
 
     known = np.zeros(256, dtype=bool)
     known[list(_INFO_BY_ID)] = True
@@ -190,7 +195,8 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
             else:
                 reject("length_errors", np.array([b - a]))
         s, e = s[regular], e[regular]
-        rows = frames[(s + 1)[:, None] + np.arange(decoded_len)]
+        # a copy of each frame's decoded bytes, one row per frame
+        rows = windows[decoded_len][s + 1] if len(s) else np.zeros((0, decoded_len), dtype=np.uint8)
         crc_ok = _crc_ok(rows, seed)
         version_ok = rows[:, 0] == PROTOCOL_VERSION
         reject("crc_errors", (e - s)[~crc_ok])
