@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,18 +30,41 @@ import numpy as np
 
 from twiplab.analysis import json_safe, summarise
 from twiplab.errors import LogFormatError
-from twiplab.log.mcap_log import Log
-from twiplab.view.entities import ERROR_FIELDS, STATE_FIELDS
-
-STATE_AXES = ("x1 = Ψ_W [rad]", "x2 = Ψ̇_W [rad/s]", "x3 = θ_p [rad]", "x4 = θ̇_p [rad/s]")
-ERROR_AXES = (
-    "e1 = x1 − x1,d [rad]",
-    "e2 = x2 − x2,d [rad/s]",
-    "e3 = x3 − x3,d [rad]",
-    "e4 = x4 − x4,d [rad/s]",
+from twiplab.log.mcap_log import Log, TopicData
+from twiplab.quantities import (
+    DUTY_LEFT,
+    DUTY_RIGHT,
+    ERROR_FIELDS,
+    ERRORS,
+    REFERENCE,
+    SIGMA,
+    STATE_FIELDS,
+    STATES,
+    U_APPLIED,
+    Quantity,
+    hex_colour,
 )
-FIGURES = ("fig2_states.png", "fig3_errors.png", "fig4_control.png")
+
+STATE_AXES = tuple(q.label for q in STATES)
+ERROR_AXES = tuple(q.label for q in ERRORS)
+FIGURE_NAMES = {"2": "fig2_states", "3": "fig3_errors", "4": "fig4_control", "sigma": "fig_sigma"}
+FIGURE_KEYS = tuple(FIGURE_NAMES)
+FORMATS = ("png", "pdf", "svg")
+FIGURES = tuple(f"{FIGURE_NAMES[k]}.png" for k in ("2", "3", "4"))  # the default set
 _COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+ENVELOPE_BINS = 1200  # a series with more samples than this is drawn as its min/max envelope per bin
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    """What ``twiplab report`` draws: which figures (keys of :data:`FIGURE_NAMES`), in which format."""
+
+    figures: tuple[str, ...] = ("2", "3", "4")
+    format: str = "png"
+    dpi: float = 110.0
+
+    def file_name(self, key: str) -> str:
+        return f"{FIGURE_NAMES[key]}.{self.format}"
 
 
 @dataclass
@@ -63,6 +86,7 @@ class Run:
     duty_right: np.ndarray
     sigma_threshold: float = 0.05
     settle_fraction: float = 0.02
+    boundary_layer: float | None = None  # φ, when the switching is sat or tanh
     frames_lost: int | None = None
     notes: list[str] = field(default_factory=list)
     cut_short: str | None = None  # where a log cut short ends (in the summary with the notes)
@@ -83,6 +107,28 @@ def _matched(src_t: np.ndarray, dst_t: np.ndarray, values: np.ndarray) -> np.nda
     return out
 
 
+def _experiment_time_s(data: TopicData) -> np.ndarray:
+    """Each record's experiment time: its ``t_s`` field, else its log time."""
+    if "t_s" in data.columns:
+        return np.asarray(data.columns["t_s"], dtype=np.float64)
+    return np.asarray(data.log_time_ns, dtype=np.float64) * 1e-9
+
+
+def time_window(log: Log, start_s: float | None = None, end_s: float | None = None) -> Log:
+    """``log`` with only the records whose experiment time lies in [start_s, end_s] (None: open)."""
+    if start_s is None and end_s is None:
+        return log
+    lo = -math.inf if start_s is None else start_s
+    hi = math.inf if end_s is None else end_s
+    topics = {}
+    for name, data in log.topics.items():
+        t = _experiment_time_s(data)
+        keep = (t >= lo) & (t <= hi)
+        cols = {k: np.asarray(v)[keep] for k, v in data.columns.items()}
+        topics[name] = replace(data, log_time_ns=np.asarray(data.log_time_ns)[keep], columns=cols)
+    return replace(log, topics=topics)
+
+
 def run_from_log(log: Log) -> Run:
     """The report's view of one log (raises LogFormatError if it has no ``/twip/state`` samples)."""
     state = log.topics.get("/twip/state")
@@ -100,6 +146,15 @@ def run_from_log(log: Log) -> Run:
     kind = str(run_meta.get("kind") or "")
     x_d = np.asarray((exp.get("reference") or {}).get("x_d") or (0.0, 0.0, 0.0, 0.0), dtype=np.float64)
     analysis = exp.get("analysis") or {}
+    ctrl_cfg = exp.get("controller") or {}
+    phi = ctrl_cfg.get("boundary_layer")
+    boundary_layer = (
+        float(phi)
+        if ctrl_cfg.get("switching") in ("sat", "tanh")
+        and isinstance(phi, int | float)
+        and math.isfinite(phi)
+        else None
+    )
     notes: list[str] = []
     ctrl = log.topics.get("/twip/control")
     if ctrl is not None and len(ctrl):
@@ -159,6 +214,7 @@ def run_from_log(log: Log) -> Run:
         duty_right=duty_right,
         sigma_threshold=float(analysis.get("sigma_threshold", 0.05)),
         settle_fraction=float(analysis.get("settle_fraction", 0.02)),
+        boundary_layer=boundary_layer,
         frames_lost=frames_lost,
         notes=notes,
         cut_short=cut_short,
@@ -202,22 +258,56 @@ def _labels(runs: list[Run]) -> None:
             r.label = f"{r.label} — {r.path.stem}"
 
 
+def _run_colours(runs: list[Run]) -> list[str]:
+    return [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
+
+
+def _colours(runs: list[Run], q: Quantity) -> list[str]:
+    """One run: the quantity's own colour (as in ``twiplab view``); several: one colour per run."""
+    return [hex_colour(q.colour)] if len(runs) == 1 else _run_colours(runs)
+
+
 def _mark_reaching(ax: Any, runs: list[Run], colours: list[str], text: bool) -> None:
-    for k, (r, c) in enumerate(zip(runs, colours, strict=True)):
-        tr = r.metrics.get("reaching_time_s")
-        if tr is not None and math.isfinite(tr):
-            ax.axvline(tr, color=c, linestyle=":", linewidth=1.2)
-            if text:
-                ax.annotate(
-                    f"sliding starts\nt_r = {tr:.3f} s",
-                    xy=(tr, 1.0),
-                    xycoords=("data", "axes fraction"),
-                    xytext=(4, -4 - 22 * k),  # one label under the other when t_r are close
-                    textcoords="offset points",
-                    va="top",
-                    fontsize=7,
-                    color=c,
-                )
+    """A dotted line at each run's t_r; with ``text``, its label, one under the other (never on top)."""
+    marks = [(r.metrics.get("reaching_time_s"), c) for r, c in zip(runs, colours, strict=True)]
+    k = 0
+    for tr, c in marks:
+        if tr is None or not math.isfinite(tr):
+            continue
+        ax.axvline(tr, color=c, linestyle=":", linewidth=1.2)
+        if text:
+            ax.annotate(
+                f"sliding starts\nt_r = {tr:.3f} s",
+                xy=(tr, 1.0),
+                xycoords=("data", "axes fraction"),
+                xytext=(4, -4 - 24 * k),  # one label under the other, whatever the t_r
+                textcoords="offset points",
+                va="top",
+                fontsize=7,
+                color=c,
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+            )
+            k += 1
+
+
+def plot_series(ax: Any, t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS, **style: Any) -> None:
+    """``y`` over ``t``; a long series as its min/max envelope per time bin (a pale band) with the mean of
+    each bin as a line, so the chattering's amplitude stays visible without a solid block of lines."""
+    ok = np.isfinite(y)
+    t, y = t[ok], y[ok]
+    if t.size <= bins:
+        ax.plot(t, y, **style)
+        return
+    edges = np.linspace(t[0], t[-1], bins + 1)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, bins - 1)
+    starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+    lo = np.minimum.reduceat(y, starts)
+    hi = np.maximum.reduceat(y, starts)
+    mean = np.add.reduceat(y, starts) / np.diff(np.r_[starts, y.size])
+    tc = t[starts]
+    colour = style.get("color")
+    ax.fill_between(tc, lo, hi, color=colour, alpha=0.3, linewidth=0, step="post")
+    ax.plot(tc, mean, **style)
 
 
 def _figure(n: int) -> tuple[Any, Any]:
@@ -232,7 +322,7 @@ def _figure(n: int) -> tuple[Any, Any]:
     return fig, axes.ravel()
 
 
-def _finish(fig: Any, axes: Any, runs: list[Run], path: Path, title: str) -> None:
+def _finish(fig: Any, axes: Any, runs: list[Run], path: Path, title: str, opts: FigureOptions) -> None:
     import matplotlib.pyplot as plt
 
     for ax in axes:
@@ -240,61 +330,101 @@ def _finish(fig: Any, axes: Any, runs: list[Run], path: Path, title: str) -> Non
     for ax in axes[-2:] if len(axes) == 4 else axes[-1:]:
         ax.set_xlabel("t [s]")
     handles, labels = axes[0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 4), fontsize=8, frameon=False,
+    if handles:  # above the panels, in rows of at most two runs: long labels never run into each other
+        fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 2), fontsize=8, frameon=False,
                    bbox_to_anchor=(0.5, 0.965))  # fmt: skip
+    rows = math.ceil(len(labels) / 2) if handles else 0
     fig.suptitle(title, fontsize=11, y=0.995)
-    fig.tight_layout(rect=(0, 0, 1, 0.93))
-    fig.savefig(path, dpi=110)
+    fig.tight_layout(rect=(0, 0, 1, 0.95 - 0.03 * rows))
+    fig.savefig(path, dpi=opts.dpi, format=opts.format)
     plt.close(fig)
 
 
-def figure_states(runs: list[Run], path: Path) -> None:
+def _vector_text() -> None:
+    """Text stays text in PDF and SVG (editable, searchable): TrueType fonts, no glyph paths."""
+    import matplotlib
+
+    matplotlib.rcParams["svg.fonttype"] = "none"
+    matplotlib.rcParams["pdf.fonttype"] = 42
+    matplotlib.rcParams["ps.fonttype"] = 42
+
+
+def figure_states(runs: list[Run], path: Path, opts: FigureOptions = FigureOptions()) -> None:
     fig, axes = _figure(4)
-    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
     for i, ax in enumerate(axes):
+        colours = _colours(runs, STATES[i])
         for r, c in zip(runs, colours, strict=True):
-            ax.plot(r.t, r.x[:, i], color=c, linewidth=1.0, label=r.label)
+            plot_series(ax, r.t, r.x[:, i], color=c, linewidth=1.0, label=r.label)
         xd = {float(r.x_d[i]) for r in runs}
         for v in sorted(xd):
-            ax.axhline(v, color="0.4", linestyle="--", linewidth=0.8, label="x_d" if i == 0 else None)
+            ax.axhline(v, color=hex_colour(REFERENCE), linestyle="--", linewidth=0.8,
+                       label="x_d" if i == 0 else None)  # fmt: skip
         _mark_reaching(ax, runs, colours, text=i == 2)
         ax.set_ylabel(STATE_AXES[i])
-    _finish(fig, axes, runs, path, "Fig. 2 — system states (dashed: x_d; dotted: reaching time t_r)")
+    _finish(fig, axes, runs, path, "Fig. 2 — system states (dashed: x_d; dotted: reaching time t_r)", opts)
 
 
-def figure_errors(runs: list[Run], path: Path) -> None:
+def figure_errors(runs: list[Run], path: Path, opts: FigureOptions = FigureOptions()) -> None:
     fig, axes = _figure(4)
-    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
     for i, ax in enumerate(axes):
+        colours = _colours(runs, ERRORS[i])
         for r, c in zip(runs, colours, strict=True):
-            ax.plot(r.t, r.e[:, i], color=c, linewidth=1.0, label=r.label)
-        ax.axhline(0.0, color="0.4", linestyle="--", linewidth=0.8)
+            plot_series(ax, r.t, r.e[:, i], color=c, linewidth=1.0, label=r.label)
+        ax.axhline(0.0, color=hex_colour(REFERENCE), linestyle="--", linewidth=0.8)
         _mark_reaching(ax, runs, colours, text=i == 2)
         ax.set_ylabel(ERROR_AXES[i])
-    _finish(fig, axes, runs, path, "Fig. 3 — error system e = x − x_d (dotted: reaching time t_r)")
+    _finish(fig, axes, runs, path, "Fig. 3 — error system e = x − x_d (dotted: reaching time t_r)", opts)
 
 
-def figure_control(runs: list[Run], path: Path) -> None:
+def figure_control(runs: list[Run], path: Path, opts: FigureOptions = FigureOptions()) -> None:
     fig, axes = _figure(2)
-    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(runs))]
+    colours = _colours(runs, U_APPLIED) if len(runs) > 1 else ["#000000"]
     ax_u, ax_d = axes
     for r, c in zip(runs, colours, strict=True):
-        ax_u.plot(r.t, r.u, color=c, linewidth=0.8, label=r.label)
-        if np.isfinite(r.duty_left).any():
-            ax_d.plot(r.t, 100.0 * r.duty_left, color=c, linewidth=0.8, label=f"{r.label}: left")
-            ax_d.plot(r.t, 100.0 * r.duty_right, color=c, linewidth=0.8, linestyle="--", alpha=0.8,
-                      label=f"{r.label}: right")  # fmt: skip
+        plot_series(ax_u, r.t, r.u, color=c, linewidth=0.8, label=r.label)
+    for k, r in enumerate(runs):
+        if not np.isfinite(r.duty_left).any():
+            continue
+        one = len(runs) == 1
+        left = hex_colour(DUTY_LEFT.colour) if one else _run_colours(runs)[k]
+        right = hex_colour(DUTY_RIGHT.colour) if one else _run_colours(runs)[k]
+        # left wide and solid underneath, right narrow and dashed on top: both visible where they agree
+        plot_series(ax_d, r.t, 100.0 * r.duty_left, color=left, linewidth=2.2, alpha=0.55,
+                    label=f"{r.label}: left" if not one else "left")  # fmt: skip
+        plot_series(ax_d, r.t, 100.0 * r.duty_right, color=right, linewidth=0.9, linestyle="--",
+                    label=f"{r.label}: right" if not one else "right")  # fmt: skip
     if not ax_d.lines:
-        ax_d.text(0.5, 0.5, "no PWM duty in these logs (no motor model configured)", transform=ax_d.transAxes,
+        ax_d.text(0.5, 0.5, "no PWM duty in these logs", transform=ax_d.transAxes,
                   ha="center", va="center", fontsize=9, color="0.4")  # fmt: skip
     else:
-        ax_d.legend(fontsize=7, loc="upper right")
+        ax_d.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
     for ax in axes:
         _mark_reaching(ax, runs, colours, text=ax is ax_u)
     ax_u.set_ylabel("u, total torque [N·m]")
     ax_d.set_ylabel("PWM duty at 12 V [%]")
-    _finish(fig, axes, runs, path, "Fig. 4 — control (dotted: reaching time t_r)")
+    _finish(fig, axes, runs, path, "Fig. 4 — control (dotted: reaching time t_r)", opts)
+
+
+def figure_sigma(runs: list[Run], path: Path, opts: FigureOptions = FigureOptions()) -> None:
+    fig, axes = _figure(1)
+    (ax,) = axes
+    colours = _colours(runs, SIGMA)
+    for r, c in zip(runs, colours, strict=True):
+        plot_series(ax, r.t, r.sigma, color=c, linewidth=0.8, label=r.label)
+    for phi in sorted({r.boundary_layer for r in runs if r.boundary_layer is not None}):
+        for v in (phi, -phi):
+            ax.axhline(v, color=hex_colour(REFERENCE), linestyle="--", linewidth=0.8)
+    thresholds = sorted({r.sigma_threshold for r in runs})
+    for v in thresholds:
+        for s in (v, -v):
+            ax.axhline(s, color=hex_colour(REFERENCE), linestyle=":", linewidth=0.8)
+    _mark_reaching(ax, runs, colours, text=True)
+    ax.set_ylabel(SIGMA.label + " (sliding variable, eq. 18)")
+    band = "dashed: ±φ; " if any(r.boundary_layer is not None for r in runs) else ""
+    _finish(fig, axes, runs, path, f"σ — {band}dotted: reaching threshold and t_r", opts)
+
+
+_DRAW = {"2": figure_states, "3": figure_errors, "4": figure_control, "sigma": figure_sigma}
 
 
 # =========================================================================================================
@@ -329,7 +459,7 @@ def _md(text: str) -> str:
     return text.replace("|", "\\|")  # a literal | inside a Markdown table cell
 
 
-def summary_markdown(runs: list[Run]) -> str:
+def summary_markdown(runs: list[Run], figures: list[str] | tuple[str, ...] = FIGURES) -> str:
     head = "| | " + " | ".join(_md(r.label) for r in runs) + " |"
     lines = ["# twiplab report", "", head, "|---|" + "---|" * len(runs)]
     for key, text, unit in _ROWS:
@@ -343,18 +473,21 @@ def summary_markdown(runs: list[Run]) -> str:
         lines.append(f"- {r.label}: `{r.path}`" + (f" ({r.kind})" if r.kind else ""))
         for n in r.all_notes():
             lines.append(f"  - note: {n}")
-    lines += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in FIGURES), ""]
+    lines += ["", "Figures: " + ", ".join(f"[{f}]({f})" for f in figures), ""]
     return "\n".join(lines)
 
 
-def write_report(runs: list[Run], out_dir: str | Path) -> dict[str, Path]:
+def write_report(
+    runs: list[Run], out_dir: str | Path, opts: FigureOptions = FigureOptions()
+) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _labels(runs)
-    paths = {name: out / name for name in FIGURES}
-    figure_states(runs, paths["fig2_states.png"])
-    figure_errors(runs, paths["fig3_errors.png"])
-    figure_control(runs, paths["fig4_control.png"])
+    _vector_text()
+    names = [opts.file_name(k) for k in opts.figures]
+    paths = {name: out / name for name in names}
+    for key, name in zip(opts.figures, names, strict=True):
+        _DRAW[key](runs, paths[name], opts)
     doc = {
         "runs": [
             {
@@ -369,10 +502,10 @@ def write_report(runs: list[Run], out_dir: str | Path) -> dict[str, Path]:
             }
             for r in runs
         ],
-        "figures": list(FIGURES),
+        "figures": names,
     }
     paths["summary.json"] = out / "summary.json"
     paths["summary.json"].write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     paths["summary.md"] = out / "summary.md"
-    paths["summary.md"].write_text(summary_markdown(runs), encoding="utf-8")
+    paths["summary.md"].write_text(summary_markdown(runs, names), encoding="utf-8")
     return paths

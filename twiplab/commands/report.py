@@ -1,36 +1,90 @@
-"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 (PNG), summary.json and .md."""
+"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 (and σ), summary.json and .md."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from twiplab.errors import LogFormatError, TwiplabError
+from twiplab.report import FIGURE_KEYS, FORMATS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "report",
-        help="write the paper's Figures 2-4 (PNG), summary.json and summary.md for one or more logs",
+        help="write the paper's Figures 2-4 (PNG, PDF or SVG), summary.json and summary.md for one or more logs",
         description="Figures equivalent to the paper's Figure 2 (states x1..x4 with x_d), Figure 3 (errors "
         "e1..e4) and Figure 4 (torque u, PWM duty per wheel), with the reaching time t_r (first |σ| below "
         "analysis.sigma_threshold: the instant sliding starts) marked; summary.json / summary.md with the "
         "reaching time, settling time of θ (to analysis.settle_fraction of |θ(0)|), peak |θ|, peak and RMS "
         "|u|, the ultimate bound of ‖e‖ over the last second, chattering (sign changes of u per second, "
         "RMS Δu) and frames lost (/link/stats; 0 for simulations). Several logs are overlaid (legend: "
-        "experiment name and controller), e.g. SMC against LQR, or simulation against hardware.",
+        "experiment name and controller), e.g. SMC against LQR, or simulation against hardware. A long log "
+        "is drawn as the min/max envelope of each time bin with the bin mean as a line. "
+        "Example: twiplab report runs/a.mcap runs/b.mcap -o report --format pdf --figures 2,4,sigma "
+        "--start 0 --end 10",
     )
     p.add_argument("logs", nargs="+", help="MCAP logs (several are overlaid in one set of figures)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="png",
+        help="figure format (pdf and svg keep their text as text, for a paper; default png)",
+    )
+    p.add_argument("--dpi", type=_dpi, default=110.0, help="resolution of png figures (default 110)")
+    p.add_argument(
+        "--figures",
+        type=_figures,
+        default=("2", "3", "4"),
+        metavar="LIST",
+        help="which figures, comma-separated from 2, 3, 4, sigma (default 2,3,4)",
+    )
+    p.add_argument("--start", type=_seconds, metavar="S", help="report from this experiment time on [s]")
+    p.add_argument("--end", type=_seconds, metavar="S", help="report up to this experiment time [s]")
     return p
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a number of seconds") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite time ≥ 0 s")
+    return v
+
+
+def _dpi(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a number") from None
+    if not (math.isfinite(v) and 10 <= v <= 2400):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be between 10 and 2400")
+    return v
+
+
+def _figures(text: str) -> tuple[str, ...]:
+    keys = tuple(k.strip().lower() for k in text.split(",") if k.strip())
+    bad = [k for k in keys if k not in FIGURE_KEYS]
+    if not keys or bad:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a comma-separated list of {', '.join(FIGURE_KEYS)}"
+        )
+    return tuple(dict.fromkeys(keys))
+
+
 def run(args: argparse.Namespace) -> int:
-    from twiplab.report import run_from_log, write_report
+    from twiplab.report import FigureOptions, run_from_log, time_window, write_report
     from twiplab.view.fastlog import load_log, what_is_wrong
 
     out = Path(args.output)
+    start, end = getattr(args, "start", None), getattr(args, "end", None)
+    if start is not None and end is not None and end <= start:
+        raise TwiplabError(f"--start {start:g} s, --end {end:g} s: the end must come after the start")
     if out.exists() and not out.is_dir():
         raise TwiplabError(f"{out}: exists and is not a directory")
     topics = ["/twip/state", "/twip/control", "/twip/actuator", "/link/stats"]
@@ -39,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     for path in args.logs:
         try:
             log = load_log(path, topics)
-            runs.append(run_from_log(log))
+            runs.append(run_from_log(time_window(log, start, end)))
         except LogFormatError as exc:
             errors.append(str(exc))
             continue
@@ -50,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
         for e in errors[:-1]:
             print(f"twiplab: error: {e}", file=sys.stderr)
         raise LogFormatError(errors[-1])
-    paths = write_report(runs, out)
+    opts = FigureOptions(figures=args.figures, format=args.format, dpi=args.dpi)
+    paths = write_report(runs, out, opts)
     for r in runs:
         for n in r.notes:
             print(f"note: {r.path}: {n}", file=sys.stderr)

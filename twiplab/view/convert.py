@@ -40,7 +40,7 @@ def send_log(log: Log, target: Target, robot_rate_hz: float = 50.0) -> Conversio
     """Send ``log`` to ``target`` (a file, a viewer) with the blueprint for what it holds."""
     t0 = time.perf_counter()
     mapper, sends, rows = log_sends(log, robot_rate_hz)
-    lay = layout(mapper.entities)
+    lay = layout(mapper.entities, mapper.ranges)
     name = mapper.context.recording_name
     if name == "twiplab log":
         name = Path(log.path).name

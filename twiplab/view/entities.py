@@ -41,6 +41,16 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from twiplab.quantities import (
+    ACTUATOR_QUANTITIES,
+    CONTROL_QUANTITIES,
+    LEFT,
+    REFERENCE,
+    RIGHT,
+    STATES,
+    lighter,
+)
+
 TIMELINE = "time"
 
 ROBOT = "/scene/robot"
@@ -60,10 +70,8 @@ CONTROL_TOPIC = "/twip/control"
 
 ROBOT_ENTITIES = (ROBOT, ROBOT_BODY, ROBOT_AXLE, WHEEL_LEFT, WHEEL_RIGHT, WHEEL_LEFT_SPIN, WHEEL_RIGHT_SPIN)
 
-STATE_FIELDS = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
-ERROR_FIELDS = ("e1_rad", "e2_rad_s", "e3_rad", "e4_rad_s")
-STATE_LABELS = ("x1 = Ψ_W [rad]", "x2 = Ψ̇_W [rad/s]", "x3 = θ_p [rad]", "x4 = θ̇_p [rad/s]")
-ERROR_LABELS = ("e1 [rad]", "e2 [rad/s]", "e3 [rad]", "e4 [rad/s]")
+TRUTH_TOPIC = "/sim/truth"
+ACTUATOR_TOPIC = "/twip/actuator"
 
 COLOR_SIGMA_POS = (230, 110, 40, 255)  # σ > 0
 COLOR_SIGMA_NEG = (40, 120, 230, 255)  # σ < 0
@@ -74,6 +82,47 @@ _PALETTE = (
     (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
 )  # fmt: skip
 
+# Every series: min/max aggregation when several samples share a pixel, so the chattering of u and σ and
+# every peak stay visible (Rerun's default averages them away).
+AGGREGATION = rr.components.AggregationPolicy.MinMax
+
+
+@dataclass(frozen=True)
+class SeriesStyle:
+    label: str
+    colour: tuple[int, int, int]
+    width: float = 1.5
+
+
+def _known_styles() -> dict[tuple[str, str], SeriesStyle]:
+    """The paper's quantities (one colour each, :mod:`twiplab.quantities`); the truth lighter."""
+    out: dict[tuple[str, str], SeriesStyle] = {}
+    for q in STATES:
+        out[(STATE_TOPIC, q.field)] = SeriesStyle(q.symbol, q.colour)
+        out[(TRUTH_TOPIC, q.field)] = SeriesStyle(f"{q.symbol.split(' ')[0]} truth", lighter(q.colour), 1.0)
+    for q in CONTROL_QUANTITIES:
+        out[(CONTROL_TOPIC, q.field)] = SeriesStyle(q.symbol, q.colour)
+    for q in ACTUATOR_QUANTITIES:
+        out[(ACTUATOR_TOPIC, q.field)] = SeriesStyle(q.symbol, q.colour)
+    return out
+
+
+KNOWN_STYLES = _known_styles()
+
+
+def series_style(topic: str, name: str, index: int = 0) -> SeriesStyle:
+    """Label and colour of the series ``topic``/``name``: the table above, else left blue / right red, else
+    a palette colour by field position."""
+    known = KNOWN_STYLES.get((topic, name))
+    if known is not None:
+        return known
+    if "left" in name:
+        return SeriesStyle(name, LEFT)
+    if "right" in name:
+        return SeriesStyle(name, RIGHT)
+    return SeriesStyle(name, _PALETTE[index % len(_PALETTE)])
+
+
 _SCALAR_META = {
     b"rerun:kind": b"data",
     b"rerun:archetype": b"rerun.archetypes.Scalars",
@@ -82,6 +131,12 @@ _SCALAR_META = {
 }
 _INDEX_META = {b"rerun:kind": b"index", b"rerun:index_name": TIMELINE.encode()}
 _LEVELS = {"info": "INFO", "warning": "WARN", "warn": "WARN", "error": "ERROR", "debug": "DEBUG"}
+
+
+def series_lines(style: SeriesStyle) -> rr.SeriesLines:
+    return rr.SeriesLines(
+        names=[style.label], colors=[style.colour], widths=[style.width], aggregation_policy=AGGREGATION
+    )
 
 
 def topic_entity(topic: str) -> str:
@@ -294,6 +349,7 @@ class EntityMapper:
     robot_rate_hz: float = 50.0
     context: ViewContext = field(default_factory=ViewContext)
     entities: set[str] = field(default_factory=set)
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)  # entity → finite (min, max)
     _styled: set[str] = field(default_factory=set)
     _last_bucket: dict[str, int] = field(default_factory=dict)
     _geometry_sent: tuple[Any, ...] | None = None
@@ -382,6 +438,7 @@ class EntityMapper:
             if col is None or col.size != t.size or not np.isfinite(col).any():
                 continue
             entity = field_entity(topic, name)
+            self._widen(entity, col)
             keep = constant_run_interiors(col)
             if keep is None:
                 scal.scalars(entity, col)
@@ -405,16 +462,16 @@ class EntityMapper:
             sends.extend(self._control_extras(t, columns))
         return sends
 
+    def _widen(self, entity: str, col: np.ndarray) -> None:
+        lo, hi = float(np.nanmin(col)), float(np.nanmax(col))  # finite: col has a finite value
+        if math.isinf(lo) or math.isinf(hi):
+            fin = col[np.isfinite(col)]
+            lo, hi = float(fin.min()), float(fin.max())
+        old = self.ranges.get(entity)
+        self.ranges[entity] = (lo, hi) if old is None else (min(old[0], lo), max(old[1], hi))
+
     def _series_style(self, topic: str, name: str, index: int) -> Any:
-        label = name
-        if topic == STATE_TOPIC and name in STATE_FIELDS:
-            label = STATE_LABELS[STATE_FIELDS.index(name)]
-        elif topic == CONTROL_TOPIC and name in ERROR_FIELDS:
-            label = ERROR_LABELS[ERROR_FIELDS.index(name)]
-        elif topic == CONTROL_TOPIC and name == "sigma":
-            label = "σ"
-        color = _PALETTE[index % len(_PALETTE)]
-        return rr.SeriesLines(names=[label], colors=[color], widths=[1.5])
+        return series_lines(series_style(topic, name, index))
 
     def _decimate(self, key: str, t: np.ndarray) -> np.ndarray:
         """Indices of the first sample in each 1/robot_rate_hz bucket (carries over between blocks)."""
@@ -444,7 +501,7 @@ class EntityMapper:
                 sends.append(
                     Send(
                         entity=entity,
-                        static=rr.SeriesLines(names=[f"x{i + 1},d"], colors=[(120, 120, 120)], widths=[1.0]),
+                        static=series_lines(SeriesStyle(f"x{i + 1},d", REFERENCE, 1.0)),
                     )
                 )
         built = ref.build()
@@ -485,14 +542,13 @@ class EntityMapper:
             for entity, value in ((SIGMA_UPPER, phi), (SIGMA_LOWER, -phi)):
                 band.scalars(entity, np.full(edge_t.size, value))
                 self.entities.add(entity)
+                self.ranges[entity] = (value, value)
                 if entity not in self._styled:
                     self._styled.add(entity)
                     sends.append(
                         Send(
                             entity=entity,
-                            static=rr.SeriesLines(
-                                names=["+φ" if value > 0 else "−φ"], colors=[(200, 60, 60)], widths=[1.0]
-                            ),
+                            static=series_lines(SeriesStyle("+φ" if value > 0 else "−φ", REFERENCE, 1.0)),
                         )
                     )
             built = band.build()
