@@ -1,4 +1,4 @@
-"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 (and σ), summary.json and .md."""
+"""``twiplab report run.mcap [more.mcap ...] -o DIR``: the paper's Figures 2-4 and σ, summary.json, .md."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from twiplab.report import FIGURE_KEYS, FORMATS
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "report",
-        help="write the paper's Figures 2-4 (PNG, PDF or SVG), summary.json and summary.md for one or more logs",
+        help="write the paper's Figures 2-4 (PNG, PDF or SVG), summary.json and summary.md of logs",
         description="Figures equivalent to the paper's Figure 2 (states x1..x4 with x_d), Figure 3 (errors "
         "e1..e4) and Figure 4 (torque u, PWM duty per wheel), with the reaching time t_r (first |σ| below "
         "analysis.sigma_threshold: the instant sliding starts) marked; summary.json / summary.md with the "
