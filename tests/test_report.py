@@ -244,3 +244,116 @@ def test_a_bad_log_among_good_ones_is_said_and_the_others_are_reported(logs, tmp
     assert str(bad) in line and "not an MCAP file" in line
     summary = json.loads((out / "summary.json").read_text())
     assert [r["log"] for r in summary["runs"]] == [str(logs["sim"])]
+
+
+# -- figures a paper can use ------------------------------------------------------------------------------
+
+
+def _pdf_text(data: bytes) -> list[str]:
+    """The text drawn on a PDF's pages: each text object's strings (2-byte codes, Unicode in
+    matplotlib's Type 42 fonts, as the file's ToUnicode map states), from its deflated content streams."""
+    import re
+    import zlib
+
+    escapes = {b"n": b"\n", b"r": b"\r", b"t": b"\t", b"b": b"\b", b"f": b"\f"}
+
+    def unescape(raw: bytes) -> bytes:
+        def one(m: re.Match) -> bytes:
+            e = m.group(1)
+            if e[:1].isdigit():
+                return bytes([int(e, 8)])
+            return escapes.get(e, e)
+
+        return re.sub(rb"\\([0-7]{1,3}|.)", one, raw, flags=re.S)
+
+    texts = []
+    for m in re.finditer(rb"stream\r?\n(.*?)\r?\nendstream", data, re.S):
+        body = m.group(1)
+        with contextlib.suppress(zlib.error):
+            body = zlib.decompress(body)
+        for obj in re.findall(rb"BT(.*?)ET", body, re.S):
+            raw = b"".join(unescape(x) for x in re.findall(rb"\(((?:[^()\\]|\\.)*)\)", obj, re.S))
+            texts.append(raw.decode("utf-16-be", errors="replace"))
+    return texts
+
+
+@pytest.mark.parametrize("fmt", ["svg", "pdf"])
+def test_vector_figures_keep_their_labels_as_text(logs, tmp_path, fmt):
+    out = tmp_path / fmt
+    r = run_cli("report", str(logs["sim"]), "-o", str(out), "--format", fmt, "--figures", "2,sigma")
+    assert r.returncode == 0, r.stderr
+    files = sorted(p.name for p in out.iterdir() if p.suffix == f".{fmt}")
+    assert files == [f"fig2_states.{fmt}", f"fig_sigma.{fmt}"]
+    data = (out / f"fig2_states.{fmt}").read_bytes()
+    if fmt == "svg":
+        text = data.decode("utf-8")
+        assert "<text" in text and "t [s]" in text and "sliding starts" in text
+        assert "x2 = dΨ_W/dt [rad/s]" in text  # the axis label is text a reader can search and edit
+    else:
+        assert b"/Subtype /Type3" not in data  # no glyphs drawn as paths (Type 3 procedures)
+        assert b"/FontFile2" in data and b"/ToUnicode" in data  # embedded TrueType, mapped to Unicode
+        text = _pdf_text(data)
+        assert "t [s]" in text and "sliding starts" in text
+        assert "x2 = dΨ_W/dt [rad/s]" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["figures"] == files
+
+
+def test_png_resolution_follows_dpi_and_a_bad_option_is_one_line(logs, tmp_path):
+    for dpi in (50, 100):
+        out = tmp_path / f"dpi{dpi}"
+        r = run_cli("report", str(logs["sim"]), "-o", str(out), "--figures", "4", "--dpi", str(dpi))
+        assert r.returncode == 0, r.stderr
+        assert [p.name for p in out.glob("*.png")] == ["fig4_control.png"]
+    small = matplotlib.image.imread(tmp_path / "dpi50" / "fig4_control.png")
+    large = matplotlib.image.imread(tmp_path / "dpi100" / "fig4_control.png")
+    assert abs(large.shape[1] / small.shape[1] - 2.0) < 0.02
+    for bad in (("--figures", "2,5"), ("--dpi", "nan"), ("--format", "jpg"), ("--start", "-1")):
+        r = run_cli("report", str(logs["sim"]), "-o", str(tmp_path / "bad"), *bad)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert bad[0] in r.stderr
+        assert not (tmp_path / "bad").exists()
+
+
+def test_start_and_end_report_only_that_window(logs, tmp_path):
+    out = tmp_path / "window"
+    r = run_cli("report", str(logs["sim"]), "-o", str(out), "--start", "1.0", "--end", "2.0")
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((out / "summary.json").read_text())["runs"][0]["metrics"]
+    state = read_log(logs["sim"]).topic("/twip/state")
+    t = np.asarray(state["t_s"])
+    inside = (t >= 1.0) & (t <= 2.0)
+    assert metrics["samples"] == int(inside.sum())
+    assert metrics["peak_abs_pitch_rad"] == pytest.approx(np.max(np.abs(state["pitch_rad"][inside])))
+    r = run_cli("report", str(logs["sim"]), "-o", str(tmp_path / "empty"), "--start", "2", "--end", "1")
+    assert r.returncode == 2 and "--end" in r.stderr and not (tmp_path / "empty").exists()
+
+
+def test_a_long_series_is_drawn_as_its_envelope_keeping_every_extreme():
+    import matplotlib.pyplot as plt
+
+    from twiplab.report import ENVELOPE_BINS, plot_series
+
+    t = np.linspace(0.0, 60.0, 60_001)
+    y = np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0) * (1.0 + 0.5 * np.sin(t))  # chattering ±(1..1.5)
+    y[31_234] = 4.0  # one peak
+    fig, ax = plt.subplots()
+    plot_series(ax, t, y, color="#1f77b4", linewidth=0.8)
+    (band,) = ax.collections
+    (mean,) = ax.lines
+    assert mean.get_xdata().size <= ENVELOPE_BINS  # not 60,001 points stacked into a solid block
+    edges = band.get_paths()[0].vertices[:, 1]
+    assert edges.max() == 4.0 and edges.min() == pytest.approx(-1.5, abs=1e-3)  # every extreme kept
+    assert np.abs(mean.get_ydata()).max() < 0.1  # the mean of the chattering is ≈ 0: the trend
+    plt.close(fig)
+
+
+def test_right_duty_is_visible_where_it_equals_the_left(logs, tmp_path):
+    out = tmp_path / "duty"
+    r = run_cli("report", str(logs["device"]), "-o", str(out), "--figures", "4")
+    assert r.returncode == 0, r.stderr
+    img = matplotlib.image.imread(out / "fig4_control.png")[..., :3]
+    duty = img[img.shape[0] // 2 :]  # the lower panel
+    red = (duty[..., 0] > 0.6) & (duty[..., 1] < 0.35) & (duty[..., 2] < 0.35)  # right: red, dashed, on top
+    blue = (duty[..., 2] > duty[..., 0] + 0.15) & (duty[..., 2] > 0.5)  # left: blue, wide, underneath
+    assert column_cover(red) > 0.3 and column_cover(blue) > 0.3

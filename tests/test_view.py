@@ -524,3 +524,147 @@ def test_view_without_a_display_keeps_the_live_recording_beside_the_log(runs, tm
     other = tmp_path / "run.view.rrd"
     assert f"saving the view to {other}" in r.stderr
     verify(rerun_cli, other)
+
+
+# -- what the viewer draws: aggregation, labels, colours ---------------------------------------------------
+
+
+def rrd_series_styles(path: Path) -> dict[str, dict[str, list]]:
+    """Entity → its static SeriesLines components (names, colors, aggregation_policy, ...)."""
+    out: dict[str, dict[str, list]] = {}
+    for chunk in RrdReader(str(path)).stream():
+        if not chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for n in batch.schema.names:
+            if n.startswith("SeriesLines:"):
+                out.setdefault(chunk.entity_path, {})[n.split(":", 1)[1]] = batch.column(n).to_pylist()[-1]
+    return out
+
+
+MIN_MAX = 5  # rerun.components.AggregationPolicy.MinMax (the Rerun 0.41 enum value)
+
+
+@pytest.mark.parametrize("kind", ["sim", "device"])
+def test_every_series_keeps_its_extremes_and_has_a_label_the_viewer_renders(runs, kind):
+    import unicodedata
+
+    saved = runs[kind]["saved"]
+    styles = rrd_series_styles(saved)
+    scalars = {e for e, comps in rrd_contents_of(saved).items() if "Scalars:scalars" in comps}
+    assert scalars and scalars <= set(styles)  # every plotted series has its style
+    for entity in scalars:
+        assert styles[entity]["aggregation_policy"] == [MIN_MAX], entity  # chattering and peaks stay
+    texts = [n for s in styles.values() for n in s.get("names", [])]
+    texts += list(rrd_blueprint(saved)["panels"]) + list(rrd_blueprint(saved)["tabs"])
+    combining = [t for t in texts if any(unicodedata.combining(ch) for ch in t)]
+    assert not combining, combining
+    labels = {e: styles[e]["names"][0] for e in scalars}
+    assert labels["/twip/state/wheel_rate_rad_s"] != labels["/twip/state/wheel_angle_rad"]
+    assert labels["/twip/state/pitch_rate_rad_s"] == "x4 = dθ_p/dt"
+
+
+def rrd_contents_of(path: Path) -> dict[str, dict[str, int]]:
+    from twiplab.view.rrd import rrd_contents
+
+    return rrd_contents(path)
+
+
+def test_a_quantity_has_one_colour_in_every_panel_and_the_truth_is_paler(runs):
+    styles = rrd_series_styles(runs["device"]["saved"])
+    colour = {e: s["colors"][0] for e, s in styles.items() if "colors" in s}
+    states = [f"/twip/state/{f}" for f in STATE]
+    errors = [f"/twip/control/{f}" for f in ERRORS]
+    truth = [f"/sim/truth/{f}" for f in STATE]
+    assert len({colour[e] for e in states}) == 4  # x1..x4 told apart
+    for x, e, tr in zip(states, errors, truth, strict=True):
+        assert colour[x] == colour[e]  # e_i is drawn in x_i's colour (Fig. 2 and Fig. 3 tabs)
+        assert colour[tr] != colour[x]
+        rgb = lambda c: np.array([(c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255])  # noqa: E731
+        assert (rgb(colour[tr]) >= rgb(colour[x])).all() and rgb(colour[tr]).sum() > rgb(colour[x]).sum()
+    left, right = colour["/twip/actuator/duty_left"], colour["/twip/actuator/duty_right"]
+    assert left != right and colour["/twip/actuator/torque_left_Nm"] == left
+    # the blueprint overrides no colour: what the entity says is what every panel draws
+    reader = RrdReader(str(runs["device"]["saved"]))
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            assert not any("colors" in n.lower() for n in chunk.to_record_batch().schema.names)
+
+
+def test_panels_promise_only_what_they_show_and_group_by_unit(runs):
+    bp = rrd_blueprint(runs["device"]["saved"])
+    panels = bp["panels"]
+    # paper_sil switches with sign: no boundary layer, and no title that promises one
+    assert not any("φ" in title for title in panels)
+    duty = [p["paths"] for p in panels.values() if "/twip/actuator/duty_left" in p["paths"]]
+    assert len(duty) == 1 and not any(e.startswith("/wire/") for e in duty[0])  # −1..1 apart from ±10000 bp
+    link = {title: p["paths"] for title, p in panels.items() if p["paths"] <= bp["tabs"]["Link"]}
+    by_panel = {e: title for title, paths in link.items() for e in paths}
+    assert by_panel["/link/stats/latency_p99_us"] == by_panel["/link/stats/round_trip_us"]
+    assert by_panel["/link/stats/latency_p99_us"] != by_panel["/link/stats/loop_rate_Hz"]
+    assert by_panel["/link/stats/crc_errors"] != by_panel["/link/stats/frames_ok"]  # 0..3 vs 0..5000
+    est = {title: p["paths"] for title, p in panels.items() if p["paths"] <= bp["tabs"]["Estimator"]}
+    quaternion = [p for p in est.values() if "/estimator/state/q_w" in p]
+    assert quaternion == [{f"/estimator/state/q_{a}" for a in "wxyz"}]
+
+
+def test_a_log_with_a_boundary_layer_shows_the_band_under_its_title(tmp_path):
+    log, saved = tmp_path / "sat.mcap", tmp_path / "sat.rrd"
+    r = run_cli("sim", str(SIM), "-o", str(log), "--set", "simulation.duration_s=0.3",
+                "--set", "controller.switching=sat", "--set", "controller.boundary_layer=0.05")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert run_cli("view", str(log), "--save", str(saved)).returncode == 0
+    panels = rrd_blueprint(saved)["panels"]
+    band = panels["σ and boundary layer ±φ"]["paths"]
+    assert {"/twip/control/sigma", "/derived/sigma_band/upper", "/derived/sigma_band/lower"} <= band
+    _, upper = rrd_series(saved, "/derived/sigma_band/upper")
+    assert set(upper) == {0.05}
+
+
+# -- a log may not decide where the view goes (issue 11) ---------------------------------------------------
+
+
+def test_a_log_recorded_with_bind_0000_still_serves_on_loopback_only(tmp_path):
+    import re
+    import signal
+
+    recorded = [_free_port(), _free_port()]
+    log = tmp_path / "wide.mcap"
+    r = run_cli("sim", str(SIM), "-o", str(log), "--set", "simulation.duration_s=0.2",
+                "--set", "view.bind=0.0.0.0", "--set", f"view.grpc_port={recorded[0]}",
+                "--set", f"view.web_port={recorded[1]}")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert read_log(log).experiment()["view"]["bind"] == "0.0.0.0"  # the log does say so
+    grpc, web = _free_port(), _free_port()
+    r = run_cli("view", str(log), "--serve", "--grpc-port", str(grpc), "--web-port", str(web))
+    group = re.search(r"kill -- -(\d+)", r.stderr)
+    try:
+        assert r.returncode == 0, r.stderr
+        assert "bound to 127.0.0.1" in r.stderr
+        for port in (grpc, web):
+            assert _listening(port) == {"0100007F"}, port
+        for port in recorded:
+            assert _listening(port) == set(), port  # nor on the ports the log names
+    finally:
+        if group is not None:
+            os.killpg(int(group.group(1)), signal.SIGTERM)
+
+
+def test_connect_goes_where_the_command_line_says_not_where_the_log_says(tmp_path):
+    import socket
+
+    with socket.socket() as trap:  # what the log names: a listener that must never see a connection
+        trap.bind(("127.0.0.1", 0))
+        trap.listen()
+        trap.setblocking(False)
+        log = tmp_path / "elsewhere.mcap"
+        url = f"rerun+http://127.0.0.1:{trap.getsockname()[1]}/proxy"
+        r = run_cli("sim", str(SIM), "-o", str(log), "--set", "simulation.duration_s=0.2",
+                    "--set", f"view.url={url}")  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        free = _free_port()
+        r = run_cli("view", str(log), "--connect", "--grpc-port", str(free))
+        assert r.returncode == 0, r.stderr
+        assert f"no Rerun viewer is listening at rerun+http://127.0.0.1:{free}/proxy" in r.stderr
+        with pytest.raises(BlockingIOError):
+            trap.accept()

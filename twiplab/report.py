@@ -396,8 +396,8 @@ def figure_control(runs: list[Run], path: Path, opts: FigureOptions = FigureOpti
     if not ax_d.lines:
         ax_d.text(0.5, 0.5, "no PWM duty in these logs", transform=ax_d.transAxes,
                   ha="center", va="center", fontsize=9, color="0.4")  # fmt: skip
-    else:
-        ax_d.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    else:  # the key in the title: a legend would cover data or narrow the panels
+        ax_d.set_title("wide, solid: left wheel; narrow, dashed: right wheel", fontsize=8, loc="right")
     for ax in axes:
         _mark_reaching(ax, runs, colours, text=ax is ax_u)
     ax_u.set_ylabel("u, total torque [N·m]")

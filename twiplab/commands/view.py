@@ -27,17 +27,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         nargs="?",
         const="",
         metavar="URL",
-        help="stream to a running viewer (default URL: the log's view.url, else "
-        "rerun+http://127.0.0.1:<grpc-port>/proxy)",
+        help="stream to a running viewer (default URL: rerun+http://127.0.0.1:<grpc-port>/proxy)",
     )
     where.add_argument(
         "--serve",
         action="store_true",
         help="serve a web viewer (rerun --serve-web on --bind, default 127.0.0.1)",
     )
-    p.add_argument("--bind", help="address to serve on (default: the log's view.bind, else 127.0.0.1)")
-    p.add_argument("--grpc-port", type=int, help="gRPC port (default: the log's view.grpc_port, else 9876)")
-    p.add_argument("--web-port", type=int, help="web viewer port for --serve (default 9090)")
+    p.add_argument("--bind", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument("--grpc-port", type=_port, default=9876, help="gRPC port (default 9876)")
+    p.add_argument("--web-port", type=_port, default=9090, help="web viewer port for --serve (default 9090)")
     p.add_argument(
         "--robot-rate",
         type=float,
@@ -49,6 +48,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a port number") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: a port is 1..65535")
+    return v
+
+
 def run(args: argparse.Namespace) -> int:
     from twiplab.view.convert import send_log
     from twiplab.view.fastlog import load_log, what_is_wrong
@@ -58,10 +67,10 @@ def run(args: argparse.Namespace) -> int:
         out = output_path(args.save)
     log = load_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
-    view_cfg = (log.experiment().get("view") or {}) if log.metadata else {}
-    bind = args.bind or view_cfg.get("bind") or "127.0.0.1"
-    grpc_port = args.grpc_port or int(view_cfg.get("grpc_port") or 9876)
-    web_port = args.web_port or int(view_cfg.get("web_port") or 9090)
+    # Where the view goes (address, ports, URL, files) comes from this command line and safe defaults only:
+    # the settings recorded in the log (its experiment's view.*) never decide it, so a log cannot make
+    # this command listen on all interfaces or stream the data elsewhere.
+    bind, grpc_port, web_port = args.bind, args.grpc_port, args.web_port
     if args.save:
         mode = "save"
         rrd = out
@@ -70,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         rrd = rrd_beside(args.log)  # where a fallback to save writes
         if rrd.exists():  # e.g. the live view's recording of this run: keep it
             rrd = rrd.with_suffix(".view.rrd")
-    url = args.connect or view_cfg.get("url") or None
+    url = args.connect or None
     target = resolve(
         mode, rrd_path=rrd, url=url, bind=bind, grpc_port=grpc_port, web_port=web_port, stderr=sys.stderr
     )
