@@ -67,7 +67,9 @@ from twiplab.view.entities import (
 )
 
 TELEMETRY = "/wire/telemetry/"  # Telemetry fields (twiplab.protocol.log_record_specs()): raw counts
-LEGEND_CORNER = "RightTop"  # with headroom above the data when the range is known (see layout)
+LEGEND_CORNER = (
+    rrb.components.Corner2D.RightTop
+)  # with headroom above the data when the range is known (see layout)
 HEADROOM = 0.45  # of the data's span, added above it for the legend
 
 
@@ -82,7 +84,7 @@ class Panel:
     kind: str
     contents: list[str]
     origin: str = "/"
-    legend: str | None = LEGEND_CORNER
+    legend: rrb.components.Corner2D | None = LEGEND_CORNER
     y_range: tuple[float, float] | None = None
 
 
@@ -117,7 +119,10 @@ def _present(entities: set[str], paths: Iterable[str]) -> list[str]:
 
 
 def _ts(
-    title: str, entities: set[str], paths: Iterable[str], legend: str | None = LEGEND_CORNER
+    title: str,
+    entities: set[str],
+    paths: Iterable[str],
+    legend: rrb.components.Corner2D | None = LEGEND_CORNER,
 ) -> Panel | None:
     have = _present(entities, paths)
     return Panel(title, "timeseries", have, legend=legend) if have else None
@@ -360,7 +365,12 @@ def build_blueprint(
         root: rrb.Container = rrb.Horizontal(left, right, column_shares=[2, 3])
     else:
         root = left or right or rrb.Vertical(rrb.TimeSeriesView(origin="/", name="all series"))
-    return rrb.Blueprint(root, rrb.TimePanel(timeline="time"), collapse_panels=collapse_panels)
+    # The time cursor follows the newest data: a whole log opens at its end (every panel drawn in full)
+    # and a live run keeps up with the loop.
+    time_panel = rrb.TimePanel(
+        timeline="time", play_state="following", state="collapsed" if collapse_panels else None
+    )
+    return rrb.Blueprint(root, time_panel, collapse_panels=collapse_panels)
 
 
 def _left_shares(panels: list[Panel]) -> list[float]:

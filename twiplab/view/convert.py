@@ -36,15 +36,24 @@ def log_sends(log: Log, robot_rate_hz: float = 50.0) -> tuple[EntityMapper, list
     return mapper, sends, rows
 
 
-def send_log(log: Log, target: Target, robot_rate_hz: float = 50.0) -> Conversion:
-    """Send ``log`` to ``target`` (a file, a viewer) with the blueprint for what it holds."""
+def send_log(
+    log: Log,
+    target: Target,
+    robot_rate_hz: float = 50.0,
+    *,
+    active_tab: str | None = None,
+    collapse_panels: bool = False,
+) -> Conversion:
+    """Send ``log`` to ``target`` (a file, a viewer) with the blueprint for what it holds (opened on
+    ``active_tab``; ``collapse_panels`` hides the viewer's side panels, for screenshots)."""
     t0 = time.perf_counter()
     mapper, sends, rows = log_sends(log, robot_rate_hz)
     lay = layout(mapper.entities, mapper.ranges)
     name = mapper.context.recording_name
     if name == "twiplab log":
         name = Path(log.path).name
-    rec = open_recording(target, build_blueprint(lay), name)
+    blueprint = build_blueprint(lay, active_tab=active_tab, collapse_panels=collapse_panels)
+    rec = open_recording(target, blueprint, name)
     try:
         apply(rec, sends)
         rec.flush()
@@ -58,8 +67,16 @@ def send_log(log: Log, target: Target, robot_rate_hz: float = 50.0) -> Conversio
     return conv
 
 
-def save_rrd(log: Log, out: str | Path, robot_rate_hz: float = 50.0) -> Conversion:
-    return send_log(log, Target(mode="save", rrd_path=Path(out)), robot_rate_hz)
+def save_rrd(
+    log: Log,
+    out: str | Path,
+    robot_rate_hz: float = 50.0,
+    *,
+    active_tab: str | None = None,
+    collapse_panels: bool = False,
+) -> Conversion:
+    target = Target(mode="save", rrd_path=Path(out))
+    return send_log(log, target, robot_rate_hz, active_tab=active_tab, collapse_panels=collapse_panels)
 
 
 __all__ = ["Conversion", "log_sends", "save_rrd", "send_log"]
