@@ -668,3 +668,16 @@ def test_connect_goes_where_the_command_line_says_not_where_the_log_says(tmp_pat
         assert f"no Rerun viewer is listening at rerun+http://127.0.0.1:{free}/proxy" in r.stderr
         with pytest.raises(BlockingIOError):
             trap.accept()
+
+
+def test_view_start_and_end_show_only_that_window(runs, tmp_path):
+    saved = tmp_path / "window.rrd"
+    r = run_cli("view", str(runs["sim"]["log"]), "--save", str(saved), "--start", "0.2", "--end", "0.5")
+    assert r.returncode == 0, r.stderr
+    t, v = rrd_series(saved, "/twip/state/pitch_rad")
+    state = read_log(runs["sim"]["log"]).topic("/twip/state")
+    inside = (state["t_s"] >= 0.2) & (state["t_s"] <= 0.5)
+    np.testing.assert_array_equal(t, state.log_time_ns[inside])
+    np.testing.assert_array_equal(v, state["pitch_rad"][inside])
+    bad = run_cli("view", str(runs["sim"]["log"]), "--save", str(tmp_path / "no.rrd"), "--start", "nan")
+    assert bad.returncode == 2 and "--start" in bad.stderr and not (tmp_path / "no.rrd").exists()

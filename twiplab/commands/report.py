@@ -42,12 +42,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="LIST",
         help="which figures, comma-separated from 2, 3, 4, sigma (default 2,3,4)",
     )
-    p.add_argument("--start", type=_seconds, metavar="S", help="report from this experiment time on [s]")
-    p.add_argument("--end", type=_seconds, metavar="S", help="report up to this experiment time [s]")
+    p.add_argument("--start", type=seconds, metavar="S", help="report from this experiment time on [s]")
+    p.add_argument("--end", type=seconds, metavar="S", help="report up to this experiment time [s]")
     return p
 
 
-def _seconds(text: str) -> float:
+def seconds(text: str) -> float:
+    """An experiment time on the command line (``--start``/``--end``): finite, ≥ 0."""
     try:
         v = float(text)
     except ValueError:

@@ -6,7 +6,8 @@ import argparse
 import sys
 
 from twiplab.commands import output_path
-from twiplab.errors import LogFormatError
+from twiplab.commands.report import seconds
+from twiplab.errors import LogFormatError, TwiplabError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -17,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "every topic becomes a time series at <topic>/<field>; the known topics are arranged as the paper's "
         "Figures 2-4, σ with its boundary layer, raw IMU, encoders and link statistics, next to a 3D robot "
         "moving with ψ and θ (its pose decimated to --robot-rate). Default: spawn the native viewer; without "
-        "a display this falls back to saving <log>.rrd.",
+        "a display this falls back to saving <log>.rrd. Example: twiplab view runs/run.mcap --start 2 --end 4",
     )
     p.add_argument("log", help="MCAP log (from twiplab sim / run, or another tool: what decodes is shown)")
     where = p.add_mutually_exclusive_group()
@@ -45,6 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="rate of the 3D robot's pose and colour (default 50 Hz; 0 = every sample); series are never "
         "decimated",
     )
+    p.add_argument("--start", type=seconds, metavar="S", help="show from this experiment time on [s]")
+    p.add_argument("--end", type=seconds, metavar="S", help="show up to this experiment time [s]")
     return p
 
 
@@ -59,14 +62,19 @@ def _port(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twiplab.report import time_window
     from twiplab.view.convert import send_log
     from twiplab.view.fastlog import load_log, what_is_wrong
     from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
         out = output_path(args.save)
+    start, end = getattr(args, "start", None), getattr(args, "end", None)
+    if start is not None and end is not None and end <= start:
+        raise TwiplabError(f"--start {start:g} s, --end {end:g} s: the end must come after the start")
     log = load_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
+    log = time_window(log, start, end)
     # Where the view goes (address, ports, URL, files) comes from this command line and safe defaults only:
     # the settings recorded in the log (its experiment's view.*) never decide it, so a log cannot make
     # this command listen on all interfaces or stream the data elsewhere.
