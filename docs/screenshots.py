@@ -140,9 +140,9 @@ def not_blank(png: Path) -> bool:
 
 def render(shots: tuple[Shot, ...], logs: dict[str, Path], out: Path, rrd_dir: Path, display: str,
            window: str) -> list[Path]:  # fmt: skip
+    from twiplab.log import read_log as load_log
     from twiplab.report import run_from_log, time_window
     from twiplab.view.convert import save_rrd
-    from twiplab.view.fastlog import load_log
 
     loaded = {k: load_log(p) for k, p in logs.items()}
     reaching = {k: run_from_log(log).metrics.get("reaching_time_s") for k, log in loaded.items()}
@@ -164,8 +164,8 @@ def render(shots: tuple[Shot, ...], logs: dict[str, Path], out: Path, rrd_dir: P
 
 
 def report_figures(logs: dict[str, Path], out: Path) -> list[Path]:
+    from twiplab.log import read_log as load_log
     from twiplab.report import FigureOptions, run_from_log, write_report
-    from twiplab.view.fastlog import load_log
 
     pngs = []
     for key in logs:

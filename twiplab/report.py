@@ -30,7 +30,7 @@ import numpy as np
 
 from twiplab.analysis import json_safe, summarise
 from twiplab.errors import LogFormatError
-from twiplab.log.mcap_log import Log, TopicData
+from twiplab.log import Log, TopicData
 from twiplab.quantities import (
     DUTY_LEFT,
     DUTY_RIGHT,

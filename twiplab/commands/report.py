@@ -79,8 +79,8 @@ def _figures(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twiplab.log import read_log, what_is_wrong
     from twiplab.report import FigureOptions, run_from_log, time_window, write_report
-    from twiplab.view.fastlog import load_log, what_is_wrong
 
     out = Path(args.output)
     start, end = getattr(args, "start", None), getattr(args, "end", None)
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     errors: list[str] = []  # one line per bad log; the others are still reported
     for path in args.logs:
         try:
-            log = load_log(path, topics)
+            log = read_log(path, topics)
             runs.append(run_from_log(time_window(log, start, end)))
         except LogFormatError as exc:
             errors.append(str(exc))

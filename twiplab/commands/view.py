@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "every topic becomes a time series at <topic>/<field>; the known topics are arranged as the paper's "
         "Figures 2-4, σ with its boundary layer, raw IMU, encoders and link statistics, next to a 3D robot "
         "moving with ψ and θ (its pose decimated to --robot-rate). Default: spawn the native viewer; without "
-        "a display this falls back to saving <log>.rrd. Example: twiplab view runs/run.mcap --start 2 --end 4",
+        "a display this falls back to saving <log>.rrd. Example: twiplab view run.mcap --start 2 --end 4",
     )
     p.add_argument("log", help="MCAP log (from twiplab sim / run, or another tool: what decodes is shown)")
     where = p.add_mutually_exclusive_group()
@@ -62,9 +62,9 @@ def _port(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twiplab.log import read_log, what_is_wrong
     from twiplab.report import time_window
     from twiplab.view.convert import send_log
-    from twiplab.view.fastlog import load_log, what_is_wrong
     from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     start, end = getattr(args, "start", None), getattr(args, "end", None)
     if start is not None and end is not None and end <= start:
         raise TwiplabError(f"--start {start:g} s, --end {end:g} s: the end must come after the start")
-    log = load_log(args.log)  # nothing to show: one line, exit 2, nothing written
+    log = read_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
     log = time_window(log, start, end)
     # Where the view goes (address, ports, URL, files) comes from this command line and safe defaults only:

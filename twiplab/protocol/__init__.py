@@ -17,6 +17,7 @@ from . import can
 from ._generated import (
     CAN_BITRATE,
     CRC_LEN,
+    EVENT_CODE_SEVERITY,
     HEADER_LEN,
     MAX_ENCODED_LEN,
     MAX_FRAME_LEN,
@@ -58,12 +59,12 @@ from .codec import (
 )
 from .handshake import device_accepts_arming, hash_mismatch_message, host_hello
 from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, CanPartInfo, FieldInfo, MessageInfo, ParamInfo
-from .records import log_record_specs, to_log_values
 
 __all__ = [
     "CAN_BITRATE",
     "CRC_LEN",
     "DEVICE_TO_HOST",
+    "EVENT_CODE_SEVERITY",
     "HEADER_LEN",
     "HOST_TO_DEVICE",
     "MAX_ENCODED_LEN",
@@ -108,7 +109,5 @@ __all__ = [
     "frame_crc",
     "hash_mismatch_message",
     "host_hello",
-    "log_record_specs",
     "message_info",
-    "to_log_values",
 ]

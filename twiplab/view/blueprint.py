@@ -66,10 +66,9 @@ from twiplab.view.entities import (
     topic_entity,
 )
 
-TELEMETRY = "/wire/telemetry/"  # Telemetry fields (twiplab.protocol.log_record_specs()): raw counts
-LEGEND_CORNER = (
-    rrb.components.Corner2D.RightTop
-)  # with headroom above the data when the range is known (see layout)
+TELEMETRY = "/wire/telemetry/"  # Telemetry fields (twiplab.log.wire_records): raw counts
+# The legend's corner, with headroom above the data when the range is known (see layout)
+LEGEND_CORNER = rrb.components.Corner2D.RightTop
 HEADROOM = 0.45  # of the data's span, added above it for the legend
 
 
@@ -143,9 +142,9 @@ def _a(q: object) -> str:
 
 def _field_units() -> dict[str, str]:
     """Entity path → unit, from the log package's field tables (every record twiplab logs)."""
-    from twiplab.log.mcap_log import default_specs
+    from twiplab.log.catalog import all_specs
 
-    return {field_entity(s.topic, f.name): f.unit for s in default_specs() for f in s.fields}
+    return {field_entity(s.topic, f.name): f.unit for s in all_specs() for f in s.fields}
 
 
 _COUNTER_STEMS = ("frames_ok", "telemetry_received", "commands_sent")  # growing totals, not error counts
