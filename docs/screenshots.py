@@ -158,7 +158,7 @@ def render(shots: tuple[Shot, ...], logs: dict[str, Path], out: Path, rrd_dir: P
         capture(rrd, png, display, window)
         if not not_blank(png):
             raise SystemExit(f"{png}: the capture is blank (no Vulkan device? see the module docstring)")
-        print(f"{png}: {s.tab}, {s.log} log up to {s.until}")
+        print(f"{png}: {s.tab}, {s.log} log up to {s.until}", flush=True)
         pngs.append(png)
     return pngs
 
@@ -192,11 +192,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--window", default=WINDOW, help=f"viewer window size (default {WINDOW})")
     ap.add_argument("--quick", action="store_true", help="one capture of paper_sil, no report figures")
+    ap.add_argument("--only", help="comma-separated capture names (e.g. view_sil_end): render just these")
+    ap.add_argument("--no-report", action="store_true", help="no report figures")
     ap.add_argument("--keep-rrd", help="keep the rendered .rrd files in this directory")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shots = QUICK if args.quick else SHOTS
+    if args.only:
+        names = set(args.only.split(","))
+        shots = tuple(s for s in SHOTS if s.name in names)
+        if not shots:
+            raise SystemExit(f"--only {args.only}: no such capture (have {', '.join(s.name for s in SHOTS)})")
     xvfb = None
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -213,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             if xvfb is not None:
                 xvfb.terminate()
                 xvfb.wait(timeout=10)
-        if not args.quick:
+        if not (args.quick or args.no_report):
             report_figures(logs, out)
     return 0
 

@@ -43,6 +43,7 @@ def _q(spec: RecordSpec, name: str, symbol: str, colour: RGB) -> Quantity:
     return Quantity(name, symbol, _unit(spec, name), colour)
 
 
+# Colours read on the viewer's dark background and on a report's white page alike.
 # One colour per state component (matplotlib's tab10 first four): x_i and e_i share it.
 X_COLOURS: tuple[RGB, RGB, RGB, RGB] = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))
 
@@ -59,13 +60,13 @@ ERRORS: tuple[Quantity, ...] = (
     _q(CONTROLLER_STATE, "e4_rad_s", "e4 = x4 − x4,d", X_COLOURS[3]),
 )
 SIGMA = _q(CONTROLLER_STATE, "sigma", "σ", (148, 103, 189))
-U_TOTAL = _q(CONTROLLER_STATE, "u_Nm", "u (commanded)", (23, 23, 23))
-U_APPLIED = _q(CONTROLLER_STATE, "u_applied_Nm", "u (applied)", (127, 127, 127))
+U_TOTAL = _q(CONTROLLER_STATE, "u_Nm", "u (commanded)", (255, 200, 40))
+U_APPLIED = _q(CONTROLLER_STATE, "u_applied_Nm", "u (applied)", (150, 150, 150))
 U_EQUIVALENT = _q(CONTROLLER_STATE, "u_equivalent_Nm", "u_eq", (23, 190, 207))
 U_SWITCHING = _q(CONTROLLER_STATE, "u_switching_Nm", "u_sw", (227, 119, 194))
 BETA = _q(CONTROLLER_STATE, "beta", "β", (140, 86, 75))
 GAMMA = _q(CONTROLLER_STATE, "gamma", "γ", (188, 189, 34))
-SWITCHING_GAIN = _q(CONTROLLER_STATE, "switching_gain", "switching gain", (23, 23, 23))
+SWITCHING_GAIN = _q(CONTROLLER_STATE, "switching_gain", "switching gain", (255, 152, 150))
 LEFT = (31, 119, 180)  # left wheel: blue
 RIGHT = (214, 39, 40)  # right wheel: red
 TORQUE_LEFT = _q(ACTUATOR, "torque_left_Nm", "left motor", LEFT)

@@ -224,7 +224,7 @@ def layout(entities: Iterable[str], ranges: Ranges | None = None) -> Layout:
 
     add_tab("Fig. 2 states", [state_panel(i) for i in range(4)], columns=2)
     add_tab("Fig. 3 errors", [_ts(q.label, ents, [_c(q)], legend=None) for q in ERRORS], columns=2)
-    torque = [_c(U_TOTAL), _c(U_APPLIED), _a(TORQUE_LEFT), _a(TORQUE_RIGHT)]
+    torque = [_c(U_APPLIED), _c(U_TOTAL), _a(TORQUE_LEFT), _a(TORQUE_RIGHT)]
     duty = [_a(DUTY_LEFT), field_entity(ACTUATOR_TOPIC, "duty_right")]
     wire_duty = _matching(ents, "/wire/", r"duty")
     add_tab(
@@ -238,7 +238,8 @@ def layout(entities: Iterable[str], ranges: Ranges | None = None) -> Layout:
     add_tab(
         "SMC",
         [
-            _ts("u = u_eq + u_sw [N·m]", ents, [_c(U_EQUIVALENT), _c(U_SWITCHING), _c(U_TOTAL)]),
+            # the chattering u_sw first (underneath), u_eq and u drawn over it
+            _ts("u = u_eq + u_sw [N·m]", ents, [_c(U_SWITCHING), _c(U_EQUIVALENT), _c(U_TOTAL)]),
             _ts("bounds β, γ and switching gain", ents, [_c(BETA), _c(GAMMA), _c(SWITCHING_GAIN)]),
         ],
     )

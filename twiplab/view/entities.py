@@ -103,8 +103,14 @@ def _known_styles() -> dict[tuple[str, str], SeriesStyle]:
     for q in CONTROL_QUANTITIES:
         out[(CONTROL_TOPIC, q.field)] = SeriesStyle(q.symbol, q.colour)
     for q in ACTUATOR_QUANTITIES:
-        out[(ACTUATOR_TOPIC, q.field)] = SeriesStyle(q.symbol, q.colour)
+        out[(ACTUATOR_TOPIC, q.field)] = SeriesStyle(q.symbol, q.colour, _side_width(q.field))
     return out
+
+
+def _side_width(name: str) -> float:
+    """Left wide, right narrow: where both wheels get the same value, the left shows either side of the
+    right instead of vanishing under it."""
+    return 3.5 if "left" in name else (1.2 if "right" in name else 1.5)
 
 
 KNOWN_STYLES = _known_styles()
@@ -116,10 +122,9 @@ def series_style(topic: str, name: str, index: int = 0) -> SeriesStyle:
     known = KNOWN_STYLES.get((topic, name))
     if known is not None:
         return known
-    if "left" in name:
-        return SeriesStyle(name, LEFT)
-    if "right" in name:
-        return SeriesStyle(name, RIGHT)
+    if "left" in name or "right" in name:  # per wheel; what was applied paler than what was asked
+        colour = LEFT if "left" in name else RIGHT
+        return SeriesStyle(name, lighter(colour) if "applied" in name else colour, _side_width(name))
     return SeriesStyle(name, _PALETTE[index % len(_PALETTE)])
 
 
