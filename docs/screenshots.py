@@ -51,6 +51,7 @@ SHOTS = (
     Shot("view_60s_states", "long", "Fig. 2 states", "end"),
 )
 QUICK = (Shot("view_sil_end", "sil", "Fig. 2 states", "end"),)
+REPORT_FIGURES = {"sil": ("2", "4", "sigma"), "long": ("4",)}  # the ones the README shows
 START_S = 0.25  # "start": the robot still tilted, the transient under way
 
 
@@ -168,10 +169,12 @@ def report_figures(logs: dict[str, Path], out: Path) -> list[Path]:
     from twiplab.report import FigureOptions, run_from_log, write_report
 
     pngs = []
-    for key in logs:
+    for key, figures in REPORT_FIGURES.items():
+        if key not in logs:
+            continue
         with tempfile.TemporaryDirectory() as tmp:
             paths = write_report([run_from_log(load_log(logs[key]))], tmp,
-                                 FigureOptions(figures=("2", "3", "4", "sigma"), dpi=90))  # fmt: skip
+                                 FigureOptions(figures=figures, dpi=90))  # fmt: skip
             for name, path in paths.items():
                 if name.endswith(".png"):
                     dest = out / f"report_{key}_{name}"
