@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    shots = QUICK if args.quick else SHOTS
+    shots: tuple[Shot, ...] = QUICK if args.quick else SHOTS
     if args.only:
         names = set(args.only.split(","))
         shots = tuple(s for s in SHOTS if s.name in names)
