@@ -334,6 +334,10 @@ class _Scan:
         self.complete = False
         self.problem: str | None = None
         self.library = ""
+        self.claimed_messages: int | None = None  # the summary's Statistics.message_count
+
+    def messages_read(self) -> int:
+        return sum(len(p.raw) + sum(n for r in p.runs for _, n, _ in r) for p in self.parts.values())
 
     def message(self, data: bytes, s: int, e: int) -> None:
         if e - s < 22:
@@ -511,14 +515,16 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
 def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
     """Schemas and channels repeated in the summary section (they name channels of damaged chunks)."""
     n = len(data)
-    if n < start + 8 + 29 or not data.endswith(MCAP_MAGIC):
-        return
     fpos = n - 8 - 29
-    op, length = struct.unpack_from("<BQ", data, fpos)
-    if op != Opcode.FOOTER or length != 20:
+    if fpos < start or not data.endswith(MCAP_MAGIC):
+        sc.damage.append(Damage(start, n, "footer damaged or missing after the data section"))
         return
+    op, length = struct.unpack_from("<BQ", data, fpos)
     summary_start, _, crc = struct.unpack_from("<QQI", data, fpos + 9)
-    if summary_start == 0 or not start <= summary_start <= fpos:
+    if op != Opcode.FOOTER or length != 20 or not (summary_start == 0 or start <= summary_start <= fpos):
+        sc.damage.append(Damage(fpos, n, "footer damaged"))
+        return
+    if summary_start == 0:
         return
     if crc and zlib.crc32(memoryview(data)[summary_start : fpos + 9 + 16]) != crc:
         sc.damage.append(Damage(summary_start, n, "summary section CRC mismatch: summary ignored"))
@@ -528,6 +534,7 @@ def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
         op, length = struct.unpack_from("<BQ", data, pos)
         s, e = pos + 9, pos + 9 + length
         if e > fpos:
+            sc.damage.append(Damage(pos, fpos, "summary section damaged: a record runs into the footer"))
             return
         try:
             if op == Opcode.SCHEMA:
@@ -536,9 +543,15 @@ def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
             elif op == Opcode.CHANNEL:
                 cid, sid, topic, enc, meta = _channel(data, s, e)
                 sc.channel_records.setdefault(cid, (sid, topic, enc, meta))
+            elif op == Opcode.STATISTICS and length >= 8:
+                (sc.claimed_messages,) = struct.unpack_from("<Q", data, s)
         except (ValueError, UnicodeDecodeError):
+            sc.damage.append(Damage(pos, fpos, "summary section damaged: summary ignored"))
             return
         pos = e
+    if sc.claimed_messages is not None and not sc.damage and sc.claimed_messages != sc.messages_read():
+        what = f"the summary claims {sc.claimed_messages} messages, the file holds {sc.messages_read()}"
+        sc.damage.append(Damage(summary_start, fpos, what))
 
 
 # =========================================================================================================
