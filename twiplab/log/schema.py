@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import Message
 
 _FDP = descriptor_pb2.FieldDescriptorProto
 
@@ -134,7 +135,7 @@ def schema_bytes(spec: RecordSpec) -> bytes:
     return fds.SerializeToString()
 
 
-def message_class_from_schema(full_name: str, data: bytes) -> type:
+def message_class_from_schema(full_name: str, data: bytes) -> type[Message]:
     """A protobuf message class for ``full_name`` from a serialized ``FileDescriptorSet``."""
     fds = descriptor_pb2.FileDescriptorSet.FromString(data)
     pool = descriptor_pool.DescriptorPool()
@@ -150,7 +151,7 @@ class RecordCodec:
     spec: RecordSpec
     _struct: struct.Struct | None = field(init=False, default=None)
     _template: list[Any] = field(init=False, default_factory=list)
-    _message_class: type | None = field(init=False, default=None)
+    _message_class: type[Message] | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         codes = []
@@ -176,7 +177,7 @@ class RecordCodec:
         return list(self._template[0::2])
 
     @property
-    def message_class(self) -> type:
+    def message_class(self) -> type[Message]:
         if self._message_class is None:
             self._message_class = message_class_from_schema(self.spec.full_name, schema_bytes(self.spec))
         return self._message_class

@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
+from numpy.typing import NDArray
+
 from twiplab.log.schema import RecordSpec
 
 
@@ -20,7 +22,9 @@ class Sink(Protocol):
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
         """One record (``sequence``: the wire frame's sequence number, 0 for host records)."""
 
-    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+    def write_columns(
+        self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
+    ) -> None:
         """``len(t_ns)`` records given as per-field columns (spec order)."""
 
     def metadata(self, name: str, values: dict[str, str]) -> None:

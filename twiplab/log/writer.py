@@ -22,15 +22,45 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
+from numpy.typing import NDArray
 
 from twiplab import __version__
 from twiplab.log.records import META_CLOCK
 from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+
+
+class _PackedIndex(MessageIndex):
+    """A chunk's message index of one channel, kept as numpy arrays and written in one call.
+
+    The library's ``MessageIndex.write`` packs each (log_time, offset) entry with two Python calls, which
+    costs half as much again as writing the messages; the record bytes here are the same.
+    """
+
+    def __init__(self, channel_id: int) -> None:
+        super().__init__(channel_id=channel_id, records=[])
+        self.parts: list[np.ndarray] = []
+
+    def add(self, log_times: Sequence[int], offsets: np.ndarray) -> None:
+        entries = np.empty(len(offsets), dtype=[("t", "<u8"), ("o", "<u8")])
+        entries["t"] = log_times
+        entries["o"] = offsets
+        self.parts.append(entries)
+
+    def write(self, stream: RecordBuilder) -> None:
+        blob = b"".join(p.tobytes() for p in self.parts) + b"".join(
+            struct.pack("<QQ", t, o) for t, o in self.records
+        )
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(blob))
+        stream.write(blob)
+        stream.finish_record()
 
 
 class _Writer(Writer):
@@ -81,7 +111,7 @@ class _Writer(Writer):
         if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
             index = builder.message_indices.get(channel_id)
             if index is None:
-                index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+                index = builder.message_indices[channel_id] = _PackedIndex(channel_id)
         buf = builder.record_writer._buffer
         base = buf.tell()
         size = len(payloads[0])
@@ -108,7 +138,7 @@ class _Writer(Writer):
             arr["data"] = np.frombuffer(b"".join(payloads), dtype=f"V{size}")
             blob = arr.tobytes()
             if index is not None:
-                index.records.extend(zip(log_times, range(base, base + n * rec, rec), strict=True))
+                index.add(log_times, np.arange(base, base + n * rec, rec, dtype=np.uint64))
         else:
             parts = []
             offsets = []
@@ -121,7 +151,7 @@ class _Writer(Writer):
                 off += 31 + len(d)
             blob = b"".join(parts)
             if index is not None:
-                index.records.extend(zip(log_times, offsets, strict=True))
+                index.add(log_times, np.asarray(offsets, dtype=np.uint64))
         buf.write(blob)
         return len(blob)
 
@@ -157,7 +187,9 @@ class LogWriter:
         max_chunk_bytes: int = 1 << 20,
         compression: CompressionType = CompressionType.ZSTD,
         epoch_ns: int | None = None,
+        indexes: bool = True,
     ) -> None:
+        """``indexes=False`` leaves out the message indexes and the data CRC (only to measure their cost)."""
         if not (math.isfinite(flush_interval_s) and 0.002 <= flush_interval_s <= 3600):
             raise ValueError(f"flush_interval_s must be within 0.002..3600 s, not {flush_interval_s!r}")
         if isinstance(path, str | Path):
@@ -174,9 +206,9 @@ class LogWriter:
             self._file,
             chunk_size=max_chunk_bytes * 4,
             compression=compression,
-            index_types=IndexType.ALL,
+            index_types=IndexType.ALL if indexes else IndexType.ALL & ~IndexType.MESSAGE,
             enable_crcs=True,
-            enable_data_crcs=True,
+            enable_data_crcs=indexes,
         )
         self._writer.start(profile="", library=f"twiplab {__version__}")
         block_s = min(0.1, flush_interval_s / 5)
@@ -283,7 +315,9 @@ class LogWriter:
             self._chunk_bytes += self._writer.add_records(cid, times, seqs, payloads)
             self.messages_written += len(times)
 
-    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+    def write_columns(
+        self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
+    ) -> None:
         """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
         if not len(t_ns):
             return

@@ -1,0 +1,92 @@
+"""Cost of what makes a log recoverable, and read speed against the ``mcap`` library's reader.
+
+* write: a device run's rows (the daemon's ``LogWriter.write`` per row: 1 kHz × state, control, actuator,
+  telemetry, command) for ``--seconds`` of log time, with message indexes and the data-section CRC and,
+  in the same run, without them (the peer). Target: the indexes cost ≤ 10 %.
+* read: the same file read into columns by twiplab's reader and iterated by the library's ``make_reader``.
+
+    python benchmarks/bench_log.py [--seconds 120] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from twiplab.log import LogWriter, read_log
+from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, PLANT_STATE
+from twiplab.log.wire_records import log_record_specs
+
+WIRE = {s.name: s for s in log_record_specs()}
+
+
+def rows(seconds: float) -> list[tuple]:
+    rng = np.random.default_rng(1)
+    out = []
+    tel, cmd = WIRE["Telemetry"], WIRE["Command"]
+    for k in range(int(seconds * 1000)):
+        t_ns, t = k * 1_000_000, k * 1e-3
+        x = rng.normal(size=4).tolist()
+        out.append((PLANT_STATE, t_ns, (t, *x, 0.05 * x[0], True)))
+        out.append((CONTROLLER_STATE, t_ns, (t, 1, *x, *x, *rng.normal(size=8).tolist())))
+        out.append((ACTUATOR, t_ns, (t, 0.1, 0.05, 0.05, 0.2, 0.2, False, True)))
+        out.append((tel, t_ns, tuple(int(v) for v in rng.integers(0, 100, len(tel.fields)))))
+        out.append((cmd, t_ns, tuple(int(v) for v in rng.integers(0, 2, len(cmd.fields)))))
+    return out
+
+
+def write(path: Path, data: list[tuple], indexes: bool) -> float:
+    t0 = time.perf_counter()
+    with LogWriter(path, indexes=indexes, epoch_ns=0) as w:
+        for spec, t_ns, values in data:
+            w.write(spec, t_ns, values)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=120.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    data = rows(args.seconds)
+    with tempfile.TemporaryDirectory() as d:
+        with_idx, without = Path(d) / "with.mcap", Path(d) / "without.mcap"
+        write(with_idx, data, True)  # warm-up
+        a, b = [], []
+        for _ in range(args.repeat):  # interleaved, so a busy machine slows both alike
+            a.append(write(with_idx, data, True))
+            b.append(write(without, data, False))
+        best_a, best_b = min(a), min(b)
+        print(f"write {len(data)} rows ({args.seconds:g} s of a device run, 5 topics at 1 kHz):")
+        print(
+            f"  with message indexes + data CRC : best {best_a:.3f} s, {with_idx.stat().st_size / 1e6:.1f} MB"
+        )
+        print(
+            f"  without (peer)                  : best {best_b:.3f} s, {without.stat().st_size / 1e6:.1f} MB"
+        )
+        cost = best_a / best_b - 1
+        print(f"  index cost: {cost * 100:+.1f} % ({'OK' if cost <= 0.10 else 'OVER'} the 10 % target)")
+        t0 = time.perf_counter()
+        log = read_log(with_idx)
+        t_read = time.perf_counter() - t0
+        n = sum(len(td) for td in log.topics.values())
+        t0 = time.perf_counter()
+        with open(with_idx, "rb") as f:
+            m = sum(1 for _ in make_reader(f).iter_messages(log_time_order=False))
+        t_lib = time.perf_counter() - t0
+        print(
+            f"read: twiplab read_log {n} messages into columns in {t_read:.3f} s ({n / t_read / 1e6:.2f} M/s)"
+        )
+        print(
+            f"      mcap make_reader iterates {m} messages (no decoding) in {t_lib:.3f} s "
+            f"({m / t_lib / 1e6:.2f} M/s)"
+        )
+
+
+if __name__ == "__main__":
+    main()
