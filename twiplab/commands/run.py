@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         out = default_log_path(exp.name)
         out.parent.mkdir(parents=True, exist_ok=True)
     link, truth, _server = open_link(exp)  # a missing or busy port is one line, exit 2, nothing written
-    writer = LogWriter(out)
+    writer = LogWriter(out, flush_interval_s=exp.log.flush_interval_s)
     # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in lockstep
     # no deadline is at stake and handing the interpreter lock back and forth only slows the run down.
     lockstep = exp.transport.kind == "sim" and exp.device.clock == "lockstep"

@@ -190,8 +190,8 @@ class LogWriter:
         indexes: bool = True,
     ) -> None:
         """``indexes=False`` leaves out the message indexes and the data CRC (only to measure their cost)."""
-        if not (math.isfinite(flush_interval_s) and 0.002 <= flush_interval_s <= 3600):
-            raise ValueError(f"flush_interval_s must be within 0.002..3600 s, not {flush_interval_s!r}")
+        if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
+            raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
         if isinstance(path, str | Path):
             self.path: Path | None = Path(path)
             self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
