@@ -7,16 +7,25 @@ import subprocess
 
 import numpy as np
 import pytest
+from google.protobuf import descriptor_pb2
 from hypothesis import given
 from hypothesis import strategies as st
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from tests.conftest import EXPERIMENTS
 from twiplab.config import load_experiment
 from twiplab.log import LogWriter, read_log
 from twiplab.log.records import CONTROLLER_STATE, CORE_RECORDS, EVENT, PLANT_STATE
-from twiplab.log.schema import FieldSpec, RecordCodec, RecordSpec, message_class_from_schema
+from twiplab.log.schema import (
+    FieldSpec,
+    RecordCodec,
+    RecordSpec,
+    file_descriptor_proto,
+    message_class_from_schema,
+)
 from twiplab.log.sim_log import write_sim_log
+from twiplab.log.wire_records import log_record_specs
 from twiplab.sim import simulate
 
 
@@ -147,3 +156,38 @@ def test_variable_length_records_round_trip(tmp_path):
     log = read_log(path)
     assert list(log.topic("/twip/event")["code"]) == ["tilt_limit"]
     assert bool(log.topic("/twip/state")["is_estimate"][0]) is True
+
+
+def test_a_schema_whose_comments_changed_still_decodes_as_twiplab_records(tmp_path):
+    """Logs written before a field's documentation changed keep their bulk decoding and their standing."""
+    fdp = file_descriptor_proto(PLANT_STATE)
+    fdp.source_code_info.location[0].leading_comments = " an older wording of the first field"
+    fds = descriptor_pb2.FileDescriptorSet()
+    fds.file.append(fdp)
+    codec = RecordCodec(PLANT_STATE)
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(PLANT_STATE.full_name, "protobuf", fds.SerializeToString())
+        cid = w.register_channel(PLANT_STATE.topic, "protobuf", sid)
+        for k in range(10):
+            w.add_message(
+                cid, k * 1000, codec.encode((k * 1e-6, 0.0, 0.0, 0.1 * k, 0.0, 0.0, True)), k * 1000
+            )
+        w.finish()
+    log = read_log(path)
+    assert log.what_is_wrong() is None  # not "channels twiplab does not know"
+    state = log.topic("/twip/state")
+    np.testing.assert_array_equal(state["pitch_rad"], 0.1 * np.arange(10))
+    assert state["is_estimate"].dtype == np.bool_  # the record's own types, not the generic decoder's
+
+
+def test_enum_and_flag_names_are_in_the_wire_schema_comments():
+    specs = {s.name: s for s in log_record_specs()}
+    fdp = file_descriptor_proto(specs["Telemetry"])
+    comments = [loc.leading_comments for loc in fdp.source_code_info.location]
+    assert any("bit 0x0001 ARMED" in c for c in comments)  # status_flags: the bit names
+    assert any("0 DISARMED" in c and "1 ARMED" in c for c in comments)  # device_mode: the values
+    reset = specs["DeviceInfo"].field("reset_cause").doc
+    assert "POWER_ON" in reset and "BROWNOUT" in reset

@@ -30,11 +30,13 @@ import struct
 import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zstandard
+from google.protobuf import descriptor_pb2
 from mcap.opcode import Opcode
 
 from twiplab.errors import LogFormatError
@@ -688,14 +690,37 @@ def _json_columns(payloads: list[bytes]) -> tuple[dict[str, np.ndarray], np.ndar
     return cols, np.asarray(keep, dtype=np.int64)
 
 
-def _known(specs: Iterable[RecordSpec]) -> dict[tuple[str, bytes], RecordSpec]:
-    return {(s.full_name, schema_bytes(s)): s for s in specs}
+_Layout = tuple[tuple[str, int, int], ...]  # (field name, number, protobuf type) of a message
+
+
+def _layout(full_name: str, data: bytes) -> _Layout | None:
+    """The field layout of message ``full_name`` in a serialized FileDescriptorSet (None: not in it)."""
+    try:
+        fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+    except Exception:
+        return None
+    for f in fds.file:
+        for m in f.message_type:
+            if f"{f.package}.{m.name}" == full_name:
+                return tuple((fld.name, fld.number, fld.type) for fld in m.field)
+    return None
+
+
+@cache
+def _known_layouts() -> dict[tuple[str, _Layout | None], RecordSpec]:
+    return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in all_specs()}
+
+
+@cache
+def _known_spec(schema_name: str, schema_data: bytes) -> RecordSpec | None:
+    """twiplab's record for a channel's schema: same message name and field layout (comments may differ,
+    so logs written before a field's documentation changed still decode in bulk)."""
+    return _known_layouts().get((schema_name, _layout(schema_name, schema_data)))
 
 
 def _decode(
     sc: _Scan, channels: dict[int, ChannelInfo], epoch_ns: int
 ) -> tuple[dict[str, TopicData], dict[str, str]]:
-    known = _known(all_specs())
     topics: dict[str, TopicData] = {}
     undecodable: dict[str, str] = {}
     for cid, parts in sc.parts.items():
@@ -709,7 +734,7 @@ def _decode(
             undecodable[ch.topic] = "log times beyond 2^63 ns (corrupt records)"
             continue
         times = raw_times.astype(np.int64) - epoch_ns
-        spec = known.get((ch.schema_name, ch.schema_data))
+        spec = _known_spec(ch.schema_name, ch.schema_data) if ch.schema_encoding == "protobuf" else None
         cols: dict[str, np.ndarray] | None = None
         if spec is not None and RecordCodec(spec).fixed_layout:
             cols = _fixed_columns(RecordCodec(spec), parts)
@@ -826,14 +851,13 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
 
 def foreign_channels(log: Log, topics: Iterable[str] | None = None) -> list[ChannelInfo]:
     """Channels (of ``topics``, or all) whose schema is none of twiplab's records: written by another tool."""
-    known = _known(all_specs())
     want = set(topics) if topics is not None else None
     seen: set[str] = set()
     out = []
     for ch in log.channels.values():
         if (want is None or ch.topic in want) and ch.topic not in seen:
             seen.add(ch.topic)
-            if (ch.schema_name, ch.schema_data) not in known:
+            if ch.schema_encoding != "protobuf" or _known_spec(ch.schema_name, ch.schema_data) is None:
                 out.append(ch)
     return out
 

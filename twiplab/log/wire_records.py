@@ -10,8 +10,10 @@ number belongs in the MCAP message's own ``sequence`` field.
 
 from __future__ import annotations
 
+from enum import IntFlag
 from functools import cache
 
+from twiplab import protocol
 from twiplab.log.schema import FieldSpec, RecordSpec
 from twiplab.protocol import MESSAGE_INFOS, FieldInfo, Message, MessageInfo
 
@@ -19,10 +21,19 @@ LOG_PACKAGE = "twiplab.wire"
 TOPIC_PREFIX = "/wire/"
 
 
+def enum_names(enum: str) -> str:
+    """The values of a protocol enum (``0 DISARMED, 1 ARMED, ...``) or the bits of a flag set
+    (``bit 0x0001 ARMED, ...``), as the schema comment states them for viewers that show comments."""
+    cls = getattr(protocol, enum)
+    if issubclass(cls, IntFlag):
+        return ", ".join(f"bit 0x{int(m):04X} {m.name}" for m in cls)
+    return ", ".join(f"{int(m)} {m.name}" for m in cls)
+
+
 def _field_doc(f: FieldInfo) -> str:
     doc = f.doc
     if f.enum:
-        doc += f" ({f.enum})"
+        doc += f" ({f.enum}: {enum_names(f.enum)})"
     if f.scale != 1:
         doc += f"; raw wire value, {f.physical_name} [{f.unit}] = raw x {f.scale!r}"
     return doc
