@@ -43,7 +43,9 @@ def test_mcap_library_reads_every_message_with_its_protobuf_schema(sim_log):
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        assert summary.statistics.message_count == 4 * len(result.t)
+        counts = summary.statistics.channel_message_counts
+        twip = [cid for cid, ch in summary.channels.items() if ch.topic.startswith("/twip/")]
+        assert sum(counts[cid] for cid in twip) == 4 * len(result.t)
         seen: dict[str, list] = {}
         for schema, channel, message in reader.iter_messages(topics=["/twip/state"]):
             assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
@@ -83,7 +85,9 @@ def test_rerun_mcap_check_reports_no_issue(sim_log, rerun_cli):
     r = subprocess.run([rerun_cli, "mcap", "check", str(path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     table = [line for line in r.stdout.splitlines() if line.startswith(("ok", "warn", "error", "fail"))]
-    assert len(table) == 4 and all(line.startswith("ok") for line in table), r.stdout
+    topics = {line.split()[-2] for line in table}
+    assert {"/twip/state", "/twip/control", "/twip/actuator", "/twip/disturbance", "/tf"} <= topics, r.stdout
+    assert all(line.startswith("ok") for line in table), r.stdout
 
 
 def test_reader_returns_what_was_simulated(sim_log):

@@ -41,6 +41,7 @@ from mcap.opcode import Opcode
 
 from twiplab.errors import LogFormatError
 from twiplab.log.catalog import all_specs
+from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
 from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
 
@@ -711,6 +712,11 @@ def _known_layouts() -> dict[tuple[str, _Layout | None], RecordSpec]:
     return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in all_specs()}
 
 
+def _mirror_channel(ch: ChannelInfo) -> bool:
+    """A Foxglove channel twiplab writes beside its records (:mod:`twiplab.log.foxglove`): not shown here."""
+    return FOXGLOVE_TOPICS.get(ch.topic) == ch.schema_name and ch.schema_encoding == "protobuf"
+
+
 @cache
 def _known_spec(schema_name: str, schema_data: bytes) -> RecordSpec | None:
     """twiplab's record for a channel's schema: same message name and field layout (comments may differ,
@@ -727,7 +733,7 @@ def _decode(
         ch = channels.get(cid)
         if ch is None:
             continue
-        if sc.want is not None and ch.topic not in sc.want:
+        if (sc.want is not None and ch.topic not in sc.want) or _mirror_channel(ch):
             continue
         raw_times = _times(parts)
         if raw_times.size and int(raw_times.max()) >= 1 << 63:
@@ -855,7 +861,7 @@ def foreign_channels(log: Log, topics: Iterable[str] | None = None) -> list[Chan
     seen: set[str] = set()
     out = []
     for ch in log.channels.values():
-        if (want is None or ch.topic in want) and ch.topic not in seen:
+        if (want is None or ch.topic in want) and ch.topic not in seen and not _mirror_channel(ch):
             seen.add(ch.topic)
             if ch.schema_encoding != "protobuf" or _known_spec(ch.schema_name, ch.schema_data) is None:
                 out.append(ch)

@@ -29,7 +29,10 @@ from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import NDArray
 
 from twiplab import __version__
-from twiplab.log.records import META_CLOCK
+from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
+from twiplab.log.foxglove import FoxgloveMirror
+from twiplab.log.foxglove import schema_data as foxglove_schema
+from twiplab.log.records import EVENT, META_CLOCK, PLANT_STATE
 from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
@@ -188,8 +191,10 @@ class LogWriter:
         compression: CompressionType = CompressionType.ZSTD,
         epoch_ns: int | None = None,
         indexes: bool = True,
+        foxglove: bool = True,
     ) -> None:
-        """``indexes=False`` leaves out the message indexes and the data CRC (only to measure their cost)."""
+        """``indexes=False`` leaves out the message indexes and the data CRC (only to measure their cost);
+        ``foxglove=False`` the Foxglove channels (:mod:`twiplab.log.foxglove`)."""
         if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
             raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
         if isinstance(path, str | Path):
@@ -227,6 +232,8 @@ class LogWriter:
         self._schemas: dict[str, int] = {}
         self.messages_written = 0
         self.closed = False
+        self._mirror = FoxgloveMirror() if foxglove else None
+        self._raw_channels: dict[str, int] = {}
         self.metadata(
             META_CLOCK,
             {
@@ -305,6 +312,7 @@ class LogWriter:
             t_first = lo if t_first is None else min(t_first, lo)
             t_last = hi if t_last is None else max(t_last, hi)
             blocks.append((pending.cid, pending.times, pending.seqs, payloads))
+            blocks.extend(self._mirrored(codec.spec, pending.times, pending.values))
             pending.times, pending.seqs, pending.values = [], [], []
         self._pending_start_ns = None
         self._pending_rows = 0
@@ -325,11 +333,39 @@ class LogWriter:
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
         payloads = codec.encode_columns(columns)
         self._room_for(min(times), max(times), sum(len(d) + 31 for d in payloads))
-        self._chunk_bytes += self._writer.add_records(cid, times, [0] * len(times), payloads)
-        self.messages_written += len(times)
+        blocks = [(cid, times, [0] * len(times), payloads)]
+        if self._mirror is not None and spec.topic in (EVENT.topic, PLANT_STATE.topic):
+            blocks.extend(self._mirrored(spec, times, list(zip(*columns, strict=True))))
+        for block_cid, block_times, seqs, block_payloads in blocks:
+            self._chunk_bytes += self._writer.add_records(block_cid, block_times, seqs, block_payloads)
+            self.messages_written += len(block_times)
+
+    def _mirrored(
+        self, spec: RecordSpec, times: Sequence[int], rows: Sequence[Sequence[Any]]
+    ) -> list[tuple[int, list[int], list[int], list[bytes]]]:
+        """The Foxglove messages of ``rows`` of ``spec`` (events, the pose), as blocks per channel."""
+        if self._mirror is None or spec not in (EVENT, PLANT_STATE):
+            return []
+        by_topic: dict[str, tuple[list[int], list[bytes]]] = {}
+        for topic, t, payload in self._mirror.rows(spec.topic, times, rows):
+            ts, ps = by_topic.setdefault(topic, ([], []))
+            ts.append(t)
+            ps.append(payload)
+        return [(self._raw_channel(topic), ts, [0] * len(ts), ps) for topic, (ts, ps) in by_topic.items()]
+
+    def _raw_channel(self, topic: str) -> int:
+        cid = self._raw_channels.get(topic)
+        if cid is None:
+            name = FOXGLOVE_TOPICS[topic]
+            sid = self._writer.register_schema(name=name, encoding="protobuf", data=foxglove_schema(name))
+            cid = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
+            self._raw_channels[topic] = cid
+        return cid
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record, on the file at once (a crash in the first chunk keeps it)."""
+        if self._mirror is not None:
+            self._mirror.metadata(name, values)
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
         self._file.flush()
 
