@@ -8,8 +8,9 @@ from scipy.integrate import solve_ivp
 
 from tests.conftest import EXPERIMENTS
 from twiplab.config import load_experiment, load_experiment_text
+from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, TwipParameters, xdot
-from twiplab.sim import rk4_stepper, simulate
+from twiplab.sim import simulate
 
 
 def _norm_at(result, t):
@@ -99,11 +100,11 @@ def test_rk4_agrees_with_an_adaptive_integrator():
     exp = load_experiment_text(
         "controller: {type: none}\ndisturbance: {tau_B: '0.01*sin(5*t)', tau_W: 0.003}", "x"
     )
-    step = rk4_stepper(c, exp.disturbance.tau_B_expr, exp.disturbance.tau_W_expr)
+    f = plant_derivative(c, exp.disturbance.tau_B_expr, exp.disturbance.tau_W_expr)
     x = (0.0, 0.0, 0.1, 0.0)
     t, h, u = 0.0, 1e-3, 0.05
     for _ in range(300):
-        x = step(t, h, *x, u)
+        x = rk4_step(f, t, h, *x, u)
         t += h
 
     def rhs(t, y):

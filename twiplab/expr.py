@@ -15,9 +15,11 @@ aliases ``wheel_angle wheel_rate pitch pitch_rate``; constants ``pi`` and ``e``.
 from __future__ import annotations
 
 import ast
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from twiplab.errors import ConfigError
 
@@ -187,6 +189,59 @@ def parse_expression(text: str | float | int, source: str = "<expression>", key:
         except (ArithmeticError, ValueError, TypeError):
             raise ConfigError(source, key, f"expression {text!r} cannot be evaluated: {exc}") from None
     return expr
+
+
+def _reduce(op: Any) -> Callable[..., Any]:
+    return lambda *args: functools.reduce(op, args)
+
+
+def _array_namespace() -> dict[str, Any]:
+    import numpy as np
+
+    return {
+        "__builtins__": {},
+        "sin": np.sin, "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos,
+        "atan": np.arctan, "atan2": np.arctan2, "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh,
+        "exp": np.exp, "log": np.log, "sqrt": np.sqrt, "abs": np.abs, "sign": np.sign,
+        "sat": lambda v: np.clip(v, -1.0, 1.0), "min": _reduce(np.minimum), "max": _reduce(np.maximum),
+        "hypot": np.hypot, "_where": np.where, "_and": _reduce(np.logical_and), **CONSTANTS,
+    }  # fmt: skip
+
+
+class _ToArrays(ast.NodeTransformer):
+    """``a if c else b`` → ``where(c, a, b)``; ``a < b < c`` → ``and(a < b, b < c)``: element-wise."""
+
+    def visit_IfExp(self, node: ast.IfExp) -> ast.AST:
+        self.generic_visit(node)
+        args = [node.test, node.body, node.orelse]
+        return ast.copy_location(ast.Call(ast.Name("_where", ast.Load()), args, []), node)
+
+    def visit_Compare(self, node: ast.Compare) -> ast.AST:
+        self.generic_visit(node)
+        if len(node.ops) == 1:
+            return node
+        operands = [node.left, *node.comparators]
+        pairs: list[ast.expr] = [
+            ast.Compare(operands[i], [op], [operands[i + 1]]) for i, op in enumerate(node.ops)
+        ]
+        return ast.copy_location(ast.Call(ast.Name("_and", ast.Load()), pairs, []), node)
+
+
+@functools.lru_cache(maxsize=256)
+def _compile_array(text: str) -> Callable[..., Any]:
+    tree = ast.parse(text, mode="eval")
+    _Check().visit(tree)  # the same whitelist as parse_expression
+    body = _ToArrays().visit(_Rename().visit(tree)).body
+    args = ast.arguments(posonlyargs=[], args=[ast.arg(arg=n) for n in VARIABLES], kwonlyargs=[],
+                         kw_defaults=[], defaults=[])  # fmt: skip
+    lam = ast.fix_missing_locations(ast.Expression(body=ast.Lambda(args=args, body=body)))
+    return eval(compile(lam, "<array expression>", "eval"), _array_namespace())  # type: ignore[no-any-return]
+
+
+def array_function(expr: Expression) -> Callable[..., Any]:
+    """``expr`` element-wise on numpy arrays (many runs at once): ``fn(t, x1, x2, x3, x4)``, arguments
+    broadcasting; the same checked expression as :attr:`Expression.fn`, with numpy's functions."""
+    return _compile_array(expr.text)
 
 
 def constant(value: float) -> Expression:

@@ -115,8 +115,7 @@ from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.mcap_log import Log
-from twiplab.model import Coefficients, TwipParameters
-from twiplab.motor import DCMotorParams
+from twiplab.model import Coefficients, TwipParameters, eq4_terms
 from twiplab.sensors import encoder_rad_per_count, gyro_rad_s_per_count
 
 __all__ = [
@@ -128,7 +127,6 @@ __all__ = [
     "fit_recordings",
     "fitted_experiment_data",
     "model_accelerations",
-    "motor_combinations",
     "recording_from_log",
 ]
 
@@ -228,44 +226,12 @@ def recording_from_log(log: Log, source: str | None = None) -> Recording:
 # -- the model, vectorised -----------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Terms:
-    """Eq. (4) per sample: (Ψ̈_W, θ̈_p) = F + G·v + f·τ_W."""
-
-    F_psi: np.ndarray
-    F_theta: np.ndarray
-    G_psi: np.ndarray
-    G_theta: np.ndarray
-    f_psi: np.ndarray
-    f_theta: np.ndarray
-
-
-def _terms(c: Coefficients, theta: np.ndarray, theta_rate: np.ndarray) -> _Terms:
-    s, co = np.sin(theta), np.cos(theta)
-    inv_d = 1.0 / (c.n1 * c.n4 - c.n2**2 * co**2)
-    x4sq = theta_rate**2
-    return _Terms(
-        F_psi=(-c.n2 * c.n3 * co * s + c.n1 * c.n2 * s * x4sq) * inv_d,
-        F_theta=(c.n3 * c.n4 * s - c.n2**2 * s * co * x4sq) * inv_d,
-        G_psi=(c.n1 + c.n2 * co) * inv_d,
-        G_theta=-(c.n2 * co + c.n4) * inv_d,
-        f_psi=-c.n1 * inv_d,
-        f_theta=c.n2 * co * inv_d,
-    )
-
-
 def model_accelerations(
     c: Coefficients, x: np.ndarray, v: np.ndarray, tau_W: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(Ψ̈_W, θ̈_p) of eq. (3) for states ``x`` (N×4), input-channel torque ``v`` = u + τ_B and ``tau_W``."""
-    t = _terms(c, x[:, 2], x[:, 3])
+    t = eq4_terms(c, x[:, 2], x[:, 3])
     return t.F_psi + t.G_psi * v + t.f_psi * tau_W, t.F_theta + t.G_theta * v + t.f_theta * tau_W
-
-
-def motor_combinations(m: DCMotorParams) -> tuple[float, float]:
-    """(a, b) of one motor: stall torque at ``supply_voltage_V`` (N·m) and back-EMF damping (N·m·s/rad)."""
-    k = m.gearbox_efficiency * m.gear_ratio * m.torque_constant_Nm_per_A / m.armature_resistance_ohm
-    return k * m.supply_voltage_V, k * m.gear_ratio * m.back_emf_V_s_per_rad
 
 
 # -- options and results -------------------------------------------------------------------------------------
@@ -491,7 +457,7 @@ def _prepare(
         # with the Ψ̇_W of a first estimate). Subtract the double integral of u from the primitive of ω2,
         # smooth what is left (a ramp, up to model error and a cubic for a pitch offset and drift), add
         # the integral back.
-        tr = _terms(coeffs, theta, rate)
+        tr = eq4_terms(coeffs, theta, rate)
         dkappa = -coeffs.n2 * np.sin(theta) * (coeffs.n4 - coeffs.n1) / (coeffs.n2 * co + coeffs.n4) ** 2
         u = tr.F_psi + kappa * tr.F_theta + dkappa * rate**2
         enc = rec.encoder_rad[sl]
@@ -565,7 +531,7 @@ def _sample_model(
     theta = seg.theta + offset[0] + offset[1] * (seg.t - seg.t_mid)
     rate = seg.theta_rate + offset[1]
     psi_rate = seg.psi_rate + offset[1]
-    tr = _terms(c, theta, rate)
+    tr = eq4_terms(c, theta, rate)
     coul = -np.tanh(seg.omega_rel / ws)
     cols_psi = np.stack(
         [tr.G_psi * seg.drive, -2.0 * tr.G_psi * seg.omega_rel, tr.G_psi * coul, tr.f_psi * psi_rate]
@@ -697,7 +663,7 @@ def fit_recordings(
     if not opt.coulomb_width_rad_s > 0:
         raise FitError(f"the Coulomb friction width must be positive, got {opt.coulomb_width_rad_s!r}")
     motor = exp.motor_params()
-    a0, b0 = motor_combinations(motor)
+    a0, b0 = motor.stall_torque_Nm, motor.back_emf_damping_Nm_s_per_rad
     v_nom = motor.supply_voltage_V
     params = exp.plant.params
     f_exp, c_exp = math.nan, math.nan

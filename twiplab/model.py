@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -67,48 +68,29 @@ class Coefficients:
         return self.n1 * self.n4 - self.n2**2
 
 
-# -- eq. (4), written as in the paper (numpy, for design, tests and readability) -----------------------
+# -- eq. (4): the one implementation of the plant's accelerations --------------------------------------
 
 
-def F(x: np.ndarray, c: Coefficients) -> np.ndarray:
-    """Drift F(x) of eq. (4)."""
-    _, x2, x3, x4 = x
-    s, co = math.sin(x3), math.cos(x3)
-    d = c.n1 * c.n4 - c.n2**2 * co**2
-    return np.array(
-        [
-            x2,
-            -c.n2 * c.n3 * co * s / d + c.n1 * c.n2 * s / d * x4**2,
-            x4,
-            c.n3 * c.n4 * s / d - c.n2**2 * s * co / d * x4**2,
-        ]
-    )
+class Eq4Terms(NamedTuple):
+    """The terms of eq. (4) in the two acceleration channels: (Ψ̈_W, θ̈_p) = F + G·(u + τ_B) + f·τ_W."""
+
+    F_psi: Any
+    F_theta: Any
+    G_psi: Any
+    G_theta: Any
+    f_psi: Any
+    f_theta: Any
 
 
-def G(x: np.ndarray, c: Coefficients) -> np.ndarray:
-    """Input vector G(x) of eq. (4)."""
-    co = math.cos(x[2])
-    d = c.n1 * c.n4 - c.n2**2 * co**2
-    return np.array([0.0, (c.n1 + c.n2 * co) / d, 0.0, -(c.n2 * co + c.n4) / d])
+Eq4TermsFn = Callable[[Any, Any], tuple[Any, Any, Any, Any, Any, Any]]
 
 
-def f_u1_direction(x: np.ndarray, c: Coefficients) -> np.ndarray:
-    """f_u1 / τ_W of eq. (4): the unmatched channel through which the wheel–ground torque acts."""
-    co = math.cos(x[2])
-    d = c.n1 * c.n4 - c.n2**2 * co**2
-    return np.array([0.0, -c.n1 / d, 0.0, c.n2 * co / d])
+def make_eq4_terms(c: Coefficients, *, arrays: bool = False) -> Eq4TermsFn:
+    """Eq. (4)'s terms as a fast function ``terms(θ_p, θ̇_p) -> (F_Ψ, F_θ, G_Ψ, G_θ, f_Ψ, f_θ)``.
 
-
-def xdot(x: np.ndarray, u: float, tau_B: float, tau_W: float, c: Coefficients) -> np.ndarray:
-    """Eq. (3): ẋ = F(x) + G(x)(u + τ_B) + f_u1(x) τ_W."""
-    return F(x, c) + G(x, c) * (u + tau_B) + f_u1_direction(x, c) * tau_W
-
-
-def make_fast_dynamics(c: Coefficients) -> Callable[[float, float, float, float, float], tuple]:
-    """Eq. (3) on plain floats for the integrator's inner loop: ``f(x2, x3, x4, v, tau_W) -> (ẋ1..ẋ4)``.
-
-    ``v = u + τ_B`` is the torque through the input channel. Bit-for-bit the same arithmetic as
-    :func:`xdot` is not promised; agreement to rounding is tested.
+    The one place the plant's equations are written. With ``arrays=False`` it runs on plain floats
+    (:mod:`math`, the integrator's inner loop); with ``arrays=True`` on numpy arrays that broadcast —
+    many runs at once, a whole log, or coefficients that are themselves arrays (one plant per run).
     """
     n1, n2, n3, n4 = c.n1, c.n2, c.n3, c.n4
     n1n4 = n1 * n4
@@ -116,16 +98,66 @@ def make_fast_dynamics(c: Coefficients) -> Callable[[float, float, float, float,
     n2n3 = n2 * n3
     n1n2 = n1 * n2
     n3n4 = n3 * n4
-    sin, cos = math.sin, math.cos
+    sin, cos = (np.sin, np.cos) if arrays else (math.sin, math.cos)
 
-    def f(x2: float, x3: float, x4: float, v: float, tau_W: float) -> tuple[float, float, float, float]:
-        s = sin(x3)
-        co = cos(x3)
+    def terms(theta: Any, theta_rate: Any) -> tuple[Any, Any, Any, Any, Any, Any]:
+        s = sin(theta)
+        co = cos(theta)
         inv_d = 1.0 / (n1n4 - n2sq * co * co)
-        x4sq = x4 * x4
-        psi_dd = (-n2n3 * co * s + n1n2 * s * x4sq + (n1 + n2 * co) * v - n1 * tau_W) * inv_d
-        theta_dd = (n3n4 * s - n2sq * s * co * x4sq - (n2 * co + n4) * v + n2 * co * tau_W) * inv_d
-        return x2, psi_dd, x4, theta_dd
+        s_d = s * inv_d
+        rate_sq = theta_rate * theta_rate
+        n2co = n2 * co
+        return (
+            (n1n2 * rate_sq - n2n3 * co) * s_d,  # F_Ψ
+            (n3n4 - n2sq * co * rate_sq) * s_d,  # F_θ
+            (n1 + n2co) * inv_d,  # G_Ψ
+            -(n2co + n4) * inv_d,  # G_θ
+            -n1 * inv_d,  # f_Ψ: f_u1/τ_W
+            n2co * inv_d,  # f_θ
+        )
+
+    return terms
+
+
+def eq4_terms(c: Coefficients, theta: Any, theta_rate: Any) -> Eq4Terms:
+    """Eq. (4)'s terms at pitch ``theta`` and pitch rate ``theta_rate`` (floats or numpy arrays)."""
+    arrays = isinstance(theta, np.ndarray) or isinstance(theta_rate, np.ndarray)
+    return Eq4Terms(*make_eq4_terms(c, arrays=arrays)(theta, theta_rate))
+
+
+def F(x: np.ndarray, c: Coefficients) -> np.ndarray:
+    """Drift F(x) of eq. (4)."""
+    tr = eq4_terms(c, float(x[2]), float(x[3]))
+    return np.array([x[1], tr.F_psi, x[3], tr.F_theta])
+
+
+def G(x: np.ndarray, c: Coefficients) -> np.ndarray:
+    """Input vector G(x) of eq. (4)."""
+    tr = eq4_terms(c, float(x[2]), float(x[3]))
+    return np.array([0.0, tr.G_psi, 0.0, tr.G_theta])
+
+
+def f_u1_direction(x: np.ndarray, c: Coefficients) -> np.ndarray:
+    """f_u1 / τ_W of eq. (4): the unmatched channel through which the wheel–ground torque acts."""
+    tr = eq4_terms(c, float(x[2]), float(x[3]))
+    return np.array([0.0, tr.f_psi, 0.0, tr.f_theta])
+
+
+def xdot(x: np.ndarray, u: float, tau_B: float, tau_W: float, c: Coefficients) -> np.ndarray:
+    """Eq. (3): ẋ = F(x) + G(x)(u + τ_B) + f_u1(x) τ_W."""
+    return F(x, c) + G(x, c) * (u + tau_B) + f_u1_direction(x, c) * tau_W
+
+
+def make_fast_dynamics(
+    c: Coefficients, *, arrays: bool = False
+) -> Callable[[Any, Any, Any, Any, Any], tuple[Any, Any, Any, Any]]:
+    """Eq. (3) for the integrator: ``f(x2, x3, x4, v, tau_W) -> (ẋ1..ẋ4)``, ``v = u + τ_B`` the torque
+    through the input channel; on floats, or on broadcasting numpy arrays with ``arrays=True``."""
+    terms = make_eq4_terms(c, arrays=arrays)
+
+    def f(x2: Any, x3: Any, x4: Any, v: Any, tau_W: Any) -> tuple[Any, Any, Any, Any]:
+        F_psi, F_theta, G_psi, G_theta, f_psi, f_theta = terms(x3, x4)
+        return x2, F_psi + G_psi * v + f_psi * tau_W, x4, F_theta + G_theta * v + f_theta * tau_W
 
     return f
 

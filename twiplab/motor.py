@@ -163,9 +163,25 @@ class DCMotorParams:
     # --- derived figures (at the output shaft, at full supply voltage) ------------------------------
 
     @property
+    def torque_per_volt_Nm_per_V(self) -> float:
+        """Output torque per volt across the armature: η·G·k_t/R_a."""
+        return (
+            self.gearbox_efficiency
+            * self.gear_ratio
+            * self.torque_constant_Nm_per_A
+            / self.armature_resistance_ohm
+        )
+
+    @property
     def stall_torque_Nm(self) -> float:
-        """Output torque at duty 1 and zero speed."""
-        return motor_torque(1.0, 0.0, replace(self, max_duty=1.0))
+        """Output torque at duty 1 and zero speed: η·G·k_t·V/R_a (``max_duty`` aside)."""
+        return self.torque_per_volt_Nm_per_V * self.supply_voltage_V
+
+    @property
+    def back_emf_damping_Nm_s_per_rad(self) -> float:
+        """Output torque lost per rad/s of relative speed: η·G²·k_t·k_e/R_a. One motor's torque is
+        ``stall_torque_Nm · duty − back_emf_damping_Nm_s_per_rad · ω_rel``."""
+        return self.torque_per_volt_Nm_per_V * self.gear_ratio * self.back_emf_V_s_per_rad
 
     @property
     def stall_current_A(self) -> float:
@@ -196,23 +212,14 @@ def motor_torque(
 
     ``duty`` in [-1, 1] (clipped to ±``max_duty``); ``relative_speed_rad_s`` is the wheel speed relative to
     the body at the gearbox output, ``Ψ̇_W - θ̇_p``. Positive back-EMF opposes positive duty:
-    τ = η·G·k_t·(duty·V_supply − G·k_e·ω_rel)/R_a.
+    τ = η·G·k_t·(duty·V_supply − G·k_e·ω_rel)/R_a = stall torque · duty − back-EMF damping · ω_rel.
     """
     max_duty = params.max_duty
     if duty > max_duty:
         duty = max_duty
     elif duty < -max_duty:
         duty = -max_duty
-    gear = params.gear_ratio
-    voltage = duty * params.supply_voltage_V
-    back_emf = gear * params.back_emf_V_s_per_rad * relative_speed_rad_s
-    return (
-        params.gearbox_efficiency
-        * gear
-        * params.torque_constant_Nm_per_A
-        * (voltage - back_emf)
-        / params.armature_resistance_ohm
-    )
+    return params.stall_torque_Nm * duty - params.back_emf_damping_Nm_s_per_rad * relative_speed_rad_s
 
 
 def duty_for_torque(
@@ -224,12 +231,7 @@ def duty_for_torque(
     ``saturated`` is True (the motor then delivers ``motor_torque(duty, ...)``, not ``torque_Nm``).
     A NaN torque gives duty 0.0 and ``saturated=True``.
     """
-    gear = params.gear_ratio
-    current = torque_Nm / (params.gearbox_efficiency * gear * params.torque_constant_Nm_per_A)
-    voltage = (
-        current * params.armature_resistance_ohm + gear * params.back_emf_V_s_per_rad * relative_speed_rad_s
-    )
-    duty = voltage / params.supply_voltage_V
+    duty = (torque_Nm + params.back_emf_damping_Nm_s_per_rad * relative_speed_rad_s) / params.stall_torque_Nm
     max_duty = params.max_duty
     if duty > max_duty:
         return DutyCommand(max_duty, True)
@@ -280,15 +282,8 @@ def motor_torque_array(
 ) -> npt.NDArray[np.float64]:
     """:func:`motor_torque` element-wise over broadcastable arrays."""
     d = np.clip(np.asarray(duty, dtype=np.float64), -params.max_duty, params.max_duty)
-    gear = params.gear_ratio
-    back_emf = gear * params.back_emf_V_s_per_rad * np.asarray(relative_speed_rad_s, dtype=np.float64)
-    return (
-        params.gearbox_efficiency
-        * gear
-        * params.torque_constant_Nm_per_A
-        * (d * params.supply_voltage_V - back_emf)
-        / params.armature_resistance_ohm
-    )
+    omega = np.asarray(relative_speed_rad_s, dtype=np.float64)
+    return params.stall_torque_Nm * d - params.back_emf_damping_Nm_s_per_rad * omega
 
 
 def duty_for_torque_array(
@@ -297,14 +292,9 @@ def duty_for_torque_array(
     params: DCMotorParams = DEFAULT_MOTOR_PARAMS,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
     """:func:`duty_for_torque` element-wise: ``(duty, saturated)`` arrays (NaN torque → 0.0, saturated)."""
-    gear = params.gear_ratio
-    current = np.asarray(torque_Nm, dtype=np.float64) / (
-        params.gearbox_efficiency * gear * params.torque_constant_Nm_per_A
-    )
-    voltage = current * params.armature_resistance_ohm + gear * params.back_emf_V_s_per_rad * np.asarray(
-        relative_speed_rad_s, dtype=np.float64
-    )
-    raw = voltage / params.supply_voltage_V
+    torque = np.asarray(torque_Nm, dtype=np.float64)
+    omega = np.asarray(relative_speed_rad_s, dtype=np.float64)
+    raw = (torque + params.back_emf_damping_Nm_s_per_rad * omega) / params.stall_torque_Nm
     nan = np.isnan(raw)
     saturated = nan | (np.abs(raw) > params.max_duty)
     duty = np.where(nan, 0.0, np.clip(raw, -params.max_duty, params.max_duty))

@@ -4,14 +4,14 @@ The controller runs at ``controller.rate_hz``; its torque is held between sample
 the plant is integrated by classical RK4 with ``simulation.substeps`` steps per period. Disturbances
 τ_B(t, x), τ_W(t, x) are evaluated at every RK4 stage. An optional torque limit saturates u.
 
-The loop runs on plain floats (no numpy in the inner loop): at 1 kHz this is what keeps a 5 s run well
-under a tenth of a second.
+The plant and the RK4 step are :mod:`twiplab.integrate`'s (the simulated board and the batch simulator use
+the same). The loop runs on plain floats (no numpy in the inner loop): at 1 kHz this is what keeps a 5 s
+run well under a tenth of a second.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,8 +20,9 @@ import numpy as np
 from twiplab.analysis import summarise
 from twiplab.config import Experiment
 from twiplab.control import Controller, make_controller
-from twiplab.expr import Expression
-from twiplab.model import Coefficients, linearise, make_fast_dynamics
+from twiplab.expr import Expression, array_function
+from twiplab.integrate import plant_derivative, rk4_step
+from twiplab.model import Coefficients, linearise
 
 CONTROL_FIELDS = (
     "u",
@@ -67,56 +68,6 @@ class SimResult:
         return self.f_u2_norm_per_tau * np.abs(self.tau_W) <= self.gamma_bound + 1e-12
 
 
-def rk4_stepper(
-    coefficients: Coefficients,
-    tau_B: Expression | None,
-    tau_W: Expression | None,
-) -> Callable[[float, float, float, float, float, float, float], tuple[float, float, float, float]]:
-    """One classical RK4 step of eq. (3) with u held: ``step(t, h, x1, x2, x3, x4, u) -> x(t + h)``."""
-    f = make_fast_dynamics(coefficients)
-
-    if tau_B is None and tau_W is None:
-
-        def step(t: float, h: float, x1: float, x2: float, x3: float, x4: float, u: float):
-            h2 = 0.5 * h
-            a1, a2, a3, a4 = f(x2, x3, x4, u, 0.0)
-            b1, b2, b3, b4 = f(x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, u, 0.0)
-            c1, c2, c3, c4 = f(x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, u, 0.0)
-            d1, d2, d3, d4 = f(x2 + h * c2, x3 + h * c3, x4 + h * c4, u, 0.0)
-            h6 = h / 6.0
-            return (
-                x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1),
-                x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
-                x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3),
-                x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4),
-            )
-
-        return step
-
-    zero = lambda t, x1, x2, x3, x4: 0.0  # noqa: E731
-    tb = tau_B.fn if tau_B is not None else zero
-    tw = tau_W.fn if tau_W is not None else zero
-
-    def g(t: float, x1: float, x2: float, x3: float, x4: float, u: float):
-        return f(x2, x3, x4, u + tb(t, x1, x2, x3, x4), tw(t, x1, x2, x3, x4))
-
-    def step(t: float, h: float, x1: float, x2: float, x3: float, x4: float, u: float):
-        h2 = 0.5 * h
-        a1, a2, a3, a4 = g(t, x1, x2, x3, x4, u)
-        b1, b2, b3, b4 = g(t + h2, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, u)
-        c1, c2, c3, c4 = g(t + h2, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, u)
-        d1, d2, d3, d4 = g(t + h, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, u)
-        h6 = h / 6.0
-        return (
-            x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1),
-            x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
-            x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3),
-            x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4),
-        )
-
-    return step
-
-
 def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult:
     """Run the experiment's closed loop and return the sampled trajectories and summary."""
     c = Coefficients.from_parameters(exp.plant.params)
@@ -132,64 +83,61 @@ def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult
     active = dist.active
     tau_B = dist.tau_B_expr if active else None
     tau_W = dist.tau_W_expr if active else None
-    step = rk4_stepper(c, tau_B, tau_W)
+    f = plant_derivative(c, tau_B, tau_W)
     limit = exp.plant.torque_limit_Nm
-    beta_fn = exp.controller.beta_expr.fn if exp.controller.beta_expr else (lambda *a: math.nan)
-    gamma_fn = exp.controller.gamma_expr.fn if exp.controller.gamma_expr else (lambda *a: math.nan)
-    tb_fn = tau_B.fn if tau_B is not None else None
-    tw_fn = tau_W.fn if tau_W is not None else None
+    lim = math.inf if limit is None else limit
 
-    xs = np.empty((n, 4))
-    outs = np.empty((n, len(CONTROL_FIELDS)))
-    u_app = np.empty(n)
-    sat = np.zeros(n, dtype=bool)
-    tbs = np.zeros(n)
-    tws = np.zeros(n)
-    betas = np.empty(n)
-    gammas = np.empty(n)
+    states: list[tuple[float, float, float, float]] = []
+    outs: list[tuple[float, ...]] = []
+    applied: list[float] = []
     x1, x2, x3, x4 = (float(v) for v in exp.plant.x0)
     ctrl_step = ctrl.step
     events: list[tuple[float, str, str, str]] = []
-    diverged = False
+    diverged = fallen = False
     for k in range(n):
         t = k * dt
         out = ctrl_step(t, x1, x2, x3, x4)
         u = out[0]
-        if limit is not None and (u > limit or u < -limit):
-            u = limit if u > 0 else -limit
-            sat[k] = True
-        xs[k] = (x1, x2, x3, x4)
-        outs[k] = out
-        u_app[k] = u
-        betas[k] = beta_fn(t, x1, x2, x3, x4)
-        gammas[k] = gamma_fn(t, x1, x2, x3, x4)
-        if tb_fn is not None:
-            tbs[k] = tb_fn(t, x1, x2, x3, x4)
-        if tw_fn is not None:
-            tws[k] = tw_fn(t, x1, x2, x3, x4)
+        if u > lim:
+            u = lim
+        elif u < -lim:
+            u = -lim
+        states.append((x1, x2, x3, x4))
+        outs.append(out)
+        applied.append(u)
         ts = t
         for _ in range(sub):
-            x1, x2, x3, x4 = step(ts, h, x1, x2, x3, x4, u)
+            x1, x2, x3, x4 = rk4_step(f, ts, h, x1, x2, x3, x4, u)
             ts += h
         if not (abs(x3) < 1e6 and math.isfinite(x1 + x2 + x3 + x4)):
             n = k + 1
             diverged = True
             events.append((t, "error", "diverged", f"the simulation diverged at t = {t:.3f} s"))
             break
-        if abs(x3) > math.pi / 2 and not any(e[2] == "fallen" for e in events):
+        if not fallen and abs(x3) > math.pi / 2:
+            fallen = True
             events.append((t, "warning", "fallen", f"|θ| exceeded π/2 at t = {t:.3f} s: the robot fell"))
 
+    xs = np.array(states, dtype=float).reshape(n, 4)
+    outs_arr = np.array(outs, dtype=float).reshape(n, len(CONTROL_FIELDS))
+    u_app = np.array(applied, dtype=float)
+    sat = np.abs(outs_arr[:, 0]) > lim
     t_arr = np.arange(n) * dt
+    args = (t_arr, xs[:, 0], xs[:, 1], xs[:, 2], xs[:, 3])
+    betas, gammas = (
+        _on_samples(e, args, math.nan) for e in (exp.controller.beta_expr, exp.controller.gamma_expr)
+    )
+    tbs, tws = (_on_samples(e, args, 0.0) for e in (tau_B, tau_W))
     result = SimResult(
         t=t_arr,
-        x=xs[:n],
-        control={name: outs[:n, i] for i, name in enumerate(CONTROL_FIELDS)},
-        u_applied=u_app[:n],
-        saturated=sat[:n],
-        tau_B=tbs[:n],
-        tau_W=tws[:n],
-        beta_bound=betas[:n],
-        gamma_bound=gammas[:n],
+        x=xs,
+        control={name: outs_arr[:, i] for i, name in enumerate(CONTROL_FIELDS)},
+        u_applied=u_app,
+        saturated=sat,
+        tau_B=tbs,
+        tau_W=tws,
+        beta_bound=betas,
+        gamma_bound=gammas,
         f_u2_norm_per_tau=lin.f_u2_norm,
         x_final=np.array([x1, x2, x3, x4]) if not diverged else xs[n - 1].copy(),
         t_final=n * dt,
@@ -231,3 +179,13 @@ def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult
             (~(result.matched_within & result.unmatched_within)).sum()
         )
     return result
+
+
+def _on_samples(e: Expression | None, args: tuple[np.ndarray, ...], default: float) -> np.ndarray:
+    """An expression of (t, x) at every sample (``default`` where there is none)."""
+    n = len(args[0])
+    if e is None:
+        return np.full(n, default)
+    with np.errstate(all="ignore"):
+        values = np.asarray(array_function(e)(*args), dtype=float)
+    return np.broadcast_to(values, (n,)).copy()

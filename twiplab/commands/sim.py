@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     result = simulate(exp, controller)
     try:
-        write_sim_log(result, exp, out, duty=_duty_function(exp), extra_sinks=[live] if live else [])
+        write_sim_log(result, exp, out, extra_sinks=[live] if live else [])
         elapsed = time.perf_counter() - t0
     finally:
         if live is not None:
@@ -65,7 +65,3 @@ def run(args: argparse.Namespace) -> int:
     if live is not None:
         print(f"view: {live.target.describe()}")
     return 0
-
-
-def _duty_function(exp):  # replaced by the motor model once it is configured
-    return None

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
 
 from twiplab.control.base import ControlOutput
 from twiplab.design import SmcDesign
-from twiplab.expr import Expression
+from twiplab.expr import Expression, array_function
 
 SWITCHING_FUNCTIONS = ("sign", "sat", "tanh")
 
@@ -40,7 +44,7 @@ class SlidingModeController:
         self.gamma = gamma
         self.switching = switching
         self.phi = float(boundary_layer)
-        self.x_d = tuple(float(v) for v in x_d)
+        self.x_d: tuple[Any, ...] = tuple(float(v) for v in x_d)
         self._unmatched_offset = design.A_norm * math.sqrt(sum(v * v for v in self.x_d)) + x_d_dot_norm
         self._d1, self._d2, self._d3 = design.delta
         self._theta = design.Theta
@@ -50,27 +54,80 @@ class SlidingModeController:
         self._k4 = design.k_omega4
         self._abs_b2 = abs(design.B2)
         self._factor = design.switching_gain_factor
+        self._switch: Callable[[Any], Any] = _scalar_switch(switching, self.phi)
+        self._beta_fn: Callable[..., Any] = beta.fn
+        self._gamma_fn: Callable[..., Any] = gamma.fn
 
     def reset(self) -> None:
         pass
 
     def switch(self, sigma: float) -> float:
-        if self.switching == "sign":
-            return 1.0 if sigma > 0.0 else -1.0 if sigma < 0.0 else 0.0
-        if self.switching == "sat":
-            v = sigma / self.phi
-            return 1.0 if v > 1.0 else -1.0 if v < -1.0 else v
-        return math.tanh(sigma / self.phi)
+        """s(σ) on a float."""
+        return self._switch(sigma)
 
-    def step(self, t: float, x1: float, x2: float, x3: float, x4: float) -> ControlOutput:
+    def switch_array(self, sigma: Any) -> Any:
+        """s(σ) element-wise on an array of many runs (φ a number or one per run)."""
+        if self.switching == "sign":
+            return np.sign(sigma)
+        if self.switching == "sat":
+            return np.clip(sigma / self.phi, -1.0, 1.0)
+        return np.tanh(sigma / self.phi)
+
+    def step(self, t: Any, x1: Any, x2: Any, x3: Any, x4: Any) -> ControlOutput:
+        """Eq. (28) at one sample; on floats, or on arrays of runs for a controller from :meth:`batch`."""
         xd = self.x_d
         e1, e2, e3, e4 = x1 - xd[0], x2 - xd[1], x3 - xd[2], x4 - xd[3]
         # eq. (12): ω = T_r e
         w1, w2, w3, w4 = e1, e2 + self._theta * e4, e3, e4
         sigma = self._d1 * w1 + self._d2 * w2 + self._d3 * w3 + w4  # eq. (18)
-        beta = self.beta.fn(t, x1, x2, x3, x4)
-        gamma = self.gamma.fn(t, x1, x2, x3, x4)
+        beta = self._beta_fn(t, x1, x2, x3, x4)
+        gamma = self._gamma_fn(t, x1, x2, x3, x4)
         gain = self._abs_b2 * beta + self._factor * (gamma + self._unmatched_offset) + self.rho
-        u_eq = self._scale * (self._k2 * w2 + self._k3 * w3 + self._k4 * w4)
-        u_sw = self._scale * gain * self.switch(sigma)
+        scale = self._scale
+        u_eq = scale * (self._k2 * w2 + self._k3 * w3 + self._k4 * w4)
+        u_sw = scale * gain * self._switch(sigma)
         return ControlOutput(u_eq + u_sw, sigma, w1, w2, w3, w4, beta, gamma, gain, u_eq, u_sw)
+
+    @classmethod
+    def batch(cls, controllers: Sequence[SlidingModeController]) -> SlidingModeController:
+        """One controller stepping many runs at once: each number becomes an array over ``controllers``
+        (same switching function and bound expressions), :meth:`step` then takes arrays of states."""
+        first = controllers[0]
+        if len({(c.switching, c.beta.text, c.gamma.text) for c in controllers}) != 1:
+            raise ValueError("a batch of sliding mode controllers shares switching, β and γ")
+        out = copy.copy(first)
+        for name in _NUMBERS:
+            setattr(out, name, np.array([getattr(c, name) for c in controllers], dtype=float))
+        out.x_d = tuple(np.array([c.x_d[i] for c in controllers], dtype=float) for i in range(4))
+        out._switch = out.switch_array
+        out._beta_fn = array_function(first.beta)
+        out._gamma_fn = array_function(first.gamma)
+        return out
+
+
+def _scalar_switch(switching: str, phi: float) -> Callable[[float], float]:
+    if switching == "sign":
+
+        def sign(sigma: float) -> float:
+            return 1.0 if sigma > 0.0 else -1.0 if sigma < 0.0 else 0.0
+
+        return sign
+    if switching == "sat":
+
+        def sat(sigma: float) -> float:
+            v = sigma / phi
+            return 1.0 if v > 1.0 else -1.0 if v < -1.0 else v
+
+        return sat
+
+    def tanh(sigma: float) -> float:
+        return math.tanh(sigma / phi)
+
+    return tanh
+
+
+# the per-run numbers of a controller (arrays in a batch)
+_NUMBERS = (
+    "rho", "phi", "_unmatched_offset", "_d1", "_d2", "_d3", "_theta", "_scale", "_k2", "_k3", "_k4",
+    "_abs_b2", "_factor",
+)  # fmt: skip

@@ -33,8 +33,9 @@ from typing import Any
 from twiplab import __version__
 from twiplab import protocol as p
 from twiplab.config import Experiment
+from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, make_fast_dynamics
-from twiplab.motor import duty_for_torque, motor_torque
+from twiplab.motor import duty_for_torque
 from twiplab.sensors import SensorModel, SensorParams
 
 _FW_VERSION = tuple(int(v) for v in __version__.split(".")[:3])
@@ -76,8 +77,11 @@ class SimulatedStm32:
         self.sensor_params = SensorParams(**sensor_values)
         self.sensors = SensorModel(self.sensor_params)
         dist = exp.disturbance
-        self._tau_B = dist.tau_B_expr.fn if dist.active and dist.tau_B_expr else None
-        self._tau_W = dist.tau_W_expr.fn if dist.active and dist.tau_W_expr else None
+        self._plant = plant_derivative(
+            self.coefficients,
+            dist.tau_B_expr if dist.active else None,
+            dist.tau_W_expr if dist.active else None,
+        )
         self.x = [float(v) for v in exp.plant.x0]
         self.t = 0.0
         self.faults = dev.faults
@@ -265,63 +269,36 @@ class SimulatedStm32:
 
     # -- time ---------------------------------------------------------------------------------------------
 
-    def _torque(self, x2: float, x4: float) -> float:
+    def _held_command(self) -> tuple[float, float]:
+        """The held motor command as (drive, damping): u = drive − damping·(Ψ̇_W − θ̇_p), N·m.
+
+        Both motors obey τ = stall torque · duty − back-EMF damping · ω_rel
+        (:func:`twiplab.motor.motor_torque`), so their sum has these two constants (duties clipped once).
+        """
         if not self.armed:
-            return 0.0  # H-bridges off: the wheels coast
-        rel = x2 - x4
-        return motor_torque(self.duty[0], rel, self.motor) + motor_torque(self.duty[1], rel, self.motor)
+            return 0.0, 0.0  # H-bridges off: the wheels coast
+        m = self.motor
+        lim = m.max_duty
+        dl = max(-lim, min(lim, self.duty[0]))
+        dr = max(-lim, min(lim, self.duty[1]))
+        return m.stall_torque_Nm * (dl + dr), 2.0 * m.back_emf_damping_Nm_s_per_rad
+
+    def _torque(self, x2: float, x4: float) -> float:
+        drive, damping = self._held_command()
+        return drive - damping * (x2 - x4)
 
     def _integrate(self, duration: float) -> None:
-        """RK4 over one period with the duties held; the motor torque is re-evaluated at every stage.
-
-        Both motors obey τ = η G k_t (duty·V − G k_e ω_rel)/R_a (:func:`twiplab.motor.motor_torque`), so
-        their sum is ``drive − damping·(x2 − x4)`` with the two constants below (duties clipped once).
-        """
-        m = self.motor
-        if self.armed:
-            lim = m.max_duty
-            dl = max(-lim, min(lim, self.duty[0]))
-            dr = max(-lim, min(lim, self.duty[1]))
-            k = m.gearbox_efficiency * m.gear_ratio * m.torque_constant_Nm_per_A / m.armature_resistance_ohm
-            drive = k * (dl + dr) * m.supply_voltage_V
-            damping = 2.0 * k * m.gear_ratio * m.back_emf_V_s_per_rad
-        else:
-            drive = damping = 0.0
-        f = self._f
-        tb = self._tau_B
-        tw_fn = self._tau_W
+        """RK4 over one period with the duties held (:func:`twiplab.integrate.rk4_step`, the simulator's);
+        the motor torque is re-evaluated at every stage. Beyond ``_FALLEN_PITCH_RAD`` the body lies on
+        the ground."""
+        drive, damping = self._held_command()
+        f = self._plant
         n = self.exp.device.substeps
         h = duration / n
-        h2 = 0.5 * h
-        h6 = h / 6.0
         x1, x2, x3, x4 = self.x
         t = self.t
-        smooth = tb is None and tw_fn is None
-        tbf = tb or _zero
-        twf = tw_fn or _zero
-
-        def g(tt: float, y1: float, y2: float, y3: float, y4: float) -> tuple[float, float, float, float]:
-            v = drive - damping * (y2 - y4) + tbf(tt, y1, y2, y3, y4)
-            return f(y2, y3, y4, v, twf(tt, y1, y2, y3, y4))
-
         for _ in range(n):
-            if smooth:
-                a1, a2, a3, a4 = f(x2, x3, x4, drive - damping * (x2 - x4), 0.0)
-                y2, y3, y4 = x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4
-                b1, b2, b3, b4 = f(y2, y3, y4, drive - damping * (y2 - y4), 0.0)
-                y2, y3, y4 = x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4
-                c1, c2, c3, c4 = f(y2, y3, y4, drive - damping * (y2 - y4), 0.0)
-                y2, y3, y4 = x2 + h * c2, x3 + h * c3, x4 + h * c4
-                d1, d2, d3, d4 = f(y2, y3, y4, drive - damping * (y2 - y4), 0.0)
-            else:
-                a1, a2, a3, a4 = g(t, x1, x2, x3, x4)
-                b1, b2, b3, b4 = g(t + h2, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4)
-                c1, c2, c3, c4 = g(t + h2, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4)
-                d1, d2, d3, d4 = g(t + h, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4)
-            x1 += h6 * (a1 + 2.0 * (b1 + c1) + d1)
-            x2 += h6 * (a2 + 2.0 * (b2 + c2) + d2)
-            x3 += h6 * (a3 + 2.0 * (b3 + c3) + d3)
-            x4 += h6 * (a4 + 2.0 * (b4 + c4) + d4)
+            x1, x2, x3, x4 = rk4_step(f, t, h, x1, x2, x3, x4, drive, damping)
             t += h
             if abs(x3) > _FALLEN_PITCH_RAD:  # lying on the ground
                 x3 = math.copysign(_FALLEN_PITCH_RAD, x3)
@@ -414,10 +391,6 @@ class SimulatedStm32:
     def mark_sent(self, seq: int) -> None:
         """The serving link tells the board which frame sequence number a Telemetry went out with."""
         self.last_telemetry_sent_t[seq & 0xFF] = self.t
-
-
-def _zero(t: float, x1: float, x2: float, x3: float, x4: float) -> float:
-    return 0.0
 
 
 def _i32(v: int) -> int:

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 
@@ -25,9 +24,8 @@ from twiplab.log.records import (
     PLANT_STATE,
 )
 from twiplab.log.schema import RecordSpec
+from twiplab.motor import duty_for_torque_array
 from twiplab.sim import SimResult
-
-DutyFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class Sink(Protocol):
@@ -44,20 +42,19 @@ def write_sim_log(
     result: SimResult,
     exp: Experiment,
     path: str | Path,
-    duty: DutyFn | None = None,
     extra_sinks: Sequence[Sink] = (),
 ) -> Path:
     """Log every controller sample of ``result`` to ``path`` (and to ``extra_sinks``, e.g. a live view)."""
     path = Path(path)
     with LogWriter(path) as log:
-        emit_sim_result(result, exp, [log, *extra_sinks], duty)
+        emit_sim_result(result, exp, [log, *extra_sinks])
     return path
 
 
-def emit_sim_result(
-    result: SimResult, exp: Experiment, sinks: Sequence[Sink], duty: DutyFn | None = None
-) -> None:
-    """Send a simulation's records to every sink; ``duty(torque_per_motor, rel_speed)`` gives PWM duty."""
+def emit_sim_result(result: SimResult, exp: Experiment, sinks: Sequence[Sink]) -> None:
+    """Send a simulation's records to every sink. The PWM duty is the experiment's motor model's
+    (:func:`twiplab.motor.duty_for_torque_array`): the duty each motor needs for its half of the applied
+    torque at the wheels' speed relative to the body."""
     n = len(result.t)
     t_ns = np.round(result.t * 1e9).astype(np.int64)
     t = result.t
@@ -67,10 +64,7 @@ def emit_sim_result(
     c = result.control
     code = CONTROLLER_CODES[result.controller_kind]
     per_motor = result.u_applied / 2.0
-    if duty is not None:
-        dl, dr = duty(per_motor, x[:, 1] - x[:, 3])
-    else:
-        dl = dr = np.full(n, math.nan)
+    duty, _ = duty_for_torque_array(per_motor, x[:, 1] - x[:, 3], exp.motor_params())
     ones = np.ones(n, dtype=bool)
     topics = [
         (PLANT_STATE, [t, x[:, 0], x[:, 1], x[:, 2], x[:, 3], R * x[:, 0], ~ones]),
@@ -97,7 +91,7 @@ def emit_sim_result(
                 result.u_applied,
             ],
         ),
-        (ACTUATOR, [t, result.u_applied, per_motor, per_motor, dl, dr, result.saturated, ones]),
+        (ACTUATOR, [t, result.u_applied, per_motor, per_motor, duty, duty, result.saturated, ones]),
         (
             DISTURBANCE,
             [
@@ -123,7 +117,7 @@ def emit_sim_result(
         for spec, cols in topics:
             block_cols = [col[sl] for col in cols]
             for sink in sinks:
-                sink.write_columns(spec, t_ns[sl], block_cols)
+                sink.write_columns(spec, cast(Sequence[int], t_ns[sl]), block_cols)
     for te, severity, ecode, text in result.events:
         for sink in sinks:
             sink.write(EVENT, int(round(te * 1e9)), (te, severity, ecode, text))
