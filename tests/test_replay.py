@@ -19,7 +19,6 @@ from mcap.writer import Writer
 from tests.conftest import EXPERIMENTS, ROOT, run_cli
 from twiplab import protocol as p
 from twiplab import replay as r
-from twiplab.commands.replay import run_check
 from twiplab.config import load_experiment
 from twiplab.device.server import can_server
 from twiplab.log.mcap_log import read_log
@@ -40,7 +39,7 @@ def test_replay_directory_holds_the_reference_recordings():
 
 @pytest.mark.parametrize("spec", SPECS, ids=[s.stem for s in SPECS])
 def test_reference_recording_replays_as_its_yaml_says(spec: Path):
-    failures, results = run_check(spec)
+    failures, results = r.run_check(spec)
     assert failures == [], failures
     if "controller" in results:
         assert results["controller"]["samples"] == results["recording"]["samples"] > 0
@@ -70,7 +69,7 @@ def test_a_changed_controller_is_caught_at_the_first_sample_it_changes():
 
 
 def test_expectations_that_do_not_hold_are_reported():
-    _, results = run_check(REPLAY / "sil_nominal.yaml")
+    _, results = r.run_check(REPLAY / "sil_nominal.yaml")
     failures = r.check_expectations(
         {
             "controller": {"exact": False},
@@ -241,3 +240,32 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         line = done.stderr.strip()
         assert len(line.splitlines()) == 1 and "Traceback" not in line, line
         assert needle in line, line
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (
+            ("rms_below: {pitch_rad: 0.04, pitch_rate", "rms_bellow: {pitch_rad: 0.04, pitch_rate"),
+            "expect.plant.rms_bellow",
+        ),
+        (
+            ("rms_below: {pitch_rad: 0.04, pitch_rate", "rms_below: {pich_rad: 0.04, pitch_rate"),
+            "expect.plant.rms_below.pich_rad",
+        ),
+        (("exact: true", "exact: yes please"), "expect.controller.exact"),
+        (("expect:", "expects:"), "expects"),
+    ],
+)
+def test_a_misspelled_expectation_is_refused_not_ignored(tmp_path, edit, key):
+    """A typo in replay/*.yaml must not turn into "all expectations hold": one line naming the key, exit 2."""
+    text = (REPLAY / "sil_nominal.yaml").read_text(encoding="utf-8")
+    assert edit[0] in text
+    spec = tmp_path / "typo.yaml"
+    spec.write_text(text.replace(edit[0], edit[1], 1), encoding="utf-8")
+    (tmp_path / "sil_nominal.mcap").write_bytes(NOMINAL.read_bytes())
+    done = run_cli("replay", "--check", str(spec))
+    assert done.returncode == 2
+    assert "all expectations hold" not in done.stdout
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{spec}: {key}" in lines[0], done.stderr

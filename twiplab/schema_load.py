@@ -38,6 +38,8 @@ def convert(value: Any, tp: Any, source: str, key: str) -> Any:
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
+        if len(args) == 2 and type(None) in args:  # X | None: X's own error, with its own key
+            return convert(value, next(a for a in args if a is not type(None)), source, key)
         errors = []
         for a in args:
             if a is type(None):

@@ -19,8 +19,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from twiplab.analysis import json_safe
 from twiplab.commands import add_set_option, output_path
 from twiplab.errors import TwiplabError
@@ -138,45 +136,11 @@ def _print_closed_loop(res: Any) -> None:
         print(f"  report: {', '.join(str(v) for v in res.report.values())}")
 
 
-def run_check(spec_path: Path) -> tuple[list[str], dict[str, Any]]:
-    """Run what a replay/*.yaml asks for; (failures, results)."""
-    from twiplab import replay as r
-
-    try:
-        spec = yaml.safe_load(spec_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise TwiplabError(f"{spec_path}: no such file") from None
-    except yaml.YAMLError as exc:
-        raise TwiplabError(f"{spec_path}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(spec, dict) or "log" not in spec or not isinstance(spec.get("expect"), dict):
-        raise TwiplabError(f"{spec_path}: expected a mapping with 'log' and 'expect'")
-    log = spec_path.parent / str(spec["log"])
-    rec = r.load_recording(log)
-    expect: dict[str, Any] = spec["expect"]
-    results: dict[str, Any] = {"recording": r.recording_facts(rec)}
-    if "controller" in expect:
-        results["controller"] = r.replay_controller(rec).to_json()
-    if "plant" in expect:
-        plant = expect["plant"]
-        res = r.replay_plant(rec, horizon_s=plant.get("horizon_s"), thresholds=plant.get("thresholds"))
-        results["plant"] = res.to_json()
-    if "closed_loop" in expect:
-        import tempfile
-
-        spec_cl = expect["closed_loop"]
-        with tempfile.TemporaryDirectory() as d:
-            out_log = Path(d) / "closed_loop.mcap"
-            cl = r.replay_closed_loop(log, [str(s) for s in spec_cl.get("set", [])], out_log)
-            again = r.recording_facts(r.load_recording(out_log))
-        results["closed_loop"] = {**cl.to_json(), "replayed_outcome": again["outcome"]}
-    return r.check_expectations(expect, results), results
-
-
 def run(args: argparse.Namespace) -> int:
     from twiplab import replay as r
 
     if args.check:
-        failures, results = run_check(Path(args.check))
+        failures, results = r.run_check(Path(args.check))
         if args.json:
             print(json.dumps(json_safe({"failures": failures, "results": results})))
         for f in failures:

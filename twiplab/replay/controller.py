@@ -1,0 +1,96 @@
+"""Controller mode: this version's estimator and controller on the recorded Telemetry, against the
+recorded Commands (a log of the same version with the same settings differs by exactly zero)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from twiplab import protocol as p
+from twiplab.pipeline import ControlPipeline, DeviceClock
+from twiplab.replay.compare import Difference, difference
+from twiplab.replay.recording import STATE_NAMES, STATE_UNITS, Recording, experiment_of, gc_paused
+
+# the quantities controller mode compares (torque only where the log has it and a host controller ran)
+CONTROLLER_QUANTITIES = ("duty_left_bp", "duty_right_bp", "mode", *STATE_NAMES, "torque_Nm")
+
+
+@dataclass
+class ControllerReplay:
+    recording: Recording
+    samples: int
+    t: np.ndarray
+    differences: list[Difference]
+    duty_replayed_bp: np.ndarray  # (n, 2)
+    duty_recorded_bp: np.ndarray
+
+    @property
+    def exact(self) -> bool:
+        return all(d.max_abs == 0.0 for d in self.differences)
+
+    @property
+    def first_difference(self) -> tuple[int, float] | None:
+        firsts = [(d.first_index, d.first_t) for d in self.differences if d.first_index is not None]
+        return min(firsts) if firsts else None  # type: ignore[return-value]
+
+    def to_json(self) -> dict[str, Any]:
+        first = self.first_difference
+        return {
+            "mode": "controller",
+            "log": str(self.recording.path),
+            "samples": self.samples,
+            "exact": self.exact,
+            "first_differing_sample": None if first is None else {"index": first[0], "t_s": first[1]},
+            "differences": {d.name: d.to_json() for d in self.differences},
+            "end": self.recording.end_note,
+        }
+
+
+def replay_controller(rec: Recording, overrides: list[str] | None = None) -> ControllerReplay:
+    """This version's estimator and controller on the recorded Telemetry, against the recorded Commands."""
+    with gc_paused():
+        return _replay_controller(rec, overrides)
+
+
+def _replay_controller(rec: Recording, overrides: list[str] | None) -> ControllerReplay:
+    exp = experiment_of(rec.log, rec.path, overrides) if overrides else rec.experiment
+    assert rec.info is not None
+    n = rec.samples
+    pipe = ControlPipeline(exp, rec.info)
+    clock = DeviceClock()
+    mode = (
+        int(p.Mode.DISARMED)
+        if not exp.run.arm
+        else int(p.Mode.ONBOARD if exp.controller.type == "none" else p.Mode.ARMED)
+    )
+    t = np.empty(n)
+    x = np.empty((n, 4))
+    u = np.empty(n)
+    duty = np.empty((n, 2), dtype=np.int64)
+    modes = np.empty(n, dtype=np.int64)
+    step = pipe.step
+    for k, tel in enumerate(rec.telemetry[:n]):
+        tk = clock.seconds(tel.time_us)
+        s = step(tk, tel)
+        t[k] = tk
+        x[k] = s.x
+        u[k] = s.u
+        duty[k] = s.duty_bp
+        modes[k] = mode
+    cmds = rec.commands[:n]
+    rec_duty = np.array([(c.duty_left_bp, c.duty_right_bp) for c in cmds], dtype=np.int64).reshape(n, 2)
+    rec_mode = np.array([c.mode for c in cmds], dtype=np.int64)
+    st = rec.log.topic("/twip/state")
+    diffs = [
+        difference("duty_left_bp", "bp", duty[:, 0], rec_duty[:, 0], t),
+        difference("duty_right_bp", "bp", duty[:, 1], rec_duty[:, 1], t),
+        difference("mode", "", modes, rec_mode, t),
+    ]
+    for i, name in enumerate(STATE_NAMES):
+        diffs.append(difference(name, STATE_UNITS[i], x[:, i], st[name][:n], t))
+    act = rec.log.topics.get("/twip/actuator")
+    if exp.controller.type != "none" and act is not None and len(act) >= n:
+        diffs.append(difference("torque_Nm", "N·m", u, act["torque_total_Nm"][:n], t))
+    return ControllerReplay(rec, n, t, diffs, duty, rec_duty)

@@ -1,0 +1,211 @@
+"""Reading a recording: a device log's raw frames re-decoded into what the daemon processed and sent."""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from twiplab import protocol as p
+from twiplab.config import Experiment, apply_overrides
+from twiplab.errors import TwiplabError
+from twiplab.link import split_can_raw
+from twiplab.log.mcap_log import Log
+from twiplab.schema_load import load_dataclass
+from twiplab.view.fastlog import read_log_fast
+
+STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
+STATE_UNITS = ("rad", "rad/s", "rad", "rad/s")
+
+# what controller and plant replay read (the other topics of a session are not needed)
+_WIRE_TOPICS = (
+    "/link/rx",
+    "/link/tx",
+    "/twip/state",
+    "/twip/actuator",
+    "/twip/event",
+    "/sim/truth",
+    "/wire/host_hello",
+)
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """No cyclic garbage collection while hundreds of thousands of small acyclic objects (decoded messages,
+    rows) are made: the collector would walk them again and again (about 40 % of a replay's time)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+class ReplayError(TwiplabError):
+    """A log that cannot be replayed (one line: the file and what is wrong)."""
+
+
+@dataclass
+class Recording:
+    """What a device log says happened on the wire, re-decoded from its raw bytes."""
+
+    path: Path
+    log: Log
+    experiment: Experiment
+    kind: str  # "device" (twiplab run) or "sim" (twiplab sim)
+    link_kind: str = ""  # "serial" or "can"
+    info: p.DeviceInfo | None = None  # the handshake's answer
+    telemetry: list[p.Telemetry] = field(default_factory=list)  # processed by the daemon, in order
+    commands: list[p.Command] = field(default_factory=list)  # the answers, one per processed Telemetry
+    start_command: p.Command | None = None
+    rx_stats: dict[str, int] = field(default_factory=dict)
+    device_resets: int = 0  # DeviceInfo with handshake NO_HELLO after the handshake
+    events: list[tuple[int, int, int]] = field(default_factory=list)  # device Events: (time_us, code, detail)
+
+    @property
+    def samples(self) -> int:
+        """Samples the session holds: Telemetry answered by a Command and logged as a state row."""
+        return min(len(self.telemetry), len(self.commands), len(self.log.topic("/twip/state")))
+
+    @property
+    def end_note(self) -> str:
+        st = self.log.topic("/twip/state")
+        end = f"t = {st.t[-1]:.3f} s" if len(st) else "its start"
+        if self.log.complete:
+            return f"the log is complete; it ends at {end}"
+        return f"the log was cut short ({self.log.problem or 'no summary'}); it holds the session up to {end}"
+
+
+def experiment_of(log: Log, path: Path, overrides: list[str] | None = None) -> Experiment:
+    resolved = log.experiment()
+    if not resolved:
+        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
+    data = apply_overrides(resolved, list(overrides or []))
+    exp = load_dataclass(Experiment, data, f"{path} (recorded experiment)")
+    meta = log.metadata.get("twiplab.experiment", {})
+    exp.source = meta.get("source", str(path))
+    exp.text = meta.get("yaml", "")
+    return exp
+
+
+def _decode(kind: str, chunks: Any) -> tuple[list[p.Decoded], dict[str, int]]:
+    items: list[p.Decoded] = []
+    if kind == "can":
+        reasm = p.can.CanReassembler()
+        for data in chunks:
+            for can_id, frame in split_can_raw(bytes(data)):
+                items.extend(reasm.feed(can_id, frame))
+        return items, reasm.stats.as_dict()
+    dec = p.StreamDecoder()
+    for data in chunks:
+        items.extend(dec.feed(bytes(data)))
+    return items, dec.stats.as_dict()
+
+
+def _recorded_hash(log: Log) -> int | None:
+    text = log.metadata.get("twiplab.run", {}).get("protocol_hash")
+    if text:
+        try:
+            return int(text, 0)
+        except ValueError:
+            return None
+    hello = log.topics.get("/wire/host_hello")
+    if hello is not None and len(hello):
+        return int(hello["protocol_hash"][0])
+    return None
+
+
+def load_recording(path: str | Path, *, need_wire: bool = True) -> Recording:
+    """Read a log and re-decode its raw frames. Raises :class:`ReplayError` (one line) if it cannot."""
+    with gc_paused():
+        return _load_recording(Path(path), need_wire)
+
+
+def _load_recording(path: Path, need_wire: bool) -> Recording:
+    if not path.exists():
+        raise ReplayError(f"{path}: no such file")
+    if path.is_dir():
+        raise ReplayError(f"{path}: is a directory, expected an MCAP log")
+    log = read_log_fast(path, _WIRE_TOPICS) if need_wire else read_log_fast(path)
+    kind = log.metadata.get("twiplab.run", {}).get("kind", "")
+    exp = experiment_of(log, path)
+    rec = Recording(path=path, log=log, experiment=exp, kind=kind)
+    if not need_wire:
+        return rec
+    recorded = _recorded_hash(log)
+    if recorded is not None and recorded != p.PROTOCOL_HASH:
+        raise ReplayError(
+            f"{path}: recorded with protocol 0x{recorded:08x}, this twiplab speaks 0x{p.PROTOCOL_HASH:08x}: "
+            "its frames do not decode with this version (replay it with the twiplab that recorded it)"
+        )
+    rx = log.topics.get("/link/rx")
+    tx = log.topics.get("/link/tx")
+    if rx is None or tx is None or not len(rx):
+        raise ReplayError(
+            f"{path}: no raw frames (/link/rx, /link/tx): a log of `twiplab {kind or '?'}`, "
+            "not of `twiplab run` (controller and plant replay need a device session)"
+        )
+    link_kind = str(rx["transport"][0])
+    rec.link_kind = link_kind
+    received, rec.rx_stats = _decode(link_kind, rx["data"])
+    sent, _ = _decode(link_kind, tx["data"])
+    after_handshake = False
+    for item in received:
+        msg = item.message
+        if isinstance(msg, p.DeviceInfo):
+            if not after_handshake and msg.handshake == p.Handshake.MATCH:
+                after_handshake = True
+                rec.info = msg
+            elif after_handshake and msg.handshake == p.Handshake.NO_HELLO:
+                rec.device_resets += 1
+            continue
+        if not after_handshake:
+            continue
+        if isinstance(msg, p.Telemetry):
+            rec.telemetry.append(msg)
+        elif isinstance(msg, p.Event):
+            rec.events.append((msg.time_us, msg.code, msg.detail))
+    if rec.info is None:
+        hashes = [it.message.protocol_hash for it in received if isinstance(it.message, p.DeviceInfo)]
+        if hashes and hashes[0] != p.PROTOCOL_HASH:
+            raise ReplayError(
+                f"{path}: the device answered with protocol 0x{hashes[0]:08x}, this twiplab speaks "
+                f"0x{p.PROTOCOL_HASH:08x}: the session never armed"
+            )
+        raise ReplayError(f"{path}: no handshake answer (DeviceInfo with handshake MATCH) in /link/rx")
+    commands = [it.message for it in sent if isinstance(it.message, p.Command)]
+    if commands:
+        rec.start_command = commands[0]
+        rec.commands = commands[1:]
+    return rec
+
+
+def recording_facts(rec: Recording) -> dict[str, Any]:
+    """What a recording holds, for ``recording:`` expectations: how it ended, device events, errors."""
+    ev = rec.log.topics.get("/twip/event")
+    outcome = "end"
+    if ev is not None and len(ev):
+        error_codes = [str(c) for c, s in zip(ev["code"], ev["severity"], strict=True) if str(s) == "error"]
+        if error_codes:
+            outcome = error_codes[-1]
+    names = sorted(
+        {p.EventCode(code).name for _, code, _ in rec.events if code in p.EventCode._value2member_map_}
+        | ({"RESET"} if rec.device_resets else set())
+    )
+    s = rec.rx_stats
+    errors = sum(
+        s.get(k, 0)
+        for k in (
+            "crc_errors",
+            "framing_errors",
+            "unknown_ids",
+            "oversize_frames",
+            "length_errors",
+            "torn_samples",
+        )
+    )
+    return {"outcome": outcome, "events": names, "rx_errors": errors, "samples": rec.samples}
