@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "twiplab.commands.report",
     "twiplab.commands.replay",
     "twiplab.commands.fit",
+    "twiplab.commands.sweep",
 )
 
 

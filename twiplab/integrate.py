@@ -23,6 +23,8 @@ from typing import Any
 from twiplab.expr import Expression, array_function
 from twiplab.model import Coefficients, make_eq4_terms
 
+ZERO = 0.0  # the default damping, a held torque: skipped by identity (drive − 0·y is drive, exactly)
+
 # f(t, x1, x2, x3, x4, drive, damping) -> (ẋ1, ẋ2, ẋ3, ẋ4)
 Derivative = Callable[[Any, Any, Any, Any, Any, Any, Any], tuple[Any, Any, Any, Any]]
 
@@ -40,7 +42,7 @@ def plant_derivative(
 
         def smooth(t: Any, x1: Any, x2: Any, x3: Any, x4: Any, drive: Any, damping: Any) -> tuple:
             F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3, x4)
-            v = drive - damping * (x2 - x4)
+            v = drive - damping * (x2 - x4) if damping is not ZERO else drive  # (exact: x − 0·y = x)
             return x2, F_psi + G_psi * v, x4, F_theta + G_theta * v
 
         return smooth
@@ -54,7 +56,7 @@ def plant_derivative(
 
     def disturbed(t: Any, x1: Any, x2: Any, x3: Any, x4: Any, drive: Any, damping: Any) -> tuple:
         F_psi, F_theta, G_psi, G_theta, f_psi, f_theta = terms(x3, x4)
-        v = drive - damping * (x2 - x4) + tb(t, x1, x2, x3, x4)
+        v = (drive - damping * (x2 - x4) if damping is not ZERO else drive) + tb(t, x1, x2, x3, x4)
         w = tw(t, x1, x2, x3, x4)
         return x2, F_psi + G_psi * v + f_psi * w, x4, F_theta + G_theta * v + f_theta * w
 
@@ -62,7 +64,7 @@ def plant_derivative(
 
 
 def rk4_step(
-    f: Derivative, t: Any, h: Any, x1: Any, x2: Any, x3: Any, x4: Any, drive: Any, damping: Any = 0.0
+    f: Derivative, t: Any, h: Any, x1: Any, x2: Any, x3: Any, x4: Any, drive: Any, damping: Any = ZERO
 ) -> tuple[Any, Any, Any, Any]:
     """x(t + h) by one classical Runge–Kutta step of ``f`` with the command held."""
     h2 = 0.5 * h

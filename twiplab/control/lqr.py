@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -23,13 +25,21 @@ class LqrController:
     kind = "lqr"
 
     def __init__(self, K: Sequence[float], x_d: Sequence[float] = (0.0, 0.0, 0.0, 0.0)) -> None:
-        self.K = tuple(float(k) for k in K)
-        self.x_d = tuple(float(v) for v in x_d)
+        self.K: tuple[Any, ...] = tuple(float(k) for k in K)
+        self.x_d: tuple[Any, ...] = tuple(float(v) for v in x_d)
 
     def reset(self) -> None:
         pass
 
-    def step(self, t: float, x1: float, x2: float, x3: float, x4: float) -> ControlOutput:
+    @classmethod
+    def batch(cls, controllers: Sequence[LqrController]) -> LqrController:
+        """One controller stepping many runs at once: gains and x_d become arrays over ``controllers``."""
+        out = copy.copy(controllers[0])
+        out.K = tuple(np.array([c.K[i] for c in controllers]) for i in range(4))
+        out.x_d = tuple(np.array([c.x_d[i] for c in controllers]) for i in range(4))
+        return out
+
+    def step(self, t: Any, x1: Any, x2: Any, x3: Any, x4: Any) -> ControlOutput:
         k1, k2, k3, k4 = self.K
         d = self.x_d
         u = -(k1 * (x1 - d[0]) + k2 * (x2 - d[1]) + k3 * (x3 - d[2]) + k4 * (x4 - d[3]))

@@ -9,7 +9,11 @@ loop achieves by driving the wheels further forward for a moment.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import copy
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
 
 from twiplab.control.base import ControlOutput
 
@@ -34,16 +38,33 @@ class PidController:
         self.max_ref = max_pitch_ref_rad
         self.i_limit = integral_limit
         self.dt = dt
-        self.x_d = tuple(float(v) for v in x_d)
-        self.integral = 0.0
+        self.x_d: tuple[Any, ...] = tuple(float(v) for v in x_d)
+        self.integral: Any = 0.0
+        self._clip: Callable[[Any, Any, Any], Any] = _clip
 
     def reset(self) -> None:
         self.integral = 0.0
 
-    def step(self, t: float, x1: float, x2: float, x3: float, x4: float) -> ControlOutput:
-        ref = -(self.wkp * (x1 - self.x_d[0]) + self.wkd * (x2 - self.x_d[1]))
-        ref = max(-self.max_ref, min(self.max_ref, ref))
+    def step(self, t: Any, x1: Any, x2: Any, x3: Any, x4: Any) -> ControlOutput:
+        clip = self._clip
+        ref = clip(
+            -(self.wkp * (x1 - self.x_d[0]) + self.wkd * (x2 - self.x_d[1])), -self.max_ref, self.max_ref
+        )
         err = x3 - ref
-        self.integral = max(-self.i_limit, min(self.i_limit, self.integral + err * self.dt))
+        self.integral = clip(self.integral + err * self.dt, -self.i_limit, self.i_limit)
         u = self.kp * err + self.ki * self.integral + self.kd * x4
         return ControlOutput(u)
+
+    @classmethod
+    def batch(cls, controllers: Sequence[PidController]) -> PidController:
+        """One controller stepping many runs at once: gains, limits and state become arrays."""
+        out = copy.copy(controllers[0])
+        for name in ("kp", "ki", "kd", "wkp", "wkd", "max_ref", "i_limit", "dt", "integral"):
+            setattr(out, name, np.array([float(getattr(c, name)) for c in controllers]))
+        out.x_d = tuple(np.array([c.x_d[i] for c in controllers]) for i in range(4))
+        out._clip = np.clip
+        return out
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return max(lo, min(hi, v))

@@ -121,7 +121,9 @@ def _scalar_switch(switching: str, phi: float) -> Callable[[float], float]:
         return sat
 
     def tanh(sigma: float) -> float:
-        return math.tanh(sigma / phi)
+        # numpy's tanh, not math's: they differ in the last bit for a quarter of arguments, and the batch
+        # simulator (arrays) must compute what twiplab sim (floats) does
+        return float(np.tanh(sigma / phi))
 
     return tanh
 

@@ -1,0 +1,249 @@
+"""Many closed loops at once: ``twiplab sim``'s loop, vectorised over runs.
+
+The same plant and RK4 step (:mod:`twiplab.integrate`, on arrays), the same controllers
+(:meth:`~twiplab.control.SlidingModeController.batch` and its LQR/PID peers: the scalar classes' own
+``step`` on arrays of per-run gains), the same zero-order hold and torque saturation, the bound and
+disturbance expressions evaluated on arrays. Runs that share what cannot be an array (controller type,
+switching function, expression texts, rate, substeps, duration) form a group; everything numeric (plant
+parameters, initial state, gains, torque limit, boundary layer, ...) may differ run by run.
+
+Outcome figures are accumulated while the loop runs (memory does not grow with the duration), with the
+definitions of :mod:`twiplab.analysis`; a run whose |θ| exceeds π/2 has fallen and is dropped from the
+arrays, so it stops costing time.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from twiplab.config import Experiment
+from twiplab.control import Controller, LqrController, NoController, PidController, SlidingModeController
+from twiplab.integrate import plant_derivative, rk4_step
+from twiplab.model import Coefficients, TwipParameters
+
+FALLEN_PITCH_RAD = math.pi / 2
+
+OUTCOME_COLUMNS = (
+    "balanced",
+    "fell",
+    "fell_at_s",
+    "reaching_time_s",
+    "settling_time_s",
+    "peak_abs_pitch_rad",
+    "peak_abs_u_Nm",
+    "ultimate_bound_error_norm",
+    "u_sign_changes_per_s",
+    "saturation_fraction",
+    "final_pitch_rad",
+)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One closed loop: the plant it runs (``plant``) and the controller designed on ``design``'s model."""
+
+    plant: Experiment
+    controller: Controller
+
+
+def group_key(exp: Experiment, controller: Controller) -> tuple[Any, ...]:
+    """What runs of one batch share (the rest may differ run by run)."""
+    c = exp.controller
+    d = exp.disturbance
+    active = d.active
+    smc = controller if isinstance(controller, SlidingModeController) else None
+    return (
+        controller.kind,
+        smc.switching if smc else "",
+        smc.beta.text if smc else "",
+        smc.gamma.text if smc else "",
+        d.tau_B_expr.text if active and d.tau_B_expr else "",
+        d.tau_W_expr.text if active and d.tau_W_expr else "",
+        c.rate_hz,
+        exp.simulation.substeps,
+        exp.simulation.duration_s,
+        tuple(exp.reference.x_d),
+        exp.analysis.sigma_threshold,
+        exp.analysis.settle_fraction,
+    )
+
+
+def _stack_controllers(controllers: Sequence[Controller]) -> Controller:
+    first = controllers[0]
+    if isinstance(first, SlidingModeController):
+        return SlidingModeController.batch(controllers)  # type: ignore[arg-type]
+    if isinstance(first, LqrController):
+        return LqrController.batch(controllers)  # type: ignore[arg-type]
+    if isinstance(first, PidController):
+        return PidController.batch(controllers)  # type: ignore[arg-type]
+    return NoController()
+
+
+def _take(obj: Any, keep: np.ndarray, m: int) -> Any:
+    """A copy of a batch controller with only the runs ``keep`` (every per-run array indexed)."""
+    out = copy.copy(obj)
+    for name, value in vars(obj).items():
+        if isinstance(value, np.ndarray) and value.shape == (m,):
+            setattr(out, name, value[keep])
+        elif (
+            isinstance(value, tuple)
+            and value
+            and all(isinstance(v, np.ndarray) and v.shape == (m,) for v in value)
+        ):
+            setattr(out, name, tuple(v[keep] for v in value))
+        elif inspect.ismethod(value) and value.__self__ is obj:  # e.g. the array switching function
+            setattr(out, name, getattr(out, value.__func__.__name__))
+    return out
+
+
+@dataclass
+class BatchResult:
+    """Per run (in the order given): the outcome columns; with ``record=True`` also the sampled states."""
+
+    outcomes: dict[str, np.ndarray]
+    t: np.ndarray | None = None  # (N,) controller instants
+    x: np.ndarray | None = None  # (runs, N, 4), NaN after a run fell
+
+
+def simulate_batch(
+    runs: Sequence[Run], *, balanced_pitch_rad: float = 0.05, record: bool = False
+) -> BatchResult:
+    """Run every closed loop; runs are grouped (:func:`group_key`) and each group is one vectorised loop."""
+    n_runs = len(runs)
+    outcomes = {name: np.full(n_runs, np.nan) for name in OUTCOME_COLUMNS}
+    outcomes["balanced"] = np.zeros(n_runs, dtype=bool)
+    outcomes["fell"] = np.zeros(n_runs, dtype=bool)
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, r in enumerate(runs):
+        groups.setdefault(group_key(r.plant, r.controller), []).append(i)
+    t_rec: np.ndarray | None = None
+    x_rec: np.ndarray | None = None
+    for members in groups.values():
+        res = _simulate_group([runs[i] for i in members], balanced_pitch_rad, record)
+        idx = np.array(members)
+        for name in OUTCOME_COLUMNS:
+            outcomes[name][idx] = res.outcomes[name]
+        if record and res.x is not None:
+            if x_rec is None or t_rec is None or len(res.t) > len(t_rec):  # type: ignore[arg-type]
+                t_rec = res.t
+                grown = np.full((n_runs, len(res.t), 4), np.nan)  # type: ignore[arg-type]
+                if x_rec is not None:
+                    grown[:, : x_rec.shape[1]] = x_rec
+                x_rec = grown
+            x_rec[idx, : res.x.shape[1]] = res.x
+    return BatchResult(outcomes, t_rec, x_rec)
+
+
+def _coefficients(params: Sequence[TwipParameters]) -> Coefficients:
+    cs = [Coefficients.from_parameters(p) for p in params]
+    return Coefficients(*(np.array([getattr(c, f) for c in cs]) for f in ("n1", "n2", "n3", "n4")))
+
+
+def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool) -> BatchResult:
+    exp = runs[0].plant
+    m_all = len(runs)
+    rate = exp.controller.rate_hz
+    dt = 1.0 / rate
+    n = int(round(exp.simulation.duration_s * rate))
+    sub = exp.simulation.substeps
+    h = dt / sub
+    dist = exp.disturbance
+    tau_B = dist.tau_B_expr if dist.active else None
+    tau_W = dist.tau_W_expr if dist.active else None
+    f = plant_derivative(_coefficients([r.plant.plant.params for r in runs]), tau_B, tau_W, arrays=True)
+    for r in runs:
+        r.controller.reset()
+    ctrl = _stack_controllers([r.controller for r in runs])
+    lim = np.array(
+        [math.inf if r.plant.plant.torque_limit_Nm is None else r.plant.plant.torque_limit_Nm for r in runs]
+    )
+    x0 = np.array([r.plant.plant.x0 for r in runs], dtype=float).reshape(m_all, 4)
+    x1, x2, x3, x4 = (x0[:, i].copy() for i in range(4))
+    x_d = np.asarray(exp.reference.x_d, dtype=float)
+    sigma_threshold = exp.analysis.sigma_threshold
+    band = exp.analysis.settle_fraction * np.abs(x0[:, 2])
+    band[band == 0.0] = exp.analysis.settle_fraction
+    window_start = (n - 1) * dt - 1.0  # the ultimate bound's last second (analysis.ultimate_bound)
+
+    active = np.arange(m_all)  # the runs still in the arrays (indices into runs)
+    m = m_all
+    fell_at = np.full(m_all, np.nan)
+    reach = np.full(m_all, np.nan)
+    last_outside = np.full(m_all, -1)
+    peak_theta = np.zeros(m_all)
+    peak_u = np.zeros(m_all)
+    ubound = np.zeros(m_all)
+    last_sign = np.zeros(m_all)
+    changes = np.zeros(m_all)
+    saturated = np.zeros(m_all)
+    xs = np.full((m_all, n, 4), np.nan) if record else None
+    for k in range(n):
+        t = k * dt
+        out = ctrl.step(t, x1, x2, x3, x4)
+        u_cmd = np.broadcast_to(np.asarray(out[0], dtype=float), (m,))
+        u = np.minimum(np.maximum(u_cmd, -lim), lim)
+        # outcome figures of sample k (analysis.summarise's definitions, accumulated)
+        if xs is not None:
+            xs[active, k] = np.stack([x1, x2, x3, x4], axis=1)
+        peak_theta[active] = np.maximum(peak_theta[active], np.abs(x3))
+        peak_u[active] = np.maximum(peak_u[active], np.abs(u))
+        saturated[active] += np.abs(u_cmd) > lim
+        sigma = np.broadcast_to(np.asarray(out[1], dtype=float), (m,))
+        newly = np.isnan(reach[active]) & (np.abs(sigma) < sigma_threshold)
+        if newly.any():
+            reach[active[newly]] = t
+        outside = np.abs(x3) > band[active]
+        last_outside[active[outside]] = k
+        s = np.sign(u)
+        prev = last_sign[active]
+        changes[active] += (s != 0) & (prev != 0) & (s != prev)
+        last_sign[active] = np.where(s != 0, s, prev)
+        if t >= window_start:
+            e = np.sqrt((x1 - x_d[0]) ** 2 + (x2 - x_d[1]) ** 2 + (x3 - x_d[2]) ** 2 + (x4 - x_d[3]) ** 2)
+            ubound[active] = np.maximum(ubound[active], e)
+        ts = t
+        for _ in range(sub):
+            x1, x2, x3, x4 = rk4_step(f, ts, h, x1, x2, x3, x4, u)
+            ts += h
+        down = ~(np.abs(x3) <= FALLEN_PITCH_RAD)  # NaN (diverged) counts as fallen
+        if down.any():
+            fell_at[active[down]] = t
+            keep = np.flatnonzero(~down)
+            if not keep.size:
+                active = keep
+                break
+            ctrl = _take(ctrl, keep, m)
+            active = active[keep]
+            x1, x2, x3, x4, lim = x1[keep], x2[keep], x3[keep], x4[keep], lim[keep]
+            m = len(active)
+            f = plant_derivative(
+                _coefficients([runs[i].plant.plant.params for i in active]), tau_B, tau_W, arrays=True
+            )
+    final_pitch = np.full(m_all, np.nan)
+    final_pitch[active] = x3
+    fell = ~np.isnan(fell_at)
+    samples = np.where(fell, np.rint(np.nan_to_num(fell_at) / dt) + 1, n)
+    duration = np.maximum((samples - 1) * dt, dt)
+    settle = np.where(last_outside < 0, 0.0, (last_outside + 1) * dt)
+    settle = np.where(last_outside + 1 >= n, np.nan, settle)
+    outcomes = {
+        "balanced": ~fell & (np.abs(final_pitch) < balanced_pitch_rad),
+        "fell": fell,
+        "fell_at_s": fell_at,
+        "reaching_time_s": reach,
+        "settling_time_s": np.where(fell, np.nan, settle),
+        "peak_abs_pitch_rad": peak_theta,
+        "peak_abs_u_Nm": peak_u,
+        "ultimate_bound_error_norm": np.where(fell, np.nan, ubound),
+        "u_sign_changes_per_s": changes / duration,
+        "saturation_fraction": saturated / samples,
+        "final_pitch_rad": final_pitch,
+    }
+    return BatchResult(outcomes, np.arange(n) * dt if record else None, xs)
