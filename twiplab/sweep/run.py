@@ -181,36 +181,35 @@ def _local_results(
                 fut.cancel()
 
 
-def _dask_results(
-    tasks: list[tuple[int, range]], sweep: ResolvedSweep, cluster: str, workers: int
-) -> Iterator[tuple[int, dict[str, list[Any]]]]:
-    from distributed import Client, LocalCluster, as_completed
+def connect(cluster: str, workers: int) -> Any:
+    """A Dask client: on a new LocalCluster (``local``) or on the scheduler at an address. A scheduler that
+    does not answer is a :class:`SweepError` within seconds."""
+    from distributed import Client, LocalCluster
 
-    local = None
+    if cluster == "local":
+        local = LocalCluster(n_workers=max(workers, 1), threads_per_worker=1, processes=True,
+                             dashboard_address=None)  # fmt: skip
+        return Client(local)
     try:
-        if cluster == "local":
-            local = LocalCluster(n_workers=max(workers, 1), threads_per_worker=1, processes=True,
-                                 dashboard_address=None)  # fmt: skip
-            client = Client(local)
-        else:
-            try:
-                client = Client(cluster, timeout="5s")
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise SweepError(f"--cluster {cluster}: no Dask scheduler answers there ({exc})") from None
-        with client:
-            shared = client.scatter(sweep, broadcast=True)
-            futures = {
-                client.submit(compute_chunk, shared, r.start, r.stop, pure=False, retries=2): i
-                for i, r in tasks
-            }
-            try:
-                for fut in as_completed(futures):
-                    yield futures[fut], fut.result()
-            finally:
-                client.cancel(list(futures))
+        return Client(cluster, timeout="5s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise SweepError(f"--cluster {cluster}: no Dask scheduler answers there ({exc})") from None
+
+
+def _dask_results(
+    tasks: list[tuple[int, range]], sweep: ResolvedSweep, client: Any
+) -> Iterator[tuple[int, dict[str, list[Any]]]]:
+    from distributed import as_completed
+
+    shared = client.scatter(sweep, broadcast=True)
+    futures = {
+        client.submit(compute_chunk, shared, r.start, r.stop, pure=False, retries=2): i for i, r in tasks
+    }
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
     finally:
-        if local is not None:
-            local.close()
+        client.cancel(list(futures))
 
 
 def run_sweep(
@@ -224,16 +223,28 @@ def run_sweep(
 ) -> Path:
     """Compute every missing chunk of ``sweep`` into ``out``; returns ``out/results.parquet``."""
     out = Path(out)
+    workers = workers or os.cpu_count() or 1
+    client = connect(cluster, workers) if cluster is not None else None  # before anything is written
+    try:
+        return _run(sweep, out, workers, client, force, progress)
+    finally:
+        if client is not None:
+            cluster_obj = client.cluster
+            client.close()
+            if cluster_obj is not None and cluster == "local":
+                cluster_obj.close()
+
+
+def _run(sweep: ResolvedSweep, out: Path, workers: int, client: Any, force: bool, progress: Any) -> Path:
     prepare_directory(sweep, out, force=force)
     all_chunks = chunks_of(sweep)
     chunk_dir = out / "chunks"
     todo = [(i, r) for i, r in enumerate(all_chunks) if not (chunk_dir / f"{i:05d}.parquet").exists()]
-    workers = workers or os.cpu_count() or 1
     prog = _Progress(len(sweep.points), len(sweep.points) - sum(len(r) for _, r in todo),
                      progress if progress is not None else sys.stderr)  # fmt: skip
     try:
-        if cluster is not None:
-            results = _dask_results(todo, sweep, cluster, workers)
+        if client is not None:
+            results = _dask_results(todo, sweep, client)
         else:
             results = _local_results(todo, sweep, min(workers, len(todo)))
         for i, rows in results:
