@@ -65,8 +65,8 @@ def test_batch_agrees_with_twiplab_sim_run_by_run_for_smooth_switching(switching
         assert bool(batch.outcomes["fell"][i]) == _fell(r)
         if not _fell(r):
             assert batch.outcomes["peak_abs_u_Nm"][i] == pytest.approx(r.summary["peak_abs_u_Nm"], rel=1e-9)
-            assert batch.outcomes["reaching_time_s"][i] == pytest.approx(r.summary["reaching_time_s"], nan_ok=True)
-            assert batch.outcomes["settling_time_s"][i] == pytest.approx(r.summary["settling_time_s"], nan_ok=True)
+            for name in ("reaching_time_s", "settling_time_s"):
+                assert batch.outcomes[name][i] == pytest.approx(r.summary[name], nan_ok=True)
             assert batch.outcomes["ultimate_bound_error_norm"][i] == pytest.approx(
                 r.summary["ultimate_bound_error_norm"], rel=1e-9
             )
