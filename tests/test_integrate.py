@@ -11,7 +11,7 @@ from twiplab.config import load_experiment, load_experiment_text
 from twiplab.device.simstm32 import SimulatedStm32
 from twiplab.expr import array_function, parse_expression
 from twiplab.integrate import plant_derivative, rk4_step
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 from twiplab.log.sim_log import write_sim_log
 from twiplab.model import Coefficients, F, G, TwipParameters, eq4_terms, f_u1_direction
 from twiplab.motor import DCMotorParams, duty_for_torque

@@ -21,7 +21,7 @@ from twiplab import protocol as p
 from twiplab import replay as r
 from twiplab.config import load_experiment
 from twiplab.device.server import can_server
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 from twiplab.transport import CanTransport
 
 REPLAY = ROOT / "replay"

@@ -17,7 +17,7 @@ import pytest
 from tests.conftest import EXPERIMENTS, ROOT, run_cli
 from twiplab.config import load_experiment
 from twiplab.control import make_controller
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 from twiplab.sim import simulate
 from twiplab.sweep.batch import Run, simulate_batch
 from twiplab.sweep.spec import load_sweep

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol, cast
+from typing import cast
 
 import numpy as np
 
 from twiplab.analysis import json_safe
 from twiplab.config import Experiment
-from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
 from twiplab.log.records import (
     ACTUATOR,
     CONTROLLER_CODES,
@@ -23,19 +22,10 @@ from twiplab.log.records import (
     META_SUMMARY,
     PLANT_STATE,
 )
-from twiplab.log.schema import RecordSpec
+from twiplab.log.sink import Sink
+from twiplab.log.writer import LogWriter, experiment_metadata, run_metadata
 from twiplab.motor import duty_for_torque_array
 from twiplab.sim import SimResult
-
-
-class Sink(Protocol):
-    """Where records go: the MCAP :class:`LogWriter`, a live Rerun view, ... (same calls, same records)."""
-
-    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None: ...
-
-    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any]) -> None: ...
-
-    def metadata(self, name: str, values: dict[str, str]) -> None: ...
 
 
 def write_sim_log(

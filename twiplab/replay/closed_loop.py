@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from twiplab.config import Experiment
-from twiplab.log.mcap_log import Log, read_log
+from twiplab.log import Log, read_log
 from twiplab.replay.compare import Difference, difference
 from twiplab.replay.recording import STATE_NAMES, STATE_UNITS, ReplayError, experiment_of, load_recording
 
@@ -52,8 +52,8 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
     import json
 
     from twiplab.analysis import json_safe
-    from twiplab.log.mcap_log import LogWriter
     from twiplab.log.records import META_SUMMARY
+    from twiplab.log.writer import LogWriter
 
     if kind != "device":
         from twiplab.control import make_controller
@@ -96,7 +96,7 @@ def replay_closed_loop(
         exp = replace(
             exp, transport=replace(exp.transport, kind="sim"), device=replace(exp.device, clock="lockstep")
         )
-    exp.source, exp.text = str(rec.path), rec.log.metadata.get("twiplab.experiment", {}).get("yaml", "")
+    exp = replace(exp, source=str(rec.path))
     out = Path(output)
     message = rerun_experiment(exp, out, rec.kind)
     new = read_log(out)

@@ -10,12 +10,10 @@ from pathlib import Path
 from typing import Any
 
 from twiplab import protocol as p
-from twiplab.config import Experiment, apply_overrides
+from twiplab.config import Experiment, experiment_from_log_metadata
 from twiplab.errors import TwiplabError
 from twiplab.link import split_can_raw
-from twiplab.log.mcap_log import Log
-from twiplab.schema_load import load_dataclass
-from twiplab.view.fastlog import read_log_fast
+from twiplab.log import Log, read_log
 
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
 STATE_UNITS = ("rad", "rad/s", "rad", "rad/s")
@@ -81,15 +79,10 @@ class Recording:
 
 
 def experiment_of(log: Log, path: Path, overrides: list[str] | None = None) -> Experiment:
-    resolved = log.experiment()
-    if not resolved:
-        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
-    data = apply_overrides(resolved, list(overrides or []))
-    exp = load_dataclass(Experiment, data, f"{path} (recorded experiment)")
     meta = log.metadata.get("twiplab.experiment", {})
-    exp.source = meta.get("source", str(path))
-    exp.text = meta.get("yaml", "")
-    return exp
+    if not meta.get("resolved"):
+        raise ReplayError(f"{path}: no twiplab experiment metadata: not a log written by twiplab run/sim")
+    return experiment_from_log_metadata(meta, f"{path} (recorded experiment)", overrides or ())
 
 
 def _decode(kind: str, chunks: Any) -> tuple[list[p.Decoded], dict[str, int]]:
@@ -130,7 +123,7 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
         raise ReplayError(f"{path}: no such file")
     if path.is_dir():
         raise ReplayError(f"{path}: is a directory, expected an MCAP log")
-    log = read_log_fast(path, _WIRE_TOPICS) if need_wire else read_log_fast(path)
+    log = read_log(path, _WIRE_TOPICS if need_wire else None, need_messages=False)
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
     exp = experiment_of(log, path)
     rec = Recording(path=path, log=log, experiment=exp, kind=kind)

@@ -273,7 +273,7 @@ def build_experiment(data: dict[str, Any], source: str) -> Experiment:
     hints = get_type_hints(Experiment)
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(Experiment):
-        if not f.init or f.name not in data:
+        if not f.init or f.name not in data or f.name in ("source", "text"):
             continue
         if dataclasses.is_dataclass(hints[f.name]):
             key = (f.name, json.dumps(data[f.name], sort_keys=True))
@@ -285,10 +285,12 @@ def build_experiment(data: dict[str, Any], source: str) -> Experiment:
             kwargs[f.name] = section
         else:
             kwargs[f.name] = convert(data[f.name], hints[f.name], source, f.name)
-    exp = Experiment(**kwargs)
-    exp.validate(source, "")
-    exp.source = source
-    return exp
+    try:
+        return Experiment(**kwargs, source=source)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(source, "", str(exc)) from None
 
 
 def _axis_value(axis: AxisSpec, base: Any, value: Any) -> Any:
