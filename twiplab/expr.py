@@ -365,4 +365,3 @@ def array_function(expr: Expression) -> Callable[..., Any]:
     differ from :mod:`math`'s in the last bit), raising :class:`ExpressionError` where a value is not
     finite, as the float path does."""
     return _compile_array(expr.text, expr.key)
-
