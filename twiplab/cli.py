@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "twiplab.commands.fit",
     "twiplab.commands.init",
     "twiplab.commands.config",
+    "twiplab.commands.sweep",
 )
 
 
