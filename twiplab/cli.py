@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "twiplab.commands.init",
     "twiplab.commands.config",
     "twiplab.commands.sweep",
+    "twiplab.commands.pil",
 )
 
 
