@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from twiplab.log.mcap_log import experiment_metadata
+from twiplab.log.writer import experiment_metadata
 
 from tests.conftest import EXPERIMENTS
 from twiplab.config import (
