@@ -10,7 +10,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from twiplab.log.writer import experiment_metadata
 
 from tests.conftest import EXPERIMENTS
 from twiplab.config import (
@@ -21,6 +20,7 @@ from twiplab.config import (
 )
 from twiplab.control import make_controller
 from twiplab.errors import ConfigError, ExpressionError
+from twiplab.log.writer import experiment_metadata
 from twiplab.motor import DCMotorParams
 from twiplab.sim import simulate
 
