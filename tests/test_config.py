@@ -20,7 +20,7 @@ from twiplab.config import (
 )
 from twiplab.control import make_controller
 from twiplab.errors import ConfigError, ExpressionError
-from twiplab.log.mcap_log import experiment_metadata
+from twiplab.log.writer import experiment_metadata
 from twiplab.motor import DCMotorParams
 from twiplab.sim import simulate
 
