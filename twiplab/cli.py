@@ -28,6 +28,8 @@ COMMAND_MODULES = (
     "twiplab.commands.fit",
     "twiplab.commands.init",
     "twiplab.commands.config",
+    "twiplab.commands.sweep",
+    "twiplab.commands.pil",
 )
 
 
