@@ -197,4 +197,6 @@ def test_the_recorded_experiment_is_read_back_from_log_metadata():
 
 def test_every_shipped_experiment_loads():
     for path in sorted(EXPERIMENTS.glob("*.yaml")):
+        if path.stem.startswith("sweep_"):
+            continue  # a sweep specification (a base experiment and axes), not an experiment
         assert isinstance(load_experiment(path), Experiment), path

@@ -17,7 +17,8 @@ from twiplab.config import load_experiment, load_experiment_text
 from twiplab.config.roundtrip import edit_experiment_text
 from twiplab.config.template import SCHEMA_PATH, differences, json_schema_text
 
-SHIPPED = sorted(EXPERIMENTS.glob("*.yaml"))
+# the experiment files (experiments/ also holds sweep specifications: a base experiment and axes)
+SHIPPED = sorted(p for p in EXPERIMENTS.glob("*.yaml") if "axes" not in yaml.safe_load(p.read_text()))
 
 
 @pytest.fixture(scope="module")

@@ -43,7 +43,8 @@ def _source(origin: str | None, overrides: list[str]) -> tuple[Experiment, str]:
     shipped = SHIPPED / f"{origin}.yaml"
     if "/" not in origin and not origin.endswith((".yaml", ".yml")):
         if not shipped.is_file():
-            names = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.yaml"))) or "none found"
+            stems = (p.stem for p in SHIPPED.glob("*.yaml") if not p.stem.startswith("sweep_"))
+            names = ", ".join(sorted(stems)) or "none found"
             raise TwiplabError(f"--from {origin}: no shipped experiment of that name (shipped: {names})")
         return load_experiment(shipped, overrides), f"experiments/{origin}.yaml"
     return load_experiment(origin, overrides), origin
