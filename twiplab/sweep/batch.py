@@ -143,7 +143,8 @@ def simulate_batch(
 
 def _coefficients(params: Sequence[TwipParameters]) -> Coefficients:
     cs = [Coefficients.from_parameters(p) for p in params]
-    return Coefficients(*(np.array([getattr(c, f) for c in cs]) for f in ("n1", "n2", "n3", "n4")))
+    arrays: list[Any] = [np.array([getattr(c, f) for c in cs]) for f in ("n1", "n2", "n3", "n4")]
+    return Coefficients(*arrays)  # one plant per run: the coefficients broadcast as arrays
 
 
 def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool) -> BatchResult:
@@ -160,7 +161,7 @@ def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool
     f = plant_derivative(_coefficients([r.plant.plant.params for r in runs]), tau_B, tau_W, arrays=True)
     for r in runs:
         r.controller.reset()
-    ctrl = _stack_controllers([r.controller for r in runs])
+    ctrl: Any = _stack_controllers([r.controller for r in runs])  # steps arrays of runs
     lim = np.array(
         [math.inf if r.plant.plant.torque_limit_Nm is None else r.plant.plant.torque_limit_Nm for r in runs]
     )
@@ -224,7 +225,7 @@ def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool
             x1, x2, x3, x4, lim = x1[keep], x2[keep], x3[keep], x4[keep], lim[keep]
             m = len(active)
             f = plant_derivative(
-                _coefficients([runs[i].plant.plant.params for i in active]), tau_B, tau_W, arrays=True
+                _coefficients([runs[int(i)].plant.plant.params for i in active]), tau_B, tau_W, arrays=True
             )
     final_pitch = np.full(m_all, np.nan)
     final_pitch[active] = x3

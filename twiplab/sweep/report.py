@@ -23,12 +23,13 @@ from twiplab.sweep.run import SweepError, read_results
 CONTROLLER_AXIS = "controller.type"
 
 
-def _levels(values: list[Any]) -> tuple[list[Any], np.ndarray]:
-    """The distinct values of an axis (numbers sorted, None first as 'none'), and each row's level."""
+def _levels(values: list[Any], random: bool) -> tuple[list[Any], np.ndarray]:
+    """The distinct values of an axis (numbers sorted, None first as 'none'), and each row's level; a
+    random axis's draws in 10 bins (their centres)."""
     numeric = [
         v for v in values if isinstance(v, int | float) and not (isinstance(v, float) and math.isnan(v))
     ]
-    if len(numeric) == len(values) and len(set(numeric)) > 12:  # a random axis: 10 bins
+    if random and numeric and len(numeric) == len(values):
         edges = np.linspace(min(numeric), max(numeric), 11)
         idx = np.clip(np.searchsorted(edges, numeric, side="right") - 1, 0, 9)
         return [float(0.5 * (edges[i] + edges[i + 1])) for i in range(10)], idx
@@ -75,8 +76,12 @@ def write_sweep_report(out: Path, *, x_axis: str | None = None, y_axis: str | No
         {str(v) for v in ctrl_values},
         key=lambda c: ("smc", "lqr", "pid").index(c) if c in ("smc", "lqr", "pid") else 9,
     )
-    xs, xi = _levels(cols[x_axis])
-    ys, yi = _levels(cols[y_axis]) if y_axis else (["all"], np.zeros(len(balanced), dtype=int))
+    drawn = {a.get("name") or a["key"] for a in meta.get("sweep", {}).get("axes", [])
+             if any(a.get(d) is not None for d in ("uniform", "normal", "latin"))}  # fmt: skip
+    xs, xi = _levels(cols[x_axis], x_axis in drawn)
+    ys, yi = (
+        _levels(cols[y_axis], y_axis in drawn) if y_axis else (["all"], np.zeros(len(balanced), dtype=int))
+    )
     fig, panels = plt.subplots(1, len(controllers), figsize=(4.2 * len(controllers) + 1, 3.6), squeeze=False)
     summary = [f"# Sweep {meta.get('sweep', {}).get('name') or meta.get('source', out)}", "",
                f"{len(balanced)} runs; balanced: |θ| never beyond π/2 and |θ(end)| below "
@@ -96,7 +101,8 @@ def write_sweep_report(out: Path, *, x_axis: str | None = None, y_axis: str | No
         ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=90, fontsize=7)
         ax.set_yticks(range(len(ys)), [_label(v) for v in ys], fontsize=8)
         ax.set_xlabel(x_axis)
-        ax.set_ylabel(y_axis or "")
+        if ax is panels[0][0]:
+            ax.set_ylabel(y_axis or "")
         ax.set_title(f"{c}: fraction balanced")
         crit = []
         for j in range(len(ys)):

@@ -323,15 +323,15 @@ def load_sweep(path: str | Path) -> ResolvedSweep:
     paths: list[list[str | int]] = []
     for i, axis in enumerate(spec.axes):
         try:
-            path = _parse_path(axis.key)
-            current = _get(base_data, path)
+            key_path = _parse_path(axis.key)
+            current = _get(base_data, key_path)
         except (ValueError, KeyError):
             raise ConfigError(source, f"axes[{i}].key", f"unknown experiment key {axis.key!r}") from None
         if isinstance(current, dict):
             raise ConfigError(source, f"axes[{i}].key", f"{axis.key!r} is a section, not a value")
         if axis.relative and not isinstance(current, int | float):
             raise ConfigError(source, f"axes[{i}].relative", f"the base's {axis.key} is not a number")
-        paths.append(path)
+        paths.append(key_path)
     rng = np.random.default_rng(spec.seed)
     grid_axes = [i for i, a in enumerate(spec.axes) if not a.random]
     random_axes = [i for i, a in enumerate(spec.axes) if a.random]
