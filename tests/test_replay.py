@@ -251,7 +251,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         ),
         (
             ("rms_below: {pitch_rad: 0.04, pitch_rate", "rms_below: {pich_rad: 0.04, pitch_rate"),
-            "expect.plant.rms_below.pich_rad",
+            "expect.plant: rms_below.pich_rad",
         ),
         (("exact: true", "exact: yes please"), "expect.controller.exact"),
         (("expect:", "expects:"), "expects"),

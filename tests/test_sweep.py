@@ -228,7 +228,7 @@ def test_a_directory_of_another_sweep_is_refused_unless_forced(tmp_path):
         ("axes:\n  - key: plant.x0[2]\n    values: [0.2]\nbogus: 1\n", "bogus"),
         ("axes:\n  - key: plant.pitch0\n    values: [0.2]\n", "axes[0].key"),
         ("axes:\n  - key: plant.x0[7]\n    values: [0.2]\n", "axes[0].key"),
-        ("axes:\n  - key: plant.x0[2]\n    normal: {mean: 0.2, std: -1}\ndraws: 5\n", "axes[0].normal.std"),
+        ("axes:\n  - key: plant.x0[2]\n    normal: {mean: 0.2, std: -1}\ndraws: 5\n", "axes[0].normal: std"),
         ("axes:\n  - key: plant.x0[2]\n    uniform: {low: 0.5, high: 0.1}\ndraws: 5\n", "axes[0].uniform"),
         ("axes:\n  - key: plant.x0[2]\n    uniform: {low: 0.1, high: 0.5}\n", "draws"),
         ("axes:\n  - key: plant.x0[2]\n    range: {start: 0, stop: 1}\n", "axes[0].range"),

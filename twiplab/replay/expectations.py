@@ -26,6 +26,7 @@ from typing import Any
 import yaml
 
 from twiplab import protocol as p
+from twiplab.config.domain import SOURCE_UNKNOWN
 from twiplab.errors import ConfigError, TwiplabError
 from twiplab.replay.closed_loop import replay_closed_loop
 from twiplab.replay.controller import CONTROLLER_QUANTITIES, replay_controller
@@ -34,10 +35,15 @@ from twiplab.replay.recording import STATE_NAMES, load_recording, recording_fact
 from twiplab.schema_load import load_dataclass
 
 
-def _known(source: str, key: str, names: Any, known: Any) -> None:
+def _refuse(field: str, problem: str) -> ConfigError:
+    """Raised on construction; the strict loader puts the object's own key in front (``axes[0].normal``)."""
+    return ConfigError(SOURCE_UNKNOWN, "", f"{field}: {problem}" if field else problem)
+
+
+def _known(key: str, names: Any, known: Any) -> None:
     for name in names:
         if name not in known:
-            raise ConfigError(source, f"{key}.{name}", f"no such quantity (known: {', '.join(known)})")
+            raise _refuse(f"{key}.{name}", f"no such quantity (known: {', '.join(known)})")
 
 
 @dataclass(frozen=True)
@@ -47,8 +53,8 @@ class RecordingExpectation:
     rx_errors_at_least: int = 0
     samples_at_least: int = 0
 
-    def validate(self, source: str, prefix: str) -> None:
-        _known(source, f"{prefix}.events", self.events, [*p.EventCode.__members__, "RESET"])
+    def __post_init__(self) -> None:
+        _known("events", self.events, [*p.EventCode.__members__, "RESET"])
 
 
 @dataclass(frozen=True)
@@ -56,8 +62,8 @@ class ControllerExpectation:
     exact: bool | None = None
     max_abs: dict[str, float] = field(default_factory=dict)
 
-    def validate(self, source: str, prefix: str) -> None:
-        _known(source, f"{prefix}.max_abs", self.max_abs, CONTROLLER_QUANTITIES)
+    def __post_init__(self) -> None:
+        _known("max_abs", self.max_abs, CONTROLLER_QUANTITIES)
 
 
 @dataclass(frozen=True)
@@ -67,11 +73,11 @@ class PlantExpectation:
     rms_below: dict[str, float] = field(default_factory=dict)
     diverges_after_s: dict[str, float] = field(default_factory=dict)
 
-    def validate(self, source: str, prefix: str) -> None:
+    def __post_init__(self) -> None:
         if self.horizon_s is not None and not self.horizon_s > 0:
-            raise ConfigError(source, f"{prefix}.horizon_s", f"must be positive, got {self.horizon_s}")
+            raise _refuse("horizon_s", f"must be positive, got {self.horizon_s}")
         for name in ("thresholds", "rms_below", "diverges_after_s"):
-            _known(source, f"{prefix}.{name}", getattr(self, name), DEFAULT_THRESHOLDS)
+            _known(name, getattr(self, name), DEFAULT_THRESHOLDS)
 
 
 @dataclass(frozen=True)
@@ -80,8 +86,8 @@ class ClosedLoopExpectation:
     outcome: str | None = None
     rms_below: dict[str, float] = field(default_factory=dict)
 
-    def validate(self, source: str, prefix: str) -> None:
-        _known(source, f"{prefix}.rms_below", self.rms_below, STATE_NAMES)
+    def __post_init__(self) -> None:
+        _known("rms_below", self.rms_below, STATE_NAMES)
 
 
 @dataclass(frozen=True)

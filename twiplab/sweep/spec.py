@@ -43,9 +43,15 @@ import numpy as np
 import yaml
 
 from twiplab.config import Experiment, load_experiment
+from twiplab.config.domain import SOURCE_UNKNOWN
 from twiplab.errors import ConfigError
 from twiplab.schema_load import convert, dump_dataclass, load_dataclass
 from twiplab.sweep.batch import OUTCOME_COLUMNS
+
+
+def _refuse(field: str, problem: str) -> ConfigError:
+    """Raised on construction; the strict loader puts the object's own key in front (``axes[0].normal``)."""
+    return ConfigError(SOURCE_UNKNOWN, "", f"{field}: {problem}" if field else problem)
 
 
 @dataclass(frozen=True)
@@ -55,15 +61,15 @@ class RangeSpec:
     step: float | None = None
     num: int | None = None
 
-    def validate(self, source: str, prefix: str) -> None:
+    def __post_init__(self) -> None:
         if not (math.isfinite(self.start) and math.isfinite(self.stop)) or self.stop < self.start:
-            raise ConfigError(source, prefix, f"needs finite start <= stop, got {self.start}..{self.stop}")
+            raise _refuse("", f"needs finite start <= stop, got {self.start}..{self.stop}")
         if (self.step is None) == (self.num is None):
-            raise ConfigError(source, prefix, "give exactly one of step and num")
+            raise _refuse("", "give exactly one of step and num")
         if self.step is not None and not (self.step > 0 and math.isfinite(self.step)):
-            raise ConfigError(source, f"{prefix}.step", f"must be positive, got {self.step}")
+            raise _refuse("step", f"must be positive, got {self.step}")
         if self.num is not None and self.num < 1:
-            raise ConfigError(source, f"{prefix}.num", f"must be at least 1, got {self.num}")
+            raise _refuse("num", f"must be at least 1, got {self.num}")
 
     def values(self) -> list[float]:
         if self.num is not None:
@@ -78,9 +84,9 @@ class BoundsSpec:
     low: float
     high: float
 
-    def validate(self, source: str, prefix: str) -> None:
+    def __post_init__(self) -> None:
         if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
-            raise ConfigError(source, prefix, f"needs finite low < high, got {self.low}, {self.high}")
+            raise _refuse("", f"needs finite low < high, got {self.low}, {self.high}")
 
 
 @dataclass(frozen=True)
@@ -88,11 +94,11 @@ class NormalSpec:
     mean: float
     std: float
 
-    def validate(self, source: str, prefix: str) -> None:
+    def __post_init__(self) -> None:
         if not math.isfinite(self.mean):
-            raise ConfigError(source, f"{prefix}.mean", f"must be finite, got {self.mean}")
+            raise _refuse("mean", f"must be finite, got {self.mean}")
         if not (self.std > 0 and math.isfinite(self.std)):
-            raise ConfigError(source, f"{prefix}.std", f"must be positive, got {self.std}")
+            raise _refuse("std", f"must be positive, got {self.std}")
 
 
 _DISTRIBUTIONS = ("values", "range", "uniform", "normal", "latin")
@@ -111,16 +117,14 @@ class AxisSpec:
     template: str | None = None  # expression keys: the value replaces {value}
     name: str | None = None  # the column's name (default: the key)
 
-    def validate(self, source: str, prefix: str) -> None:
+    def __post_init__(self) -> None:
         given = [d for d in _DISTRIBUTIONS if getattr(self, d) is not None]
         if len(given) != 1:
-            raise ConfigError(
-                source, prefix, f"give exactly one of {', '.join(_DISTRIBUTIONS)} (got {given or 'none'})"
-            )
+            raise _refuse("", f"give exactly one of {', '.join(_DISTRIBUTIONS)} (got {given or 'none'})")
         if self.values is not None and not self.values:
-            raise ConfigError(source, f"{prefix}.values", "is empty")
+            raise _refuse("values", "is empty")
         if self.template is not None and "{value}" not in self.template:
-            raise ConfigError(source, f"{prefix}.template", "must contain {value}")
+            raise _refuse("template", "must contain {value}")
 
     @property
     def random(self) -> bool:
@@ -157,26 +161,24 @@ class SweepSpec:
     balanced_pitch_rad: float = 0.05
     chunk_runs: int = 200  # runs per task (a worker's unit of work)
 
-    def validate(self, source: str, prefix: str) -> None:
+    def __post_init__(self) -> None:
         if not self.axes:
-            raise ConfigError(source, "axes", "no axes: a sweep needs at least one")
+            raise _refuse("axes", "no axes: a sweep needs at least one")
         names = [a.column for a in self.axes]
         for i, n in enumerate(names):
             if n in names[:i]:
-                raise ConfigError(source, f"axes[{i}].key", f"{n!r} is swept twice")
+                raise _refuse(f"axes[{i}].key", f"{n!r} is swept twice")
             if n in OUTCOME_COLUMNS or n in ("run", "seed", "draw"):
-                raise ConfigError(source, f"axes[{i}].name", f"{n!r} is an outcome column's name")
+                raise _refuse(f"axes[{i}].name", f"{n!r} is an outcome column's name")
         random_axes = any(a.random for a in self.axes)
         if random_axes and self.draws < 1:
-            raise ConfigError(source, "draws", "random axes need draws >= 1")
+            raise _refuse("draws", "random axes need draws >= 1")
         if not random_axes and self.draws:
-            raise ConfigError(source, "draws", "draws without a random axis (uniform, normal, latin)")
+            raise _refuse("draws", "draws without a random axis (uniform, normal, latin)")
         if not (0 < self.balanced_pitch_rad < math.pi / 2):
-            raise ConfigError(
-                source, "balanced_pitch_rad", f"must be in (0, π/2), got {self.balanced_pitch_rad}"
-            )
+            raise _refuse("balanced_pitch_rad", f"must be in (0, π/2), got {self.balanced_pitch_rad}")
         if self.chunk_runs < 1:
-            raise ConfigError(source, "chunk_runs", "must be at least 1")
+            raise _refuse("chunk_runs", "must be at least 1")
 
 
 _PATH_ITEM = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
