@@ -30,15 +30,18 @@ import struct
 import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zstandard
+from google.protobuf import descriptor_pb2
 from mcap.opcode import Opcode
 
 from twiplab.errors import LogFormatError
 from twiplab.log.catalog import all_specs
+from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
 from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
 
@@ -334,6 +337,10 @@ class _Scan:
         self.complete = False
         self.problem: str | None = None
         self.library = ""
+        self.claimed_messages: int | None = None  # the summary's Statistics.message_count
+
+    def messages_read(self) -> int:
+        return sum(len(p.raw) + sum(n for r in p.runs for _, n, _ in r) for p in self.parts.values())
 
     def message(self, data: bytes, s: int, e: int) -> None:
         if e - s < 22:
@@ -511,14 +518,16 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
 def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
     """Schemas and channels repeated in the summary section (they name channels of damaged chunks)."""
     n = len(data)
-    if n < start + 8 + 29 or not data.endswith(MCAP_MAGIC):
-        return
     fpos = n - 8 - 29
-    op, length = struct.unpack_from("<BQ", data, fpos)
-    if op != Opcode.FOOTER or length != 20:
+    if fpos < start or not data.endswith(MCAP_MAGIC):
+        sc.damage.append(Damage(start, n, "footer damaged or missing after the data section"))
         return
+    op, length = struct.unpack_from("<BQ", data, fpos)
     summary_start, _, crc = struct.unpack_from("<QQI", data, fpos + 9)
-    if summary_start == 0 or not start <= summary_start <= fpos:
+    if op != Opcode.FOOTER or length != 20 or not (summary_start == 0 or start <= summary_start <= fpos):
+        sc.damage.append(Damage(fpos, n, "footer damaged"))
+        return
+    if summary_start == 0:
         return
     if crc and zlib.crc32(memoryview(data)[summary_start : fpos + 9 + 16]) != crc:
         sc.damage.append(Damage(summary_start, n, "summary section CRC mismatch: summary ignored"))
@@ -528,6 +537,7 @@ def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
         op, length = struct.unpack_from("<BQ", data, pos)
         s, e = pos + 9, pos + 9 + length
         if e > fpos:
+            sc.damage.append(Damage(pos, fpos, "summary section damaged: a record runs into the footer"))
             return
         try:
             if op == Opcode.SCHEMA:
@@ -536,9 +546,15 @@ def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
             elif op == Opcode.CHANNEL:
                 cid, sid, topic, enc, meta = _channel(data, s, e)
                 sc.channel_records.setdefault(cid, (sid, topic, enc, meta))
+            elif op == Opcode.STATISTICS and length >= 8:
+                (sc.claimed_messages,) = struct.unpack_from("<Q", data, s)
         except (ValueError, UnicodeDecodeError):
+            sc.damage.append(Damage(pos, fpos, "summary section damaged: summary ignored"))
             return
         pos = e
+    if sc.claimed_messages is not None and not sc.damage and sc.claimed_messages != sc.messages_read():
+        what = f"the summary claims {sc.claimed_messages} messages, the file holds {sc.messages_read()}"
+        sc.damage.append(Damage(summary_start, fpos, what))
 
 
 # =========================================================================================================
@@ -675,28 +691,56 @@ def _json_columns(payloads: list[bytes]) -> tuple[dict[str, np.ndarray], np.ndar
     return cols, np.asarray(keep, dtype=np.int64)
 
 
-def _known(specs: Iterable[RecordSpec]) -> dict[tuple[str, bytes], RecordSpec]:
-    return {(s.full_name, schema_bytes(s)): s for s in specs}
+_Layout = tuple[tuple[str, int, int], ...]  # (field name, number, protobuf type) of a message
+
+
+def _layout(full_name: str, data: bytes) -> _Layout | None:
+    """The field layout of message ``full_name`` in a serialized FileDescriptorSet (None: not in it)."""
+    try:
+        fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+    except Exception:
+        return None
+    for f in fds.file:
+        for m in f.message_type:
+            if f"{f.package}.{m.name}" == full_name:
+                return tuple((fld.name, fld.number, fld.type) for fld in m.field)
+    return None
+
+
+@cache
+def _known_layouts() -> dict[tuple[str, _Layout | None], RecordSpec]:
+    return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in all_specs()}
+
+
+def _mirror_channel(ch: ChannelInfo) -> bool:
+    """A Foxglove channel twiplab writes beside its records (:mod:`twiplab.log.foxglove`): not shown here."""
+    return FOXGLOVE_TOPICS.get(ch.topic) == ch.schema_name and ch.schema_encoding == "protobuf"
+
+
+@cache
+def _known_spec(schema_name: str, schema_data: bytes) -> RecordSpec | None:
+    """twiplab's record for a channel's schema: same message name and field layout (comments may differ,
+    so logs written before a field's documentation changed still decode in bulk)."""
+    return _known_layouts().get((schema_name, _layout(schema_name, schema_data)))
 
 
 def _decode(
     sc: _Scan, channels: dict[int, ChannelInfo], epoch_ns: int
 ) -> tuple[dict[str, TopicData], dict[str, str]]:
-    known = _known(all_specs())
     topics: dict[str, TopicData] = {}
     undecodable: dict[str, str] = {}
     for cid, parts in sc.parts.items():
         ch = channels.get(cid)
         if ch is None:
             continue
-        if sc.want is not None and ch.topic not in sc.want:
+        if (sc.want is not None and ch.topic not in sc.want) or _mirror_channel(ch):
             continue
         raw_times = _times(parts)
         if raw_times.size and int(raw_times.max()) >= 1 << 63:
             undecodable[ch.topic] = "log times beyond 2^63 ns (corrupt records)"
             continue
         times = raw_times.astype(np.int64) - epoch_ns
-        spec = known.get((ch.schema_name, ch.schema_data))
+        spec = _known_spec(ch.schema_name, ch.schema_data) if ch.schema_encoding == "protobuf" else None
         cols: dict[str, np.ndarray] | None = None
         if spec is not None and RecordCodec(spec).fixed_layout:
             cols = _fixed_columns(RecordCodec(spec), parts)
@@ -813,14 +857,13 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
 
 def foreign_channels(log: Log, topics: Iterable[str] | None = None) -> list[ChannelInfo]:
     """Channels (of ``topics``, or all) whose schema is none of twiplab's records: written by another tool."""
-    known = _known(all_specs())
     want = set(topics) if topics is not None else None
     seen: set[str] = set()
     out = []
     for ch in log.channels.values():
-        if (want is None or ch.topic in want) and ch.topic not in seen:
+        if (want is None or ch.topic in want) and ch.topic not in seen and not _mirror_channel(ch):
             seen.add(ch.topic)
-            if (ch.schema_name, ch.schema_data) not in known:
+            if ch.schema_encoding != "protobuf" or _known_spec(ch.schema_name, ch.schema_data) is None:
                 out.append(ch)
     return out
 
