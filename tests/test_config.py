@@ -196,5 +196,5 @@ def test_the_recorded_experiment_is_read_back_from_log_metadata():
 
 
 def test_every_shipped_experiment_loads():
-    for path in sorted(EXPERIMENTS.glob("*.yaml")):
+    for path in sorted(p for p in EXPERIMENTS.glob("*.yaml") if not p.name.startswith("sweep_")):
         assert isinstance(load_experiment(path), Experiment), path

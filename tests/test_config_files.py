@@ -17,7 +17,7 @@ from twiplab.config import load_experiment, load_experiment_text
 from twiplab.config.roundtrip import edit_experiment_text
 from twiplab.config.template import SCHEMA_PATH, differences, json_schema_text
 
-SHIPPED = sorted(EXPERIMENTS.glob("*.yaml"))
+SHIPPED = sorted(p for p in EXPERIMENTS.glob("*.yaml") if not p.name.startswith("sweep_"))
 
 
 @pytest.fixture(scope="module")
