@@ -9,7 +9,7 @@ group of time series:
 * **Fig. 4 control** — total and per-motor torque, PWM duty per wheel (Figure 4; the duty as logged on
   ``/twip/actuator`` (−1..1) and, on a device, in its own panel as applied or commanded on ``/wire/*``
   (basis points));
-* **SMC** — u = u_eq + u_sw, β, γ and the switching gain;
+* **SMC** — u = u_eq + u_sw (u with u_eq, and u_sw apart), β, γ and the switching gain;
 * **Disturbance** — τ_B, τ_W and their declared bounds (simulation);
 * **IMU (raw)**, **Encoders** (``/wire/telemetry`` counts), **Link** (``/link/stats``, one panel per
   unit), **Estimator** (one panel per quantity) — device topics, when present;
@@ -238,8 +238,9 @@ def layout(entities: Iterable[str], ranges: Ranges | None = None) -> Layout:
     add_tab(
         "SMC",
         [
-            # the chattering u_sw first (underneath), u_eq and u drawn over it
-            _ts("u = u_eq + u_sw [N·m]", ents, [_c(U_SWITCHING), _c(U_EQUIVALENT), _c(U_TOTAL)]),
+            # the chattering u_sw on its own axis: on one with u and u_eq it would cover them
+            _ts("u and its equivalent part u_eq [N·m]", ents, [_c(U_EQUIVALENT), _c(U_TOTAL)]),
+            _ts("switching part u_sw [N·m]", ents, [_c(U_SWITCHING)], legend=None),
             _ts("bounds β, γ and switching gain", ents, [_c(BETA), _c(GAMMA), _c(SWITCHING_GAIN)]),
         ],
     )
