@@ -215,12 +215,13 @@ def _pack(spec: RecordSpec, batch: list[tuple[int, Sequence[Any]]]) -> tuple:
         arr = np.array([[v[i] for i in keep] for v in values], dtype=np.float64)
         return ("cols", spec.topic, names, t, [arr[:, j] for j in range(arr.shape[1])])
     if all(f.type not in _TEXT for f in spec.fields):
+        table: np.ndarray | None
         try:
-            arr = np.array(values, dtype=np.float64)
+            table = np.array(values, dtype=np.float64)
         except (TypeError, ValueError):
-            arr = None
-        if arr is not None and arr.ndim == 2:
-            return ("cols", spec.topic, spec.field_names, t, [arr[:, j] for j in range(arr.shape[1])])
+            table = None
+        if table is not None and table.ndim == 2:
+            return ("cols", spec.topic, spec.field_names, t, [table[:, j] for j in range(table.shape[1])])
     cols = [np.array(c, dtype=object) for c in zip(*values, strict=True)]
     return ("cols", spec.topic, spec.field_names, t, cols)
 
@@ -242,7 +243,7 @@ def make_live_sink(
     ``experiment`` (a :class:`~twiplab.config.Experiment`): send its metadata first, for callers that wrote
     it to the log before creating this sink (the view takes R, L, x_d and φ from it).
     """
-    m = mode or getattr(view_config, "mode", "off")
+    m = str(mode or getattr(view_config, "mode", "off"))
     if m == "off":
         return None
     rrd = rrd_beside(log_path) if log_path is not None else None
