@@ -1,16 +1,20 @@
 """The TWIP wire protocol between the host and the STM32 board (serial COBS framing and classic CAN).
 
 Everything here is generated from, or driven by, ``protocols/twip.toml``; the spec is
-``protocols/README.md``. Typical use::
+``protocols/README.md``. This package imports nothing else of twiplab. Typical use::
 
-    from twiplab import protocol as p
+    from twiplab import protocol
 
-    wire = p.encode_frame(p.Command.from_physical(duty_left_pct=12.5, duty_right_pct=12.5,
-                                                  mode=p.Mode.ARMED, telemetry_seq_echo=41), seq=7)
-    decoder = p.StreamDecoder()
+    wire = protocol.encode_frame(
+        protocol.Command.from_physical(duty_left_pct=12.5, duty_right_pct=12.5,
+                                       mode=protocol.Mode.ARMED, telemetry_seq_echo=41), seq=7)
+    decoder = protocol.StreamDecoder()
     for item in decoder.feed(serial_port.read(4096)):
-        if isinstance(item.message, p.Telemetry):
+        if isinstance(item.message, protocol.Telemetry):
             ...
+
+A whole recorded stream decodes at once into numpy arrays with
+:func:`twiplab.protocol.bulk.decode_stream_bulk` (not imported here, so the package stays light).
 """
 
 from . import can
