@@ -47,18 +47,25 @@ class BulkDecoded:
     ``fields[name]`` holds the raw values of every accepted frame of message ``name`` in stream order (a
     structured array with :func:`message_dtype`), ``seq[name]`` their sequence numbers and
     ``position[name]`` the index of each among all accepted frames (to merge messages back into stream
-    order). ``starts``/``ends`` are the byte ranges of the accepted frames in the input (the delimiter at
-    ``ends``), ``names`` their message names, in stream order.
+    order). For all accepted frames in stream order: ``kind`` (an index into ``kinds``, the message
+    names) and ``starts``/``ends``, their byte ranges in the input (the delimiter at ``ends``).
     """
 
     fields: dict[str, np.ndarray]
     seq: dict[str, np.ndarray]
     position: dict[str, np.ndarray]
-    names: list[str]
+    kinds: tuple[str, ...]
+    kind: np.ndarray
     starts: np.ndarray
     ends: np.ndarray
     stats: DecoderStats
     data: bytes
+
+    @property
+    def names(self) -> list[str]:
+        """The message name of every accepted frame, in stream order."""
+        kinds = self.kinds
+        return [kinds[k] for k in self.kind.tolist()]
 
     def messages(self, name: str) -> list[Message]:
         """The accepted frames of message ``name`` as message objects (raw values), in stream order."""
@@ -71,7 +78,7 @@ class BulkDecoded:
 
     def decoded(self) -> list[Decoded]:
         """What ``StreamDecoder().feed(data)`` returns: every accepted frame, in stream order."""
-        out: list[Decoded | None] = [None] * len(self.names)
+        out: list[Decoded | None] = [None] * len(self.kind)
         new = tuple.__new__
         data = self.data
         starts, ends = self.starts.tolist(), self.ends.tolist()
@@ -167,11 +174,6 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
     reject("framing_errors", lengths[candidate[~valid]])
     start, end = start[valid], end[valid]
     ids = frames[start + 2]
-    windows = {
-        length: np.lib.stride_tricks.sliding_window_view(frames, length)
-        for length in {_MIN_FRAME_LEN + info.payload_len for info in MESSAGE_INFOS}
-        if length <= len(frames)
-    }
 
     known = np.zeros(256, dtype=bool)
     known[list(_INFO_BY_ID)] = True
@@ -196,7 +198,10 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
                 reject("length_errors", np.array([b - a]))
         s, e = s[regular], e[regular]
         # a copy of each frame's decoded bytes, one row per frame
-        rows = windows[decoded_len][s + 1] if len(s) else np.zeros((0, decoded_len), dtype=np.uint8)
+        if len(s):
+            rows = np.lib.stride_tricks.sliding_window_view(frames, decoded_len)[s + 1]
+        else:
+            rows = np.zeros((0, decoded_len), dtype=np.uint8)
         crc_ok = _crc_ok(rows, seed)
         version_ok = rows[:, 0] == PROTOCOL_VERSION
         reject("crc_errors", (e - s)[~crc_ok])
@@ -224,7 +229,6 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
         seqs_in_order[positions[name]] = seq[name]
         offset += len(accepted[name])
     sorted_starts = all_starts[order]
-    names_in_order = [names[k] for k in label.tolist()]
     stats.frames_ok = len(order)
     direction_of = {info.name: info.direction for info in MESSAGE_INFOS}
     for direction in _DIRECTIONS:
@@ -232,7 +236,15 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
         in_direction = mask[label] if len(names) else np.zeros(0, dtype=bool)
         _track_sequences(seqs_in_order[in_direction].tolist(), stats, direction)
     return BulkDecoded(
-        fields, seq, positions, names_in_order, sorted_starts, _frame_ends(sorted_starts, ends), stats, data
+        fields,
+        seq,
+        positions,
+        tuple(names),
+        label,
+        sorted_starts,
+        _frame_ends(sorted_starts, ends),
+        stats,
+        data,
     )
 
 
