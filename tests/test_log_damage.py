@@ -27,6 +27,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from tests.conftest import EXPERIMENTS, run_cli
 from twiplab.errors import LogFormatError
 from twiplab.log import LogWriter, read_log
+from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import PLANT_STATE
 from twiplab.log.recover import recover_log
 
@@ -35,17 +36,25 @@ SIL = EXPERIMENTS / "paper_sil.yaml"
 
 @pytest.fixture(scope="module")
 def small_log(tmp_path_factory) -> Path:
-    """A real 1 s simulation log (4 topics at 1 kHz, a chunk every 0.25 s)."""
+    """A real 2 s simulation log (4 topics at 1 kHz, a chunk every 0.25 s)."""
     path = tmp_path_factory.mktemp("damage") / "sim.mcap"
-    r = run_cli("sim", str(EXPERIMENTS / "paper_sim.yaml"), "--set", "run.duration_s=1", "-o", str(path))
+    r = run_cli(
+        "sim", str(EXPERIMENTS / "paper_sim.yaml"), "--set", "simulation.duration_s=2", "-o", str(path)
+    )
     assert r.returncode == 0, r.stderr
     return path
 
 
-def chunk_ends_and_counts(data: bytes) -> list[tuple[int, int]]:
-    """(end offset of the chunk record, messages in it) of every chunk, by the ``mcap`` library."""
+def chunk_ends_and_counts(data: bytes, every_channel: bool = False) -> list[tuple[int, int]]:
+    """(end offset of the chunk record, twiplab records in it) of every chunk, by the ``mcap`` library.
+
+    The Foxglove channels beside the records (``twiplab.log.foxglove``) are not counted: twiplab's reader
+    leaves them to Foxglove, unless ``every_channel``."""
     summary = make_reader(io.BytesIO(data)).get_summary()
     assert summary is not None
+    records = {
+        cid for cid, ch in summary.channels.items() if every_channel or ch.topic not in FOXGLOVE_TOPICS
+    }
     out = []
     for ci in summary.chunk_indexes:
         body = data[ci.chunk_start_offset : ci.chunk_start_offset + ci.chunk_length]
@@ -53,7 +62,7 @@ def chunk_ends_and_counts(data: bytes) -> list[tuple[int, int]]:
         out.append(
             (
                 ci.chunk_start_offset + ci.chunk_length,
-                sum(isinstance(r, Message) for r in breakup_chunk(chunk)),
+                sum(isinstance(r, Message) and r.channel_id in records for r in breakup_chunk(chunk)),
             )
         )
     return out
@@ -74,13 +83,13 @@ class _Unseekable(io.RawIOBase):
         return len(chunk)
 
 
-def library_messages(data: bytes) -> int:
-    """Messages the ``mcap`` library's ``make_reader`` yields before it meets the end of a cut file."""
+def library_messages(data: bytes, every_channel: bool = False) -> int:
+    """twiplab records the ``mcap`` library's ``make_reader`` yields before it meets the end of a cut file."""
     reader = make_reader(io.BufferedReader(_Unseekable(data)))
     n = 0
     try:
-        for _ in reader.iter_messages(log_time_order=False):
-            n += 1
+        for _, channel, _ in reader.iter_messages(log_time_order=False):
+            n += every_channel or channel.topic not in FOXGLOVE_TOPICS
     except (McapError, EOFError, struct.error):
         pass
     return n
@@ -113,7 +122,7 @@ def test_a_log_cut_anywhere_keeps_every_complete_chunk_for_the_library_and_for_t
 
 def test_rerun_recovers_every_complete_chunk_of_a_cut_log(small_log, tmp_path, rerun_cli):
     data = small_log.read_bytes()
-    chunks = chunk_ends_and_counts(data)
+    chunks = chunk_ends_and_counts(data, every_channel=True)
     # three complete chunks with their message indexes, and the start of the fourth
     at = make_reader(io.BytesIO(data)).get_summary().chunk_indexes[3].chunk_start_offset + 100
     cut = tmp_path / "cut.mcap"
@@ -162,7 +171,9 @@ def test_a_sigkilled_run_opens_with_the_library_and_rerun(tmp_path, rerun_cli):
     )
     assert r.returncode == 0, r.stdout + r.stderr
     messages = re.search(r"Messages\s+(\d+)", r.stdout)
-    assert messages is not None and int(messages.group(1)) == n, r.stdout
+    assert messages is not None and int(messages.group(1)) == library_messages(data, every_channel=True), (
+        r.stdout
+    )
 
 
 def test_rows_older_than_the_flush_interval_are_always_on_the_file(tmp_path):
@@ -233,7 +244,7 @@ def test_every_bit_flip_is_detected_and_only_the_damaged_chunk_is_lost(small_log
 
 def test_a_flip_in_a_chunk_names_that_chunk_and_recover_skips_it(small_log, tmp_path):
     data = small_log.read_bytes()
-    chunks = chunk_ends_and_counts(data)
+    chunks = chunk_ends_and_counts(data, every_channel=True)  # recover keeps every channel
     summary = make_reader(io.BytesIO(data)).get_summary()
     second = summary.chunk_indexes[1]
     b = bytearray(data)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import IO, Any, TextIO
 
 import numpy as np
+from numpy.typing import NDArray
 
 from twiplab.log.schema import RecordSpec
 from twiplab.view.stream import Target, resolve, rrd_beside, start_web_server
@@ -94,7 +95,9 @@ class RerunSink:
             q.popleft()
             self.shed_rows += 1
 
-    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+    def write_columns(
+        self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
+    ) -> None:
         self._queue.append(
             (
                 "cols",
