@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from twiplab.errors import TwiplabError
+from twiplab.log.paths import output_path
+
+__all__ = ["add_force_option", "add_set_option", "output_path"]
 
 
 def add_set_option(p: argparse.ArgumentParser) -> None:
@@ -19,12 +20,9 @@ def add_set_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def output_path(path: str | Path) -> Path:
-    """Check an output file can be created before any work is done (nothing half-written on error)."""
-    p = Path(path)
-    if p.is_dir():
-        raise TwiplabError(f"{p}: is a directory, expected an output file name")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.exists():
-        raise TwiplabError(f"{p}: directory {parent} does not exist")
-    return p
+def add_force_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing output file (never one of the command's inputs)",
+    )

@@ -24,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from twiplab.commands import output_path
+from twiplab.commands import add_force_option
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.mcap_log import Log, TopicData
+from twiplab.log.paths import output_dir, output_path
 
 STATE_COLUMNS = (
     ("t", "s"),
@@ -65,6 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="topics to export, comma-separated names or globs, repeatable: e.g. '/twip/*', "
         "'/wire/telemetry,/link/stats', or 'all' (every topic that decodes)",
     )
+    add_force_option(p)
     return p
 
 
@@ -162,15 +164,20 @@ def _csv_ready(table: Any) -> Any:
     return table
 
 
-def export_topics(log: Log, topics: list[str], csv_dir: Path | None, parquet_dir: Path | None) -> list[Path]:
+def export_topics(
+    log: Log, topics: list[str], csv_dir: Path | None, parquet_dir: Path | None, *, force: bool = False
+) -> list[Path]:
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
 
     written: list[Path] = []
-    for d in (csv_dir, parquet_dir):
+    for d, ext in ((csv_dir, ".csv"), (parquet_dir, ".parquet")):
         if d is not None:
             if d.exists() and not d.is_dir():
                 raise TwiplabError(f"{d}: exists and is not a directory (with --topics, give a directory)")
+            output_dir(d, [topic_file_stem(t) + ext for t in topics], force=force, inputs=[log.path])
+    for d in (csv_dir, parquet_dir):
+        if d is not None:
             d.mkdir(parents=True, exist_ok=True)
     for topic in topics:
         table = topic_table(log.topics[topic])
@@ -196,14 +203,18 @@ def run(args: argparse.Namespace) -> int:
         log = load_log(args.log)
         topics = select_topics(log, args.topics)
         written = export_topics(
-            log, topics, Path(args.csv) if args.csv else None, Path(args.parquet) if args.parquet else None
+            log,
+            topics,
+            Path(args.csv) if args.csv else None,
+            Path(args.parquet) if args.parquet else None,
+            force=args.force,
         )
         where = ", ".join(sorted({str(p.parent) for p in written}))
         print(f"{len(written)} files in {where}")
         _bad_input(args.log, what_is_wrong(log, topics), f"{where} holds what could be read")
         return 0
-    csv_out = output_path(args.csv) if args.csv else None
-    pq_out = output_path(args.parquet) if args.parquet else None
+    csv_out = output_path(args.csv, force=args.force, inputs=[args.log]) if args.csv else None
+    pq_out = output_path(args.parquet, force=args.force, inputs=[args.log]) if args.parquet else None
     wanted = ["/twip/state", "/twip/control"]
     log = load_log(args.log, topics=wanted)
     if "/twip/state" not in log.topics or len(log.topics["/twip/state"]) == 0:

@@ -18,7 +18,7 @@ from typing import Any
 import yaml
 
 from twiplab import __version__
-from twiplab.commands import add_set_option, output_path
+from twiplab.commands import add_force_option, add_set_option, output_path
 from twiplab.config import Experiment, load_experiment, load_experiment_text
 from twiplab.errors import ConfigError, LogFormatError, TwiplabError
 from twiplab.fit import (
@@ -79,6 +79,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--no-battery", action="store_true", help="ignore the logged battery voltage (use supply_voltage_V)"
     )
     add_set_option(p)
+    add_force_option(p)
     return p
 
 
@@ -114,7 +115,11 @@ def run(args: argparse.Namespace) -> int:
     ):
         if not (math.isfinite(value) and value > 0):
             raise TwiplabError(f"{name} must be positive ({unit}), got {value:g}")
-    out = output_path(args.output) if args.output else None
+    out = (
+        output_path(args.output, force=args.force, inputs=[*args.logs, args.experiment])
+        if args.output
+        else None
+    )
     logs = [_read(path) for path in args.logs]
     recordings = [recording_from_log(log, path) for log, path in zip(logs, args.logs, strict=True)]
     if args.experiment:

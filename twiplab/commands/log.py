@@ -1,31 +1,155 @@
-"""``twiplab log recover run.mcap``: a valid MCAP from a log cut short by a crash; ``twiplab log info``."""
+"""``twiplab log VERB``: the log toolbox (info, cat, plot, trim, merge, recover)."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import sys
 from pathlib import Path
-
-from mcap.writer import CompressionType, Writer
+from typing import Any, TextIO
 
 from twiplab import __version__
-from twiplab.commands import output_path
-from twiplab.errors import LogFormatError
-from twiplab.log.mcap_log import scan_mcap
+from twiplab.commands import add_force_option
+from twiplab.errors import LogFormatError, TwiplabError
+from twiplab.log.paths import derived_path, output_path
+
+_EXAMPLES = {
+    "info": "twiplab log info runs/paper_sim_20261214-101500.mcap\n  twiplab log info run.mcap --json",
+    "cat": "twiplab log cat run.mcap /twip/state --fields pitch_rad,wheel_rate_rad_s --start 1 --end 2\n"
+    "  twiplab log cat run.mcap /wire/telemetry --fields device_mode,status_flags --every 100 --format csv",
+    "plot": "twiplab log plot run.mcap /twip/state.pitch_rad /twip/control.sigma -o pitch.png\n"
+    "  twiplab log plot run.mcap /twip/control.u_applied_Nm --start 0 --end 1 -o u.pdf",
+    "trim": "twiplab log trim run.mcap -o first_second.mcap --start 0 --end 1\n"
+    "  twiplab log trim run.mcap -o twip.mcap --topics '/twip/*'",
+    "merge": "twiplab log merge run.mcap extra.mcap -o both.mcap",
+    "recover": "twiplab log recover runs/killed.mcap   (writes runs/killed.recovered.mcap)",
+}
+
+
+def _verb(verbs: Any, name: str, help: str, description: str) -> argparse.ArgumentParser:
+    return verbs.add_parser(
+        name,
+        help=help,
+        description=f"{description}\n\nexample:\n  {_EXAMPLES[name]}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+
+
+def add_window_options(p: argparse.ArgumentParser, what: str = "rows") -> None:
+    """``--start S`` / ``--end S``: a window of experiment time (seconds; the records' t_s)."""
+    p.add_argument("--start", type=float, metavar="S", help=f"only {what} at experiment time t >= S seconds")
+    p.add_argument("--end", type=float, metavar="S", help=f"only {what} at experiment time t <= S seconds")
+
+
+def check_window(args: argparse.Namespace) -> tuple[float | None, float | None]:
+    """The --start/--end window, checked (finite, start <= end)."""
+    start, end = getattr(args, "start", None), getattr(args, "end", None)
+    for name, v in (("--start", start), ("--end", end)):
+        if v is not None and not math.isfinite(v):
+            raise TwiplabError(f"{name} {v}: must be a finite number of seconds")
+    if start is not None and end is not None and end < start:
+        raise TwiplabError(f"--end {end:g} is before --start {start:g}")
+    return start, end
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser("log", help="log file tools: recover a crashed log, show what a log holds")
+    p = sub.add_parser(
+        "log",
+        help="log tools: info, cat, plot, trim, merge, recover",
+        description="Look into, cut and repair MCAP logs from the shell.\n\nexamples:\n  "
+        + "\n  ".join(v.split("\n")[0] for v in _EXAMPLES.values()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     verbs = p.add_subparsers(dest="log_command", metavar="VERB")
     verbs.required = True
-    r = verbs.add_parser("recover", help="rewrite everything readable of a cut-short MCAP into a valid file")
+
+    i = _verb(
+        verbs,
+        "info",
+        "what a log holds: size, time span, topics with counts and rates, experiment, device, events",
+        "Describe a log like `ros2 bag info`: file size, wall-clock start and end, duration, per topic the "
+        "message count, rate and time span, the experiment and the settings that differ from the defaults, "
+        "the device (firmware, hash, reset cause), events, link losses, and whether the file is complete. "
+        "Read from the summary section when the file has one (fast); a file cut short is scanned.",
+    )
+    i.add_argument("log", help="MCAP log")
+    i.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+    c = _verb(
+        verbs,
+        "cat",
+        "print the messages of one topic (chosen fields, a time window) as a table, CSV or JSON lines",
+        "Print the messages of one topic, streamed: experiment time t_s and the chosen fields (default: "
+        "all), enum fields by name. The table has a header line; CSV has a header row; JSON lines have "
+        "one object a message.",
+    )
+    c.add_argument("log", help="MCAP log")
+    c.add_argument("topic", help="topic, e.g. /twip/state")
+    c.add_argument("--fields", metavar="A,B", help="comma-separated field names (default: every field)")
+    add_window_options(c)
+    c.add_argument("--every", type=int, default=1, metavar="N", help="print every N-th message only")
+    c.add_argument("--format", choices=("table", "csv", "jsonl"), default="table", help="output format")
+    c.add_argument("--raw-enums", action="store_true", help="print enum fields as numbers, not names")
+
+    pl = _verb(
+        verbs,
+        "plot",
+        "plot fields of a log over experiment time into one figure (PNG, PDF or SVG)",
+        "Plot one or more fields over experiment time, one panel per unit-less field name group (like "
+        "mavgraph). Without -o the figure is shown when a display is available, else written to "
+        "<log>.plot.png.",
+    )
+    pl.add_argument("log", help="MCAP log")
+    pl.add_argument("series", nargs="+", metavar="TOPIC.FIELD", help="e.g. /twip/state.pitch_rad")
+    pl.add_argument("-o", "--output", metavar="FIG", help="figure file: .png, .pdf or .svg")
+    add_window_options(pl, "samples")
+    add_force_option(pl)
+
+    t = _verb(
+        verbs,
+        "trim",
+        "copy a time window and/or some topics of a log into a new log",
+        "Copy the messages between --start and --end (experiment time, inclusive) on the topics matching "
+        "--topics to a new log, keeping schemas, channel and file metadata and attachments.",
+    )
+    t.add_argument("log", help="MCAP log")
+    t.add_argument("-o", "--output", required=True, metavar="OUT.mcap", help="the new log")
+    add_window_options(t, "messages")
+    t.add_argument("--topics", action="append", metavar="GLOB", help="topics to keep, names or globs")
+    add_force_option(t)
+
+    m = _verb(
+        verbs,
+        "merge",
+        "merge several logs into one, in log-time order",
+        "Merge logs into one, in log-time order, keeping schemas, metadata and attachments of every input "
+        "(a topic with the same schema in several inputs becomes one channel).",
+    )
+    m.add_argument("logs", nargs="+", metavar="LOG", help="MCAP logs")
+    m.add_argument("-o", "--output", required=True, metavar="OUT.mcap", help="the merged log")
+    add_force_option(m)
+
+    r = _verb(
+        verbs,
+        "recover",
+        "rewrite everything readable of a cut-short MCAP into a valid file",
+        "Read a log cut short by a crash up to its last complete record and write a complete MCAP file.",
+    )
     r.add_argument("log", help="the MCAP log (e.g. left by a killed daemon)")
-    r.add_argument("-o", "--output", help="output file (default: <log>.recovered.mcap)")
-    i = verbs.add_parser("info", help="topics, message counts, time span and metadata of a log")
-    i.add_argument("log")
+    r.add_argument("-o", "--output", help="output file (default: a new <log>.recovered[_N].mcap)")
+    add_force_option(r)
     return p
 
 
+# -- recover ------------------------------------------------------------------------------------------------
+
+
 def recover(src: Path, dst: Path) -> tuple[int, float, str]:
+    from mcap.writer import CompressionType, Writer
+
+    from twiplab.log.mcap_log import scan_mcap
+
     scan = scan_mcap(src)
     if not scan.channels and not scan.messages:
         raise LogFormatError(f"{src}: nothing readable ({scan.problem})")
@@ -41,10 +165,12 @@ def recover(src: Path, dst: Path) -> tuple[int, float, str]:
             channel_ids[cid] = w.register_channel(ch.topic, ch.message_encoding, schema_ids[key], ch.metadata)
         last = 0
         n = 0
-        for m in scan.messages:
-            if m.channel_id in channel_ids:
-                w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-                last = max(last, m.log_time)
+        for msg in scan.messages:
+            if msg.channel_id in channel_ids:
+                w.add_message(
+                    channel_ids[msg.channel_id], msg.log_time, msg.data, msg.publish_time, msg.sequence
+                )
+                last = max(last, msg.log_time)
                 n += 1
         for name, meta in scan.metadata.items():
             w.add_metadata(name, meta)
@@ -56,24 +182,219 @@ def recover(src: Path, dst: Path) -> tuple[int, float, str]:
     return n, last * 1e-9, scan.problem or "the file was complete"
 
 
+# -- cat ----------------------------------------------------------------------------------------------------
+
+
+def _text_columns(block: Any, fields: list[str], namers: dict[str, Any]) -> list[list[str]]:
+    """Each column of a block as strings: floats in shortest round-trip form, enums by name."""
+    cols: list[list[str]] = [list(map(repr, block.t_s.tolist()))]
+    for name in fields:
+        v = block.columns[name]
+        values = v.tolist() if hasattr(v, "tolist") else list(v)
+        namer = namers.get(name)
+        if namer is not None:
+            cols.append([namer(x) if isinstance(x, int) else str(x) for x in values])
+        elif values and isinstance(values[0], bool):
+            cols.append(["true" if x else "false" for x in values])
+        elif values and isinstance(values[0], float):
+            cols.append(list(map(repr, values)))
+        elif values and isinstance(values[0], bytes):
+            cols.append([x.hex() for x in values])
+        else:
+            cols.append(list(map(str, values)))
+    return cols
+
+
+def _csv_cell(s: str) -> str:
+    return '"' + s.replace('"', '""') + '"' if any(c in s for c in ',"\n') else s
+
+
+def _json_value(x: Any, namer: Any) -> Any:
+    if namer is not None and isinstance(x, int) and not isinstance(x, bool):
+        return namer(x)
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, bytes):
+        return x.hex()
+    return x
+
+
+def cat(args: argparse.Namespace, out: TextIO) -> int:
+    from twiplab.log.inspect import TopicReader
+
+    start, end = check_window(args)
+    if args.every < 1:
+        raise TwiplabError(f"--every {args.every}: must be 1 or more")
+    fields = [f.strip() for f in args.fields.split(",") if f.strip()] if args.fields else None
+    rows = 0
+    seen = 0
+    with TopicReader(args.log, args.topic) as reader:
+        fields = reader.check_fields(fields)
+        namers = {} if args.raw_enums else reader.enum_names
+        header = ["t_s", *fields]
+        if args.format == "csv":
+            out.write(",".join(header) + "\n")
+        elif args.format == "table":
+            out.write("  ".join(f"{h:>14}" for h in header) + "\n")
+        for block in reader.blocks(fields, start, end):
+            n = len(block)
+            if args.every > 1:
+                import numpy as np
+
+                idx = np.flatnonzero((np.arange(seen, seen + n) % args.every) == 0)
+                seen += n
+                if not len(idx):
+                    continue
+                block.t_s = block.t_s[idx]
+                block.columns = {
+                    k: (v[idx] if hasattr(v, "shape") else [v[i] for i in idx.tolist()])
+                    for k, v in block.columns.items()
+                }
+            if args.format == "jsonl":
+                cols = [block.t_s.tolist()] + [
+                    v.tolist() if hasattr(v, "tolist") else list(v) for v in block.columns.values()
+                ]
+                fn = [None] + [namers.get(f) for f in fields]
+                out.write(
+                    "".join(
+                        json.dumps(
+                            {
+                                h: _json_value(x, fn[j])
+                                for j, (h, x) in enumerate(zip(header, row, strict=True))
+                            }
+                        )
+                        + "\n"
+                        for row in zip(*cols, strict=True)
+                    )
+                )
+            else:
+                cols_s = _text_columns(block, fields, namers)
+                if args.format == "csv":
+                    if any(isinstance(v, list) for v in block.columns.values()):
+                        cols_s = [[_csv_cell(s) for s in col] for col in cols_s]
+                    out.write("\n".join(map(",".join, zip(*cols_s, strict=True))) + "\n")
+                else:
+                    out.write(
+                        "\n".join("  ".join(f"{s:>14}" for s in row) for row in zip(*cols_s, strict=True))
+                        + "\n"
+                    )
+            rows += len(block)
+        problem = reader.problem
+    if problem:
+        raise LogFormatError(f"{args.log}: {problem}; the {rows} rows before it were printed")
+    return 0
+
+
+# -- plot ---------------------------------------------------------------------------------------------------
+
+
+def plot(args: argparse.Namespace) -> int:
+    from twiplab.log.inspect import TopicReader
+
+    start, end = check_window(args)
+    if args.output:
+        out = output_path(args.output, force=args.force, inputs=[args.log])
+        if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+            raise TwiplabError(f"{out}: the figure must be .png, .pdf or .svg")
+    else:
+        out = None
+    wanted: dict[str, list[str]] = {}
+    for item in args.series:
+        topic, sep, fieldname = item.rpartition(".")
+        if not sep or not topic.startswith("/") or not fieldname:
+            raise TwiplabError(f"{item}: expected TOPIC.FIELD, e.g. /twip/state.pitch_rad")
+        wanted.setdefault(topic, []).append(fieldname)
+    import numpy as np
+
+    series: list[tuple[str, Any, Any]] = []
+    problems = []
+    for topic, fields in wanted.items():
+        with TopicReader(args.log, topic) as reader:
+            ts, cols = [], {f: [] for f in fields}
+            for block in reader.blocks(fields, start, end):
+                ts.append(block.t_s)
+                for f in fields:
+                    cols[f].append(np.asarray(block.columns[f], dtype=np.float64))
+            if reader.problem:
+                problems.append(reader.problem)
+        t = np.concatenate(ts) if ts else np.zeros(0)
+        for f in fields:
+            series.append((f"{topic}.{f}", t, np.concatenate(cols[f]) if cols[f] else np.zeros(0)))
+    import matplotlib
+
+    show = out is None and _display()
+    if not show:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 4.5), layout="constrained")
+    for label, t, v in series:
+        ax.plot(t, v, label=label, linewidth=0.9)
+    ax.set_xlabel("experiment time t [s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(Path(args.log).name)
+    if show:
+        plt.show()
+        print(f"{args.log}: {', '.join(s[0] for s in series)} shown")
+    else:
+        if out is None:
+            out = derived_path(args.log, ".plot.png")
+        fig.savefig(out, dpi=120)
+        print(f"{out}: {', '.join(f'{s[0]} ({len(s[1])} samples)' for s in series)}")
+    plt.close(fig)
+    if problems:
+        raise LogFormatError(f"{args.log}: {problems[0]}; the figure holds what precedes it")
+    return 0
+
+
+def _display() -> bool:
+    import os
+
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "darwin"
+
+
+# -- run ----------------------------------------------------------------------------------------------------
+
+
 def run(args: argparse.Namespace) -> int:
-    src = Path(args.log)
-    if args.log_command == "recover":
-        dst = output_path(args.output) if args.output else src.with_suffix(".recovered.mcap")
+    verb = args.log_command
+    if verb == "recover":
+        src = Path(args.log)
+        dst = (
+            output_path(args.output, force=args.force, inputs=[src])
+            if args.output
+            else derived_path(src, ".recovered.mcap")
+        )
         n, t_end, why = recover(src, dst)
         print(f"{dst}: {n} messages recovered, up to t = {t_end:.3f} s ({src}: {why})")
         return 0
-    scan = scan_mcap(src)
-    counts: dict[int, list[int]] = {}
-    for m in scan.messages:
-        c = counts.setdefault(m.channel_id, [0, m.log_time, m.log_time])
-        c[0] += 1
-        c[1] = min(c[1], m.log_time)
-        c[2] = max(c[2], m.log_time)
-    print(f"{src}: {'complete' if scan.complete else 'INCOMPLETE: ' + (scan.problem or '')}")
-    for cid, ch in sorted(scan.channels.items(), key=lambda kv: kv[1].topic):
-        n, t0, t1 = counts.get(cid, [0, 0, 0])
-        print(f"  {ch.topic:<24} {ch.schema_name:<28} {n:>8} msgs  {t0 * 1e-9:8.3f} .. {t1 * 1e-9:8.3f} s")
-    for name in scan.metadata:
-        print(f"  metadata: {name}")
+    if verb == "info":
+        from twiplab.log.inspect import format_info, info_json, log_info
+
+        info = log_info(args.log)
+        if args.json:
+            print(json.dumps(info_json(info), ensure_ascii=False, default=str))
+        else:
+            print(format_info(info))
+        if not info.complete:  # what could be read is shown; the file itself is bad input
+            raise LogFormatError(f"{args.log}: {info.problem}")
+        return 0
+    if verb == "cat":
+        return cat(args, sys.stdout)
+    if verb == "plot":
+        return plot(args)
+    from twiplab.log import edit
+
+    if verb == "trim":
+        start, end = check_window(args)
+        dst = output_path(args.output, force=args.force, inputs=[args.log])
+        res = edit.trim(args.log, dst, start_s=start, end_s=end, topics=args.topics)
+    else:
+        dst = output_path(args.output, force=args.force, inputs=args.logs)
+        res = edit.merge(args.logs, dst)
+    span = (
+        "" if res.start_ns is None else f", log time {res.start_ns * 1e-9:.3f} .. {res.end_ns * 1e-9:.3f} s"
+    )
+    print(f"{res.output}: {res.messages} messages on {len(res.topics)} topics{span}")
     return 0

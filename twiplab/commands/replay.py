@@ -22,8 +22,9 @@ from typing import Any
 import yaml
 
 from twiplab.analysis import json_safe
-from twiplab.commands import add_set_option, output_path
+from twiplab.commands import add_force_option, add_set_option
 from twiplab.errors import TwiplabError
+from twiplab.log.paths import derived_path, output_path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -37,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "log", nargs="?", help="MCAP log of `twiplab run` (closed-loop also takes `twiplab sim` logs)"
     )
     p.add_argument("--mode", choices=("controller", "plant", "closed-loop"), default="controller")
-    p.add_argument("-o", "--output", help="closed-loop: the new log (default: <log>.replay.mcap)")
+    p.add_argument("-o", "--output", help="closed-loop: the new log (default: a new <log>.replay[_N].mcap)")
     p.add_argument("--report", metavar="DIR", help="closed-loop: write the overlay report (figures 2-4) here")
     p.add_argument(
         "--horizon",
@@ -61,6 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--check", metavar="YAML", help="check a reference recording's expectations (replay/*.yaml)"
     )
     add_set_option(p)
+    add_force_option(p)
     return p
 
 
@@ -187,7 +189,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.log:
         raise TwiplabError("replay: give a LOG (or --check replay/NAME.yaml)")
     if args.mode == "closed-loop":
-        out = output_path(args.output) if args.output else Path(args.log).with_suffix(".replay.mcap")
+        out = (
+            output_path(args.output, force=args.force, inputs=[args.log])
+            if args.output
+            else derived_path(args.log, ".replay.mcap")
+        )
         res: Any = r.replay_closed_loop(args.log, args.overrides, out, report_dir=args.report)
         if args.json:
             print(json.dumps(json_safe(res.to_json())))

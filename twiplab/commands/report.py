@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from twiplab.errors import LogFormatError, TwiplabError
+from twiplab.commands import add_force_option
+from twiplab.errors import LogFormatError
+from twiplab.log.paths import output_dir
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -23,16 +24,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("logs", nargs="+", help="MCAP logs (several are overlaid in one set of figures)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created)")
+    add_force_option(p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from twiplab.report import run_from_log, write_report
+    from twiplab.report import FIGURES, run_from_log, write_report
     from twiplab.view.fastlog import load_log, what_is_wrong
 
-    out = Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise TwiplabError(f"{out}: exists and is not a directory")
+    names = [*FIGURES, "summary.json", "summary.md"]
+    out = output_dir(args.output, names, force=args.force, inputs=args.logs)
     topics = ["/twip/state", "/twip/control", "/twip/actuator", "/link/stats"]
     runs = []
     errors: list[str] = []  # one line per bad log; the others are still reported

@@ -10,13 +10,13 @@ from typing import Any
 
 from twiplab import protocol as p
 from twiplab.analysis import format_summary, json_safe
-from twiplab.commands import add_set_option, output_path
-from twiplab.commands.sim import default_log_path
+from twiplab.commands import add_force_option, add_set_option
 from twiplab.config import Experiment, load_experiment
 from twiplab.control import make_controller
 from twiplab.daemon import Daemon, HandshakeError
 from twiplab.link import CanLink, SerialLink
 from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
+from twiplab.log.paths import default_log_path, output_path
 from twiplab.log.records import META_EXPERIMENT, META_RUN, META_SUMMARY
 from twiplab.log.threaded import ThreadedSink
 from twiplab.transport import CanTransport, SerialTransport
@@ -25,9 +25,10 @@ from twiplab.transport import CanTransport, SerialTransport
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p_ = sub.add_parser("run", help="run an experiment on the robot (or the simulated STM32) and log it")
     p_.add_argument("experiment", help="experiment YAML file")
-    p_.add_argument("-o", "--output", help="log file (default: runs/<name>_<date-time>.mcap)")
+    p_.add_argument("-o", "--output", help="log file (default: a new runs/<name>_<date-time>[_N].mcap)")
     p_.add_argument("--view", choices=["off", "spawn", "connect", "serve", "save"], help="override view.mode")
     add_set_option(p_)
+    add_force_option(p_)
     return p_
 
 
@@ -83,10 +84,9 @@ def run(args: argparse.Namespace) -> int:
     if exp.controller.type != "none":
         make_controller(exp)  # a design error is reported before anything is opened
     if args.output:
-        out = output_path(args.output)
+        out = output_path(args.output, force=args.force, inputs=[args.experiment])
     else:
         out = default_log_path(exp.name)
-        out.parent.mkdir(parents=True, exist_ok=True)
     link, truth, _server = open_link(exp)  # a missing or busy port is one line, exit 2, nothing written
     writer = LogWriter(out)
     # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in lockstep

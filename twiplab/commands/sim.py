@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 from twiplab.analysis import format_summary
-from twiplab.commands import add_set_option, output_path
+from twiplab.commands import add_force_option, add_set_option
 from twiplab.config import load_experiment
 from twiplab.control import make_controller
+from twiplab.log.paths import default_log_path, output_path
 from twiplab.log.sim_log import write_sim_log
 from twiplab.sim import simulate
 
@@ -18,7 +18,7 @@ from twiplab.sim import simulate
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="simulate the closed loop (nonlinear plant, RK4) and write an MCAP log")
     p.add_argument("experiment", help="experiment YAML file")
-    p.add_argument("-o", "--output", help="log file (default: runs/<name>_<date-time>.mcap)")
+    p.add_argument("-o", "--output", help="log file (default: a new runs/<name>_<date-time>[_N].mcap)")
     p.add_argument(
         "--view",
         choices=("off", "spawn", "connect", "serve", "save"),
@@ -26,22 +26,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "connect to view.url, serve a web viewer on view.bind, save <log>.rrd, or off",
     )
     add_set_option(p)
+    add_force_option(p)
     return p
-
-
-def default_log_path(name: str) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{name}_{stamp}.mcap"
 
 
 def run(args: argparse.Namespace) -> int:
     exp = load_experiment(args.experiment, args.overrides)
     controller = make_controller(exp)  # design errors surface before anything is written
     if args.output:
-        out = output_path(args.output)
+        out = output_path(args.output, force=args.force, inputs=[args.experiment])
     else:
         out = default_log_path(exp.name)
-        out.parent.mkdir(parents=True, exist_ok=True)
     from twiplab.view.live import make_live_sink
 
     live = make_live_sink(exp.view, out, mode=args.view, recording_name=f"{exp.name} · {controller.kind}")

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from twiplab.commands import output_path
+from twiplab.commands import add_force_option
 from twiplab.errors import LogFormatError
+from twiplab.log.paths import derived_path, output_path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -46,6 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="rate of the 3D robot's pose and colour (default 50 Hz; 0 = every sample); series are never "
         "decimated",
     )
+    add_force_option(p)
     return p
 
 
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
-        out = output_path(args.save)
+        out = output_path(args.save, force=args.force, inputs=[args.log])
     log = load_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
     view_cfg = (log.experiment().get("view") or {}) if log.metadata else {}
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         mode = "serve" if args.serve else ("connect" if args.connect is not None else "spawn")
         rrd = rrd_beside(args.log)  # where a fallback to save writes
         if rrd.exists():  # e.g. the live view's recording of this run: keep it
-            rrd = rrd.with_suffix(".view.rrd")
+            rrd = derived_path(args.log, ".view.rrd")
     url = args.connect or view_cfg.get("url") or None
     target = resolve(
         mode, rrd_path=rrd, url=url, bind=bind, grpc_port=grpc_port, web_port=web_port, stderr=sys.stderr

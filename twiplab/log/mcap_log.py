@@ -309,11 +309,16 @@ class LogWriter:
 
 
 def experiment_metadata(exp: Any) -> dict[str, str]:
+    from twiplab.log.inspect import changed_settings
+
+    resolved = exp.resolved()
     return {
         "name": exp.name,
         "source": exp.source,
         "yaml": exp.text,
-        "resolved": json.dumps(exp.resolved(), sort_keys=True),
+        "resolved": json.dumps(resolved, sort_keys=True),
+        # what `twiplab log info` shows without importing the configuration: [value, default] per key
+        "changed": json.dumps(changed_settings(resolved, type(exp)().resolved()), sort_keys=True),
     }
 
 

@@ -1,0 +1,1383 @@
+"""What a log holds, read from its MCAP summary: ``twiplab log info`` and the streaming reader of ``log cat``.
+
+``log_info`` reads the summary section through the ``mcap`` library (statistics, channels, chunk indexes,
+metadata and attachment indexes) and the few messages it shows (events, device info, the last link
+statistics) from only the chunks that hold them, found by the chunk indexes' message-index offsets: a
+10-minute log is described without decompressing it. A file without a summary (cut short by a crash) or
+without message indexes is scanned instead, chunk by chunk, and the answer says so.
+
+``iter_blocks`` streams the messages of one topic in blocks (one per chunk), each decoded in bulk with numpy
+when the records have a fixed layout (twiplab's own records), through a small protobuf wire decoder
+otherwise. Names of enum values come from the schema's enum types.
+
+The schema decoder here is a few lines of protobuf wire format (descriptors are protobuf messages too):
+``log info`` must answer in a fraction of a second, and the protobuf runtime alone takes longer to import.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from twiplab.errors import LogFormatError
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_CHUNK, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x06, 0x05, 0x07
+
+# =========================================================================================================
+# protobuf wire format: descriptors and messages
+# =========================================================================================================
+
+# FieldDescriptorProto.Type
+_T_DOUBLE, _T_FLOAT, _T_INT64, _T_UINT64, _T_INT32, _T_FIXED64, _T_FIXED32, _T_BOOL = 1, 2, 3, 4, 5, 6, 7, 8
+_T_STRING, _T_MESSAGE, _T_BYTES, _T_UINT32, _T_ENUM = 9, 11, 12, 13, 14
+_T_SFIXED32, _T_SFIXED64, _T_SINT32, _T_SINT64 = 15, 16, 17, 18
+# fixed-width types: numpy dtype of the value after the tag
+_FIXED_NUMPY = {
+    _T_DOUBLE: "<f8",
+    _T_FLOAT: "<f4",
+    _T_FIXED64: "<u8",
+    _T_SFIXED64: "<i8",
+    _T_FIXED32: "<u4",
+    _T_SFIXED32: "<i4",
+}
+
+
+def _varint(buf: bytes, pos: int) -> tuple[int, int]:
+    result = shift = 0
+    while True:
+        b = buf[pos]
+        pos += 1
+        result |= (b & 0x7F) << shift
+        if b < 0x80:
+            return result, pos
+        shift += 7
+
+
+def _fields(buf: bytes) -> Iterator[tuple[int, int, Any]]:
+    """(field number, wire type, raw value) of a protobuf message; raises ValueError on a malformed one."""
+    pos, end = 0, len(buf)
+    try:
+        while pos < end:
+            key, pos = _varint(buf, pos)
+            num, wt = key >> 3, key & 7
+            if wt == 0:
+                v, pos = _varint(buf, pos)
+            elif wt == 1:
+                v = buf[pos : pos + 8]
+                pos += 8
+            elif wt == 2:
+                n, pos = _varint(buf, pos)
+                v = buf[pos : pos + n]
+                pos += n
+            elif wt == 5:
+                v = buf[pos : pos + 4]
+                pos += 4
+            else:
+                raise ValueError(f"wire type {wt}")
+            if pos > end:
+                raise ValueError("field runs past the message")
+            yield num, wt, v
+    except IndexError:
+        raise ValueError("message cut short") from None
+
+
+@dataclass(frozen=True)
+class PbField:
+    name: str
+    number: int
+    type: int
+    type_name: str = ""  # enums: the enum's full name
+    repeated: bool = False
+
+
+@dataclass(frozen=True)
+class PbMessage:
+    """A message type read from a ``FileDescriptorSet`` schema: fields and the value names of its enums."""
+
+    full_name: str
+    fields: tuple[PbField, ...]
+    enums: dict[str, dict[int, str]]  # field name -> {value: name}
+
+    def decode(self, data: bytes) -> dict[str, Any]:
+        """One message to ``{field: value}`` (proto3: absent fields take their default)."""
+        by_num = {f.number: f for f in self.fields}
+        out: dict[str, Any] = {f.name: _default(f) for f in self.fields}
+        for num, wt, raw in _fields(data):
+            f = by_num.get(num)
+            if f is None:
+                continue
+            out[f.name] = _value(f, wt, raw)
+        return out
+
+    def fixed_dtype(self) -> Any | None:
+        """The numpy dtype of a message with every field present, in order, fixed width (what twiplab's
+        writer writes); None if a field has no fixed width."""
+        import numpy as np
+
+        parts: list[tuple[str, str]] = []
+        for i, f in enumerate(self.fields):
+            key = (f.number << 3) | (1 if f.type in (_T_DOUBLE, _T_FIXED64, _T_SFIXED64) else 5)
+            if f.repeated:
+                return None
+            if f.type in _FIXED_NUMPY:
+                code = _FIXED_NUMPY[f.type]
+            elif f.type in (_T_BOOL, _T_ENUM, _T_UINT32, _T_INT32):  # one-byte varint when < 128
+                key = f.number << 3
+                code = "?" if f.type == _T_BOOL else "u1"
+            else:
+                return None
+            parts.append((f"_tag{i}", f"V{len(_encode_varint(key))}"))
+            parts.append((f.name, code))
+        return np.dtype(parts)
+
+    def tags(self) -> list[bytes]:
+        out = []
+        for f in self.fields:
+            wide = f.type in (_T_DOUBLE, _T_FIXED64, _T_SFIXED64)
+            wt = (1 if wide else 5) if f.type in _FIXED_NUMPY else 0
+            out.append(_encode_varint((f.number << 3) | wt))
+        return out
+
+
+def _encode_varint(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        out.append(b | (0x80 if v else 0))
+        if not v:
+            return bytes(out)
+
+
+def _default(f: PbField) -> Any:
+    if f.repeated:
+        return []
+    if f.type in (_T_DOUBLE, _T_FLOAT):
+        return 0.0
+    if f.type == _T_BOOL:
+        return False
+    if f.type == _T_STRING:
+        return ""
+    if f.type == _T_BYTES:
+        return b""
+    return 0
+
+
+def _zigzag(v: int) -> int:
+    return (v >> 1) ^ -(v & 1)
+
+
+def _value(f: PbField, wt: int, raw: Any) -> Any:
+    t = f.type
+    if wt == 0:
+        if t == _T_BOOL:
+            return bool(raw)
+        if t in (_T_SINT32, _T_SINT64):
+            return _zigzag(raw)
+        if t in (_T_INT32, _T_INT64, _T_ENUM) and raw >= 1 << 63:
+            return raw - (1 << 64)
+        return raw
+    if wt == 1:
+        code = {_T_DOUBLE: "<d", _T_FIXED64: "<Q", _T_SFIXED64: "<q"}.get(t, "<Q")
+        return struct.unpack(code, raw)[0]
+    if wt == 5:
+        code = {_T_FLOAT: "<f", _T_FIXED32: "<I", _T_SFIXED32: "<i"}.get(t, "<I")
+        return struct.unpack(code, raw)[0]
+    if t == _T_STRING:
+        return bytes(raw).decode("utf-8", "replace")
+    return bytes(raw)
+
+
+def message_type(schema_name: str, schema_data: bytes) -> PbMessage:
+    """The message ``schema_name`` of a serialized ``FileDescriptorSet`` (MCAP protobuf schema)."""
+    messages: dict[str, list[tuple[int, Any]]] = {}
+    enums: dict[str, dict[int, str]] = {}
+
+    def walk_message(data: bytes, prefix: str) -> None:
+        name, fields = "", []
+        nested, nested_enums = [], []
+        for num, _, v in _fields(data):
+            if num == 1:
+                name = bytes(v).decode()
+            elif num == 2:
+                fields.append(v)
+            elif num == 3:
+                nested.append(v)
+            elif num == 4:
+                nested_enums.append(v)
+        full = f"{prefix}.{name}" if prefix else name
+        messages[full] = fields
+        for e in nested_enums:
+            walk_enum(e, full)
+        for n in nested:
+            walk_message(n, full)
+
+    def walk_enum(data: bytes, prefix: str) -> None:
+        name, values = "", {}
+        for num, _, v in _fields(data):
+            if num == 1:
+                name = bytes(v).decode()
+            elif num == 2:
+                vname, vnum = "", 0
+                for n2, _, v2 in _fields(v):
+                    if n2 == 1:
+                        vname = bytes(v2).decode()
+                    elif n2 == 2:
+                        vnum = v2 - (1 << 64) if v2 >= 1 << 63 else v2
+                values[vnum] = vname
+        enums[f"{prefix}.{name}" if prefix else name] = values
+
+    try:
+        for num, _, fdp in _fields(schema_data):
+            if num != 1:
+                continue
+            package = ""
+            parts = list(_fields(fdp))
+            for n, _, v in parts:
+                if n == 2:
+                    package = bytes(v).decode()
+            for n, _, v in parts:
+                if n == 4:
+                    walk_message(v, package)
+                elif n == 5:
+                    walk_enum(v, package)
+        raw_fields = messages[schema_name]
+    except (ValueError, UnicodeDecodeError, KeyError) as exc:
+        raise ValueError(f"schema {schema_name!r} unusable: {exc}") from None
+    out: list[PbField] = []
+    enum_names: dict[str, dict[int, str]] = {}
+    for fd in raw_fields:
+        name, number, ftype, tname, label = "", 0, 0, "", 1
+        for n, _, v in _fields(fd):
+            if n == 1:
+                name = bytes(v).decode()
+            elif n == 3:
+                number = v
+            elif n == 4:
+                label = v
+            elif n == 5:
+                ftype = v
+            elif n == 6:
+                tname = bytes(v).decode().lstrip(".")
+        out.append(PbField(name, number, ftype, tname, label == 3))
+        if ftype == _T_ENUM and tname in enums:
+            enum_names[name] = enums[tname]
+    return PbMessage(schema_name, tuple(out), enum_names)
+
+
+# =========================================================================================================
+# the summary, chunks and message indexes
+# =========================================================================================================
+
+
+@dataclass
+class Channel:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+
+
+@dataclass
+class Chunk:
+    start_ns: int
+    end_ns: int
+    offset: int
+    length: int
+    message_index_offsets: dict[int, int]
+    message_index_length: int
+    compression: str
+    compressed_size: int
+    uncompressed_size: int
+
+
+@dataclass
+class Summary:
+    """What the summary section says (None: the file has no summary)."""
+
+    library: str
+    profile: str
+    channels: dict[int, Channel]
+    counts: dict[int, int]
+    message_count: int
+    start_ns: int
+    end_ns: int
+    chunks: list[Chunk]
+    metadata: dict[str, dict[str, str]]
+    attachments: list[tuple[str, str, int]]  # name, media type, size
+
+    @property
+    def has_message_indexes(self) -> bool:
+        return bool(self.chunks) and all(
+            c.message_index_offsets or c.uncompressed_size == 0 for c in self.chunks
+        )
+
+
+def _open(path: Path) -> IO[bytes]:
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed by the caller
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise LogFormatError(f"{path}: is a directory, expected an .mcap log") from None
+    except PermissionError:
+        raise LogFormatError(f"{path}: permission denied") from None
+    head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        f.close()
+        kind = "empty" if not head else "not an MCAP file (no MCAP magic at the start)"
+        raise LogFormatError(f"{path}: {kind}")
+    return f
+
+
+def read_summary(f: IO[bytes]) -> Summary | None:
+    """The summary section through the ``mcap`` library, or None when the file has none (cut short)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import SeekingReader
+
+    try:
+        f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            return None
+        f.seek(0)
+        reader = SeekingReader(f, validate_crcs=False)
+        header = reader.get_header()
+        s = reader.get_summary()
+        if s is None:
+            return None
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except (McapError, struct.error, ValueError, EOFError, OSError):
+        return None
+    channels = {}
+    for cid, ch in s.channels.items():
+        sc = s.schemas.get(ch.schema_id)
+        channels[cid] = Channel(
+            cid,
+            ch.topic,
+            ch.message_encoding,
+            sc.name if sc else "",
+            sc.encoding if sc else "",
+            bytes(sc.data) if sc else b"",
+        )
+    stats = s.statistics
+    chunks = sorted(
+        (
+            Chunk(
+                c.message_start_time,
+                c.message_end_time,
+                c.chunk_start_offset,
+                c.chunk_length,
+                dict(c.message_index_offsets),
+                c.message_index_length,
+                c.compression,
+                c.compressed_size,
+                c.uncompressed_size,
+            )
+            for c in s.chunk_indexes
+        ),
+        key=lambda c: (c.start_ns, c.offset),
+    )
+    attachments = [(a.name, a.media_type, a.data_size) for a in s.attachment_indexes]
+    return Summary(
+        header.library,
+        header.profile,
+        channels,
+        dict(stats.channel_message_counts) if stats else {},
+        stats.message_count if stats else 0,
+        stats.message_start_time if stats else 0,
+        stats.message_end_time if stats else 0,
+        chunks,
+        metadata,
+        attachments,
+    )
+
+
+_dctx: Any = None
+
+
+def _decompress(compression: str, raw: bytes, size: int) -> bytes:
+    global _dctx
+    if compression == "zstd":
+        if _dctx is None:
+            import zstandard
+
+            _dctx = zstandard.ZstdDecompressor()
+        return _dctx.decompress(raw, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(raw)
+    if compression == "":
+        return raw
+    raise ValueError(f"unsupported chunk compression {compression!r}")
+
+
+def chunk_data(f: IO[bytes], chunk: Chunk) -> bytes:
+    """The decompressed records of a chunk."""
+    f.seek(chunk.offset)
+    rec = f.read(chunk.length)
+    # opcode(1) length(8) start(8) end(8) uncompressed size(8) crc(4) compression(str) records(u64 + bytes)
+    pos = 9 + 8 + 8 + 8 + 4
+    (n,) = struct.unpack_from("<I", rec, pos)
+    compression = rec[pos + 4 : pos + 4 + n].decode()
+    pos += 4 + n
+    (rlen,) = struct.unpack_from("<Q", rec, pos)
+    return _decompress(compression, rec[pos + 8 : pos + 8 + rlen], chunk.uncompressed_size)
+
+
+def message_index(f: IO[bytes], chunk: Chunk, channel_id: int) -> list[tuple[int, int]]:
+    """(log_time, offset in the decompressed chunk) of each message of a channel in a chunk (file order)."""
+    body = _message_index_bytes(f, chunk, channel_id)
+    pairs = list(struct.iter_unpack("<QQ", body))
+    pairs.sort(key=lambda p: p[1])
+    return pairs
+
+
+def _message_index_bytes(f: IO[bytes], chunk: Chunk, channel_id: int) -> bytes:
+    off = chunk.message_index_offsets.get(channel_id)
+    if off is None:
+        return b""
+    f.seek(off)
+    head = f.read(9 + 2 + 4)
+    op, _length, _cid, nbytes = struct.unpack("<BQHI", head)
+    if op != _OP_MESSAGE_INDEX:
+        raise ValueError(f"no message index at byte {off}")
+    return f.read(nbytes)
+
+
+def message_index_arrays(f: IO[bytes], chunk: Chunk, channel_ids: Iterable[int]) -> tuple[Any, Any]:
+    """numpy (log times, offsets) of the messages of some channels in a chunk, in file order."""
+    import numpy as np
+
+    body = b"".join(_message_index_bytes(f, chunk, cid) for cid in channel_ids)
+    arr = np.frombuffer(body, dtype=np.dtype([("t", "<u8"), ("o", "<u8")]))
+    times, offsets = arr["t"].astype(np.int64), arr["o"].astype(np.int64)
+    if len(offsets) > 1 and not (offsets[1:] > offsets[:-1]).all():
+        order = np.argsort(offsets, kind="stable")
+        times, offsets = times[order], offsets[order]
+    return times, offsets
+
+
+def chunk_messages(data: bytes, offsets: Iterable[int]) -> Iterator[tuple[int, int, bytes]]:
+    """(log_time, sequence, payload) of the Message records at ``offsets`` of a decompressed chunk."""
+    for o in offsets:
+        _op, length, _cid, seq, lt = struct.unpack_from("<BQHIQ", data, o)
+        yield lt, seq, data[o + 31 : o + 9 + length]
+
+
+def walk_chunk(data: bytes) -> Iterator[tuple[int, int, int, int]]:
+    """(channel id, log_time, record offset, record size) of every Message record of a decompressed chunk."""
+    pos, end = 0, len(data)
+    unpack = struct.unpack_from
+    while pos + 9 <= end:
+        op, length = unpack("<BQ", data, pos)
+        if op == _OP_MESSAGE:
+            cid, _seq, lt = unpack("<HIQ", data, pos + 9)
+            yield cid, lt, pos, 9 + length
+        pos += 9 + length
+
+
+# =========================================================================================================
+# log info
+# =========================================================================================================
+
+
+@dataclass
+class TopicInfo:
+    topic: str
+    schema: str
+    encoding: str
+    count: int
+    first_ns: int | None
+    last_ns: int | None
+
+    @property
+    def span_s(self) -> float:
+        return 0.0 if self.first_ns is None or self.last_ns is None else (self.last_ns - self.first_ns) * 1e-9
+
+    @property
+    def rate_hz(self) -> float | None:
+        return (self.count - 1) / self.span_s if self.count > 1 and self.span_s > 0 else None
+
+
+@dataclass
+class LogInfo:
+    path: Path
+    size_bytes: int
+    complete: bool
+    problem: str | None
+    read_from: str  # "summary" or "scan"
+    library: str
+    start_ns: int | None
+    end_ns: int | None
+    wall_start_ns: int | None
+    wall_end_ns: int | None
+    message_count: int
+    chunks: int
+    compression: dict[str, int]
+    compressed_bytes: int
+    uncompressed_bytes: int
+    topics: list[TopicInfo]
+    metadata: dict[str, dict[str, str]]
+    attachments: list[tuple[str, str, int]]
+    experiment: str | None
+    kind: str | None
+    changed_settings: dict[str, Any] | None
+    device: dict[str, Any] | None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    link: dict[str, Any] | None = None
+    summary: dict[str, Any] | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) * 1e-9
+
+
+def flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` → ``{"a.b": 1}`` (lists are values)."""
+    out: dict[str, Any] = {}
+    if isinstance(data, dict):
+        for k, v in data.items():
+            out.update(flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    else:
+        out[prefix] = data
+    return out
+
+
+def changed_settings(resolved: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """Dotted key → ``[value, default]`` of every setting of ``resolved`` that differs from ``defaults``
+    (``name`` and ``description`` are not settings)."""
+    a, b = flatten(resolved), flatten(defaults)
+    skip = ("name", "description")
+    return {k: [v, b.get(k)] for k, v in sorted(a.items()) if k not in skip and b.get(k, object()) != v}
+
+
+def _experiment_changes(meta: dict[str, str]) -> dict[str, Any] | None:
+    if "changed" in meta:  # written with the log
+        try:
+            return dict(json.loads(meta["changed"]))
+        except (ValueError, TypeError):
+            return None
+    if "resolved" not in meta:
+        return None
+    try:
+        from twiplab.config import Experiment
+
+        return changed_settings(json.loads(meta["resolved"]), Experiment().resolved())
+    except Exception:  # a log of another version: the difference cannot be computed, say nothing
+        return None
+
+
+DEVICE_TOPIC = "/wire/device_info"
+EVENT_TOPICS = ("/twip/event", "/wire/event")
+LINK_TOPIC = "/link/stats"
+_LINK_FIELDS = (
+    "frames_ok",
+    "crc_errors",
+    "framing_errors",
+    "unknown_ids",
+    "oversize_frames",
+    "length_errors",
+    "sequence_gaps",
+    "telemetry_received",
+    "telemetry_lost",
+    "commands_sent",
+)
+_MAX_EVENTS = 200
+
+
+class _Decoders:
+    def __init__(self, channels: dict[int, Channel]) -> None:
+        self.channels = channels
+        self.types: dict[int, PbMessage | None] = {}
+        self.namers: dict[int, dict[str, Any]] = {}
+
+    def decode(self, cid: int, data: bytes) -> dict[str, Any] | None:
+        if cid not in self.types:
+            ch = self.channels[cid]
+            try:
+                self.types[cid] = (
+                    message_type(ch.schema_name, ch.schema_data) if ch.schema_encoding == "protobuf" else None
+                )
+            except ValueError:
+                self.types[cid] = None
+        t = self.types[cid]
+        if t is None:
+            return None
+        try:
+            values = t.decode(data)
+        except ValueError:
+            return None
+        if cid not in self.namers:
+            kinds = {**protocol_enums(t.full_name), **t.enums}
+            self.namers[cid] = {name: _namer(kind) for name, kind in kinds.items()}
+        for name, namer in self.namers[cid].items():
+            if isinstance(values.get(name), int):
+                values[name] = namer(values[name])
+        return values
+
+
+def _interesting(channels: dict[int, Channel]) -> dict[int, str]:
+    want = {DEVICE_TOPIC: "device", LINK_TOPIC: "link", **dict.fromkeys(EVENT_TOPICS, "event")}
+    return {cid: want[ch.topic] for cid, ch in channels.items() if ch.topic in want}
+
+
+def log_info(path: str | Path) -> LogInfo:
+    """Describe a log: from its summary when it has one with message indexes, else by scanning it."""
+    p = Path(path)
+    f = _open(p)
+    with f:
+        size = os.fstat(f.fileno()).st_size
+        summary = read_summary(f)
+        if summary is not None and summary.has_message_indexes:
+            info = _from_summary(p, f, size, summary)
+        else:
+            info = _from_scan(p, f, size, summary)
+    run = info.metadata.get("twiplab.run", {})
+    exp = info.metadata.get("twiplab.experiment", {})
+    info.kind = run.get("kind")
+    info.experiment = exp.get("name")
+    info.changed_settings = _experiment_changes(exp)
+    if "twiplab.summary" in info.metadata:
+        try:
+            info.summary = json.loads(info.metadata["twiplab.summary"].get("json", "null"))
+        except ValueError:
+            info.summary = None
+    if info.start_ns is not None:
+        if info.start_ns > 10**17:  # log_time is wall-clock time (ns since the Unix epoch)
+            info.wall_start_ns, info.wall_end_ns = info.start_ns, info.end_ns
+        elif run.get("start_unix_ns", "").isdigit():  # log_time is experiment time; the start is in metadata
+            w0 = int(run["start_unix_ns"])
+            info.wall_start_ns, info.wall_end_ns = w0 + info.start_ns, w0 + (info.end_ns or 0)
+    return info
+
+
+def _base(p: Path, size: int, summary: Summary | None) -> LogInfo:
+    return LogInfo(
+        path=p,
+        size_bytes=size,
+        complete=summary is not None,
+        problem=None,
+        read_from="summary",
+        library=summary.library if summary else "",
+        start_ns=None,
+        end_ns=None,
+        wall_start_ns=None,
+        wall_end_ns=None,
+        message_count=0,
+        chunks=0,
+        compression={},
+        compressed_bytes=0,
+        uncompressed_bytes=0,
+        topics=[],
+        metadata=summary.metadata if summary else {},
+        attachments=summary.attachments if summary else [],
+        experiment=None,
+        kind=None,
+        changed_settings=None,
+        device=None,
+    )
+
+
+def _note(info: LogInfo, what: str, cid: int, lt: int, values: dict[str, Any] | None, topic: str) -> None:
+    if values is None:
+        return
+    if what == "device":
+        if info.device is None:
+            info.device = values
+    elif what == "link":
+        info.link = {k: values[k] for k in _LINK_FIELDS if k in values}
+    elif len(info.events) < _MAX_EVENTS:
+        info.events.append({"topic": topic, "log_time_ns": lt, **values})
+
+
+def _from_summary(p: Path, f: IO[bytes], size: int, s: Summary) -> LogInfo:
+    info = _base(p, size, s)
+    info.message_count = s.message_count
+    info.start_ns, info.end_ns = (s.start_ns, s.end_ns) if s.message_count else (None, None)
+    info.chunks = len(s.chunks)
+    for c in s.chunks:
+        info.compression[c.compression or "none"] = info.compression.get(c.compression or "none", 0) + 1
+        info.compressed_bytes += c.compressed_size
+        info.uncompressed_bytes += c.uncompressed_size
+    holding: dict[int, list[Chunk]] = {}
+    for c in s.chunks:
+        for cid in c.message_index_offsets:
+            holding.setdefault(cid, []).append(c)
+    for cid, ch in sorted(s.channels.items(), key=lambda kv: kv[1].topic):
+        chunks = holding.get(cid, [])
+        first = last = None
+        for c in chunks:  # by start time: stop once no later chunk can hold an earlier message
+            if first is not None and c.start_ns > first:
+                break
+            times = [t for t, _ in message_index(f, c, cid)]
+            if times:
+                first = min(times) if first is None else min(first, *times)
+        for c in sorted(chunks, key=lambda c: c.end_ns, reverse=True):
+            if last is not None and c.end_ns < last:
+                break
+            times = [t for t, _ in message_index(f, c, cid)]
+            if times:
+                last = max(times) if last is None else max(last, *times)
+        info.topics.append(
+            TopicInfo(ch.topic, ch.schema_name, ch.message_encoding, s.counts.get(cid, 0), first, last)
+        )
+    dec = _Decoders(s.channels)
+    for cid, what in _interesting(s.channels).items():
+        chunks = holding.get(cid, [])
+        if what == "link":
+            chunks = sorted(chunks, key=lambda c: c.end_ns)[-1:]
+        elif what == "device":
+            chunks = chunks[:1]
+        for c in chunks:
+            data = chunk_data(f, c)
+            offsets = [o for _, o in message_index(f, c, cid)]
+            for lt, _seq, payload in chunk_messages(data, offsets):
+                _note(info, what, cid, lt, dec.decode(cid, payload), s.channels[cid].topic)
+    info.events.sort(key=lambda e: e["log_time_ns"])
+    return info
+
+
+def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
+    """Walk every record (the file has no summary or no message indexes)."""
+    info = _base(p, size, s)
+    info.read_from = "scan"
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    channels: dict[int, Channel] = dict(s.channels) if s else {}
+    counts: dict[int, list[int]] = {}
+    metadata: dict[str, dict[str, str]] = dict(info.metadata)
+    dec = _Decoders(channels)
+    interesting = _interesting(channels)
+    f.seek(0)
+    data = f.read()
+    pos = len(MCAP_MAGIC)
+    end_ok = pos
+
+    def message(cid: int, lt: int, buf: bytes, o: int, rs: int) -> None:
+        c = counts.get(cid)
+        if c is None:
+            counts[cid] = [1, lt, lt]
+        else:
+            c[0] += 1
+            if lt < c[1]:
+                c[1] = lt
+            if lt > c[2]:
+                c[2] = lt
+        what = interesting.get(cid)
+        if what is not None:
+            _note(info, what, cid, lt, dec.decode(cid, buf[o + 31 : o + rs]), channels[cid].topic)
+
+    def other(op: int, buf: bytes, s0: int, e0: int) -> None:
+        if op == 0x03:
+            (sid,) = struct.unpack_from("<H", buf, s0)
+            rest = _strings(buf, s0 + 2, 2)
+            (n,) = struct.unpack_from("<I", buf, rest[-1])
+            schemas[sid] = (rest[0], rest[1], bytes(buf[rest[-1] + 4 : rest[-1] + 4 + n]))
+        elif op == 0x04:
+            cid, sid = struct.unpack_from("<HH", buf, s0)
+            topic, menc, _ = _strings(buf, s0 + 4, 2)
+            if cid not in channels:
+                sname, senc, sdata = schemas.get(sid, ("", "", b""))
+                channels[cid] = Channel(cid, topic, menc, sname, senc, sdata)
+                interesting.clear()
+                interesting.update(_interesting(channels))
+
+    complete = False
+    try:
+        while pos < len(data):
+            if pos + 9 > len(data):
+                raise EOFError
+            op, length = struct.unpack_from("<BQ", data, pos)
+            s0, e0 = pos + 9, pos + 9 + length
+            if e0 > len(data):
+                raise EOFError
+            if op == _OP_CHUNK:
+                hdr = s0 + 8 + 8
+                (usize,) = struct.unpack_from("<Q", data, hdr)
+                (n,) = struct.unpack_from("<I", data, hdr + 12)
+                comp = data[hdr + 16 : hdr + 16 + n].decode()
+                rp = hdr + 16 + n
+                (rlen,) = struct.unpack_from("<Q", data, rp)
+                inner = _decompress(comp, data[rp + 8 : rp + 8 + rlen], usize)
+                info.chunks += 1
+                info.compression[comp or "none"] = info.compression.get(comp or "none", 0) + 1
+                info.compressed_bytes += rlen
+                info.uncompressed_bytes += usize
+                ip = 0
+                while ip + 9 <= len(inner):
+                    iop, ilen = struct.unpack_from("<BQ", inner, ip)
+                    if ip + 9 + ilen > len(inner):
+                        raise EOFError
+                    if iop == _OP_MESSAGE:
+                        cid, _seq, lt = struct.unpack_from("<HIQ", inner, ip + 9)
+                        message(cid, lt, inner, ip, 9 + ilen)
+                    else:
+                        other(iop, inner, ip + 9, ip + 9 + ilen)
+                    ip += 9 + ilen
+            elif op == _OP_MESSAGE:
+                cid, _seq, lt = struct.unpack_from("<HIQ", data, s0)
+                message(cid, lt, data, pos, 9 + length)
+            elif op == 0x0C:
+                name, after = _strings(data, s0, 1)
+                metadata[name] = _strmap(data, after)
+            elif op == 0x01:
+                info.library = _strings(data, s0, 2)[1]
+            elif op in (0x0F, 0x02):
+                complete = True
+                break
+            else:
+                other(op, data, s0, e0)
+            pos = e0
+            end_ok = e0
+    except EOFError:
+        info.problem = f"file ends inside a record at byte {end_ok} of {size} (cut short)"
+    except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        info.problem = f"unreadable record after byte {end_ok}: {exc}"
+    else:
+        if not complete:
+            info.problem = f"no footer: the file ends at byte {size} without a summary (cut short?)"
+    info.complete = complete and info.problem is None
+    info.metadata = metadata
+    for cid, ch in sorted(channels.items(), key=lambda kv: kv[1].topic):
+        n, t0, t1 = counts.get(cid, [0, None, None])
+        info.topics.append(TopicInfo(ch.topic, ch.schema_name, ch.message_encoding, n, t0, t1))  # type: ignore[arg-type]
+    info.message_count = sum(c[0] for c in counts.values())
+    if counts:
+        info.start_ns = min(c[1] for c in counts.values())
+        info.end_ns = max(c[2] for c in counts.values())
+    info.events.sort(key=lambda e: e["log_time_ns"])
+    return info
+
+
+def _strings(buf: bytes, pos: int, n: int) -> list[Any]:
+    """``n`` length-prefixed strings from ``pos``; the list ends with the position after them."""
+    out: list[Any] = []
+    for _ in range(n):
+        (k,) = struct.unpack_from("<I", buf, pos)
+        out.append(bytes(buf[pos + 4 : pos + 4 + k]).decode())
+        pos += 4 + k
+    out.append(pos)
+    return out
+
+
+def _strmap(buf: bytes, pos: int) -> dict[str, str]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    end = pos + n
+    out = {}
+    while pos < end:
+        k, v, pos = _strings(buf, pos, 2)
+        out[k] = v
+    return out
+
+
+# -- presentation ------------------------------------------------------------------------------------------
+
+
+def _iso(ns: int | None) -> str | None:
+    if ns is None:
+        return None
+    import datetime
+
+    t = datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.UTC)
+    return t.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return str(n)  # pragma: no cover
+
+
+def _event_text(e: dict[str, Any]) -> str:
+    if e["topic"] == "/twip/event":
+        t = e.get("t_s")
+        return f"t = {t:.3f} s  {e.get('severity', '')}: {e.get('code', '')}: {e.get('message', '')}"
+    rest = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("topic", "log_time_ns", "code"))
+    return f"{e['log_time_ns'] * 1e-9:.3f} s  device event {e.get('code')} ({rest})"
+
+
+def info_json(info: LogInfo) -> dict[str, Any]:
+    """Everything ``log info`` shows, as plain JSON data."""
+    return {
+        "path": str(info.path),
+        "size_bytes": info.size_bytes,
+        "complete": info.complete,
+        "problem": info.problem,
+        "read_from": info.read_from,
+        "library": info.library,
+        "start_log_time_ns": info.start_ns,
+        "end_log_time_ns": info.end_ns,
+        "wall_clock_start": _iso(info.wall_start_ns),
+        "wall_clock_end": _iso(info.wall_end_ns),
+        "duration_s": info.duration_s,
+        "message_count": info.message_count,
+        "chunks": info.chunks,
+        "compression": info.compression,
+        "compressed_bytes": info.compressed_bytes,
+        "uncompressed_bytes": info.uncompressed_bytes,
+        "kind": info.kind,
+        "experiment": info.experiment,
+        "changed_settings": info.changed_settings,
+        "topics": [
+            {
+                "topic": t.topic,
+                "schema": t.schema,
+                "encoding": t.encoding,
+                "count": t.count,
+                "first_log_time_ns": t.first_ns,
+                "last_log_time_ns": t.last_ns,
+                "span_s": t.span_s,
+                "rate_hz": t.rate_hz,
+            }
+            for t in info.topics
+        ],
+        "device": {k: (v.hex() if isinstance(v, bytes) else v) for k, v in info.device.items()}
+        if info.device
+        else None,
+        "events": info.events,
+        "link": info.link,
+        "summary": info.summary,
+        "metadata": sorted(info.metadata),
+        "attachments": [{"name": n, "media_type": m, "size_bytes": z} for n, m, z in info.attachments],
+    }
+
+
+def format_info(info: LogInfo) -> str:
+    """The text of ``twiplab log info`` (like ``ros2 bag info``)."""
+    lines = [f"{info.path}"]
+
+    def row(label: str, value: object) -> None:
+        lines.append(f"  {label + ':':<18} {value}")
+
+    status = "complete" if info.complete else f"CUT SHORT: {info.problem}"
+    row("status", status)
+    row("size", f"{_size(info.size_bytes)} ({info.size_bytes} bytes)")
+    if info.experiment or info.kind:
+        row("experiment", f"{info.experiment or '?'} ({info.kind or '?'})")
+    row("start", _iso(info.wall_start_ns) or "unknown")
+    row("end", _iso(info.wall_end_ns) or "unknown")
+    row("duration", f"{info.duration_s:.3f} s")
+    row("messages", info.message_count)
+    comp = ", ".join(f"{k} {v}" for k, v in sorted(info.compression.items())) or "none"
+    ratio = (
+        f", {info.compressed_bytes / info.uncompressed_bytes:.0%} of {_size(info.uncompressed_bytes)}"
+        if (info.uncompressed_bytes)
+        else ""
+    )
+    row("chunks", f"{info.chunks} ({comp}{ratio})")
+    row("read from", "the summary section" if info.read_from == "summary" else "a scan of every record")
+    if info.library:
+        row("written by", info.library)
+    if info.device:
+        d = info.device
+        fw = f"{d.get('firmware_major', '?')}.{d.get('firmware_minor', '?')}.{d.get('firmware_patch', '?')}"
+        build = d.get("firmware_build")
+        lines.append(
+            f"  {'device:':<18} firmware {fw}"
+            + (f" (build {build:08x})" if isinstance(build, int) else "")
+            + (f", protocol 0x{d['protocol_hash']:08x}" if isinstance(d.get("protocol_hash"), int) else "")
+            + (f", id 0x{d['device_id']:08x}" if isinstance(d.get("device_id"), int) else "")
+            + f", reset cause {d.get('reset_cause', '?')}"
+        )
+    if info.link:
+        lk = info.link
+        lines.append(
+            f"  {'link:':<18} "
+            + ", ".join(
+                f"{k.replace('_', ' ')} {v}"
+                for k, v in lk.items()
+                if v or k in ("frames_ok", "telemetry_lost")
+            )
+        )
+    lines.append(f"  topics ({len(info.topics)}):")
+    w = max([len(t.topic) for t in info.topics] + [5])
+    ws = max([len(t.schema) for t in info.topics] + [6])
+    for t in info.topics:
+        rate = f"{t.rate_hz:9.2f} Hz" if t.rate_hz is not None else f"{'':>9} --"
+        span = (
+            f"{(t.first_ns or 0) * 1e-9:10.3f} .. {(t.last_ns or 0) * 1e-9:10.3f} s"
+            if t.first_ns is not None
+            else f"{'':>10}    {'':>10} --"
+        )
+        lines.append(f"    {t.topic:<{w}}  {t.schema:<{ws}}  {t.count:>9} msgs  {rate}  {span}")
+    if info.changed_settings is not None:
+        lines.append(f"  settings differing from the defaults ({len(info.changed_settings)}):")
+        for k, (v, d) in info.changed_settings.items():
+            lines.append(
+                f"    {k} = {json.dumps(v, ensure_ascii=False)}"
+                f"  (default {json.dumps(d, ensure_ascii=False)})"
+            )
+    if info.events:
+        lines.append(f"  events ({len(info.events)}{'+' if len(info.events) >= _MAX_EVENTS else ''}):")
+        for e in info.events[:50]:
+            lines.append(f"    {_event_text(e)}")
+        if len(info.events) > 50:
+            lines.append(f"    ... {len(info.events) - 50} more (--json lists them)")
+    if info.attachments:
+        lines.append("  attachments: " + ", ".join(f"{n} ({m}, {z} bytes)" for n, m, z in info.attachments))
+    lines.append("  metadata: " + (", ".join(sorted(info.metadata)) or "none"))
+    return "\n".join(lines)
+
+
+# -- experiment time ---------------------------------------------------------------------------------------
+
+EPOCH_KEYS = ("log_time_epoch_ns", "epoch_unix_ns", "epoch_ns")
+
+
+def experiment_offset_ns(f: IO[bytes]) -> int:
+    """``log_time − t`` in ns, t the experiment time: log_time of t = 0.
+
+    From the ``twiplab.run`` metadata when it states the epoch, else from the first message of a record
+    with a ``t_s`` field (twiplab's records), else 0 when log times are small (experiment time), else the
+    first log time."""
+    f.seek(0)
+    summary = read_summary(f)
+    if summary is None:
+        raise LogFormatError(f"{getattr(f, 'name', 'log')}: no summary; run `twiplab log recover` first")
+    run = summary.metadata.get("twiplab.run", {})
+    for key in EPOCH_KEYS:
+        if run.get(key, "").lstrip("-").isdigit():
+            return int(run[key])
+    timed: dict[int, tuple[PbMessage, int]] = {}
+    for cid, ch in summary.channels.items():
+        if ch.schema_encoding != "protobuf":
+            continue
+        try:
+            t = message_type(ch.schema_name, ch.schema_data)
+        except ValueError:
+            continue
+        for fd in t.fields:
+            if fd.name == "t_s" and fd.type == _T_DOUBLE:
+                timed[cid] = (t, fd.number)
+    for chunk in summary.chunks[:4]:
+        data = chunk_data(f, chunk)
+        for cid, lt, o, rs in walk_chunk(data):
+            if cid in timed:
+                t_s = timed[cid][0].decode(data[o + 31 : o + rs]).get("t_s")
+                if isinstance(t_s, float) and t_s == t_s:
+                    return lt - round(t_s * 1e9)
+    return 0 if summary.start_ns < 10**17 else summary.start_ns
+
+
+# =========================================================================================================
+# log cat: one topic's rows, streamed
+# =========================================================================================================
+
+
+@dataclass
+class Block:
+    """Rows of one topic: experiment time and the selected fields (numpy arrays or lists)."""
+
+    t_s: Any
+    columns: dict[str, Any]
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+def protocol_enums(schema_name: str) -> dict[str, dict[int, str] | type]:
+    """Enum fields of a wire message's log record, from the protocol definition (for logs whose schema
+    does not declare them): field name -> IntEnum / IntFlag class."""
+    if not schema_name.startswith("twiplab.wire."):
+        return {}
+    try:
+        from twiplab import protocol
+    except ImportError:  # pragma: no cover - the protocol package is part of twiplab
+        return {}
+    out: dict[str, dict[int, str] | type] = {}
+    for info in protocol.MESSAGE_INFOS:
+        if f"twiplab.wire.{info.name}" == schema_name:
+            for fi in info.fields:
+                if fi.enum and hasattr(protocol, fi.enum):
+                    out[fi.name] = getattr(protocol, fi.enum)
+    return out
+
+
+def _namer(kind: dict[int, str] | type) -> Any:
+    """A function value -> name for an enum (dict of names, IntEnum) or a flag set (IntFlag: ``A|B``)."""
+    import enum
+
+    if isinstance(kind, dict):
+        return lambda v: kind.get(v, str(v))
+    if issubclass(kind, enum.IntFlag):
+        bits = [(int(m), m.name) for m in kind]  # type: ignore[attr-defined]
+
+        def flags(v: int) -> str:
+            names = [n for b, n in bits if v & b]
+            rest = v & ~sum(b for b, _ in bits)
+            if rest:
+                names.append(f"0x{rest:x}")
+            return "|".join(names) or "0"
+
+        return flags
+    names = {int(m): m.name for m in kind}  # type: ignore[attr-defined]
+    return lambda v: names.get(v, str(v))
+
+
+class TopicReader:
+    """The messages of one topic of a log, streamed block by block (one block per chunk)."""
+
+    def __init__(self, path: str | Path, topic: str) -> None:
+        self.path = Path(path)
+        self.topic = topic
+        self.problem: str | None = None
+        self._f = _open(self.path)
+        self.summary = read_summary(self._f)
+        self.indexed = self.summary is not None and self.summary.has_message_indexes
+        channels = self.summary.channels if self.summary else self._scan_channels()
+        self.channel_ids = sorted(cid for cid, ch in channels.items() if ch.topic == topic)
+        if not self.channel_ids:
+            have = ", ".join(sorted({c.topic for c in channels.values()})) or "none"
+            self._f.close()
+            raise LogFormatError(f"{self.path}: no topic {topic} in this log (topics: {have})")
+        ch = channels[self.channel_ids[0]]
+        if ch.schema_encoding != "protobuf":
+            self._f.close()
+            raise LogFormatError(
+                f"{self.path}: {topic}: schema encoding {ch.schema_encoding!r} not supported"
+            )
+        try:
+            self.type = message_type(ch.schema_name, ch.schema_data)
+        except ValueError as exc:
+            self._f.close()
+            raise LogFormatError(f"{self.path}: {topic}: {exc}") from None
+        self.field_names = [f.name for f in self.type.fields]
+        enums: dict[str, dict[int, str] | type] = {**protocol_enums(ch.schema_name), **self.type.enums}
+        self.enum_names = {name: _namer(kind) for name, kind in enums.items()}
+        self._dtype = self.type.fixed_dtype()
+        self._tags = self.type.tags()
+        self.offset_ns = 0
+        if self.summary is not None:
+            self.offset_ns = experiment_offset_ns(self._f)
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> TopicReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _scan_channels(self) -> dict[int, Channel]:
+        channels: dict[int, Channel] = {}
+        for _data, _msgs, chans in self._scan():
+            channels.update(chans)
+        return channels
+
+    # -- where the messages are --------------------------------------------------------------------------
+
+    def _scan(self) -> Iterator[tuple[bytes, list[tuple[int, int, int, int]], dict[int, Channel]]]:
+        """Walk a file without usable indexes: per chunk (or top-level run of records), its bytes, its
+        messages (cid, log_time, offset, size) and the channels defined so far."""
+        f = self._f
+        f.seek(len(MCAP_MAGIC))
+        schemas: dict[int, tuple[str, str, bytes]] = {}
+        channels: dict[int, Channel] = {}
+        pos = len(MCAP_MAGIC)
+
+        def define(op: int, buf: bytes, s0: int) -> None:
+            if op == 0x03:
+                (sid,) = struct.unpack_from("<H", buf, s0)
+                name, enc, after = _strings(buf, s0 + 2, 2)
+                (n,) = struct.unpack_from("<I", buf, after)
+                schemas[sid] = (name, enc, bytes(buf[after + 4 : after + 4 + n]))
+            elif op == 0x04:
+                cid, sid = struct.unpack_from("<HH", buf, s0)
+                topic, menc, _ = _strings(buf, s0 + 4, 2)
+                if cid not in channels:
+                    sname, senc, sdata = schemas.get(sid, ("", "", b""))
+                    channels[cid] = Channel(cid, topic, menc, sname, senc, sdata)
+
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                if head:
+                    self.problem = f"file ends inside a record at byte {pos} (cut short)"
+                elif self.problem is None:
+                    self.problem = "no footer: the file ends without a summary (cut short?)"
+                return
+            op, length = struct.unpack("<BQ", head)
+            body = f.read(length)
+            if len(body) < length:
+                self.problem = f"file ends inside a record at byte {pos} (cut short)"
+                return
+            rec = head + body
+            pos += 9 + length
+            if op in (0x0F, 0x02):
+                self.problem = None
+                return
+            try:
+                if op == _OP_CHUNK:
+                    hdr = 9 + 16
+                    (usize,) = struct.unpack_from("<Q", rec, hdr)
+                    (n,) = struct.unpack_from("<I", rec, hdr + 12)
+                    comp = rec[hdr + 16 : hdr + 16 + n].decode()
+                    rp = hdr + 16 + n
+                    (rlen,) = struct.unpack_from("<Q", rec, rp)
+                    data = _decompress(comp, rec[rp + 8 : rp + 8 + rlen], usize)
+                    msgs = []
+                    ip = 0
+                    while ip + 9 <= len(data):
+                        iop, ilen = struct.unpack_from("<BQ", data, ip)
+                        if iop == _OP_MESSAGE:
+                            cid, _seq, lt = struct.unpack_from("<HIQ", data, ip + 9)
+                            msgs.append((cid, lt, ip, 9 + ilen))
+                        else:
+                            define(iop, data, ip + 9)
+                        ip += 9 + ilen
+                    yield data, msgs, channels
+                elif op == _OP_MESSAGE:
+                    cid, _seq, lt = struct.unpack_from("<HIQ", rec, 9)
+                    yield rec, [(cid, lt, 0, len(rec))], channels
+                else:
+                    define(op, rec, 9)
+            except (struct.error, ValueError, UnicodeDecodeError) as exc:
+                self.problem = f"unreadable record after byte {pos}: {exc}"
+                return
+
+    def _located(self, lo_ns: int | None, hi_ns: int | None) -> Iterator[tuple[bytes, Any, Any]]:
+        """(chunk bytes, log times, record offsets) of this topic's messages, chunk by chunk."""
+        import numpy as np
+
+        want = set(self.channel_ids)
+        if self.indexed:
+            assert self.summary is not None
+            margin = 1_000_000_000  # t_s and log_time may differ a little (device clock vs host clock)
+            for c in self.summary.chunks:
+                if not want & c.message_index_offsets.keys():
+                    continue
+                if lo_ns is not None and c.end_ns < lo_ns - margin:
+                    continue
+                if hi_ns is not None and c.start_ns > hi_ns + margin:
+                    continue
+                data = chunk_data(self._f, c)
+                times, offsets = message_index_arrays(self._f, c, self.channel_ids)
+                yield data, times, offsets
+            return
+        for data, msgs, _ in self._scan():
+            sel = [(lt, o) for cid, lt, o, _rs in msgs if cid in want]
+            if sel:
+                arr = np.array(sel, dtype=np.uint64).reshape(-1, 2)
+                yield data, arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64)
+
+    # -- decoding ------------------------------------------------------------------------------------------
+
+    def _decode(self, data: bytes, offsets: Any, fields: list[str]) -> dict[str, Any]:
+        import numpy as np
+
+        n = len(offsets)
+        dt = self._dtype
+        if dt is not None and n:
+            # runs of back-to-back records of one size (how writers lay out a channel's block) are strided
+            # numpy views: every record's length and every field's tag are checked, then fields are copied
+            size = dt.itemsize
+            rs = 31 + size
+            breaks = np.flatnonzero(np.diff(offsets) != rs) + 1
+            starts = np.concatenate(([0], breaks)).tolist()
+            ends = np.concatenate((breaks, [n])).tolist()
+            parts = []
+            try:
+                if len(starts) > 8 + n // 16:  # interleaved records: gather them all at once
+                    u8 = np.frombuffer(data, dtype=np.uint8)
+                    if int(offsets.max()) + rs > len(data):
+                        raise ValueError("record past the chunk")
+                    lens = u8[(offsets + 1)[:, None] + np.arange(8)].view("<u8").reshape(-1)
+                    if not (lens == 22 + size).all():
+                        raise ValueError("record size")
+                    # only the wanted fields, each with its tag (checked): the full size says all are present
+                    out = {}
+                    for name in fields:
+                        i = self.field_names.index(name)
+                        pos = dt.fields[f"_tag{i}"][1]
+                        width = dt[f"_tag{i}"].itemsize + dt[name].itemsize
+                        sub = np.dtype([("tag", dt[f"_tag{i}"]), ("v", dt[name])])
+                        got = u8[(offsets + 31 + pos)[:, None] + np.arange(width)].reshape(-1).view(sub)
+                        if not (got["tag"] == np.void(self._tags[i])).all():
+                            raise ValueError("layout")
+                        out[name] = got["v"].copy()
+                    return out
+                for s0, e0 in zip(starts, ends, strict=True):
+                    o = int(offsets[s0])
+                    m = e0 - s0
+                    lens = np.ndarray((m,), "<u8", data, o + 1, (rs,))
+                    if not (lens == 22 + size).all():
+                        raise ValueError("record size")
+                    parts.append(np.ndarray((m,), dt, data, o + 31, (rs,)))
+                good = True
+                for part in parts:
+                    for i, tag in enumerate(self._tags):
+                        if not (part[f"_tag{i}"] == np.void(tag)).all():
+                            good = False
+                if good:
+                    return {
+                        name: np.concatenate([part[name] for part in parts])
+                        if len(parts) > 1
+                        else parts[0][name].copy()
+                        for name in fields
+                    }
+            except (ValueError, TypeError):
+                pass
+        # the general case: every message through the protobuf wire decoder
+        cols: dict[str, list[Any]] = {name: [] for name in fields}
+        for o in offsets.tolist():
+            (length,) = struct.unpack_from("<Q", data, o + 1)
+            try:
+                values = self.type.decode(data[o + 31 : o + 9 + length])
+            except ValueError:
+                values = {}
+            for name in fields:
+                cols[name].append(values.get(name))
+        return cols
+
+    def check_fields(self, fields: list[str] | None) -> list[str]:
+        """The fields asked for (default: all but t_s); a field the topic does not have is an error."""
+        fields = list(fields or [n for n in self.field_names if n != "t_s"])
+        bad = [n for n in fields if n not in self.field_names]
+        if bad:
+            raise LogFormatError(
+                f"{self.path}: {self.topic} has no field {', '.join(bad)} "
+                f"(fields: {', '.join(self.field_names)})"
+            )
+        return fields
+
+    def blocks(
+        self, fields: list[str] | None = None, start_s: float | None = None, end_s: float | None = None
+    ) -> Iterator[Block]:
+        """Blocks of rows (experiment time ``t_s`` and ``fields``) with start_s <= t_s <= end_s."""
+        import numpy as np
+
+        fields = self.check_fields(fields)
+        has_t = "t_s" in self.field_names
+        lo = None if start_s is None else self.offset_ns + round(start_s * 1e9)
+        hi = None if end_s is None else self.offset_ns + round(end_s * 1e9)
+        for data, times, offsets in self._located(lo, hi):
+            cols = self._decode(data, offsets, fields + (["t_s"] if has_t and "t_s" not in fields else []))
+            t = cols["t_s"] if has_t else (times - self.offset_ns) * 1e-9
+            t = np.asarray(t, dtype=np.float64) if not isinstance(t, np.ndarray) else t
+            if start_s is not None or end_s is not None:
+                keep = np.ones(len(t), dtype=bool)
+                if start_s is not None:
+                    keep &= t >= start_s
+                if end_s is not None:
+                    keep &= t <= end_s
+                if not keep.all():
+                    idx = np.flatnonzero(keep)
+                    t = t[idx]
+                    cols = {
+                        k: (v[idx] if isinstance(v, np.ndarray) else [v[i] for i in idx.tolist()])
+                        for k, v in cols.items()
+                    }
+            if len(t):
+                yield Block(t, {k: cols[k] for k in fields})
