@@ -1368,10 +1368,13 @@ class TopicReader:
             t = np.asarray(t, dtype=np.float64) if not isinstance(t, np.ndarray) else t
             if start_s is not None or end_s is not None:
                 keep = np.ones(len(t), dtype=bool)
+                t_ns = np.round(
+                    t * 1e9
+                )  # compared at ns resolution, as log times are (0.2 == 0.19999999999999998)
                 if start_s is not None:
-                    keep &= t >= start_s
+                    keep &= t_ns >= round(start_s * 1e9)
                 if end_s is not None:
-                    keep &= t <= end_s
+                    keep &= t_ns <= round(end_s * 1e9)
                 if not keep.all():
                     idx = np.flatnonzero(keep)
                     t = t[idx]
