@@ -26,7 +26,7 @@ import numpy as np
 
 from twiplab.commands import add_force_option
 from twiplab.errors import LogFormatError, TwiplabError
-from twiplab.log.mcap_log import Log, TopicData
+from twiplab.log import Log, TopicData
 from twiplab.log.paths import output_dir, output_path
 
 STATE_COLUMNS = (
@@ -75,9 +75,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def state_table(path: str | Log) -> dict[str, np.ndarray]:
     """The classic table: one row per /twip/state sample, u and σ from /twip/control at the same time."""
-    from twiplab.view.fastlog import load_log
+    from twiplab.log import read_log
 
-    log = path if isinstance(path, Log) else load_log(path, topics=["/twip/state", "/twip/control"])
+    log = path if isinstance(path, Log) else read_log(path, topics=["/twip/state", "/twip/control"])
     state = log.topic("/twip/state")
     ctrl = log.topics.get("/twip/control")
     t_ns = state.log_time_ns
@@ -195,12 +195,12 @@ def export_topics(
 
 
 def run(args: argparse.Namespace) -> int:
-    from twiplab.view.fastlog import load_log, what_is_wrong
+    from twiplab.log import read_log, what_is_wrong
 
     if not args.csv and not args.parquet:
         raise TwiplabError("export: give --csv PATH and/or --parquet PATH")
     if args.topics:
-        log = load_log(args.log)
+        log = read_log(args.log)
         topics = select_topics(log, args.topics)
         written = export_topics(
             log,
@@ -216,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
     csv_out = output_path(args.csv, force=args.force, inputs=[args.log]) if args.csv else None
     pq_out = output_path(args.parquet, force=args.force, inputs=[args.log]) if args.parquet else None
     wanted = ["/twip/state", "/twip/control"]
-    log = load_log(args.log, topics=wanted)
+    log = read_log(args.log, topics=wanted)
     if "/twip/state" not in log.topics or len(log.topics["/twip/state"]) == 0:
         raise LogFormatError(f"{args.log}: no /twip/state samples to export (use --topics for other topics)")
     cols = state_table(log)

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from twiplab import __version__
 from twiplab.commands import add_force_option
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.paths import derived_path, output_path
@@ -140,46 +139,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", help="output file (default: a new <log>.recovered[_N].mcap)")
     add_force_option(r)
     return p
-
-
-# -- recover ------------------------------------------------------------------------------------------------
-
-
-def recover(src: Path, dst: Path) -> tuple[int, float, str]:
-    from mcap.writer import CompressionType, Writer
-
-    from twiplab.log.mcap_log import scan_mcap
-
-    scan = scan_mcap(src)
-    if not scan.channels and not scan.messages:
-        raise LogFormatError(f"{src}: nothing readable ({scan.problem})")
-    with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="", library=f"twiplab {__version__} (recovered)")
-        schema_ids: dict[tuple[str, bytes], int] = {}
-        channel_ids: dict[int, int] = {}
-        for cid, ch in sorted(scan.channels.items()):
-            key = (ch.schema_name, ch.schema_data)
-            if key not in schema_ids:
-                schema_ids[key] = w.register_schema(ch.schema_name, ch.schema_encoding, ch.schema_data)
-            channel_ids[cid] = w.register_channel(ch.topic, ch.message_encoding, schema_ids[key], ch.metadata)
-        last = 0
-        n = 0
-        for msg in scan.messages:
-            if msg.channel_id in channel_ids:
-                w.add_message(
-                    channel_ids[msg.channel_id], msg.log_time, msg.data, msg.publish_time, msg.sequence
-                )
-                last = max(last, msg.log_time)
-                n += 1
-        for name, meta in scan.metadata.items():
-            w.add_metadata(name, meta)
-        w.add_metadata(
-            "twiplab.recovered",
-            {"source": str(src), "why": scan.problem or "complete", "end_offset": str(scan.end_offset)},
-        )
-        w.finish()
-    return n, last * 1e-9, scan.problem or "the file was complete"
 
 
 # -- cat ----------------------------------------------------------------------------------------------------
@@ -360,14 +319,23 @@ def _display() -> bool:
 def run(args: argparse.Namespace) -> int:
     verb = args.log_command
     if verb == "recover":
+        from twiplab.log.recover import recover_log
+
         src = Path(args.log)
         dst = (
             output_path(args.output, force=args.force, inputs=[src])
             if args.output
             else derived_path(src, ".recovered.mcap")
         )
-        n, t_end, why = recover(src, dst)
-        print(f"{dst}: {n} messages recovered, up to t = {t_end:.3f} s ({src}: {why})")
+        r = recover_log(src, dst)
+        print(
+            f"{dst}: {r.messages} messages recovered, up to t = {r.last_t_s:.3f} s "
+            f"({src}: {r.problem or 'the file was complete'})"
+        )
+        if r.damage:  # data lost beyond the cut: say which parts, exit 2
+            raise LogFormatError(
+                f"{src}: {len(r.damage)} damaged part(s) skipped: {'; '.join(map(str, r.damage))}"
+            )
         return 0
     if verb == "info":
         from twiplab.log.inspect import format_info, info_json, log_info

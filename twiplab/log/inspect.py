@@ -535,6 +535,11 @@ class LogInfo:
     events: list[dict[str, Any]] = field(default_factory=list)
     link: dict[str, Any] | None = None
     summary: dict[str, Any] | None = None
+    epoch_ns: int = 0  # log_time of experiment time 0
+
+    def t_s(self, log_time_ns: int | None) -> float | None:
+        """Experiment time of a log time."""
+        return None if log_time_ns is None else (log_time_ns - self.epoch_ns) * 1e-9
 
     @property
     def duration_s(self) -> float:
@@ -651,6 +656,13 @@ def log_info(path: str | Path) -> LogInfo:
             info.summary = json.loads(info.metadata["twiplab.summary"].get("json", "null"))
         except ValueError:
             info.summary = None
+    epoch = metadata_epoch_ns(info.metadata)
+    if epoch is not None:
+        info.epoch_ns = epoch
+    elif info.start_ns is not None and info.start_ns > 10**17:
+        info.epoch_ns = info.start_ns
+    for e in info.events:
+        e.setdefault("t_s", info.t_s(e["log_time_ns"]))
     if info.start_ns is not None:
         if info.start_ns > 10**17:  # log_time is wall-clock time (ns since the Unix epoch)
             info.wall_start_ns, info.wall_end_ns = info.start_ns, info.end_ns
@@ -903,8 +915,8 @@ def _event_text(e: dict[str, Any]) -> str:
     if e["topic"] == "/twip/event":
         t = e.get("t_s")
         return f"t = {t:.3f} s  {e.get('severity', '')}: {e.get('code', '')}: {e.get('message', '')}"
-    rest = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("topic", "log_time_ns", "code"))
-    return f"{e['log_time_ns'] * 1e-9:.3f} s  device event {e.get('code')} ({rest})"
+    rest = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("topic", "log_time_ns", "code", "t_s"))
+    return f"t = {e['t_s']:.3f} s  device event {e.get('code')} ({rest})"
 
 
 def info_json(info: LogInfo) -> dict[str, Any]:
@@ -937,6 +949,8 @@ def info_json(info: LogInfo) -> dict[str, Any]:
                 "count": t.count,
                 "first_log_time_ns": t.first_ns,
                 "last_log_time_ns": t.last_ns,
+                "first_t_s": info.t_s(t.first_ns),
+                "last_t_s": info.t_s(t.last_ns),
                 "span_s": t.span_s,
                 "rate_hz": t.rate_hz,
             }
@@ -1000,13 +1014,13 @@ def format_info(info: LogInfo) -> str:
                 if v or k in ("frames_ok", "telemetry_lost")
             )
         )
-    lines.append(f"  topics ({len(info.topics)}):")
+    lines.append(f"  topics ({len(info.topics)}; times: experiment time t [s]):")
     w = max([len(t.topic) for t in info.topics] + [5])
     ws = max([len(t.schema) for t in info.topics] + [6])
     for t in info.topics:
         rate = f"{t.rate_hz:9.2f} Hz" if t.rate_hz is not None else f"{'':>9} --"
         span = (
-            f"{(t.first_ns or 0) * 1e-9:10.3f} .. {(t.last_ns or 0) * 1e-9:10.3f} s"
+            f"{info.t_s(t.first_ns) or 0:10.3f} .. {info.t_s(t.last_ns) or 0:10.3f} s"
             if t.first_ns is not None
             else f"{'':>10}    {'':>10} --"
         )
@@ -1035,6 +1049,16 @@ def format_info(info: LogInfo) -> str:
 EPOCH_KEYS = ("log_time_epoch_ns", "epoch_unix_ns", "epoch_ns")
 
 
+def metadata_epoch_ns(metadata: dict[str, dict[str, str]]) -> int | None:
+    """The log_time of experiment time 0, when the log's metadata states it (``twiplab.clock``)."""
+    for record in ("twiplab.clock", "twiplab.run"):
+        meta = metadata.get(record, {})
+        for key in EPOCH_KEYS:
+            if meta.get(key, "").lstrip("-").isdigit():
+                return int(meta[key])
+    return None
+
+
 def experiment_offset_ns(f: IO[bytes]) -> int:
     """``log_time − t`` in ns, t the experiment time: log_time of t = 0.
 
@@ -1045,10 +1069,9 @@ def experiment_offset_ns(f: IO[bytes]) -> int:
     summary = read_summary(f)
     if summary is None:
         raise LogFormatError(f"{getattr(f, 'name', 'log')}: no summary; run `twiplab log recover` first")
-    run = summary.metadata.get("twiplab.run", {})
-    for key in EPOCH_KEYS:
-        if run.get(key, "").lstrip("-").isdigit():
-            return int(run[key])
+    epoch = metadata_epoch_ns(summary.metadata)
+    if epoch is not None:
+        return epoch
     timed: dict[int, tuple[PbMessage, int]] = {}
     for cid, ch in summary.channels.items():
         if ch.schema_encoding != "protobuf":
