@@ -119,7 +119,9 @@ def test_a_log_cut_short_replays_what_it_holds_and_says_where_it_ends(tmp_path):
     res = r.replay_controller(rec)
     assert res.exact
     done = run_cli("replay", str(cut))
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 2, (
+        done.stderr
+    )  # the one rule for a damaged file: what it holds is shown, exit 2
     end = read_log(cut).topic("/twip/state").t[rec.samples - 1]
     assert "cut short" in done.stdout and f"t = {end:.3f} s" in done.stdout
     assert "cut short" in done.stderr and "Traceback" not in done.stderr

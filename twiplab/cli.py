@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
+import textwrap
 from collections.abc import Sequence
 
 from twiplab import __version__
@@ -26,7 +28,71 @@ COMMAND_MODULES = (
     "twiplab.commands.report",
     "twiplab.commands.replay",
     "twiplab.commands.fit",
+    "twiplab.commands.completion",
 )
+
+
+# One example line (or more) per command, shown under its --help; the log verbs carry their own.
+EXAMPLES = {
+    "design": "twiplab design experiments/paper_sim.yaml\n  twiplab design experiments/paper_sim.yaml --json",
+    "sim": "twiplab sim experiments/paper_sim.yaml\n"
+    "  twiplab sim experiments/paper_sim.yaml --set controller.rho=3.0 -o rho3.mcap --view off",
+    "export": "twiplab export run.mcap --csv state.csv --start 1 --end 3\n"
+    "  twiplab export run.mcap --topics '/twip/*' --parquet tables/",
+    "run": "twiplab run experiments/paper_sil.yaml --view off\n"
+    "  twiplab run experiments/lab_serial.yaml --set transport.serial.port=/dev/ttyACM1",
+    "simdevice": "twiplab simdevice experiments/paper_sil.yaml --pty\n"
+    "  twiplab simdevice experiments/paper_sil.yaml --tcp 5760 --clock realtime",
+    "log": "twiplab log info run.mcap",
+    "view": "twiplab view run.mcap\n  twiplab view run.mcap --save run.view.rrd --start 0 --end 2",
+    "report": "twiplab report smc.mcap lqr.mcap -o report/\n  twiplab report run.mcap -o report/ --end 3",
+    "replay": "twiplab replay run.mcap\n"
+    "  twiplab replay run.mcap --mode closed-loop --set controller.rho=3.0 --report cmp/\n"
+    "  twiplab replay --check replay/sil_nominal.yaml",
+    "fit": "twiplab fit run1.mcap run2.mcap\n  twiplab fit run.mcap -o fitted.yaml",
+    "completion": "twiplab completion bash",
+}
+
+_REST = (
+    (re.compile(r":[a-z]+:`~?([^`]+)`"), r"\1"),  # :mod:`twiplab.x`, :class:`~a.B`
+    (re.compile(r"``([^`]+)``"), r"\1"),  # ``literal``
+    (re.compile(r"(?<![`\w])`([^`]+)`_?(?!`)"), r"\1"),  # `interpreted`
+    (re.compile(r"(?<![\w/'*])\*(\w[^*\n]*\w)\*(?![\w/*])"), r"\1"),  # *emphasis*
+    (re.compile(r"::\n"), ":\n"),  # a literal block's ::
+)
+
+
+def plain_text(text: str) -> str:
+    """Help text without reST markup."""
+    for pattern, repl in _REST:
+        text = pattern.sub(repl, text)
+    return text
+
+
+def _fill(text: str, raw: bool) -> str:
+    if raw:
+        return text
+    return "\n\n".join(textwrap.fill(" ".join(par.split()), width=100) for par in text.split("\n\n"))
+
+
+def finish_help(parser: argparse.ArgumentParser, name: str | None) -> None:
+    """Every (sub)parser: a description (its help line when it has none), an example, no reST markup."""
+    raw = issubclass(parser.formatter_class, argparse.RawDescriptionHelpFormatter)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for verb, sub in action.choices.items():
+                if sub.description is None and helps.get(verb):
+                    sub.description = str(helps[verb])[:1].upper() + str(helps[verb])[1:] + "."
+                finish_help(sub, verb if name is None else None)
+        elif action.help:
+            action.help = plain_text(action.help)
+    if parser.description:
+        parser.description = _fill(plain_text(parser.description), raw)
+    example = EXAMPLES.get(name or "")
+    if example and "example" not in (parser.description or "") and not parser.epilog:
+        parser.epilog = f"example{'s' if chr(10) in example else ''}:\n  {example}"
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
 
 
 def _module_name(command: str) -> str:
@@ -47,7 +113,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     for name in names:
         module = importlib.import_module(name)
         p = module.add_parser(sub)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _build_parser=build_parser)
+    finish_help(parser, None)
     return parser
 
 

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 
+from twiplab.errors import TwiplabError
 from twiplab.log.paths import output_path
 
-__all__ = ["add_force_option", "add_set_option", "output_path"]
+__all__ = ["add_force_option", "add_set_option", "add_window_options", "check_window", "output_path"]
 
 
 def add_set_option(p: argparse.ArgumentParser) -> None:
@@ -26,3 +28,20 @@ def add_force_option(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="replace an existing output file (never one of the command's inputs)",
     )
+
+
+def add_window_options(p: argparse.ArgumentParser, what: str = "rows") -> None:
+    """``--start S`` / ``--end S``: a window of experiment time (seconds; the records' t_s)."""
+    p.add_argument("--start", type=float, metavar="S", help=f"only {what} at experiment time t >= S seconds")
+    p.add_argument("--end", type=float, metavar="S", help=f"only {what} at experiment time t <= S seconds")
+
+
+def check_window(args: argparse.Namespace) -> tuple[float | None, float | None]:
+    """The --start/--end window, checked (finite, start <= end)."""
+    start, end = getattr(args, "start", None), getattr(args, "end", None)
+    for name, v in (("--start", start), ("--end", end)):
+        if v is not None and not math.isfinite(v):
+            raise TwiplabError(f"{name} {v}: must be a finite number of seconds")
+    if start is not None and end is not None and end < start:
+        raise TwiplabError(f"--end {end:g} is before --start {start:g}")
+    return start, end

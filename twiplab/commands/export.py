@@ -1,6 +1,6 @@
 """``twiplab export run.mcap --csv out.csv``: the state table, or any logged topics as CSV / Parquet.
 
-Two forms:
+Export a log to CSV or Parquet, in one of two forms:
 
 * without ``--topics``: one row per ``/twip/state`` sample (t, psi, psi_dot, theta, theta_dot, u, sigma), to
   the file given to ``--csv`` and/or ``--parquet``;
@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from twiplab.commands import add_force_option
+from twiplab.commands import add_force_option, add_window_options, check_window
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log import Log, TopicData
 from twiplab.log.paths import output_dir, output_path
@@ -66,6 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="topics to export, comma-separated names or globs, repeatable: e.g. '/twip/*', "
         "'/wire/telemetry,/link/stats', or 'all' (every topic that decodes)",
     )
+    add_window_options(p)
     add_force_option(p)
     return p
 
@@ -196,11 +197,14 @@ def export_topics(
 
 def run(args: argparse.Namespace) -> int:
     from twiplab.log import read_log, what_is_wrong
+    from twiplab.log.edit import window_log
+
+    window = check_window(args)
 
     if not args.csv and not args.parquet:
         raise TwiplabError("export: give --csv PATH and/or --parquet PATH")
     if args.topics:
-        log = read_log(args.log)
+        log = window_log(read_log(args.log), *window)
         topics = select_topics(log, args.topics)
         written = export_topics(
             log,
@@ -216,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     csv_out = output_path(args.csv, force=args.force, inputs=[args.log]) if args.csv else None
     pq_out = output_path(args.parquet, force=args.force, inputs=[args.log]) if args.parquet else None
     wanted = ["/twip/state", "/twip/control"]
-    log = read_log(args.log, topics=wanted)
+    log = window_log(read_log(args.log, topics=wanted), *window)
     if "/twip/state" not in log.topics or len(log.topics["/twip/state"]) == 0:
         raise LogFormatError(f"{args.log}: no /twip/state samples to export (use --topics for other topics)")
     cols = state_table(log)

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from twiplab.commands import add_force_option
+from twiplab.commands import add_force_option, add_window_options, check_window
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.paths import derived_path, output_path
 
@@ -33,23 +33,6 @@ def _verb(verbs: Any, name: str, help: str, description: str) -> argparse.Argume
         description=f"{description}\n\nexample:\n  {_EXAMPLES[name]}",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-
-
-def add_window_options(p: argparse.ArgumentParser, what: str = "rows") -> None:
-    """``--start S`` / ``--end S``: a window of experiment time (seconds; the records' t_s)."""
-    p.add_argument("--start", type=float, metavar="S", help=f"only {what} at experiment time t >= S seconds")
-    p.add_argument("--end", type=float, metavar="S", help=f"only {what} at experiment time t <= S seconds")
-
-
-def check_window(args: argparse.Namespace) -> tuple[float | None, float | None]:
-    """The --start/--end window, checked (finite, start <= end)."""
-    start, end = getattr(args, "start", None), getattr(args, "end", None)
-    for name, v in (("--start", start), ("--end", end)):
-        if v is not None and not math.isfinite(v):
-            raise TwiplabError(f"{name} {v}: must be a finite number of seconds")
-    if start is not None and end is not None and end < start:
-        raise TwiplabError(f"--end {end:g} is before --start {start:g}")
-    return start, end
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -15,16 +15,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from twiplab.analysis import json_safe
-from twiplab.commands import add_force_option, add_set_option
-from twiplab.errors import TwiplabError
+from twiplab.commands import add_force_option, add_set_option, add_window_options, check_window
+from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.paths import derived_path, output_path
+from twiplab.progress import working
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -62,6 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--check", metavar="YAML", help="check a reference recording's expectations (replay/*.yaml)"
     )
     add_set_option(p)
+    add_window_options(p, "samples")
     add_force_option(p)
     return p
 
@@ -175,6 +176,29 @@ def run_check(spec_path: Path) -> tuple[list[str], dict[str, Any]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    start, end = check_window(args)
+    if (start is None and end is None) or not args.log or args.check:
+        return _run(args)
+    if start is not None and args.mode != "closed-loop":
+        raise TwiplabError(
+            f"--start: {args.mode} replay starts at the recorded handshake; give only --end "
+            "(or --mode closed-loop, which re-runs from the recorded state at --start)"
+        )
+    # a window: replay a trimmed copy of the session (closed-loop: from the recorded state at --start)
+    import tempfile
+
+    from twiplab.log.edit import trim
+
+    if args.mode == "closed-loop" and not args.output:
+        args.output, args.force = str(derived_path(args.log, ".replay.mcap")), True
+    with tempfile.TemporaryDirectory() as d:
+        part = Path(d) / Path(args.log).name
+        trim(args.log, part, start_s=start, end_s=end)
+        args.log = str(part)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from twiplab import replay as r
 
     if args.check:
@@ -194,7 +218,8 @@ def run(args: argparse.Namespace) -> int:
             if args.output
             else derived_path(args.log, ".replay.mcap")
         )
-        res: Any = r.replay_closed_loop(args.log, args.overrides, out, report_dir=args.report)
+        with working("closed-loop replay"):
+            res: Any = r.replay_closed_loop(args.log, args.overrides, out, report_dir=args.report)
         if args.json:
             print(json.dumps(json_safe(res.to_json())))
         else:
@@ -207,8 +232,7 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(json_safe(res.to_json())))
         else:
             _print_controller(res)
-        if not rec.log.complete:
-            print(f"twiplab: {rec.path}: {rec.end_note}", file=sys.stderr)
+        _bad_input(rec)  # a damaged file: the replay of what it holds is printed, then exit 2
         return 1 if args.expect_exact and not res.exact else 0
     if args.overrides:
         raise TwiplabError("--set applies to --mode controller and closed-loop, not plant")
@@ -217,4 +241,11 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(json_safe(res.to_json())))
     else:
         _print_plant(res)
+    _bad_input(rec)
     return 0
+
+
+def _bad_input(rec: Any) -> None:
+    """The one rule for a damaged log: what it holds was used and shown; one line naming it, exit 2."""
+    if not rec.log.complete or rec.log.damage:
+        raise LogFormatError(f"{rec.path}: {rec.end_note}")

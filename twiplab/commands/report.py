@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from twiplab.commands import add_force_option
+from twiplab.commands import add_force_option, add_window_options, check_window
 from twiplab.errors import LogFormatError
 from twiplab.log.paths import output_dir
 
@@ -24,12 +24,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("logs", nargs="+", help="MCAP logs (several are overlaid in one set of figures)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created)")
+    add_window_options(p, "samples")
     add_force_option(p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     from twiplab.log import read_log, what_is_wrong
+    from twiplab.log.edit import window_log
+
+    window = check_window(args)
     from twiplab.report import FIGURES, run_from_log, write_report
 
     names = [*FIGURES, "summary.json", "summary.md"]
@@ -39,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     errors: list[str] = []  # one line per bad log; the others are still reported
     for path in args.logs:
         try:
-            log = read_log(path, topics)
+            log = window_log(read_log(path, topics), *window)
             runs.append(run_from_log(log))
         except LogFormatError as exc:
             errors.append(str(exc))

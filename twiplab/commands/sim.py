@@ -12,6 +12,7 @@ from twiplab.config import load_experiment
 from twiplab.control import make_controller
 from twiplab.log.paths import default_log_path, output_path
 from twiplab.log.sim_log import write_sim_log
+from twiplab.progress import working
 from twiplab.sim import simulate
 
 
@@ -41,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
 
     live = make_live_sink(exp.view, out, mode=args.view, recording_name=f"{exp.name} · {controller.kind}")
     t0 = time.perf_counter()
-    result = simulate(exp, controller)
+    with working(f"simulating {exp.simulation.duration_s:g} s"):
+        result = simulate(exp, controller)
     try:
         write_sim_log(result, exp, out, duty=_duty_function(exp), extra_sinks=[live] if live else [])
         elapsed = time.perf_counter() - t0

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from twiplab.commands import add_force_option
+from twiplab.commands import add_force_option, add_window_options, check_window
 from twiplab.errors import LogFormatError
 from twiplab.log.paths import derived_path, output_path
+from twiplab.progress import working
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -47,6 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="rate of the 3D robot's pose and colour (default 50 Hz; 0 = every sample); series are never "
         "decimated",
     )
+    add_window_options(p, "records")
     add_force_option(p)
     return p
 
@@ -58,7 +60,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.save:
         out = output_path(args.save, force=args.force, inputs=[args.log])
+    from twiplab.log.edit import window_log
+
+    window = check_window(args)
     log = read_log(args.log)  # nothing to show: one line, exit 2, nothing written
+    log = window_log(log, *window)
     problem = what_is_wrong(log)
     view_cfg = (log.experiment().get("view") or {}) if log.metadata else {}
     bind = args.bind or view_cfg.get("bind") or "127.0.0.1"
@@ -78,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if target.mode == "serve":
         start_web_server(target, sys.stderr)
-    conv = send_log(log, target, robot_rate_hz=args.robot_rate)
+    with working(f"sending {args.log}"):
+        conv = send_log(log, target, robot_rate_hz=args.robot_rate)
     for note in conv.notes:
         print(f"note: {note}", file=sys.stderr)
     tabs = ", ".join(t.title for t in conv.layout.tabs)

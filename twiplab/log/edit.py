@@ -19,6 +19,7 @@ from typing import IO, Any
 from twiplab import __version__
 from twiplab.errors import LogFormatError
 from twiplab.log.inspect import MCAP_MAGIC, experiment_offset_ns
+from twiplab.progress import Progress
 
 
 @dataclass
@@ -144,7 +145,8 @@ def trim(
         if not names:
             have = ", ".join(sorted({c.topic for c in summary.channels.values()})) or "none"
             raise LogFormatError(f"{sp}: --topics {', '.join(topics or [])}: no such topic (topics: {have})")
-        with open(dp, "wb") as g:
+        total = summary.statistics.message_count if summary.statistics else 0
+        with open(dp, "wb") as g, Progress(total, f"trim {sp.name}") as bar:
             out = _Out(g)
             ids: dict[int, int] = {}
             for schema, channel, message in reader.iter_messages(
@@ -154,6 +156,8 @@ def trim(
                 if cid is None:
                     cid = ids[channel.id] = out.channel(schema, channel)
                 out.message(cid, message)
+                if not out.count & 0xFFF:
+                    bar.update(out.count)
             for ch in summary.channels.values():  # channels without a message in the window are kept too
                 if want(ch.topic) and ch.id not in ids:
                     ids[ch.id] = out.channel(summary.schemas.get(ch.schema_id), ch)
@@ -191,7 +195,8 @@ def merge(sources: Iterable[str | Path], dst: str | Path) -> EditResult:
     try:
         readers = [_reader(f, p) for f, p in zip(files, paths, strict=True)]
         dp = Path(dst)
-        with open(dp, "wb") as g:
+        total = sum(r.get_summary().statistics.message_count for r in readers)
+        with open(dp, "wb") as g, Progress(total, "merge") as bar:
             out = _Out(g)
             ids: dict[tuple[int, int], int] = {}
             streams = [r.iter_messages(log_time_order=True) for r in readers]
@@ -202,6 +207,8 @@ def merge(sources: Iterable[str | Path], dst: str | Path) -> EditResult:
                     cid = ids[(i, channel.id)] = out.channel(schema, channel)
                     topics.add(channel.topic)
                 out.message(cid, message)
+                if not out.count & 0xFFF:
+                    bar.update(out.count)
             for r in readers:
                 _copy_extras(r, out)
             out.w.add_metadata("twiplab.edit", {"operation": "merge", "sources": "\n".join(map(str, paths))})
@@ -210,3 +217,23 @@ def merge(sources: Iterable[str | Path], dst: str | Path) -> EditResult:
         for f in files:
             f.close()
     return EditResult(dp, out.count, sorted(topics), out.first, out.last)
+
+
+def window_log(log: Any, start_s: float | None, end_s: float | None) -> Any:
+    """The rows of a read :class:`~twiplab.log.Log` with start_s <= t <= end_s (experiment time, compared
+    at ns resolution); the same log when no window is given."""
+    if start_s is None and end_s is None:
+        return log
+    import dataclasses
+
+    import numpy as np
+
+    lo = -(1 << 62) if start_s is None else round(start_s * 1e9)
+    hi = 1 << 62 if end_s is None else round(end_s * 1e9)
+    topics = {}
+    for name, td in log.topics.items():
+        keep = np.flatnonzero((td.log_time_ns >= lo) & (td.log_time_ns <= hi))
+        topics[name] = dataclasses.replace(
+            td, log_time_ns=td.log_time_ns[keep], columns={k: v[keep] for k, v in td.columns.items()}
+        )
+    return dataclasses.replace(log, topics=topics)
