@@ -6,6 +6,8 @@ reader), or from what the command was asked to do.
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import subprocess
 import sys
@@ -249,13 +251,13 @@ def test_log_cat_window_and_every(logs):
 def test_log_cat_prints_enum_fields_by_name(logs):
     r = _ok(run_cli("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode,status_flags",
                     "--format", "csv"))  # fmt: skip
-    rows = [line.split(",") for line in r.stdout.splitlines()[1:]]
+    rows = list(csv.reader(io.StringIO(r.stdout)))[1:]
     modes = {m for _t, m, _f in rows}
     assert "ARMED" in modes and modes <= {"DISARMED", "ARMED", "ESTOP", "ONBOARD"}
     assert any(f == "ARMED|HANDSHAKE_OK" for _t, _m, f in rows)
     raw = _ok(run_cli("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode",
                       "--format", "csv", "--raw-enums"))  # fmt: skip
-    assert {line.split(",")[1] for line in raw.stdout.splitlines()[1:]} <= {"0", "1", "2", "3"}
+    assert {row[1] for row in list(csv.reader(io.StringIO(raw.stdout)))[1:]} <= {"0", "1", "2", "3"}
 
 
 def test_log_cat_variable_length_records_and_table(logs):

@@ -120,6 +120,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv == ["--version"]:  # without building every command's parser
+        print(f"twiplab {__version__}")
+        return 0
     first = next((a for a in argv if not a.startswith("-")), None)
     known = first is not None and _module_name(first) in COMMAND_MODULES and argv.index(first) == 0
     parser = build_parser(first if known else None)

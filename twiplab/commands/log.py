@@ -147,8 +147,56 @@ def _text_columns(block: Any, fields: list[str], namers: dict[str, Any]) -> list
     return cols
 
 
-def _csv_cell(s: str) -> str:
-    return '"' + s.replace('"', '""') + '"' if any(c in s for c in ',"\n') else s
+class _CsvOut:
+    """CSV rows written in batches by Arrow's CSV writer (floats in shortest round-trip form, booleans as
+    true/false, strings quoted where needed): several times faster than formatting each value in Python."""
+
+    BATCH_ROWS = 1 << 17
+
+    def __init__(self, out: TextIO) -> None:
+        self.out = out
+        self.parts: list[dict[str, Any]] = []
+        self.rows = 0
+
+    def add(self, block: Any, fields: list[str], namers: dict[str, Any]) -> None:
+        cols: dict[str, Any] = {"t_s": block.t_s}
+        for name in fields:
+            v = block.columns[name]
+            namer = namers.get(name)
+            if namer is not None:
+                v = [
+                    namer(x) if isinstance(x, int) else x for x in (v.tolist() if hasattr(v, "tolist") else v)
+                ]
+            elif isinstance(v, list) and v and isinstance(v[0], bytes):
+                v = [x.hex() for x in v]
+            cols[name] = v
+        self.parts.append(cols)
+        self.rows += len(block)
+        if self.rows >= self.BATCH_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.parts:
+            return
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+
+        names = list(self.parts[0])
+        tables = [pa.table({n: pa.array(p[n]) for n in names}) for p in self.parts]
+        table = pa.concat_tables(tables, promote_options="permissive") if len(tables) > 1 else tables[0]
+        _CSV_OPTIONS = pacsv.WriteOptions(include_header=False, quoting_style="needed")
+        self.out.flush()
+        buf = getattr(self.out, "buffer", None)
+        if buf is not None:
+            pacsv.write_csv(table, buf, write_options=_CSV_OPTIONS)
+            buf.flush()
+        else:  # a text stream without bytes underneath (tests)
+            import io
+
+            b = io.BytesIO()
+            pacsv.write_csv(table, b, write_options=_CSV_OPTIONS)
+            self.out.write(b.getvalue().decode())
+        self.parts, self.rows = [], 0
 
 
 def _json_value(x: Any, namer: Any) -> Any:
@@ -174,6 +222,7 @@ def cat(args: argparse.Namespace, out: TextIO) -> int:
         fields = reader.check_fields(fields)
         namers = {} if args.raw_enums else reader.enum_names
         header = ["t_s", *fields]
+        csv_out = _CsvOut(out)
         if args.format == "csv":
             out.write(",".join(header) + "\n")
         elif args.format == "table":
@@ -209,18 +258,15 @@ def cat(args: argparse.Namespace, out: TextIO) -> int:
                         for row in zip(*cols, strict=True)
                     )
                 )
+            elif args.format == "csv":
+                csv_out.add(block, fields, namers)
             else:
                 cols_s = _text_columns(block, fields, namers)
-                if args.format == "csv":
-                    if any(isinstance(v, list) for v in block.columns.values()):
-                        cols_s = [[_csv_cell(s) for s in col] for col in cols_s]
-                    out.write("\n".join(map(",".join, zip(*cols_s, strict=True))) + "\n")
-                else:
-                    out.write(
-                        "\n".join("  ".join(f"{s:>14}" for s in row) for row in zip(*cols_s, strict=True))
-                        + "\n"
-                    )
+                out.write(
+                    "\n".join("  ".join(f"{s:>14}" for s in row) for row in zip(*cols_s, strict=True)) + "\n"
+                )
             rows += len(block)
+        csv_out.flush()
         problem = reader.problem
     if problem:
         raise LogFormatError(f"{args.log}: {problem}; the {rows} rows before it were printed")

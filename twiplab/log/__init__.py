@@ -11,9 +11,39 @@ Typical use::
     problem = log.what_is_wrong()          # None, or the one line a command prints (exit 2)
 """
 
-from twiplab.log.reader import ChannelInfo, Damage, Log, TopicData, read_log, what_is_wrong
-from twiplab.log.sink import Sink
-from twiplab.log.writer import LogWriter, experiment_metadata, run_metadata
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from twiplab.log.reader import ChannelInfo, Damage, Log, TopicData, read_log, what_is_wrong
+    from twiplab.log.sink import Sink
+    from twiplab.log.writer import LogWriter, experiment_metadata, run_metadata
+
+# Imported on first use: `twiplab log info` and twiplab.log.paths need neither numpy nor the protocol.
+_WHERE = {
+    "ChannelInfo": "reader",
+    "Damage": "reader",
+    "Log": "reader",
+    "TopicData": "reader",
+    "read_log": "reader",
+    "what_is_wrong": "reader",
+    "Sink": "sink",
+    "LogWriter": "writer",
+    "experiment_metadata": "writer",
+    "run_metadata": "writer",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'twiplab.log' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"twiplab.log.{module}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "ChannelInfo",

@@ -339,64 +339,93 @@ def _open(path: Path) -> IO[bytes]:
 
 
 def read_summary(f: IO[bytes]) -> Summary | None:
-    """The summary section through the ``mcap`` library, or None when the file has none (cut short)."""
-    from mcap.exceptions import McapError
-    from mcap.reader import SeekingReader
+    """The summary section (spec: mcap.dev/spec, "Summary Section"), or None when the file has none.
 
+    Parsed here with ``struct``: the ``mcap`` library's reader takes about 0.4 ms a chunk index, which on a
+    10-minute log (1200 chunks) is more than everything else ``log info`` does.
+    """
     try:
-        f.seek(-len(MCAP_MAGIC), os.SEEK_END)
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        size = os.fstat(f.fileno()).st_size
+        if size < 2 * len(MCAP_MAGIC) + 29:
             return None
-        f.seek(0)
-        reader = SeekingReader(f, validate_crcs=False)
-        header = reader.get_header()
-        s = reader.get_summary()
-        if s is None:
+        f.seek(size - len(MCAP_MAGIC) - 29)
+        tail = f.read(29 + len(MCAP_MAGIC))
+        if tail[-len(MCAP_MAGIC) :] != MCAP_MAGIC or tail[0] != 0x02:
             return None
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    except (McapError, struct.error, ValueError, EOFError, OSError):
+        summary_start, _offsets_start, _crc = struct.unpack_from("<QQI", tail, 9)
+        if summary_start == 0 or summary_start >= size:
+            return None
+        f.seek(len(MCAP_MAGIC))
+        head = f.read(9)
+        op, hlen = struct.unpack("<BQ", head)
+        header = f.read(hlen) if op == 0x01 else b""
+        profile, library = _strings(header, 0, 2)[:2] if header else ("", "")
+        f.seek(summary_start)
+        data = f.read(size - len(MCAP_MAGIC) - 29 - summary_start)
+        return _parse_summary(f, data, profile, library)
+    except (struct.error, ValueError, UnicodeDecodeError, OSError):
         return None
+
+
+def _parse_summary(f: IO[bytes], data: bytes, profile: str, library: str) -> Summary:
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    raw_channels: list[tuple[int, int, str, str]] = []
+    chunks: list[Chunk] = []
+    counts: dict[int, int] = {}
+    message_count = start_ns = end_ns = 0
+    meta_at: list[tuple[int, int]] = []
+    attachments: list[tuple[str, str, int]] = []
+    unpack = struct.unpack_from
+    pos, end = 0, len(data)
+    while pos + 9 <= end:
+        op, length = unpack("<BQ", data, pos)
+        s0 = pos + 9
+        pos = s0 + length
+        if pos > end:
+            raise ValueError("summary record runs past the summary")
+        if op == 0x08:  # Chunk Index
+            t0, t1, off, clen, mlen = unpack("<QQQQI", data, s0)
+            q = s0 + 36
+            offsets = dict(struct.iter_unpack("<HQ", data[q : q + mlen]))
+            q += mlen
+            (milen,) = unpack("<Q", data, q)
+            comp, q = _strings(data, q + 8, 1)
+            csize, usize = unpack("<QQ", data, q)
+            chunks.append(Chunk(t0, t1, off, clen, offsets, milen, comp, csize, usize))
+        elif op == 0x03:  # Schema
+            (sid,) = unpack("<H", data, s0)
+            name, enc, q = _strings(data, s0 + 2, 2)
+            (n,) = unpack("<I", data, q)
+            schemas[sid] = (name, enc, bytes(data[q + 4 : q + 4 + n]))
+        elif op == 0x04:  # Channel
+            cid, sid = unpack("<HH", data, s0)
+            topic, menc, _ = _strings(data, s0 + 4, 2)
+            raw_channels.append((cid, sid, topic, menc))
+        elif op == 0x0B:  # Statistics
+            message_count, _sc, _cc, _ac, _mc, _kc, start_ns, end_ns, n = unpack("<QHIIIIQQI", data, s0)
+            q = s0 + 46
+            counts = dict(struct.iter_unpack("<HQ", data[q : q + n]))
+        elif op == 0x0D:  # Metadata Index
+            off, mlen = unpack("<QQ", data, s0)
+            meta_at.append((off, mlen))
+        elif op == 0x0A:  # Attachment Index
+            _off, _alen, _lt, _ct, dsize = unpack("<QQQQQ", data, s0)
+            name, media, _ = _strings(data, s0 + 40, 2)
+            attachments.append((name, media, dsize))
     channels = {}
-    for cid, ch in s.channels.items():
-        sc = s.schemas.get(ch.schema_id)
-        channels[cid] = Channel(
-            cid,
-            ch.topic,
-            ch.message_encoding,
-            sc.name if sc else "",
-            sc.encoding if sc else "",
-            bytes(sc.data) if sc else b"",
-        )
-    stats = s.statistics
-    chunks = sorted(
-        (
-            Chunk(
-                c.message_start_time,
-                c.message_end_time,
-                c.chunk_start_offset,
-                c.chunk_length,
-                dict(c.message_index_offsets),
-                c.message_index_length,
-                c.compression,
-                c.compressed_size,
-                c.uncompressed_size,
-            )
-            for c in s.chunk_indexes
-        ),
-        key=lambda c: (c.start_ns, c.offset),
-    )
-    attachments = [(a.name, a.media_type, a.data_size) for a in s.attachment_indexes]
+    for cid, sid, topic, menc in raw_channels:
+        sname, senc, sdata = schemas.get(sid, ("", "", b""))
+        channels[cid] = Channel(cid, topic, menc, sname, senc, sdata)
+    metadata: dict[str, dict[str, str]] = {}
+    for off, mlen in meta_at:
+        f.seek(off)
+        rec = f.read(mlen)
+        if len(rec) == mlen and rec[0] == 0x0C:
+            name, q = _strings(rec, 9, 1)
+            metadata[name] = _strmap(rec, q)
+    chunks.sort(key=lambda c: (c.start_ns, c.offset))
     return Summary(
-        header.library,
-        header.profile,
-        channels,
-        dict(stats.channel_message_counts) if stats else {},
-        stats.message_count if stats else 0,
-        stats.message_start_time if stats else 0,
-        stats.message_end_time if stats else 0,
-        chunks,
-        metadata,
-        attachments,
+        library, profile, channels, counts, message_count, start_ns, end_ns, chunks, metadata, attachments
     )
 
 
