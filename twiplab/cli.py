@@ -77,7 +77,8 @@ def _fill(text: str, raw: bool) -> str:
 
 def finish_help(parser: argparse.ArgumentParser, name: str | None) -> None:
     """Every (sub)parser: a description (its help line when it has none), an example, no reST markup."""
-    raw = issubclass(parser.formatter_class, argparse.RawDescriptionHelpFormatter)
+    fmt = parser.formatter_class
+    raw = isinstance(fmt, type) and issubclass(fmt, argparse.RawDescriptionHelpFormatter)
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             helps = {a.dest: a.help for a in action._choices_actions}

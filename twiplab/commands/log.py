@@ -298,7 +298,8 @@ def plot(args: argparse.Namespace) -> int:
     problems = []
     for topic, fields in wanted.items():
         with TopicReader(args.log, topic) as reader:
-            ts, cols = [], {f: [] for f in fields}
+            ts: list[Any] = []
+            cols: dict[str, list[Any]] = {f: [] for f in fields}
             for block in reader.blocks(fields, start, end):
                 ts.append(block.t_s)
                 for f in fields:
@@ -390,8 +391,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         dst = output_path(args.output, force=args.force, inputs=args.logs)
         res = edit.merge(args.logs, dst)
-    span = (
-        "" if res.start_ns is None else f", log time {res.start_ns * 1e-9:.3f} .. {res.end_ns * 1e-9:.3f} s"
-    )
+    span = "" if res.start_ns is None else f" spanning {((res.end_ns or 0) - res.start_ns) * 1e-9:.3f} s"
     print(f"{res.output}: {res.messages} messages on {len(res.topics)} topics{span}")
     return 0

@@ -66,6 +66,7 @@ def _fields(buf: bytes) -> Iterator[tuple[int, int, Any]]:
         while pos < end:
             key, pos = _varint(buf, pos)
             num, wt = key >> 3, key & 7
+            v: Any
             if wt == 0:
                 v, pos = _varint(buf, pos)
             elif wt == 1:
@@ -196,7 +197,7 @@ def _value(f: PbField, wt: int, raw: Any) -> Any:
 
 def message_type(schema_name: str, schema_data: bytes) -> PbMessage:
     """The message ``schema_name`` of a serialized ``FileDescriptorSet`` (MCAP protobuf schema)."""
-    messages: dict[str, list[tuple[int, Any]]] = {}
+    messages: dict[str, list[Any]] = {}
     enums: dict[str, dict[int, str]] = {}
 
     def walk_message(data: bytes, prefix: str) -> None:
@@ -1163,7 +1164,7 @@ def _namer(kind: dict[int, str] | type) -> Any:
     if isinstance(kind, dict):
         return lambda v: kind.get(v, str(v))
     if issubclass(kind, enum.IntFlag):
-        bits = [(int(m), m.name) for m in kind]  # type: ignore[attr-defined]
+        bits = [(int(m), str(m.name)) for m in kind]  # type: ignore[attr-defined]
 
         def flags(v: int) -> str:
             names = [n for b, n in bits if v & b]
