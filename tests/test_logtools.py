@@ -215,6 +215,31 @@ def test_log_info_of_a_cut_short_log_shows_what_it_holds_and_exits_2(tmp_path, l
     assert len(r.stderr.strip().splitlines()) == 1 and str(cut) in r.stderr
 
 
+@pytest.mark.parametrize("fraction", [0.3, 0.77])
+def test_log_info_of_a_cut_short_log_counts_every_message_of_its_complete_chunks(tmp_path, logs, fraction):
+    from mcap.stream_reader import StreamReader
+
+    cut = tmp_path / "cut.mcap"
+    data = logs["run"].read_bytes()
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    want: dict[str, int] = {}
+    channels: dict[int, str] = {}
+    with open(cut, "rb") as f:  # the mcap library's streaming reader, up to where the file ends
+        try:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+                name = type(rec).__name__
+                if name == "Channel":
+                    channels[rec.id] = rec.topic
+                elif name == "Message":
+                    want[channels[rec.channel_id]] = want.get(channels[rec.channel_id], 0) + 1
+        except Exception:  # the cut
+            pass
+    r = run_cli("log", "info", str(cut), "--json")
+    assert r.returncode == 2
+    got = {t["topic"]: t["count"] for t in json.loads(r.stdout)["topics"] if t["count"]}
+    assert got == want and sum(want.values()) > 0
+
+
 def test_log_info_of_a_file_that_is_not_mcap(tmp_path):
     bad = tmp_path / "x.mcap"
     bad.write_text("hello")

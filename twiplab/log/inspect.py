@@ -789,7 +789,12 @@ def _from_summary(p: Path, f: IO[bytes], size: int, s: Summary) -> LogInfo:
 
 
 def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
-    """Walk every record (the file has no summary or no message indexes)."""
+    """Walk the file's records (it has no summary, or no message indexes), streaming.
+
+    Counts and time spans come from the message index records that follow each chunk when the writer wrote
+    them (twiplab's does): a chunk is decompressed only when it defines a channel not yet known, holds
+    messages of the few topics shown in full (events, device info, link statistics), or has no index.
+    """
     info = _base(p, size, s)
     info.read_from = "scan"
     schemas: dict[int, tuple[str, str, bytes]] = {}
@@ -798,12 +803,8 @@ def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
     metadata: dict[str, dict[str, str]] = dict(info.metadata)
     dec = _Decoders(channels)
     interesting = _interesting(channels)
-    f.seek(0)
-    data = f.read()
-    pos = len(MCAP_MAGIC)
-    end_ok = pos
 
-    def message(cid: int, lt: int, buf: bytes, o: int, rs: int) -> None:
+    def count(cid: int, lt: int) -> None:
         c = counts.get(cid)
         if c is None:
             counts[cid] = [1, lt, lt]
@@ -813,16 +814,13 @@ def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
                 c[1] = lt
             if lt > c[2]:
                 c[2] = lt
-        what = interesting.get(cid)
-        if what is not None:
-            _note(info, what, cid, lt, dec.decode(cid, buf[o + 31 : o + rs]), channels[cid].topic)
 
-    def other(op: int, buf: bytes, s0: int, e0: int) -> None:
+    def define(op: int, buf: bytes, s0: int) -> None:
         if op == 0x03:
             (sid,) = struct.unpack_from("<H", buf, s0)
-            rest = _strings(buf, s0 + 2, 2)
-            (n,) = struct.unpack_from("<I", buf, rest[-1])
-            schemas[sid] = (rest[0], rest[1], bytes(buf[rest[-1] + 4 : rest[-1] + 4 + n]))
+            name, enc, after = _strings(buf, s0 + 2, 2)
+            (n,) = struct.unpack_from("<I", buf, after)
+            schemas[sid] = (name, enc, bytes(buf[after + 4 : after + 4 + n]))
         elif op == 0x04:
             cid, sid = struct.unpack_from("<HH", buf, s0)
             topic, menc, _ = _strings(buf, s0 + 4, 2)
@@ -832,56 +830,116 @@ def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
                 interesting.clear()
                 interesting.update(_interesting(channels))
 
+    def walk(inner: bytes, only_defs: bool, counted: bool) -> None:
+        """The records of a decompressed chunk: definitions, and messages (counted unless ``counted``)."""
+        ip = 0
+        while ip + 9 <= len(inner):
+            iop, ilen = struct.unpack_from("<BQ", inner, ip)
+            if ip + 9 + ilen > len(inner):
+                raise EOFError
+            if iop == _OP_MESSAGE:
+                if not only_defs:
+                    cid, _seq, lt = struct.unpack_from("<HIQ", inner, ip + 9)
+                    if not counted:
+                        count(cid, lt)
+                    what = interesting.get(cid)
+                    if what is not None:
+                        payload = inner[ip + 31 : ip + 9 + ilen]
+                        _note(info, what, cid, lt, dec.decode(cid, payload), channels[cid].topic)
+            else:
+                define(iop, inner, ip + 9)
+            ip += 9 + ilen
+
+    # a chunk waits for the message indexes after it: (its compressed record, the channels they list)
+    pending: list[Any] = []  # [chunk record bytes, {cid: [times]}]
+
+    def settle() -> None:
+        """Account for the chunk read last, now that its message indexes (if any) are known."""
+        if not pending:
+            return
+        rec, index = pending.pop()
+        indexed = bool(index)
+        need = not indexed or any(c not in channels or c in interesting for c in index)
+        if need:
+            hdr = 9 + 16
+            (usize,) = struct.unpack_from("<Q", rec, hdr)
+            (n,) = struct.unpack_from("<I", rec, hdr + 12)
+            comp = rec[hdr + 16 : hdr + 16 + n].decode()
+            rp = hdr + 16 + n
+            (rlen,) = struct.unpack_from("<Q", rec, rp)
+            walk(_decompress(comp, rec[rp + 8 : rp + 8 + rlen], usize), False, indexed)
+        for cid, times in index.items():
+            c = counts.setdefault(cid, [0, times[0], times[0]])
+            c[0] += len(times)
+            c[1], c[2] = min(c[1], min(times)), max(c[2], max(times))
+
     complete = False
+    pos = len(MCAP_MAGIC)
+    end_ok = pos
+    f.seek(pos)
     try:
-        while pos < len(data):
-            if pos + 9 > len(data):
+        while pos < size:
+            head = f.read(9)
+            if len(head) < 9:
                 raise EOFError
-            op, length = struct.unpack_from("<BQ", data, pos)
-            s0, e0 = pos + 9, pos + 9 + length
-            if e0 > len(data):
+            op, length = struct.unpack("<BQ", head)
+            if pos + 9 + length > size:
                 raise EOFError
-            if op == _OP_CHUNK:
-                hdr = s0 + 8 + 8
-                (usize,) = struct.unpack_from("<Q", data, hdr)
-                (n,) = struct.unpack_from("<I", data, hdr + 12)
-                comp = data[hdr + 16 : hdr + 16 + n].decode()
-                rp = hdr + 16 + n
-                (rlen,) = struct.unpack_from("<Q", data, rp)
-                inner = _decompress(comp, data[rp + 8 : rp + 8 + rlen], usize)
+            if op == _OP_MESSAGE_INDEX and pending:
+                body = f.read(length)
+                (cid,) = struct.unpack_from("<H", body, 0)
+                times = [t for t, _o in struct.iter_unpack("<QQ", body[6:])]
+                if times:
+                    pending[-1][1][cid] = times
+            elif op == _OP_CHUNK:
+                settle()
+                rec = head + f.read(length)
+                hdr = 9 + 16
+                (usize,) = struct.unpack_from("<Q", rec, hdr)
+                (n,) = struct.unpack_from("<I", rec, hdr + 12)
+                comp = rec[hdr + 16 : hdr + 16 + n].decode()
+                (rlen,) = struct.unpack_from("<Q", rec, hdr + 16 + n)
                 info.chunks += 1
                 info.compression[comp or "none"] = info.compression.get(comp or "none", 0) + 1
                 info.compressed_bytes += rlen
                 info.uncompressed_bytes += usize
-                ip = 0
-                while ip + 9 <= len(inner):
-                    iop, ilen = struct.unpack_from("<BQ", inner, ip)
-                    if ip + 9 + ilen > len(inner):
-                        raise EOFError
-                    if iop == _OP_MESSAGE:
-                        cid, _seq, lt = struct.unpack_from("<HIQ", inner, ip + 9)
-                        message(cid, lt, inner, ip, 9 + ilen)
-                    else:
-                        other(iop, inner, ip + 9, ip + 9 + ilen)
-                    ip += 9 + ilen
+                pending.append([rec, {}])
             elif op == _OP_MESSAGE:
-                cid, _seq, lt = struct.unpack_from("<HIQ", data, s0)
-                message(cid, lt, data, pos, 9 + length)
-            elif op == 0x0C:
-                name, after = _strings(data, s0, 1)
-                metadata[name] = _strmap(data, after)
-            elif op == 0x01:
-                info.library = _strings(data, s0, 2)[1]
+                settle()
+                body = f.read(length)
+                cid, _seq, lt = struct.unpack_from("<HIQ", body, 0)
+                count(cid, lt)
+                what = interesting.get(cid)
+                if what is not None:
+                    _note(info, what, cid, lt, dec.decode(cid, body[22:]), channels[cid].topic)
             elif op in (0x0F, 0x02):
+                settle()
                 complete = True
+                end_ok = pos + 9 + length
                 break
             else:
-                other(op, data, s0, e0)
-            pos = e0
-            end_ok = e0
+                settle()
+                body = f.read(length)
+                if op == 0x0C:
+                    name, after = _strings(body, 0, 1)
+                    metadata[name] = _strmap(body, after)
+                elif op == 0x01:
+                    info.library = _strings(body, 0, 2)[1]
+                else:
+                    define(op, body, 0)
+            pos += 9 + length
+            end_ok = pos
+        settle()
     except EOFError:
+        if pending:  # the last chunk is whole, its message indexes are not: read the chunk itself
+            pending[-1][1] = {}
+            try:
+                settle()
+            except (EOFError, struct.error, ValueError):
+                pending.clear()
         info.problem = f"file ends inside a record at byte {end_ok} of {size} (cut short)"
     except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        pending.clear()
         info.problem = f"unreadable record after byte {end_ok}: {exc}"
     else:
         if not complete:
