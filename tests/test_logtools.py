@@ -374,3 +374,29 @@ def test_log_trim_of_a_cut_short_log_says_recover_first(tmp_path, logs):
     r = run_cli("log", "trim", str(cut), "-o", str(tmp_path / "o.mcap"), "--end", "1")
     assert r.returncode == 2 and "log recover" in r.stderr
     assert not (tmp_path / "o.mcap").exists()
+
+
+# -- 12.13: one rule for a damaged file -------------------------------------------------------------------
+
+
+def test_every_command_treats_a_cut_short_log_alike(tmp_path, logs):
+    cut = tmp_path / "cut.mcap"
+    data = logs["run"].read_bytes()
+    cut.write_bytes(data[: len(data) * 7 // 10])
+    commands = {
+        "view": (("view", str(cut), "--save", str(tmp_path / "v.rrd")), tmp_path / "v.rrd"),
+        "report": (("report", str(cut), "-o", str(tmp_path / "rep")), tmp_path / "rep" / "fig2_states.png"),
+        "export": (("export", str(cut), "--csv", str(tmp_path / "s.csv")), tmp_path / "s.csv"),
+        "replay": (("replay", str(cut)), None),
+        "log info": (("log", "info", str(cut)), None),
+        "log cat": (("log", "cat", str(cut), "/twip/state", "--fields", "pitch_rad"), None),
+    }
+    for name, (args, written) in commands.items():
+        r = run_cli(*args)
+        assert r.returncode == 2, (name, r.stderr)
+        errors = [line for line in r.stderr.splitlines() if line.startswith("twiplab: error:")]
+        assert len(errors) == 1 and str(cut) in errors[0], (name, r.stderr)
+        assert "Traceback" not in r.stderr
+        assert r.stdout.strip(), name  # what could be read is shown
+        if written is not None:
+            assert written.exists() and written.stat().st_size > 0, name
