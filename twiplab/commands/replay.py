@@ -23,7 +23,7 @@ import yaml
 from twiplab.analysis import json_safe
 from twiplab.commands import add_force_option, add_set_option, add_window_options, check_window
 from twiplab.errors import LogFormatError, TwiplabError
-from twiplab.log.paths import derived_path, output_path
+from twiplab.log.paths import derived_path, output_dir, output_path
 from twiplab.progress import working
 
 
@@ -213,6 +213,11 @@ def _run(args: argparse.Namespace) -> int:
     if not args.log:
         raise TwiplabError("replay: give a LOG (or --check replay/NAME.yaml)")
     if args.mode == "closed-loop":
+        if args.report:
+            from twiplab.report import FIGURES
+
+            names = [*FIGURES, "summary.json", "summary.md"]
+            output_dir(args.report, names, force=args.force, inputs=[args.log])
         out = (
             output_path(args.output, force=args.force, inputs=[args.log])
             if args.output
