@@ -1,118 +1,92 @@
-"""Speed of the log toolbox on a 10-minute, 1 kHz log (targets: ``twiplab log info`` within 3x of
-``rerun mcap info`` on the same file; ``twiplab log cat`` of one field >= 1 M rows/s).
+"""Cost of what makes a log recoverable, and read speed against the ``mcap`` library's reader.
 
-The log is made once with ``twiplab sim experiments/paper_sim.yaml --set simulation.duration_s=600``
-(four topics at 1 kHz, 2.4 M messages; kept in ``--workdir``; ``--log FILE`` measures another log instead,
-e.g. one of ``twiplab run``). Every figure is the best of ``--repeat`` runs of the command in a fresh
-process, as a user runs it, with its bytecode cached as an installed package has it
-(``PYTHONPYCACHEPREFIX`` in the work directory, warmed up once):
+* write: a device run's rows (the daemon's ``LogWriter.write`` per row: 1 kHz × state, control, actuator,
+  telemetry, command) for ``--seconds`` of log time, with message indexes and the data-section CRC and,
+  in the same run, without them (the peer). Target: the indexes cost ≤ 10 %.
+* read: the same file read into columns by twiplab's reader and iterated by the library's ``make_reader``.
 
-* ``twiplab log info LOG`` beside its peer ``rerun mcap info LOG`` (the Rerun CLI, native code), and the
-  ratio;
-* ``twiplab log cat LOG /twip/state --fields pitch_rad --format csv``: rows per second, beside its peer,
-  the ``mcap`` library's reader with the protobuf runtime reading the same field (over the first
-  ``--peer-seconds`` of the log).
-
-    python benchmarks/bench_log.py [--repeat 3] [--workdir DIR] [--log FILE]
+    python benchmarks/bench_log.py [--seconds 120] [--repeat 3]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-SIM = ROOT / "experiments" / "paper_sim.yaml"
+import numpy as np
+from mcap.reader import make_reader
+
+from twiplab.log import LogWriter, read_log
+from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, PLANT_STATE
+from twiplab.log.wire_records import log_record_specs
+
+WIRE = {s.name: s for s in log_record_specs()}
 
 
-def timed(cmd: list[str], env: dict[str, str], repeat: int) -> tuple[float, str]:
-    best, out = float("inf"), ""
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        r = subprocess.run(cmd, env=env, capture_output=True, text=True)
-        dt = time.perf_counter() - t0
-        if r.returncode != 0:
-            raise SystemExit(f"{' '.join(cmd)} failed ({r.returncode}): {r.stderr.strip()}")
-        best, out = min(best, dt), r.stdout
-    return best, out
+def rows(seconds: float) -> list[tuple]:
+    rng = np.random.default_rng(1)
+    out = []
+    tel, cmd = WIRE["Telemetry"], WIRE["Command"]
+    for k in range(int(seconds * 1000)):
+        t_ns, t = k * 1_000_000, k * 1e-3
+        x = rng.normal(size=4).tolist()
+        out.append((PLANT_STATE, t_ns, (t, *x, 0.05 * x[0], True)))
+        out.append((CONTROLLER_STATE, t_ns, (t, 1, *x, *x, *rng.normal(size=8).tolist())))
+        out.append((ACTUATOR, t_ns, (t, 0.1, 0.05, 0.05, 0.2, 0.2, False, True)))
+        out.append((tel, t_ns, tuple(int(v) for v in rng.integers(0, 100, len(tel.fields)))))
+        out.append((cmd, t_ns, tuple(int(v) for v in rng.integers(0, 2, len(cmd.fields)))))
+    return out
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--workdir", type=Path)
-    ap.add_argument("--log", type=Path, help="measure this log instead of the 10-minute simulation")
-    ap.add_argument("--peer-seconds", type=float, default=60.0)
-    args = ap.parse_args()
-    work = args.workdir or Path(tempfile.gettempdir()) / "twiplab-bench-log"
-    work.mkdir(parents=True, exist_ok=True)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    env["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    twiplab = [sys.executable, "-m", "twiplab"]
-    log = args.log
-    if log is None:
-        from twiplab import __version__
-
-        log = work / f"sim_600s_{__version__}.mcap"
-        if not log.exists():
-            t0 = time.perf_counter()
-            tmp = work / "making.mcap"
-            tmp.unlink(missing_ok=True)
-            subprocess.run([*twiplab, "sim", str(SIM), "--set", "simulation.duration_s=600", "-o", str(tmp),
-                            "--view", "off"], env=env, check=True, capture_output=True)  # fmt: skip
-            tmp.rename(log)
-            print(f"made {log.name} in {time.perf_counter() - t0:.1f} s")
-    rerun = shutil.which("rerun")
-    if rerun is None:
-        raise SystemExit("the rerun CLI (rerun-sdk) is not on PATH: it is the peer of `log info`")
-    size = log.stat().st_size
-    warm = [*twiplab, "log", "info", str(log)]
-    subprocess.run(warm, env=env, capture_output=True)  # compiles the bytecode cache once
-    t_info, text = timed([*twiplab, "log", "info", str(log)], env, args.repeat)
-    t_rerun, _ = timed([rerun, "mcap", "info", str(log)], env, args.repeat)
-    messages = next((line.split()[-1] for line in text.splitlines() if "messages:" in line), "?")
-    print(f"log: {log} ({size / 2**20:.1f} MiB, {messages} messages)")
-    ratio = t_info / t_rerun
-    print(f"  twiplab log info        {t_info:7.3f} s")
-    print(f"  rerun mcap info (peer)  {t_rerun:7.3f} s")
-    print(f"  ratio                   {ratio:7.2f}x  (target <= 3x: {'met' if ratio <= 3 else 'NOT met'})")
-
-    cat = [*twiplab, "log", "cat", str(log), "/twip/state", "--fields", "pitch_rad", "--format", "csv"]
-    t_cat, out = timed(cat, env, args.repeat)
-    rows = out.count("\n") - 1
-    rate = rows / t_cat
-    print(f"  twiplab log cat (1 field, csv)  {rows} rows in {t_cat:.3f} s: {rate / 1e6:.2f} M rows/s "
-          f"(target >= 1 M rows/s: {'met' if rate >= 1e6 else 'NOT met'})")  # fmt: skip
-
-    # peer: the mcap library's reader + the protobuf runtime, on the first --peer-seconds
-    from mcap.reader import make_reader
-
-    from twiplab.log.schema import message_class_from_schema
-
+def write(path: Path, data: list[tuple], indexes: bool) -> float:
     t0 = time.perf_counter()
-    n = 0
-    with open(log, "rb") as f:
-        reader = make_reader(f)
-        first = reader.get_summary().statistics.message_start_time
-        end = first + int(args.peer_seconds * 1e9)
-        cls = None
-        for schema, _ch, m in reader.iter_messages(topics=["/twip/state"], end_time=end):
-            if cls is None:
-                cls = message_class_from_schema(schema.name, schema.data)
-            msg = cls.FromString(m.data)
-            _ = msg.pitch_rad  # the peer formats nothing: a lower bound of its cost
-            n += 1
-    t_peer = time.perf_counter() - t0
-    print(f"  peer: mcap reader + protobuf    {n} rows in {t_peer:.3f} s: {n / t_peer / 1e6:.2f} M rows/s")
-    return 0
+    with LogWriter(path, indexes=indexes, epoch_ns=0) as w:
+        for spec, t_ns, values in data:
+            w.write(spec, t_ns, values)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=120.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    data = rows(args.seconds)
+    with tempfile.TemporaryDirectory() as d:
+        with_idx, without = Path(d) / "with.mcap", Path(d) / "without.mcap"
+        write(with_idx, data, True)  # warm-up
+        a, b = [], []
+        for _ in range(args.repeat):  # interleaved, so a busy machine slows both alike
+            a.append(write(with_idx, data, True))
+            b.append(write(without, data, False))
+        best_a, best_b = min(a), min(b)
+        print(f"write {len(data)} rows ({args.seconds:g} s of a device run, 5 topics at 1 kHz):")
+        print(
+            f"  with message indexes + data CRC : best {best_a:.3f} s, {with_idx.stat().st_size / 1e6:.1f} MB"
+        )
+        print(
+            f"  without (peer)                  : best {best_b:.3f} s, {without.stat().st_size / 1e6:.1f} MB"
+        )
+        cost = best_a / best_b - 1
+        print(f"  index cost: {cost * 100:+.1f} % ({'OK' if cost <= 0.10 else 'OVER'} the 10 % target)")
+        t0 = time.perf_counter()
+        log = read_log(with_idx)
+        t_read = time.perf_counter() - t0
+        n = sum(len(td) for td in log.topics.values())
+        t0 = time.perf_counter()
+        with open(with_idx, "rb") as f:
+            m = sum(1 for _ in make_reader(f).iter_messages(log_time_order=False))
+        t_lib = time.perf_counter() - t0
+        print(
+            f"read: twiplab read_log {n} messages into columns in {t_read:.3f} s ({n / t_read / 1e6:.2f} M/s)"
+        )
+        print(
+            f"      mcap make_reader iterates {m} messages (no decoding) in {t_lib:.3f} s "
+            f"({m / t_lib / 1e6:.2f} M/s)"
+        )
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

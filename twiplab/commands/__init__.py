@@ -32,8 +32,12 @@ def add_force_option(p: argparse.ArgumentParser) -> None:
 
 def add_window_options(p: argparse.ArgumentParser, what: str = "rows") -> None:
     """``--start S`` / ``--end S``: a window of experiment time (seconds; the records' t_s)."""
-    p.add_argument("--start", type=float, metavar="S", help=f"only {what} at experiment time t >= S seconds")
-    p.add_argument("--end", type=float, metavar="S", help=f"only {what} at experiment time t <= S seconds")
+    from twiplab.commands.report import seconds  # the one parser of an experiment time (finite, >= 0)
+
+    p.add_argument(
+        "--start", type=seconds, metavar="S", help=f"only {what} at experiment time t >= S seconds"
+    )
+    p.add_argument("--end", type=seconds, metavar="S", help=f"only {what} at experiment time t <= S seconds")
 
 
 def check_window(args: argparse.Namespace) -> tuple[float | None, float | None]:

@@ -197,14 +197,14 @@ def export_topics(
 
 def run(args: argparse.Namespace) -> int:
     from twiplab.log import read_log, what_is_wrong
-    from twiplab.log.edit import window_log
+    from twiplab.report import time_window
 
     window = check_window(args)
 
     if not args.csv and not args.parquet:
         raise TwiplabError("export: give --csv PATH and/or --parquet PATH")
     if args.topics:
-        log = window_log(read_log(args.log), *window)
+        log = time_window(read_log(args.log), *window)
         topics = select_topics(log, args.topics)
         written = export_topics(
             log,
@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     csv_out = output_path(args.csv, force=args.force, inputs=[args.log]) if args.csv else None
     pq_out = output_path(args.parquet, force=args.force, inputs=[args.log]) if args.parquet else None
     wanted = ["/twip/state", "/twip/control"]
-    log = window_log(read_log(args.log, topics=wanted), *window)
+    log = time_window(read_log(args.log, topics=wanted), *window)
     if "/twip/state" not in log.topics or len(log.topics["/twip/state"]) == 0:
         raise LogFormatError(f"{args.log}: no /twip/state samples to export (use --topics for other topics)")
     cols = state_table(log)

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     with working(f"simulating {exp.simulation.duration_s:g} s"):
         result = simulate(exp, controller)
     try:
-        write_sim_log(result, exp, out, duty=_duty_function(exp), extra_sinks=[live] if live else [])
+        write_sim_log(result, exp, out, extra_sinks=[live] if live else [])
         elapsed = time.perf_counter() - t0
     finally:
         if live is not None:
@@ -62,7 +62,3 @@ def run(args: argparse.Namespace) -> int:
     if live is not None:
         print(f"view: {live.target.describe()}")
     return 0
-
-
-def _duty_function(exp):  # replaced by the motor model once it is configured
-    return None

@@ -217,23 +217,3 @@ def merge(sources: Iterable[str | Path], dst: str | Path) -> EditResult:
         for f in files:
             f.close()
     return EditResult(dp, out.count, sorted(topics), out.first, out.last)
-
-
-def window_log(log: Any, start_s: float | None, end_s: float | None) -> Any:
-    """The rows of a read :class:`~twiplab.log.Log` with start_s <= t <= end_s (experiment time, compared
-    at ns resolution); the same log when no window is given."""
-    if start_s is None and end_s is None:
-        return log
-    import dataclasses
-
-    import numpy as np
-
-    lo = -(1 << 62) if start_s is None else round(start_s * 1e9)
-    hi = 1 << 62 if end_s is None else round(end_s * 1e9)
-    topics = {}
-    for name, td in log.topics.items():
-        keep = np.flatnonzero((td.log_time_ns >= lo) & (td.log_time_ns <= hi))
-        topics[name] = dataclasses.replace(
-            td, log_time_ns=td.log_time_ns[keep], columns={k: v[keep] for k, v in td.columns.items()}
-        )
-    return dataclasses.replace(log, topics=topics)

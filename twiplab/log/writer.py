@@ -22,15 +22,48 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
+from numpy.typing import NDArray
 
 from twiplab import __version__
-from twiplab.log.records import META_CLOCK
+from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
+from twiplab.log.foxglove import FoxgloveMirror
+from twiplab.log.foxglove import schema_data as foxglove_schema
+from twiplab.log.records import EVENT, META_CLOCK, PLANT_STATE
 from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+
+
+class _PackedIndex(MessageIndex):
+    """A chunk's message index of one channel, kept as numpy arrays and written in one call.
+
+    The library's ``MessageIndex.write`` packs each (log_time, offset) entry with two Python calls, which
+    costs half as much again as writing the messages; the record bytes here are the same.
+    """
+
+    def __init__(self, channel_id: int) -> None:
+        super().__init__(channel_id=channel_id, records=[])
+        self.parts: list[np.ndarray] = []
+
+    def add(self, log_times: Sequence[int], offsets: np.ndarray) -> None:
+        entries = np.empty(len(offsets), dtype=[("t", "<u8"), ("o", "<u8")])
+        entries["t"] = log_times
+        entries["o"] = offsets
+        self.parts.append(entries)
+
+    def write(self, stream: RecordBuilder) -> None:
+        blob = b"".join(p.tobytes() for p in self.parts) + b"".join(
+            struct.pack("<QQ", t, o) for t, o in self.records
+        )
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(blob))
+        stream.write(blob)
+        stream.finish_record()
 
 
 class _Writer(Writer):
@@ -81,7 +114,7 @@ class _Writer(Writer):
         if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
             index = builder.message_indices.get(channel_id)
             if index is None:
-                index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+                index = builder.message_indices[channel_id] = _PackedIndex(channel_id)
         buf = builder.record_writer._buffer
         base = buf.tell()
         size = len(payloads[0])
@@ -108,7 +141,7 @@ class _Writer(Writer):
             arr["data"] = np.frombuffer(b"".join(payloads), dtype=f"V{size}")
             blob = arr.tobytes()
             if index is not None:
-                index.records.extend(zip(log_times, range(base, base + n * rec, rec), strict=True))
+                index.add(log_times, np.arange(base, base + n * rec, rec, dtype=np.uint64))
         else:
             parts = []
             offsets = []
@@ -121,7 +154,7 @@ class _Writer(Writer):
                 off += 31 + len(d)
             blob = b"".join(parts)
             if index is not None:
-                index.records.extend(zip(log_times, offsets, strict=True))
+                index.add(log_times, np.asarray(offsets, dtype=np.uint64))
         buf.write(blob)
         return len(blob)
 
@@ -157,9 +190,13 @@ class LogWriter:
         max_chunk_bytes: int = 1 << 20,
         compression: CompressionType = CompressionType.ZSTD,
         epoch_ns: int | None = None,
+        indexes: bool = True,
+        foxglove: bool = True,
     ) -> None:
-        if not (math.isfinite(flush_interval_s) and 0.002 <= flush_interval_s <= 3600):
-            raise ValueError(f"flush_interval_s must be within 0.002..3600 s, not {flush_interval_s!r}")
+        """``indexes=False`` leaves out the message indexes and the data CRC (only to measure their cost);
+        ``foxglove=False`` the Foxglove channels (:mod:`twiplab.log.foxglove`)."""
+        if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
+            raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
         if isinstance(path, str | Path):
             self.path: Path | None = Path(path)
             self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
@@ -174,9 +211,9 @@ class LogWriter:
             self._file,
             chunk_size=max_chunk_bytes * 4,
             compression=compression,
-            index_types=IndexType.ALL,
+            index_types=IndexType.ALL if indexes else IndexType.ALL & ~IndexType.MESSAGE,
             enable_crcs=True,
-            enable_data_crcs=True,
+            enable_data_crcs=indexes,
         )
         self._writer.start(profile="", library=f"twiplab {__version__}")
         block_s = min(0.1, flush_interval_s / 5)
@@ -195,6 +232,8 @@ class LogWriter:
         self._schemas: dict[str, int] = {}
         self.messages_written = 0
         self.closed = False
+        self._mirror = FoxgloveMirror() if foxglove else None
+        self._raw_channels: dict[str, int] = {}
         self.metadata(
             META_CLOCK,
             {
@@ -273,6 +312,7 @@ class LogWriter:
             t_first = lo if t_first is None else min(t_first, lo)
             t_last = hi if t_last is None else max(t_last, hi)
             blocks.append((pending.cid, pending.times, pending.seqs, payloads))
+            blocks.extend(self._mirrored(codec.spec, pending.times, pending.values))
             pending.times, pending.seqs, pending.values = [], [], []
         self._pending_start_ns = None
         self._pending_rows = 0
@@ -283,7 +323,9 @@ class LogWriter:
             self._chunk_bytes += self._writer.add_records(cid, times, seqs, payloads)
             self.messages_written += len(times)
 
-    def write_columns(self, spec: RecordSpec, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+    def write_columns(
+        self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
+    ) -> None:
         """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
         if not len(t_ns):
             return
@@ -291,11 +333,39 @@ class LogWriter:
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
         payloads = codec.encode_columns(columns)
         self._room_for(min(times), max(times), sum(len(d) + 31 for d in payloads))
-        self._chunk_bytes += self._writer.add_records(cid, times, [0] * len(times), payloads)
-        self.messages_written += len(times)
+        blocks = [(cid, times, [0] * len(times), payloads)]
+        if self._mirror is not None and spec.topic in (EVENT.topic, PLANT_STATE.topic):
+            blocks.extend(self._mirrored(spec, times, list(zip(*columns, strict=True))))
+        for block_cid, block_times, seqs, block_payloads in blocks:
+            self._chunk_bytes += self._writer.add_records(block_cid, block_times, seqs, block_payloads)
+            self.messages_written += len(block_times)
+
+    def _mirrored(
+        self, spec: RecordSpec, times: Sequence[int], rows: Sequence[Sequence[Any]]
+    ) -> list[tuple[int, list[int], list[int], list[bytes]]]:
+        """The Foxglove messages of ``rows`` of ``spec`` (events, the pose), as blocks per channel."""
+        if self._mirror is None or spec not in (EVENT, PLANT_STATE):
+            return []
+        by_topic: dict[str, tuple[list[int], list[bytes]]] = {}
+        for topic, t, payload in self._mirror.rows(spec.topic, times, rows):
+            ts, ps = by_topic.setdefault(topic, ([], []))
+            ts.append(t)
+            ps.append(payload)
+        return [(self._raw_channel(topic), ts, [0] * len(ts), ps) for topic, (ts, ps) in by_topic.items()]
+
+    def _raw_channel(self, topic: str) -> int:
+        cid = self._raw_channels.get(topic)
+        if cid is None:
+            name = FOXGLOVE_TOPICS[topic]
+            sid = self._writer.register_schema(name=name, encoding="protobuf", data=foxglove_schema(name))
+            cid = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
+            self._raw_channels[topic] = cid
+        return cid
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record, on the file at once (a crash in the first chunk keeps it)."""
+        if self._mirror is not None:
+            self._mirror.metadata(name, values)
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
         self._file.flush()
 
