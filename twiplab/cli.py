@@ -55,6 +55,10 @@ EXAMPLES = {
     "  twiplab replay --check replay/sil_nominal.yaml",
     "fit": "twiplab fit run1.mcap run2.mcap\n  twiplab fit run.mcap -o fitted.yaml",
     "completion": "twiplab completion bash",
+    "init": "twiplab init --from lab_serial -o my_robot.yaml",
+    "config": "twiplab config show experiments/lab_can.yaml --diff",
+    "sweep": "twiplab sweep experiments/sweep_paper.yaml -o sweep/\n  twiplab sweep report sweep/",
+    "pil": "twiplab pil experiments/pil_qemu.yaml",
 }
 
 _REST = (
