@@ -50,9 +50,8 @@ def _source(origin: str | None, overrides: list[str]) -> tuple[Experiment, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = output_path(args.output) if args.output else None
-    if out is not None and out.exists() and not args.force:
-        raise TwiplabError(f"{out}: exists; pass --force to replace it")
+    inputs = [args.origin] if args.origin else []
+    out = output_path(args.output, force=args.force, inputs=inputs) if args.output else None
     exp, origin = _source(args.origin, args.overrides)
     text = template(exp, origin)
     if out is None:
