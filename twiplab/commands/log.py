@@ -375,7 +375,12 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(info_json(info), ensure_ascii=False, default=str))
         else:
             print(format_info(info))
-        if not info.complete:  # what could be read is shown; the file itself is bad input
+        if info.damaged:  # which parts: the one reader's checks (CRC per chunk) name them
+            from twiplab.log import read_log
+
+            why = read_log(args.log, need_messages=False).what_is_wrong() or info.problem
+            raise LogFormatError(why if why.startswith(str(args.log)) else f"{args.log}: {why}")
+        if not info.complete or info.problem:  # what could be read is shown; the file itself is bad input
             raise LogFormatError(f"{args.log}: {info.problem}")
         return 0
     if verb == "cat":

@@ -314,6 +314,8 @@ class Summary:
     chunks: list[Chunk]
     metadata: dict[str, dict[str, str]]
     attachments: list[tuple[str, str, int]]  # name, media type, size
+    data_end: int = 0  # offset of the DataEnd record (the data section ends there)
+    data_crc: int = 0  # its CRC-32 of the data section (0: not computed by the writer)
 
     @property
     def has_message_indexes(self) -> bool:
@@ -363,7 +365,13 @@ def read_summary(f: IO[bytes]) -> Summary | None:
         profile, library = _strings(header, 0, 2)[:2] if header else ("", "")
         f.seek(summary_start)
         data = f.read(size - len(MCAP_MAGIC) - 29 - summary_start)
-        return _parse_summary(f, data, profile, library)
+        summary = _parse_summary(f, data, profile, library)
+        f.seek(summary_start - 13)
+        end_rec = f.read(13)
+        if len(end_rec) == 13 and end_rec[0] == 0x0F:
+            summary.data_end = summary_start - 13
+            (summary.data_crc,) = struct.unpack_from("<I", end_rec, 9)
+        return summary
     except (struct.error, ValueError, UnicodeDecodeError, OSError):
         return None
 
@@ -566,6 +574,7 @@ class LogInfo:
     link: dict[str, Any] | None = None
     summary: dict[str, Any] | None = None
     epoch_ns: int = 0  # log_time of experiment time 0
+    damaged: bool = False  # the file is complete, but what it holds does not match its checks
 
     def t_s(self, log_time_ns: int | None) -> float | None:
         """Experiment time of a log time."""
@@ -674,8 +683,15 @@ def log_info(path: str | Path) -> LogInfo:
         summary = read_summary(f)
         if summary is not None and summary.has_message_indexes:
             info = _from_summary(p, f, size, summary)
+            if summary.data_crc and _crc32(f, summary.data_end) != summary.data_crc:
+                info.damaged = True
+                info.problem = "the data section's CRC does not match: the file is damaged"
         else:
             info = _from_scan(p, f, size, summary)
+            if summary is not None and summary.message_count != info.message_count:
+                info.damaged = True
+                claimed, held = summary.message_count, info.message_count
+                info.problem = f"the summary claims {claimed} messages, the file holds {held}"
     run = info.metadata.get("twiplab.run", {})
     exp = info.metadata.get("twiplab.experiment", {})
     info.kind = run.get("kind")
@@ -700,6 +716,21 @@ def log_info(path: str | Path) -> LogInfo:
             w0 = int(run["start_unix_ns"])
             info.wall_start_ns, info.wall_end_ns = w0 + info.start_ns, w0 + (info.end_ns or 0)
     return info
+
+
+def _crc32(f: IO[bytes], end: int) -> int:
+    """CRC-32 of the file's bytes before ``end`` (read in blocks; nothing is decompressed)."""
+    import zlib
+
+    f.seek(0)
+    crc, left = 0, end
+    while left > 0:
+        block = f.read(min(left, 1 << 23))
+        if not block:
+            break
+        crc = zlib.crc32(block, crc)
+        left -= len(block)
+    return crc
 
 
 def _base(p: Path, size: int, summary: Summary | None) -> LogInfo:
