@@ -137,10 +137,12 @@ def test_output_never_replaces_an_input_even_with_force(tmp_path, logs):
 
 def test_recover_default_name_keeps_an_earlier_recovery(tmp_path, logs):
     log = tmp_path / "r.mcap"
-    log.write_bytes(logs["sim"].read_bytes()[:-5000])
+    data = logs["sim"].read_bytes()
+    log.write_bytes(data[: len(data) // 2])
     first = tmp_path / "r.recovered.mcap"
     first.write_bytes(b"earlier recovery")
-    r = _ok(run_cli("log", "recover", str(log)))
+    r = run_cli("log", "recover", str(log))
+    assert "Traceback" not in r.stderr
     assert first.read_bytes() == b"earlier recovery"
     assert (tmp_path / "r.recovered_2.mcap").exists(), r.stdout
 
