@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+import math
 
 from twiplab.errors import TwiplabError
+from twiplab.log.paths import output_path
+
+__all__ = ["add_force_option", "add_set_option", "add_window_options", "check_window", "output_path"]
 
 
 def add_set_option(p: argparse.ArgumentParser) -> None:
@@ -19,12 +22,30 @@ def add_set_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def output_path(path: str | Path) -> Path:
-    """Check an output file can be created before any work is done (nothing half-written on error)."""
-    p = Path(path)
-    if p.is_dir():
-        raise TwiplabError(f"{p}: is a directory, expected an output file name")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.exists():
-        raise TwiplabError(f"{p}: directory {parent} does not exist")
-    return p
+def add_force_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing output file (never one of the command's inputs)",
+    )
+
+
+def add_window_options(p: argparse.ArgumentParser, what: str = "rows") -> None:
+    """``--start S`` / ``--end S``: a window of experiment time (seconds; the records' t_s)."""
+    from twiplab.commands.report import seconds  # the one parser of an experiment time (finite, >= 0)
+
+    p.add_argument(
+        "--start", type=seconds, metavar="S", help=f"only {what} at experiment time t >= S seconds"
+    )
+    p.add_argument("--end", type=seconds, metavar="S", help=f"only {what} at experiment time t <= S seconds")
+
+
+def check_window(args: argparse.Namespace) -> tuple[float | None, float | None]:
+    """The --start/--end window, checked (finite, start <= end)."""
+    start, end = getattr(args, "start", None), getattr(args, "end", None)
+    for name, v in (("--start", start), ("--end", end)):
+        if v is not None and not math.isfinite(v):
+            raise TwiplabError(f"{name} {v}: must be a finite number of seconds")
+    if start is not None and end is not None and end < start:
+        raise TwiplabError(f"--end {end:g} is before --start {start:g}")
+    return start, end

@@ -7,7 +7,9 @@ import math
 import sys
 from pathlib import Path
 
+from twiplab.commands import add_force_option
 from twiplab.errors import LogFormatError, TwiplabError
+from twiplab.log.paths import output_dir
 from twiplab.report import FIGURE_KEYS, FORMATS
 
 
@@ -44,6 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--start", type=seconds, metavar="S", help="report from this experiment time on [s]")
     p.add_argument("--end", type=seconds, metavar="S", help="report up to this experiment time [s]")
+    add_force_option(p)
     return p
 
 
@@ -80,14 +83,14 @@ def _figures(text: str) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from twiplab.log import read_log, what_is_wrong
-    from twiplab.report import FigureOptions, run_from_log, time_window, write_report
+    from twiplab.report import FIGURE_NAMES, FigureOptions, run_from_log, time_window, write_report
 
     out = Path(args.output)
     start, end = getattr(args, "start", None), getattr(args, "end", None)
     if start is not None and end is not None and end <= start:
         raise TwiplabError(f"--start {start:g} s, --end {end:g} s: the end must come after the start")
-    if out.exists() and not out.is_dir():
-        raise TwiplabError(f"{out}: exists and is not a directory")
+    names = [f"{FIGURE_NAMES[k]}.{args.format}" for k in args.figures] + ["summary.json", "summary.md"]
+    output_dir(out, names, force=args.force, inputs=args.logs)  # no report file is ever replaced silently
     topics = ["/twip/state", "/twip/control", "/twip/actuator", "/link/stats"]
     runs = []
     errors: list[str] = []  # one line per bad log; the others are still reported

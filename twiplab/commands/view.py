@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from twiplab.commands import output_path
+from twiplab.commands import add_force_option, output_path
 from twiplab.commands.report import seconds
 from twiplab.errors import LogFormatError, TwiplabError
+from twiplab.log.paths import derived_path
+from twiplab.progress import working
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -48,6 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--start", type=seconds, metavar="S", help="show from this experiment time on [s]")
     p.add_argument("--end", type=seconds, metavar="S", help="show up to this experiment time [s]")
+    add_force_option(p)
     return p
 
 
@@ -68,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
-        out = output_path(args.save)
+        out = output_path(args.save, force=args.force, inputs=[args.log])
     start, end = getattr(args, "start", None), getattr(args, "end", None)
     if start is not None and end is not None and end <= start:
         raise TwiplabError(f"--start {start:g} s, --end {end:g} s: the end must come after the start")
@@ -86,14 +89,15 @@ def run(args: argparse.Namespace) -> int:
         mode = "serve" if args.serve else ("connect" if args.connect is not None else "spawn")
         rrd = rrd_beside(args.log)  # where a fallback to save writes
         if rrd.exists():  # e.g. the live view's recording of this run: keep it
-            rrd = rrd.with_suffix(".view.rrd")
+            rrd = derived_path(args.log, ".view.rrd")  # numbered when that exists too
     url = args.connect or None
     target = resolve(
         mode, rrd_path=rrd, url=url, bind=bind, grpc_port=grpc_port, web_port=web_port, stderr=sys.stderr
     )
     if target.mode == "serve":
         start_web_server(target, sys.stderr)
-    conv = send_log(log, target, robot_rate_hz=args.robot_rate)
+    with working(f"sending {args.log}"):
+        conv = send_log(log, target, robot_rate_hz=args.robot_rate)
     for note in conv.notes:
         print(f"note: {note}", file=sys.stderr)
     tabs = ", ".join(t.title for t in conv.layout.tabs)
