@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from twiplab.commands.run import open_link
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon
 from twiplab.link import SerialLink
 from twiplab.log.mcap_log import LogWriter
 from twiplab.log.threaded import ThreadedSink
+from twiplab.session import open_link
 from twiplab.transport import SerialTransport
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,13 +14,13 @@ import pytest
 
 from tests.conftest import EXPERIMENTS, run_cli
 from twiplab import protocol as p
-from twiplab.commands.run import open_link
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError
-from twiplab.device.server import can_server, open_pty
+from twiplab.device.server import can_server
 from twiplab.link import CanLink
 from twiplab.log.mcap_log import LogWriter, read_log
-from twiplab.transport import CanTransport
+from twiplab.session import open_link
+from twiplab.transport import CanTransport, open_pty
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
 
@@ -161,7 +161,7 @@ def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):
     out = tmp_path / "m.mcap"
     with LogWriter(out) as log, pytest.raises(HandshakeError) as err:
         Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
-    msg = str(err.value)
+    msg = str(err.value).lower()  # hex digits in either case
     assert f"0x{p.PROTOCOL_HASH:08x}" in msg and f"0x{p.PROTOCOL_HASH ^ 0x55:08x}" in msg
     modes, _ = commands(read_log(out))
     assert int(p.Mode.ARMED) not in set(modes.tolist())

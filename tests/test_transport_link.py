@@ -8,9 +8,9 @@ import can
 import pytest
 
 from twiplab import protocol as p
-from twiplab.device.server import FdTransport, open_pty
-from twiplab.link import CanLink, FaultInjector, FaultyByteTransport, SerialLink, split_can_raw
-from twiplab.transport import CanTransport, SerialTransport, TransportError, pipe_pair
+from twiplab.device.faults import FaultInjector, FaultyByteTransport
+from twiplab.link import CanLink, SerialLink, split_can_raw
+from twiplab.transport import CanTransport, PtyTransport, SerialTransport, TransportError, open_pty, pipe_pair
 
 TEL = p.Telemetry(
     123456, 0x21, 1, -42, 1500, 7, 43, -1500, 1, -2, 3, 4, -5, 8195, 100, -200, 300, 12000, 3150
@@ -138,7 +138,7 @@ def test_virtual_bus_is_python_can():
 
 def test_fd_transport_reads_what_the_host_writes():
     master, path, slave = open_pty()
-    assert isinstance(master, FdTransport)
+    assert isinstance(master, PtyTransport)
     host = SerialTransport(path, 115200)
     try:
         host.write(b"\x01\x02\x00")

@@ -7,6 +7,7 @@ naming the file and the dotted key. ``--set key.path=value`` overrides are appli
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -272,6 +273,20 @@ class EstimatorConfig:
     wheel_bandwidth_hz: float = 50.0
     imu_height_m: float = 0.05
     accel_compensation_filter_s: float = 0.01
+    # IMU mounting: for each body axis (forward, left, up) the signed sensor axis measuring it
+    # (["+x", "-y", "-z"] for an IMU mounted x forward, y right, z down)
+    imu_axes: tuple[str, str, str] = ("+x", "+y", "+z")
+    encoder_signs: tuple[int, int] = (1, 1)  # (left, right): -1 for a counter that counts backwards
+
+    def validate(self, source: str, prefix: str) -> None:
+        from twiplab.sensors import ImuMounting
+
+        try:
+            ImuMounting(tuple(self.imu_axes))  # type: ignore[arg-type]
+        except ValueError as exc:
+            raise ConfigError(source, f"{prefix}.imu_axes", str(exc).removeprefix("imu_axes: ")) from None
+        if len(self.encoder_signs) != 2 or any(v not in (1, -1) for v in self.encoder_signs):
+            raise ConfigError(source, f"{prefix}.encoder_signs", "must be [1 or -1, 1 or -1] (left, right)")
 
 
 @dataclass
@@ -282,6 +297,11 @@ class SafetyConfig:
     silence_timeout_ms: float = 50.0  # no Telemetry for this long disarms
     crc_burst_count: int = 20  # this many rejected frames ...
     crc_burst_window_ms: float = 100.0  # ... within this window disarms
+    arm_timeout_ms: float = 200.0  # the board must report the commanded mode within this (device time)
+
+    def validate(self, source: str, prefix: str) -> None:
+        if not (math.isfinite(self.arm_timeout_ms) and 0 < self.arm_timeout_ms <= 10_000):
+            raise ConfigError(source, f"{prefix}.arm_timeout_ms", "must be in (0, 10000] ms")
     on_device_reset: Literal["stop", "continue"] = "stop"
 
 

@@ -1,68 +1,138 @@
 """The host daemon: Telemetry → estimator → controller → torque → PWM duty → Command, logged, made safe.
 
 The thin loop that joins the parts: a :class:`~twiplab.link.Link` to the device, the
-:class:`~twiplab.estimation.StateEstimator`, a controller from :mod:`twiplab.control`, the inverse motor
-model of :mod:`twiplab.motor`, and sinks (the MCAP :class:`~twiplab.log.mcap_log.LogWriter`, a live view).
+:class:`~twiplab.pipeline.ControlPipeline` (estimator, controller, inverse motor model), and sinks (the MCAP
+log, a live view). Rows are built by :mod:`twiplab.recorder`.
 
 Sequence (``protocols/README.md``, "Handshake"):
 
-1. HostHello with this build's protocol hash, repeated until DeviceInfo answers (``transport.handshake_
-   timeout_s``). No answer: exit 2. A DeviceInfo whose hash differs: refuse to arm, print both hashes, exit 2.
-2. A DISARMED Command (it also starts the lockstep clock of a simulated device). t = 0 is the device time
+1. HostHello (:mod:`twiplab.protocol.handshake`), repeated until DeviceInfo answers
+   (``transport.handshake_timeout_s``). No answer: exit 2. A DeviceInfo whose hash differs: refuse to arm,
+   print the handshake's mismatch message, exit 2.
+2. Configure the board: ParamSet of every device setting the experiment makes (watchdog, tilt cut-off,
+   telemetry rate), then ParamGet of all parameters; a value the board did not take refuses arming
+   (exit 2). The board's parameters are logged as the ``twiplab.device`` metadata.
+3. A DISARMED Command (it also starts the lockstep clock of a simulated device). t = 0 is the device time
    of the first Telemetry after that.
-3. Each Telemetry: estimate, control, send the Command echoing its sequence number. The first Command
-   arms (ARMED; ONBOARD when ``controller.type: none``, so the firmware controls and the host only logs).
-4. Every way out — the end of ``run.duration_s``, a safety stop, an error, Ctrl-C, SIGTERM — sends
-   DISARMED Commands first, then finalises the log.
+4. Upright check: for the first :func:`~twiplab.pipeline.arm_after_samples` Telemetry samples the host
+   sends DISARMED Commands and checks that the board is at rest and upright in the frame it expects
+   (accelerometer ≈ 1 g along +up, pitch within ``safety.tilt_limit_rad``, gyro near rest). Otherwise:
+   one line saying what it saw, exit 2, no armed Command ever sent.
+5. Then each Telemetry: estimate, control, send the Command echoing its sequence number, in mode ARMED
+   (ONBOARD when ``controller.type: none``: the firmware controls and the host logs). Armed means the board
+   says so: the host's armed state follows Telemetry.device_mode. Not confirmed within
+   ``safety.arm_timeout_ms`` of device time: stop with the board's reason. A board that leaves the commanded
+   mode mid-run: a safety stop naming its flags.
+6. Every way out — the end of ``run.duration_s``, a safety stop, an error, a log that cannot be written,
+   any catchable signal — sends DISARMED Commands first, then finalises the log. A second signal during
+   the shutdown is noted, never interrupts it.
 
 Safety stops: |θ̂| beyond ``safety.tilt_limit_rad``; no Telemetry for ``safety.silence_timeout_ms``; a burst of
-``safety.crc_burst_count`` rejected frames within ``safety.crc_burst_window_ms`` of device time (frozen
-while only garbage arrives, so such a burst stops the run); the device's own watchdog
-or tilt cut-off; a device reset (unless ``safety.on_device_reset: continue``).
+``safety.crc_burst_count`` rejected frames (:func:`twiplab.link.rejected_frames`) within
+``safety.crc_burst_window_ms`` of device time (frozen while only garbage arrives, so such a burst stops the
+run); the device's own watchdog or tilt cut-off; a device reset (unless ``safety.on_device_reset:
+continue``); a controller output that is not finite.
+
+Loss is counted two ways, each named: ``sequence_gaps`` (frames missing by sequence number, as the spec
+counts them) and ``missing_samples`` (Telemetry periods with no sample, by ``time_us``).
 """
 
 from __future__ import annotations
 
 import gc
+import json
 import math
 import signal
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
 
-from twiplab import protocol as p
+from twiplab import protocol
 from twiplab.analysis import summarise
 from twiplab.config import Experiment
 from twiplab.errors import TwiplabError
-from twiplab.link import CanLink, SerialLink
+from twiplab.link import Link
 from twiplab.log.device_records import ESTIMATOR_STATE, LINK_RX, LINK_STATS, LINK_TX, SIM_TRUTH
-from twiplab.log.records import ACTUATOR, CONTROLLER_CODES, CONTROLLER_STATE, EVENT, PLANT_STATE
+from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, EVENT, PLANT_STATE
 from twiplab.log.schema import RecordSpec
-from twiplab.pipeline import ControlPipeline, DeviceClock
+from twiplab.pipeline import ControlPipeline, DeviceClock, arm_after_samples
+from twiplab.protocol.handshake import HELLO_INTERVAL_S, hash_mismatch_message, host_hello
+from twiplab.recorder import actuator_row, controller_state_row, plant_state_row
+from twiplab.sensors import STANDARD_GRAVITY_M_S2
+
+Mode = protocol.Mode
+StatusFlags = protocol.StatusFlags
 
 WIRE_SPECS: dict[type, RecordSpec] = {
-    info.message_class: spec for info, spec in zip(p.MESSAGE_INFOS, p.log_record_specs(), strict=True)
+    info.message_class: spec
+    for info, spec in zip(protocol.MESSAGE_INFOS, protocol.log_record_specs(), strict=True)
 }
 
-_DEVICE_STOP_FLAGS = p.StatusFlags.WATCHDOG_TRIPPED | p.StatusFlags.TILT_CUTOFF | p.StatusFlags.ESTOP
+META_DEVICE = "twiplab.device"  # the board's parameters as read back, and the host's arming rule
+
+# Latched device faults that end a run (and forbid arming).
+_LATCHED_FLAGS = (
+    StatusFlags.WATCHDOG_TRIPPED | StatusFlags.TILT_CUTOFF | StatusFlags.ESTOP | StatusFlags.LOW_BATTERY
+)
+# The board's Events that are errors (each disarms the board; the host stops).
+_SEVERE_EVENTS = frozenset(
+    {
+        protocol.EventCode.WATCHDOG_TRIP,
+        protocol.EventCode.TILT_LIMIT,
+        protocol.EventCode.LOW_BATTERY,
+        protocol.EventCode.ESTOP,
+        protocol.EventCode.IMU_FAULT,
+        protocol.EventCode.ENCODER_FAULT,
+    }
+)
+_WARNING_EVENTS = frozenset({protocol.EventCode.ARM_REFUSED, protocol.EventCode.RX_OVERFLOW})
+
+# The upright check before arming (over the first arm_after_samples Telemetry samples).
+UPRIGHT_ACCEL_NORM_G = (0.8, 1.2)  # the accelerometer's mean magnitude at rest
+UPRIGHT_GYRO_REST_RAD_S = 0.5  # mean angular rate magnitude below this: at rest
+
+# The device settings the host writes at session start: parameter ← experiment key.
+_DEVICE_PARAMETERS: tuple[tuple[int, str], ...] = (
+    (protocol.Param.WATCHDOG_TIMEOUT_MS, "device.watchdog_ms"),
+    (protocol.Param.TELEMETRY_RATE_HZ, "device.telemetry_rate_hz"),
+    (protocol.Param.TILT_LIMIT_RAD, "device.tilt_cutoff_rad"),
+)
+
+# Signals that end a run cleanly: disarm first, then finalise the log (exit 128 + signal number).
+STOP_SIGNALS = tuple(
+    getattr(signal, name)
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGPIPE")
+    if hasattr(signal, name)
+)
 
 
 class HandshakeError(TwiplabError):
-    """The device never answered, or answered with another protocol: nothing was armed."""
+    """The device never answered, answered with another protocol, or refused the settings: nothing was
+    armed."""
 
 
-class Terminated(Exception):
-    """SIGTERM arrived."""
+class Interrupted(BaseException):
+    """A stop signal arrived (BaseException, like KeyboardInterrupt: no ``except Exception`` swallows it)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+        self.name = signal.Signals(signum).name
+
+
+class SinkError(Exception):
+    """A sink (the log file) could not be written: the run stops at once."""
 
 
 @dataclass
 class Outcome:
-    reason: str  # end | tilt_limit | telemetry_silence | crc_burst | device_watchdog | device_reset | ...
+    reason: str  # end | tilt_limit | telemetry_silence | crc_burst | device_safety | signal | log_write ...
     message: str
     exit_code: int
     summary: dict[str, Any] = field(default_factory=dict)
@@ -76,14 +146,69 @@ class _Stop(Exception):
         self.exit_code = exit_code
 
 
-class Sink:  # the interface the daemon writes to (LogWriter and the live view implement it)
-    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None: ...
+class StopSignals:
+    """Turns every catchable stop signal into :class:`Interrupted`, once: the first one raises, every later
+    one is only noted (:attr:`late`), so the shutdown — disarm, finalise the log — is never interrupted."""
 
-    def metadata(self, name: str, values: dict[str, str]) -> None: ...
+    def __init__(self) -> None:
+        self.first: int | None = None
+        self.late: list[int] = []
+        self._previous: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.first is not None:
+            self.late.append(signum)
+            return
+        self.first = signum
+        raise Interrupted(signum)
+
+    def quiet(self) -> None:
+        """From now on every signal is only noted (the shutdown has begun)."""
+        if self.first is None:
+            self.first = -1
+
+    def install(self) -> None:
+        for s in STOP_SIGNALS:
+            try:
+                self._previous[s] = signal.signal(s, self._handler)
+            except (ValueError, OSError):  # not the main thread
+                return
+
+    def restore(self) -> None:
+        for s, previous in self._previous.items():
+            signal.signal(s, previous)
+        self._previous.clear()
+
+
+@contextmanager
+def stop_signals() -> Iterator[StopSignals]:
+    guard = StopSignals()
+    guard.install()
+    try:
+        yield guard
+    finally:
+        guard.quiet()
+        guard.restore()
 
 
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
+
+
+def _flag_names(flags: int) -> str:
+    names = [f.name for f in StatusFlags if f & flags and f.name]
+    return "|".join(names) if names else "none"
+
+
+def _event_name(code: int) -> str:
+    try:
+        return protocol.EventCode(code).name
+    except ValueError:
+        return f"code {code}"
+
+
+def _axis_label(index: int, sign: float) -> str:
+    return f"{'+' if sign > 0 else '−'}{'xyz'[index]}"
 
 
 class Daemon:
@@ -92,33 +217,41 @@ class Daemon:
     def __init__(
         self,
         exp: Experiment,
-        link: SerialLink | CanLink,
+        link: Link,
         sinks: Sequence[Any],
         *,
         out: IO[str] = sys.stderr,
-        truth: Any = None,
-        clock: Any = time.perf_counter,
+        truth: Callable[[], tuple[float, float, float, float]] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        signals: StopSignals | None = None,
     ) -> None:
         self.exp = exp
         self.link = link
         self.sinks = list(sinks)
+        self.failed_sinks: list[tuple[Any, BaseException]] = []
         self.out = out
         self.truth = truth
         self.clock = clock
-        # Silence is timed on the device's own clock when the transport offers one (a lockstep simulated
+        self.signals = signals
+        # Silence is timed on the device's own clock when the link offers one (a lockstep simulated
         # device runs only while the host waits, so wall-clock gaps say nothing about it: a stall of this
         # machine must not read as a silent device); on hardware, on the wall clock.
-        device_time = getattr(getattr(link, "transport", None), "device_time", None)
-        self.silence_clock = device_time if callable(device_time) else clock
+        self.silence_clock = link.device_time or clock
         self.t = 0.0  # experiment time of the newest Telemetry
         self.device_clock = DeviceClock()
-        self.device_info: p.DeviceInfo | None = None
-        self.armed = False
+        self.device_info: protocol.DeviceInfo | None = None
+        self.device_params: dict[int, float] = {}
+        self.telemetry_rate_hz = 0.0
+        self.arm_after = 0  # Telemetry samples of the upright check before the first armed Command
+        self.armed = False  # what the board reports (Telemetry.device_mode)
+        self.arm_requested_t: float | None = None
+        self.arm_refused_detail: int | None = None
+        self.disarm_written: bool | None = None  # None: never tried
         self.events: list[tuple[float, str, str, str]] = []
         self.latencies_us: list[float] = []
         self._window_latencies: list[float] = []
         self.telemetry_count = 0
-        self.telemetry_lost = 0
+        self.missing_samples = 0
         self.commands_sent = 0
         self._rejected_times: deque[float] = deque()
         self._rejected_seen = 0
@@ -131,13 +264,18 @@ class Daemon:
         self._rows: dict[str, list[Any]] = {"t": [], "x": [], "u": [], "sigma": []}
         self._last_cmd_seq = 0
         self.pipeline: ControlPipeline | None = None
-        self._pending_items: list[p.Decoded] = []
+        self._pending_items: list[protocol.Decoded] = []
+        # (accel, gyro in body axes, pitch estimate, accel as the sensor reads it) per checked sample
+        self._upright: list[tuple[Sequence[int], Sequence[int], float, Sequence[int]]] = []
         self.status_tty = hasattr(out, "isatty") and out.isatty()
         cfg = exp.controller
         self.controller_kind = cfg.type
-        self.mode = p.Mode.ONBOARD if cfg.type == "none" else p.Mode.ARMED
-        self.last_x = (math.nan,) * 4
-        self.last_out: Any = None
+        self.onboard = cfg.type == "none"
+        self.mode = Mode.ONBOARD if self.onboard else Mode.ARMED
+        self.last_x: tuple[float, float, float, float] = (math.nan,) * 4
+        self.last_sigma = math.nan
+        self.last_u_Nm = math.nan
+        self._last_duty = (0.0, 0.0)
 
     # -- sinks ------------------------------------------------------------------------------------------
 
@@ -149,9 +287,24 @@ class Daemon:
     ) -> None:
         t_ns = self._t_ns() if t is None else max(0, round(t * 1e9))
         for s in self.sinks:
-            s.write(spec, t_ns, values, sequence)
+            try:
+                s.write(spec, t_ns, values, sequence)
+            except OSError as exc:
+                self._sink_failed(s, exc)
 
-    def _log_rx(self, items: list[p.Decoded], raw: bytes, wall_ns: int) -> None:
+    def _metadata(self, name: str, values: dict[str, str]) -> None:
+        for s in self.sinks:
+            try:
+                s.metadata(name, values)
+            except OSError as exc:
+                self._sink_failed(s, exc)
+
+    def _sink_failed(self, sink: Any, exc: OSError) -> None:
+        self.sinks.remove(sink)
+        self.failed_sinks.append((sink, exc))
+        raise SinkError(f"cannot write the log: {exc.strerror or exc}") from None
+
+    def _log_rx(self, raw: bytes, wall_ns: int) -> None:
         if raw:
             self._write(LINK_RX, (self.t, wall_ns, self.link.kind, raw))
 
@@ -159,121 +312,291 @@ class Daemon:
         """A decoded wire message; the frame's sequence number goes in the MCAP message's ``sequence``."""
         spec = WIRE_SPECS.get(type(msg))
         if spec is not None:
-            self._write(spec, p.to_log_values(msg), None, seq)
+            self._write(spec, protocol.to_log_values(msg), None, seq)
 
     def event(self, severity: str, code: str, message: str, *, echo: bool = True) -> None:
         self.events.append((self.t, severity, code, message))
-        self._write(EVENT, (self.t, severity, code, message))
         if echo:
             self._print(f"{severity}: t = {self.t:.3f} s: {message}")
+        self._write(EVENT, (self.t, severity, code, message))
 
     def _print(self, text: str) -> None:
-        if self.status_tty:
-            self.out.write("\r\x1b[2K")
-        print(text, file=self.out, flush=True)
+        try:
+            if self.status_tty:
+                self.out.write("\r\x1b[2K")
+            print(text, file=self.out, flush=True)
+        except (BrokenPipeError, ValueError):  # the terminal went away: the log keeps the record
+            pass
 
     # -- sending ----------------------------------------------------------------------------------------
 
     def send(self, msg: Any) -> None:
         seq = self.link.tx_seq
         raw = self.link.send(msg)
+        if isinstance(msg, protocol.Command):
+            self.commands_sent += 1
         self._write(LINK_TX, (self.t, time.monotonic_ns(), self.link.kind, raw))
         self._log_wire(msg, seq)
-        if isinstance(msg, p.Command):
-            self.commands_sent += 1
 
     def disarm(self, repeats: int = 3) -> None:
-        """DISARMED Commands (repeated, so one lost frame does not leave the motors on)."""
-        cmd = p.Command(0, 0, int(p.Mode.DISARMED), self._last_cmd_seq)
+        """DISARMED Commands (repeated, so one lost frame does not leave the motors on), written to the
+        link before anything is logged; :attr:`disarm_written` says whether any reached the link."""
+        cmd = protocol.Command(0, 0, int(Mode.DISARMED), self._last_cmd_seq)
+        written: list[tuple[int, bytes]] = []
+        error: TwiplabError | None = None
         for _ in range(repeats):
+            seq = self.link.tx_seq
             try:
-                self.send(cmd)
-            except TwiplabError:
+                written.append((seq, self.link.send(cmd)))
+            except TwiplabError as exc:
+                error = exc
                 break
+        self.commands_sent += len(written)
+        self.disarm_written = bool(written)
+        self.disarm_error = error
         self.armed = False
+        for seq, raw in written:
+            try:
+                self._write(LINK_TX, (self.t, time.monotonic_ns(), self.link.kind, raw))
+                self._log_wire(cmd, seq)
+            except SinkError:
+                pass
 
-    # -- handshake --------------------------------------------------------------------------------------
+    # -- handshake and configuration --------------------------------------------------------------------
 
-    def handshake(self) -> p.DeviceInfo:
+    def _exchange(
+        self, what: str, send: Callable[[], None], done: Callable[[protocol.Decoded], bool], hint: str = ""
+    ) -> None:
+        """Send, and resend every HELLO_INTERVAL_S, until ``done`` accepts a received item or the handshake
+        timeout passes (HandshakeError naming ``what``). Items after the accepted one go to the loop."""
         timeout = self.exp.transport.handshake_timeout_s
         deadline = self.clock() + timeout
-        info: p.DeviceInfo | None = None
-        while info is None:
+        while True:
             now = self.clock()
             if now >= deadline:
-                raise HandshakeError(
-                    f"{self.link.name}: no answer to the handshake within {timeout:g} s "
-                    "(is the device powered, the port right, the firmware running?)"
-                )
-            self.send(p.HostHello(p.PROTOCOL_HASH))
-            until = min(deadline, now + 0.1)
-            while info is None and self.clock() < until:
+                raise HandshakeError(f"{self.link.name}: {what} within {timeout:g} s{hint}")
+            send()
+            until = min(deadline, now + HELLO_INTERVAL_S)
+            while self.clock() < until:
                 items = self.link.receive(max(0.0, until - self.clock()))
-                self._log_rx(items, self.link.last_rx_raw, time.monotonic_ns())
+                self._log_rx(self.link.last_rx_raw, time.monotonic_ns())
                 for i, item in enumerate(items):
                     self._log_wire(item.message, item.seq)
-                    if (
-                        isinstance(item.message, p.DeviceInfo)
-                        and item.message.handshake != p.Handshake.NO_HELLO
-                    ):
-                        info = item.message
-                        # what came after the answer in the same read belongs to the loop
-                        self._pending_items = items[i + 1 :]
-                        break
+                    if done(item):
+                        self._pending_items.extend(items[i + 1 :])
+                        return
+
+    def handshake(self) -> protocol.DeviceInfo:
+        found: list[protocol.DeviceInfo] = []
+
+        def answered(item: protocol.Decoded) -> bool:
+            msg = item.message
+            if isinstance(msg, protocol.DeviceInfo) and msg.handshake != protocol.Handshake.NO_HELLO:
+                found.append(msg)
+                return True
+            return False
+
+        self._exchange(
+            "no answer to the handshake",
+            lambda: self.send(host_hello()),
+            answered,
+            " (is the device powered, the port right, the firmware running?)",
+        )
+        info = found[0]
         self.device_info = info
-        if info.protocol_hash != p.PROTOCOL_HASH or info.handshake != p.Handshake.MATCH:
-            self.disarm()
+        mismatch = hash_mismatch_message(info)
+        if mismatch is not None:
+            raise HandshakeError(f"{self.link.name}: {mismatch}")
+        if info.handshake != protocol.Handshake.MATCH:
             raise HandshakeError(
-                f"{self.link.name}: protocol hash mismatch: host 0x{p.PROTOCOL_HASH:08x}, device "
-                f"0x{info.protocol_hash:08x}; refusing to arm (update the firmware or twiplab to the same "
-                "protocol)"
+                f"{self.link.name}: the device did not accept the handshake (refusing to arm)"
             )
         return info
 
+    def configure(self) -> None:
+        """ParamSet of the experiment's device settings, ParamGet of all, and the check that they took."""
+        values = {"device.watchdog_ms": float(self.exp.device.watchdog_ms)}
+        values["device.telemetry_rate_hz"] = float(self.exp.device.telemetry_rate_hz)
+        values["device.tilt_cutoff_rad"] = float(self.exp.device.tilt_cutoff_rad)
+        infos = {info.id: info for info in protocol.PARAMS}
+        for pid, key in _DEVICE_PARAMETERS:
+            want = values[key]
+            answers: list[protocol.ParamValue] = []
+
+            def is_answer(
+                item: protocol.Decoded, pid: int = pid, answers: list[protocol.ParamValue] = answers
+            ) -> bool:
+                msg = item.message
+                if isinstance(msg, protocol.ParamValue) and msg.param_id == pid:
+                    answers.append(msg)
+                    return True
+                return False
+
+            name = infos[pid].name
+            self._exchange(
+                f"no answer to ParamSet {name}",
+                lambda pid=pid, want=want: self.send(protocol.ParamSet(pid, want)),
+                is_answer,
+            )
+            got = answers[0]
+            status = (
+                protocol.ParamStatus(got.status).name
+                if got.status in protocol.ParamStatus._value2member_map_
+                else str(got.status)
+            )
+            if got.status != protocol.ParamStatus.OK or not math.isclose(
+                got.value, want, rel_tol=1e-6, abs_tol=1e-6
+            ):
+                raise HandshakeError(
+                    f"{self.link.name}: the device did not accept {key} = {want:g} (parameter {name}: "
+                    f"{status}, reads {got.value:g}); refusing to arm"
+                )
+        read: dict[int, float] = {}
+
+        def all_read(item: protocol.Decoded) -> bool:
+            msg = item.message
+            if isinstance(msg, protocol.ParamValue) and msg.status == protocol.ParamStatus.OK:
+                read[msg.param_id] = float(msg.value)
+            return len(read) >= len(infos)
+
+        self._exchange(
+            "no answer to ParamGet (all parameters)",
+            lambda: self.send(protocol.ParamGet(protocol.PARAM_ALL)),
+            all_read,
+        )
+        for pid, key in _DEVICE_PARAMETERS:
+            if not math.isclose(read[pid], values[key], rel_tol=1e-6, abs_tol=1e-6):
+                raise HandshakeError(
+                    f"{self.link.name}: {key} = {values[key]:g} written, but the device reads "
+                    f"{infos[pid].name} = {read[pid]:g}; refusing to arm"
+                )
+        self.device_params = read
+        self.telemetry_rate_hz = read[protocol.Param.TELEMETRY_RATE_HZ]
+
     # -- the loop ---------------------------------------------------------------------------------------
 
-    def _on_telemetry(self, tel: p.Telemetry, seq: int, t_rx: float) -> None:
+    def _check_upright(self) -> None:
+        """The board at rest, upright, in the frame the host expects — or one line saying what it saw."""
+        samples = self._upright
+        assert self.pipeline is not None
+        scales = self.pipeline.estimator.scales
+        g = STANDARD_GRAVITY_M_S2
+        accel = np.mean([s[0] for s in samples], axis=0) * scales.accel_m_s2_per_count
+        gyro = np.mean([s[1] for s in samples], axis=0) * scales.gyro_rad_s_per_count
+        pitch = samples[-1][2]
+        norm_g = float(np.linalg.norm(accel)) / g
+        lo, hi = UPRIGHT_ACCEL_NORM_G
+        axes = self.exp.estimator.imu_axes
+        if not lo <= norm_g <= hi:
+            raise _Stop(
+                "not_upright",
+                f"refusing to arm: the accelerometer reads {norm_g:.2f} g at rest "
+                f"(expected {lo:g}..{hi:g} g)",
+                2,
+            )
+        up = accel[2] / (norm_g * g)
+        if up < math.cos(self.exp.safety.tilt_limit_rad) or abs(accel[1]) > abs(accel[2]):
+            # the sensor axis gravity reads along (the largest component of the raw mean)
+            raw = np.mean([s[3] for s in samples], axis=0)
+            i = int(np.argmax(np.abs(raw)))
+            up_axis = axes[2]
+            raise _Stop(
+                "not_upright",
+                f"refusing to arm: gravity reads along {_axis_label(i, raw[i])} of the IMU, expected "
+                f"{up_axis.replace('-', '−')} (up per estimator.imu_axes = [{', '.join(axes)}]): "
+                "check estimator.imu_axes, or set the robot upright",
+                2,
+            )
+        if not abs(pitch) <= self.exp.safety.tilt_limit_rad:
+            raise _Stop(
+                "not_upright",
+                f"refusing to arm: pitch reads {pitch:+.3f} rad, beyond safety.tilt_limit_rad = "
+                f"{self.exp.safety.tilt_limit_rad:g}: set the robot upright",
+                2,
+            )
+        rate = float(np.linalg.norm(gyro))
+        if not rate <= UPRIGHT_GYRO_REST_RAD_S:
+            raise _Stop(
+                "not_upright",
+                f"refusing to arm: the gyro reads {rate:.2f} rad/s (at rest: below "
+                f"{UPRIGHT_GYRO_REST_RAD_S:g}): hold the robot still",
+                2,
+            )
+
+    def _on_telemetry(self, tel: protocol.Telemetry, seq: int, t_rx: float) -> None:
         prev_t = self.t
         first = self.telemetry_count == 0
         self.t = self.device_clock.seconds(tel.time_us)
+        index = self.telemetry_count
         self.telemetry_count += 1
-        if not first and self.device_info is not None:
-            period = 1.0 / max(1, self.device_info.telemetry_rate_Hz)
-            missing = round((self.t - prev_t) / period) - 1
+        if not first:
+            missing = round((self.t - prev_t) * self.telemetry_rate_hz) - 1
             if missing > 0:
-                self.telemetry_lost += missing
+                self.missing_samples += missing
         self._log_wire(tel, seq)
         if self.truth is not None:
-            x1, x2, x3, x4 = self.truth()
-            self._write(SIM_TRUTH, (self.t, x1, x2, x3, x4, self.exp.plant.params.R * x1, False))
-        if self.armed and tel.status_flags & _DEVICE_STOP_FLAGS:
-            flags = p.StatusFlags(tel.status_flags & _DEVICE_STOP_FLAGS)
-            raise _Stop("device_safety", f"the device disarmed itself ({flags!r})")
-        step = self.pipeline.step(self.t, tel)
+            self._write(SIM_TRUTH, plant_state_row(self.t, self.truth(), self.exp.plant.params.R, False))
+        pipeline = self.pipeline
+        assert pipeline is not None
+        # armed means the board says so
+        board_mode = tel.device_mode
+        was_armed = self.armed
+        self.armed = board_mode == self.mode and bool(tel.status_flags & StatusFlags.ARMED)
+        if was_armed and not self.armed:
+            latched = tel.status_flags & _LATCHED_FLAGS
+            mode_name = Mode(board_mode).name if board_mode in Mode._value2member_map_ else str(board_mode)
+            raise _Stop(
+                "device_safety",
+                f"the device left {self.mode.name} (now {mode_name}, flags {_flag_names(latched)})",
+            )
+        if not was_armed and self.armed:
+            self.event("info", "armed", f"the device reports {self.mode.name}", echo=False)
+        if self.arm_requested_t is not None and not self.armed:
+            waited = self.t - self.arm_requested_t
+            if waited * 1e3 > self.exp.safety.arm_timeout_ms:
+                reason = f"flags {_flag_names(tel.status_flags & ~StatusFlags.ARMED)}"
+                if self.arm_refused_detail is not None:
+                    reason = f"ARM_REFUSED, forbidden by {_flag_names(self.arm_refused_detail)}"
+                raise _Stop(
+                    "arm_refused",
+                    f"the device did not arm within safety.arm_timeout_ms = "
+                    f"{self.exp.safety.arm_timeout_ms:g} ({reason})",
+                )
+        step = pipeline.step(self.t, tel)
         x = step.x
-        x1, x2, x3, x4 = x
         self.last_x = x
-        out, u, u_cmd, sat = step.out, step.u, step.u_cmd, step.saturated
-        duty_l, duty_r = step.duty_left, step.duty_right
-        est = self.pipeline.estimator
-        mode = int(self.mode) if self.exp.run.arm else int(p.Mode.DISARMED)
-        bp_l, bp_r = step.duty_bp
-        cmd = p.Command(bp_l, bp_r, mode, seq & 0xFF)
+        control = step.control
+        checking = index < self.arm_after
+        if checking:
+            sensor = (tel.accel_x, tel.accel_y, tel.accel_z)
+            _enc_l, _enc_r, gyro_b, accel_b, _mag = pipeline.frame.counts(tel)
+            self._upright.append((accel_b, gyro_b, x[2], sensor))
+        if control is not None and not math.isfinite(step.u_commanded_Nm):
+            raise _Stop(
+                "controller_output",
+                f"the controller's torque is {step.u_commanded_Nm} at t = {self.t:.3f} s "
+                "(an expression or the state is not finite)",
+            )
+        arming = self.exp.run.arm and not checking
+        mode = int(self.mode) if arming else int(Mode.DISARMED)
+        bp_l, bp_r = step.duty_bp if arming else (0, 0)
+        cmd = protocol.Command(bp_l, bp_r, mode, seq & 0xFF)
         cmd_seq = self.link.tx_seq
         raw = self.link.send(cmd)
         latency = (self.clock() - t_rx) * 1e6
         self.commands_sent += 1
         self._last_cmd_seq = seq & 0xFF
-        if not self.armed and mode != p.Mode.DISARMED:
-            self.armed = True
-            self.event("info", "armed", f"armed ({p.Mode(mode).name})", echo=False)
+        if arming and self.arm_requested_t is None:
+            self.arm_requested_t = self.t
+            self.event("info", "arming", f"commanding {self.mode.name}", echo=False)
         self.latencies_us.append(latency)
         self._window_latencies.append(latency)
         self._window_ticks += 1
         # log (after the Command is on the wire: the latency covers only what the loop must do)
         self._write(LINK_TX, (self.t, time.monotonic_ns(), self.link.kind, raw))
         self._log_wire(cmd, cmd_seq)
-        self._write(PLANT_STATE, (self.t, x1, x2, x3, x4, self.exp.plant.params.R * x1, True))
+        self._write(PLANT_STATE, plant_state_row(self.t, x, self.exp.plant.params.R, True))
+        est = pipeline.estimator
         q = est.quaternion
         b = est.gyro_bias
         self._write(
@@ -292,74 +615,61 @@ class Daemon:
                 est.last_dt_s,
             ),
         )
-        if out is not None:
-            xd = self.exp.reference.x_d
+        applied = (tel.applied_duty_left_bp * 1e-4, tel.applied_duty_right_bp * 1e-4)
+        if control is not None:
             self._write(
                 CONTROLLER_STATE,
-                (
+                controller_state_row(
                     self.t,
-                    CONTROLLER_CODES[self.controller_kind],
-                    x1 - xd[0],
-                    x2 - xd[1],
-                    x3 - xd[2],
-                    x4 - xd[3],
-                    out.omega1,
-                    out.omega2,
-                    out.omega3,
-                    out.omega4,
-                    out.sigma,
-                    out.beta,
-                    out.gamma,
-                    out.switching_gain,
-                    out.u_equivalent,
-                    out.u_switching,
-                    u_cmd,
-                    u,
+                    self.controller_kind,
+                    x,
+                    self.exp.reference.x_d,
+                    control,
+                    step.u_commanded_Nm,
+                    step.u_applied_Nm,
                 ),
             )
-            self._rows["sigma"].append(out.sigma)
-            self._rows["u"].append(u)
-            self.last_out = out
-        self._write(ACTUATOR, (self.t, u, 0.5 * u, 0.5 * u, duty_l, duty_r, sat, self.armed))
+            self.last_sigma = control.sigma
+            self.last_u_Nm = step.u_applied_Nm
+            self._rows["sigma"].append(control.sigma)
+            self._rows["u"].append(step.u_applied_Nm)
+            self._write(
+                ACTUATOR,
+                actuator_row(
+                    self.t, step.u_applied_Nm, step.duty_left, step.duty_right, step.saturated, self.armed
+                ),
+            )
+        else:
+            # ONBOARD: what the board did (its σ and u arrive in DeviceControl, its duties in Telemetry)
+            self._last_duty = applied
+            self._rows["sigma"].append(math.nan)
+            self._rows["u"].append(0.0 if not self.armed else math.nan)
         self._rows["t"].append(self.t)
         self._rows["x"].append(x)
-        if abs(x3) > self.exp.safety.tilt_limit_rad and self.armed:
+        if checking and index == self.arm_after - 1:
+            self._check_upright()
+        if abs(x[2]) > self.exp.safety.tilt_limit_rad and self.armed:
             raise _Stop(
                 "tilt_limit",
-                f"|θ| = {abs(x3):.3f} rad beyond safety.tilt_limit_rad = "
+                f"|θ| = {abs(x[2]):.3f} rad beyond safety.tilt_limit_rad = "
                 f"{self.exp.safety.tilt_limit_rad:g}: disarmed",
             )
 
-    def _on_device_control(self, msg: p.DeviceControl) -> None:
-        x1, x2, x3, x4 = self.last_x
-        nan = math.nan
-        xd = self.exp.reference.x_d
+    def _on_device_control(self, msg: protocol.DeviceControl) -> None:
+        sigma = float(msg.sigma)
         u = float(msg.u_Nm)
+        self.last_sigma, self.last_u_Nm = sigma, u
         self._write(
             CONTROLLER_STATE,
-            (
-                self.t,
-                CONTROLLER_CODES["device"],
-                x1 - xd[0],
-                x2 - xd[1],
-                x3 - xd[2],
-                x4 - xd[3],
-                nan,
-                nan,
-                nan,
-                nan,
-                float(msg.sigma),
-                nan,
-                nan,
-                nan,
-                nan,
-                nan,
-                u,
-                u,
+            controller_state_row(
+                self.t, "device", self.last_x, self.exp.reference.x_d, None, u, u, sigma=sigma
             ),
         )
-        self._rows["sigma"].append(float(msg.sigma))
-        self._rows["u"].append(u)
+        dl, dr = self._last_duty
+        self._write(ACTUATOR, actuator_row(self.t, u, dl, dr, False, self.armed))
+        if self._rows["t"]:  # the sample this DeviceControl follows
+            self._rows["sigma"][-1] = sigma
+            self._rows["u"][-1] = u
 
     def _check_rejected(self, now: float) -> None:
         rejected = self.link.rejected()
@@ -371,11 +681,12 @@ class Daemon:
         while self._rejected_times and now - self._rejected_times[0] > window:
             self._rejected_times.popleft()
         if len(self._rejected_times) >= self.exp.safety.crc_burst_count:
+            stats = self.link.rx_stats()
             raise _Stop(
                 "crc_burst",
                 f"{len(self._rejected_times)} rejected frames within "
-                f"{self.exp.safety.crc_burst_window_ms:g} ms "
-                f"on {self.link.name}: disarmed",
+                f"{self.exp.safety.crc_burst_window_ms:g} ms on {self.link.name} "
+                f"({stats.get('bytes_discarded', 0)} bytes discarded): disarmed",
             )
 
     def _link_stats(self, now_wall: float) -> None:
@@ -388,7 +699,7 @@ class Daemon:
             LINK_STATS,
             (
                 self.t,
-                stats.get("frames_ok", 0),
+                stats.get("frames_ok", stats.get("messages_ok", 0)),
                 stats.get("crc_errors", 0),
                 stats.get("framing_errors", 0),
                 stats.get("unknown_ids", 0),
@@ -398,7 +709,7 @@ class Daemon:
                 stats.get("sequence_gaps", 0),
                 stats.get("bytes_discarded", 0),
                 self.telemetry_count,
-                self.telemetry_lost,
+                self.missing_samples,
                 self.commands_sent,
                 self.loop_rate_hz,
                 _pct(lat, 50),
@@ -411,45 +722,56 @@ class Daemon:
         self._window_ticks = 0
         self._window_start_wall = now_wall
 
-    def _status(self, now_wall: float) -> None:
-        out = self.last_out
-        sigma = out.sigma if out is not None else math.nan
-        u = out.u if out is not None else math.nan
+    def _status(self) -> None:
+        gaps = self.link.rx_stats().get("sequence_gaps", 0)
         line = (
-            f"t={self.t:7.3f} s  θ={self.last_x[2]:+.4f} rad  σ={sigma:+.4f}  u={u:+.3f} N·m  "
-            f"loop {self.loop_rate_hz:6.1f} Hz  lost {self.telemetry_lost}"
+            f"t={self.t:7.3f} s  θ={self.last_x[2]:+.4f} rad  σ={self.last_sigma:+.4f}  "
+            f"u={self.last_u_Nm:+.3f} N·m  {'armed' if self.armed else 'DISARMED'}  "
+            f"loop {self.loop_rate_hz:6.1f} Hz  missing samples {self.missing_samples}  "
+            f"sequence gaps {gaps}"
         )
-        if self.status_tty:
-            self.out.write("\r\x1b[2K" + line)
-            self.out.flush()
-        else:
-            print(line, file=self.out, flush=True)
+        try:
+            if self.status_tty:
+                self.out.write("\r\x1b[2K" + line)
+                self.out.flush()
+            else:
+                print(line, file=self.out, flush=True)
+        except (BrokenPipeError, ValueError):
+            pass
 
     def run(self) -> Outcome:
-        """Handshake, arm, loop, and always disarm and summarise. Raises HandshakeError (exit 2)."""
+        """Handshake, configure, check, arm, loop, and always disarm and summarise.
+
+        Raises HandshakeError (exit 2) when nothing was armed because the device did not answer, runs
+        another protocol or refused a setting.
+        """
         exp = self.exp
-        info = self.handshake()
-        self.pipeline = ControlPipeline(exp, info)
-        self.event(
-            "info",
-            "connected",
-            f"{self.link.name}: device 0x{info.device_id:08x}, firmware {info.firmware_major}."
-            f"{info.firmware_minor}.{info.firmware_patch}, protocol 0x{info.protocol_hash:08x}, "
-            f"telemetry {info.telemetry_rate_Hz} Hz, reset cause {p.ResetCause(info.reset_cause).name}",
-        )
         outcome = Outcome("end", "", 0)
         silence = exp.safety.silence_timeout_ms * 1e-3
         status_period = 1.0 / exp.run.status_rate_hz if exp.run.status_rate_hz > 0 else math.inf
-        previous_sigterm = _install_sigterm()
         # The collector's pauses would land in the loop at random: freeze what exists, collect the young
         # generation ourselves right after a Command went out, and restore the collector at the end.
         gc_was_enabled = gc.isenabled()
-        gc.freeze()
-        gc.disable()
         switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(0.0002)  # a sink's thread yields the interpreter lock within 0.2 ms
+        refused: HandshakeError | None = None
         try:
-            self.send(p.Command(0, 0, int(p.Mode.DISARMED), 0))
+            info = self.handshake()
+            self.configure()
+            self.pipeline = ControlPipeline(exp, info, telemetry_rate_hz=self.telemetry_rate_hz)
+            self.arm_after = arm_after_samples(self.telemetry_rate_hz)
+            self._metadata(META_DEVICE, self._device_metadata())
+            self.event(
+                "info",
+                "connected",
+                f"{self.link.name}: device 0x{info.device_id:08x}, firmware {info.firmware_major}."
+                f"{info.firmware_minor}.{info.firmware_patch}, protocol 0x{info.protocol_hash:08x}, "
+                f"telemetry {self.telemetry_rate_hz:g} Hz, reset cause {_reset_cause(info.reset_cause)}",
+                echo=False,
+            )
+            gc.freeze()
+            gc.disable()
+            sys.setswitchinterval(0.0002)  # a sink's thread yields the interpreter lock within 0.2 ms
+            self.send(protocol.Command(0, 0, int(Mode.DISARMED), 0))
             now = self.clock()
             last_rx = now
             last_heard = self.silence_clock()
@@ -462,30 +784,25 @@ class Daemon:
                 else:
                     items = self.link.receive(max(0.0, min(silence - (self.clock() - last_rx), 0.05)))
                     t_rx = self.clock()
-                    self._log_rx(items, self.link.last_rx_raw, time.monotonic_ns())  # first: nothing is lost
+                    self._log_rx(self.link.last_rx_raw, time.monotonic_ns())  # first: nothing is lost
                 for item in items:
                     msg = item.message
-                    if isinstance(msg, p.Telemetry):
+                    if isinstance(msg, protocol.Telemetry):
                         last_rx = t_rx
                         last_heard = self.silence_clock()
                         self._on_telemetry(msg, item.seq, t_rx)
                         if self.t >= exp.run.duration_s:
                             raise _Stop("end", f"{exp.run.duration_s:g} s done", 0)
-                    elif isinstance(msg, p.DeviceControl):
-                        self._log_wire(msg, item.seq)
+                        continue
+                    self._log_wire(msg, item.seq)
+                    if isinstance(msg, protocol.DeviceControl):
                         self._on_device_control(msg)
-                    elif isinstance(msg, p.Event):
-                        self._log_wire(msg, item.seq)
+                    elif isinstance(msg, protocol.Event):
                         self._on_event(msg)
-                    elif isinstance(msg, p.DeviceInfo):
-                        self._log_wire(msg, item.seq)
+                    elif isinstance(msg, protocol.DeviceInfo):
                         self._on_device_info(msg)
-                    elif isinstance(msg, p.Heartbeat):
-                        self._log_wire(msg, item.seq)
-                        if msg.round_trip_us != 0xFFFF:
-                            self.round_trip_us = float(msg.round_trip_us)
-                    else:
-                        self._log_wire(msg, item.seq)
+                    elif isinstance(msg, protocol.Heartbeat) and msg.round_trip_us != 0xFFFF:
+                        self.round_trip_us = float(msg.round_trip_us)
                 self._check_rejected(self.t)  # device time: the same in lockstep as on hardware
                 quiet = self.silence_clock() - last_heard
                 if quiet > silence:
@@ -500,59 +817,89 @@ class Daemon:
                     gc.collect(0)
                 if t_rx - self._last_status_wall >= status_period:
                     self._last_status_wall = t_rx
-                    self._status(t_rx)
+                    self._status()
         except _Stop as stop:
             outcome = Outcome(stop.reason, stop.message, stop.exit_code)
-        except KeyboardInterrupt:
-            outcome = Outcome("interrupted", "interrupted (Ctrl-C): disarmed", 130)
-        except Terminated:
-            outcome = Outcome("terminated", "terminated (SIGTERM): disarmed", 143)
+        except Interrupted as sig:
+            if sig.signum == signal.SIGINT:
+                outcome = Outcome("interrupted", "interrupted (Ctrl-C, SIGINT): disarmed", 130)
+            elif sig.signum == signal.SIGTERM:
+                outcome = Outcome("terminated", "terminated (SIGTERM): disarmed", 143)
+            else:
+                outcome = Outcome("signal", f"stopped by {sig.name}: disarmed", 128 + sig.signum)
+        except KeyboardInterrupt:  # SIGINT without our handler (not the main thread's signals)
+            outcome = Outcome("interrupted", "interrupted (Ctrl-C, SIGINT): disarmed", 130)
+        except SinkError as exc:
+            outcome = Outcome("log_write", f"{exc}: disarmed, stopped", 1)
+        except HandshakeError as exc:
+            refused = exc
         except TwiplabError as exc:
-            outcome = Outcome("link_error", f"{exc}: disarmed", 1)
+            outcome = Outcome("link_error", f"{exc}", 1)
         finally:
+            if self.signals is not None:
+                self.signals.quiet()  # nothing interrupts the shutdown from here on
             self.disarm()
-            _restore_sigterm(previous_sigterm)
             gc.unfreeze()
             sys.setswitchinterval(switch_interval)
             if gc_was_enabled:
                 gc.enable()
-        if outcome.reason != "end":
-            self.event("error" if outcome.exit_code else "info", outcome.reason, outcome.message)
-        elif self.status_tty:
-            self.out.write("\r\x1b[2K")
-        self._link_stats(self.clock())
+        if refused is not None:
+            raise refused
+        if not self.disarm_written:
+            outcome.exit_code = outcome.exit_code or 1
+            outcome.message = (
+                outcome.message.removesuffix(": disarmed").removesuffix(": disarmed, stopped")
+                + f"; the DISARMED Command could not be written ({self.disarm_error}): "
+                "the board's watchdog must disarm it"
+            )
+        if outcome.reason == "link_error" and self.disarm_written:
+            outcome.message += ": disarmed"
+        try:
+            if outcome.reason != "end":
+                self.event("error" if outcome.exit_code else "info", outcome.reason, outcome.message)
+            elif self.status_tty:
+                self.out.write("\r\x1b[2K")
+            self._link_stats(self.clock())
+        except SinkError:
+            pass
+        if self.failed_sinks and outcome.reason != "log_write":
+            _sink, exc = self.failed_sinks[0]
+            outcome = Outcome("log_write", f"cannot write the log: {exc}: disarmed, stopped", 1)
         outcome.summary = self.summary(outcome)
         return outcome
 
-    def _on_event(self, ev: p.Event) -> None:
-        code = p.EventCode(ev.code) if ev.code in p.EventCode._value2member_map_ else ev.code
-        name = code.name if isinstance(code, p.EventCode) else f"code {ev.code}"
-        severe = code in (
-            p.EventCode.WATCHDOG_TRIP,
-            p.EventCode.TILT_LIMIT,
-            p.EventCode.LOW_BATTERY,
-            p.EventCode.ESTOP,
-            p.EventCode.IMU_FAULT,
-            p.EventCode.ENCODER_FAULT,
-        )
+    def _device_metadata(self) -> dict[str, str]:
+        names = {info.id: f"{info.name}_{info.unit}" if info.unit else info.name for info in protocol.PARAMS}
+        return {
+            "parameters": json.dumps(
+                {names.get(k, str(k)): v for k, v in sorted(self.device_params.items())}
+            ),
+            "arm_after_samples": str(self.arm_after),
+        }
+
+    def _on_event(self, ev: protocol.Event) -> None:
+        name = _event_name(ev.code)
+        if ev.code == protocol.EventCode.ARM_REFUSED:
+            self.arm_refused_detail = ev.detail & 0xFFFF
+            self.event(
+                "warning",
+                "device_arm_refused",
+                f"the device refused to arm (forbidden by {_flag_names(ev.detail & 0xFFFF)})",
+            )
+            return
+        severe = ev.code in _SEVERE_EVENTS
+        severity = "error" if severe else "warning" if ev.code in _WARNING_EVENTS else "info"
         self.event(
-            "error" if severe else "info",
-            f"device_{name.lower()}",
-            f"device event {name} (detail {ev.detail})",
-            echo=severe,
+            severity, f"device_{name.lower()}", f"device event {name} (detail {ev.detail})", echo=severe
         )
         if severe and self.armed:
             raise _Stop(
                 f"device_{name.lower()}", f"the device reported {name} (detail {ev.detail}): disarmed"
             )
 
-    def _on_device_info(self, info: p.DeviceInfo) -> None:
-        cause = (
-            p.ResetCause(info.reset_cause).name
-            if info.reset_cause in p.ResetCause._value2member_map_
-            else "?"
-        )
-        if info.handshake == p.Handshake.NO_HELLO:
+    def _on_device_info(self, info: protocol.DeviceInfo) -> None:
+        cause = _reset_cause(info.reset_cause)
+        if info.handshake == protocol.Handshake.NO_HELLO:
             self.event("error", "device_reset", f"device reset detected (reset cause {cause})")
             if self.exp.safety.on_device_reset == "stop":
                 raise _Stop("device_reset", f"the device reset mid-run (reset cause {cause}): stopped")
@@ -560,17 +907,15 @@ class Daemon:
     def summary(self, outcome: Outcome) -> dict[str, Any]:
         t = np.asarray(self._rows["t"])
         x = np.asarray(self._rows["x"]).reshape(-1, 4)
-        sigma = (
-            np.asarray(self._rows["sigma"]) if len(self._rows["sigma"]) == len(t) else np.full(len(t), np.nan)
-        )
-        u = np.asarray(self._rows["u"]) if len(self._rows["u"]) == len(t) else np.zeros(len(t))
+        sigma = np.asarray(self._rows["sigma"], dtype=float)
+        u = np.asarray(self._rows["u"], dtype=float)
         s: dict[str, Any] = {}
         if len(t):
             a = self.exp.analysis
             s = summarise(
                 t,
                 x,
-                u,
+                np.nan_to_num(u, nan=0.0),
                 sigma,
                 np.asarray(self.exp.reference.x_d),
                 sigma_threshold=a.sigma_threshold,
@@ -584,8 +929,12 @@ class Daemon:
                 "stop_reason": outcome.reason,
                 "stop_message": outcome.message,
                 "telemetry_received": self.telemetry_count,
-                "frames_lost": self.telemetry_lost,
+                "missing_samples": self.missing_samples,
+                "sequence_gaps": stats.get("sequence_gaps", 0),
+                "rejected_frames": self.link.rejected(),
+                "bytes_discarded": stats.get("bytes_discarded", 0),
                 "commands_sent": self.commands_sent,
+                "disarm_written": bool(self.disarm_written),
                 "rx_stats": stats,
                 "latency_p50_us": _pct(lat, 50),
                 "latency_p99_us": _pct(lat, 99),
@@ -595,19 +944,8 @@ class Daemon:
         return s
 
 
-def _install_sigterm() -> Any:
-    def handler(signum: int, frame: Any) -> None:
-        raise Terminated()
-
+def _reset_cause(code: int) -> str:
     try:
-        return signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        return None
-
-
-def _restore_sigterm(previous: Any) -> None:
-    if previous is not None:
-        try:
-            signal.signal(signal.SIGTERM, previous)
-        except ValueError:
-            pass
+        return protocol.ResetCause(code).name
+    except ValueError:
+        return f"code {code}"

@@ -6,16 +6,27 @@ so a log made by this version with the same settings reproduces its Commands exa
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 from typing import NamedTuple
+
+import numpy as np
 
 from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.control import ControlOutput, make_controller
 from twiplab.estimation import StateEstimator
 from twiplab.motor import duty_for_torque
-from twiplab.sensors import SensorScales
+from twiplab.sensors import Counts3, ImuMounting, SensorScales
+
+_U32_HALF = 1 << 31
+
+
+def unwrap_time_us(raw: np.ndarray) -> np.ndarray:
+    """A recorded u32 µs device-time column, unwrapped (int64) by the rule of :class:`DeviceClock`: a step
+    back of more than half the range is a wrap; a smaller one (a device reset) stays a jump back."""
+    t = np.asarray(raw).astype(np.int64)
+    wraps = np.concatenate([[0], np.cumsum((np.diff(t) < -_U32_HALF).astype(np.int64))])
+    return t + (wraps << 32)
 
 
 class DeviceClock:
@@ -27,7 +38,7 @@ class DeviceClock:
         self._wraps = 0
 
     def seconds(self, time_us: int) -> float:
-        if time_us < self._last and self._last - time_us > 0x80000000:
+        if time_us - self._last < -_U32_HALF:
             self._wraps += 1
         self._last = time_us
         full = time_us + (self._wraps << 32)
@@ -36,14 +47,24 @@ class DeviceClock:
         return (full - self.t0_us) * 1e-6
 
 
+def saturate_torque(u_Nm: float, limit_Nm: float | None) -> tuple[float, bool]:
+    """(the total torque within ±``limit_Nm``, whether it was limited); None = no limit. A NaN torque is
+    no torque (and counts as limited): a NaN must never reach the motors."""
+    if u_Nm != u_Nm:
+        return 0.0, True
+    if limit_Nm is not None and (u_Nm > limit_Nm or u_Nm < -limit_Nm):
+        return (limit_Nm if u_Nm > 0 else -limit_Nm), True
+    return u_Nm, False
+
+
 class Step(NamedTuple):
     x: tuple[float, float, float, float]  # estimated (Ψ_W, Ψ̇_W, θ_p, θ̇_p)
-    out: ControlOutput | None  # None for controller.type none (the firmware controls)
-    u_cmd: float  # commanded total torque, N·m
-    u: float  # after the torque limit
+    control: ControlOutput | None  # None for controller.type none (the firmware controls)
+    u_commanded_Nm: float  # the controller's total torque
+    u_applied_Nm: float  # after the torque limit (plant.torque_limit_Nm)
     duty_left: float  # −1..1
     duty_right: float
-    saturated: bool
+    saturated: bool  # torque or duty limited
 
     @property
     def duty_bp(self) -> tuple[int, int]:
@@ -70,6 +91,33 @@ def controller_experiment(exp: Experiment, telemetry_rate_hz: float) -> Experime
     return out
 
 
+class SensorFrame:
+    """Raw Telemetry counts in the host's body frame: the IMU's mounting (``estimator.imu_axes``) and the
+    encoders' signs (``estimator.encoder_signs``) undone, so the estimator sees forward, left, up."""
+
+    def __init__(self, exp: Experiment) -> None:
+        self.mounting = ImuMounting(tuple(exp.estimator.imu_axes))  # type: ignore[arg-type]
+        self.encoder_signs = tuple(exp.estimator.encoder_signs)
+        self.identity = self.mounting.identity and self.encoder_signs == (1, 1)
+
+    def counts(self, tel: p.Telemetry) -> tuple[int, int, Counts3, Counts3, Counts3]:
+        """(encoder left, right, gyro, accel, mag) in body axes."""
+        gyro = (tel.gyro_x, tel.gyro_y, tel.gyro_z)
+        accel = (tel.accel_x, tel.accel_y, tel.accel_z)
+        mag = (tel.mag_x, tel.mag_y, tel.mag_z)
+        if self.identity:
+            return tel.encoder_left, tel.encoder_right, gyro, accel, mag
+        m = self.mounting
+        sl, sr = self.encoder_signs
+        return (
+            sl * tel.encoder_left,
+            sr * tel.encoder_right,
+            m.to_body(gyro),
+            m.to_body(accel),
+            m.to_body(mag),
+        )
+
+
 def make_estimator(exp: Experiment, scales: SensorScales) -> StateEstimator:
     """The state estimator with the experiment's ``estimator`` settings (the host's, and the simulated
     firmware's for ONBOARD mode)."""
@@ -86,29 +134,31 @@ def make_estimator(exp: Experiment, scales: SensorScales) -> StateEstimator:
     )
 
 
+ARM_CHECK_WINDOW_S = 0.05  # the upright check before arming looks at this much Telemetry
+
+
+def arm_after_samples(telemetry_rate_hz: float) -> int:
+    """How many Telemetry samples the host checks (commanding DISARMED) before its first armed Command."""
+    return max(1, round(ARM_CHECK_WINDOW_S * telemetry_rate_hz))
+
+
 class ControlPipeline:
-    def __init__(self, exp: Experiment, info: p.DeviceInfo) -> None:
+    """``telemetry_rate_hz``: the rate the board runs at (read back after configuring it; default: the
+    DeviceInfo's)."""
+
+    def __init__(self, exp: Experiment, info: p.DeviceInfo, telemetry_rate_hz: float | None = None) -> None:
+        rate = float(info.telemetry_rate_Hz if telemetry_rate_hz is None else telemetry_rate_hz)
         self.estimator = make_estimator(exp, sensor_scales(info))
+        self.frame = SensorFrame(exp)
         self.kind = exp.controller.type
-        self.controller = (
-            make_controller(controller_experiment(exp, info.telemetry_rate_Hz))
-            if self.kind != "none"
-            else None
-        )
+        self.controller = make_controller(controller_experiment(exp, rate)) if self.kind != "none" else None
         self.motor = exp.motor_params()
         self.torque_limit = exp.plant.torque_limit_Nm
         self.wheel_start = exp.plant.x0[0]
         self.wheel_offset: float | None = None
 
     def step(self, t: float, tel: p.Telemetry) -> Step:
-        x1, x2, x3, x4 = self.estimator.update(
-            t,
-            tel.encoder_left,
-            tel.encoder_right,
-            (tel.gyro_x, tel.gyro_y, tel.gyro_z),
-            (tel.accel_x, tel.accel_y, tel.accel_z),
-            (tel.mag_x, tel.mag_y, tel.mag_z),
-        )
+        x1, x2, x3, x4 = self.estimator.update(t, *self.frame.counts(tel))
         if self.wheel_offset is None:
             # Encoders count from the device's reset: the wheel angle is measured from the start of the run,
             # where it is plant.x0[0] (the paper's x1(0)).
@@ -117,11 +167,7 @@ class ControlPipeline:
         x = (x1, x2, x3, x4)
         if self.controller is None:
             return Step(x, None, 0.0, 0.0, 0.0, 0.0, False)
-        out = self.controller.step(t, x1, x2, x3, x4)
-        u = u_cmd = out.u
-        lim = self.torque_limit
-        if lim is not None and abs(u) > lim:
-            u = math.copysign(lim, u)
-        d = duty_for_torque(0.5 * u, x2 - x4, self.motor)
-        sat = d.saturated or (lim is not None and abs(u_cmd) > lim)
-        return Step(x, out, u_cmd, u, d.duty, d.duty, sat)
+        control = self.controller.step(t, x1, x2, x3, x4)
+        u_applied, limited = saturate_torque(control.u, self.torque_limit)
+        d = duty_for_torque(0.5 * u_applied, x2 - x4, self.motor)
+        return Step(x, control, control.u, u_applied, d.duty, d.duty, d.saturated or limited)

@@ -346,14 +346,16 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
     duty = np.empty((n, 2), dtype=np.int64)
     modes = np.empty(n, dtype=np.int64)
     step = pipe.step
+    # the daemon's upright check: DISARMED Commands for the first samples (logs before it: none)
+    arm_after = int(rec.log.metadata.get("twiplab.device", {}).get("arm_after_samples", 0))
     for k, tel in enumerate(rec.telemetry[:n]):
         tk = clock.seconds(tel.time_us)
         s = step(tk, tel)
         t[k] = tk
         x[k] = s.x
-        u[k] = s.u
-        duty[k] = s.duty_bp
-        modes[k] = mode
+        u[k] = s.u_applied_Nm
+        duty[k] = s.duty_bp if k >= arm_after else (0, 0)
+        modes[k] = mode if k >= arm_after else int(p.Mode.DISARMED)
     cmds = rec.commands[:n]
     rec_duty = np.array([(c.duty_left_bp, c.duty_right_bp) for c in cmds], dtype=np.int64).reshape(n, 2)
     rec_mode = np.array([c.mode for c in cmds], dtype=np.int64)
@@ -627,8 +629,8 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
         result = simulate(exp, make_controller(exp))
         write_sim_log(result, exp, out)
         return "simulation done"
-    from twiplab.commands.run import open_link, write_run_header
     from twiplab.daemon import Daemon
+    from twiplab.session import open_link, write_run_header
 
     link, truth, _server = open_link(exp)
     try:

@@ -58,6 +58,7 @@ __all__ = [
     "I16_MIN",
     "STANDARD_GRAVITY_M_S2",
     "ImuCounts",
+    "ImuMounting",
     "SensorModel",
     "SensorParams",
     "SensorScales",
@@ -189,6 +190,60 @@ class SensorScales:
         return (_i16(field_uT[0] / s), _i16(field_uT[1] / s), _i16(field_uT[2] / s))
 
 
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+BODY_AXES = ("forward", "left", "up")
+DEFAULT_IMU_AXES = ("+x", "+y", "+z")
+
+
+@dataclass(frozen=True, slots=True)
+class ImuMounting:
+    """How the IMU is mounted: for each body axis (forward, left, up), the signed sensor axis measuring it.
+
+    ``("+x", "-y", "-z")`` is an IMU mounted x forward, y right, z down (FRD). The same mapping turns the
+    sensor's gyro, accelerometer and magnetometer readings into body axes (the host,
+    :meth:`to_body`) and body-axis values into what such a sensor reads (the simulated board,
+    :meth:`to_sensor`).
+    """
+
+    axes: tuple[str, str, str] = DEFAULT_IMU_AXES
+    index: tuple[int, int, int] = field(init=False)
+    sign: tuple[int, int, int] = field(init=False)
+
+    def __post_init__(self) -> None:
+        axes = tuple(self.axes)
+        if len(axes) != 3 or not all(isinstance(a, str) for a in axes):
+            raise ValueError(f"imu_axes must be 3 signed axes such as ['+x', '-y', '-z'], got {self.axes!r}")
+        index: list[int] = []
+        sign: list[int] = []
+        for body, a in zip(BODY_AXES, axes, strict=True):
+            if len(a) != 2 or a[0] not in "+-" or a[1] not in _AXIS_INDEX:
+                raise ValueError(f"imu_axes: {body} axis {a!r} is not one of +x -x +y -y +z -z")
+            index.append(_AXIS_INDEX[a[1]])
+            sign.append(1 if a[0] == "+" else -1)
+        if len(set(index)) != 3:
+            raise ValueError(f"imu_axes: {list(axes)!r} uses a sensor axis twice")
+        object.__setattr__(self, "axes", axes)
+        object.__setattr__(self, "index", tuple(index))
+        object.__setattr__(self, "sign", tuple(sign))
+
+    @property
+    def identity(self) -> bool:
+        return self.axes == DEFAULT_IMU_AXES
+
+    def to_body(self, sensor: Sequence[int]) -> Counts3:
+        """Sensor-axis counts → body-axis counts (forward, left, up)."""
+        i, s = self.index, self.sign
+        return (s[0] * sensor[i[0]], s[1] * sensor[i[1]], s[2] * sensor[i[2]])
+
+    def to_sensor(self, body: Sequence[int]) -> Counts3:
+        """Body-axis counts → what the sensor, mounted so, reads on its own x, y, z (int16: −(−32768)
+        saturates to 32767)."""
+        out = [0, 0, 0]
+        for b in range(3):
+            out[self.index[b]] = min(I16_MAX, self.sign[b] * body[b])
+        return (out[0], out[1], out[2])
+
+
 def _vector3(name: str, value: Sequence[float]) -> Vector3:
     if len(value) != 3:
         raise ValueError(f"{name} must have 3 components, got {len(value)}")
@@ -219,6 +274,10 @@ class SensorParams:
     wheel_radius_m: float = 0.06
     gravity_m_s2: float = 9.81
     earth_field_world_uT: Vector3 = (20.0, 0.0, -40.0)
+    # the board's mounting: for each body axis (forward, left, up), the signed sensor axis (ImuMounting)
+    imu_axes: tuple[str, str, str] = DEFAULT_IMU_AXES
+    # (left, right) sign of each counter relative to "wheel forward relative to the body" (mirrored: -1)
+    encoder_signs: tuple[int, int] = (1, 1)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -234,6 +293,11 @@ class SensorParams:
         if self.wheel_radius_m <= 0.0:
             raise ValueError(f"wheel_radius_m must be > 0, got {self.wheel_radius_m!r}")
         _ = self.scales  # validates counts_per_rev and the full scales
+        object.__setattr__(self, "imu_axes", ImuMounting(tuple(self.imu_axes)).axes)  # type: ignore[arg-type]
+        signs = tuple(self.encoder_signs)
+        if len(signs) != 2 or any(v not in (1, -1) for v in signs):
+            raise ValueError(f"encoder_signs must be two of 1 or -1, got {self.encoder_signs!r}")
+        object.__setattr__(self, "encoder_signs", signs)
 
     @property
     def scales(self) -> SensorScales:
@@ -266,6 +330,7 @@ class SensorModel:
         self._rng = np.random.default_rng(self.params.seed)
         self._noise: list[float] = []
         self._noise_index = 0
+        self.mounting = ImuMounting(self.params.imu_axes)
 
     def reset(self) -> None:
         """Restart the noise stream from the seed."""
@@ -291,9 +356,10 @@ class SensorModel:
         """(left, right) int32 encoder counts for state ``x``."""
         p = self.params
         nominal = round_half_up((float(x[0]) - float(x[2])) / self.scales.rad_per_count)
+        sl, sr = p.encoder_signs
         return (
-            wrap_i32(nominal + p.encoder_offset_left_counts),
-            wrap_i32(nominal + p.encoder_offset_right_counts),
+            wrap_i32(sl * nominal + p.encoder_offset_left_counts),
+            wrap_i32(sr * nominal + p.encoder_offset_right_counts),
         )
 
     # --- IMU ----------------------------------------------------------------------------------------
@@ -317,7 +383,8 @@ class SensorModel:
         return (0.0, pitch_rate, 0.0), accel, mag
 
     def imu_counts(self, x: Sequence[float], xdot: Sequence[float]) -> ImuCounts:
-        """Raw int16 (gyro, accel, mag) counts with bias and noise; consumes 9 normals."""
+        """Raw int16 (gyro, accel, mag) counts with bias and noise; consumes 9 normals. Biases and noise are
+        in body axes; the counts are on the sensor's axes as mounted (``imu_axes``)."""
         p = self.params
         sc = self.scales
         gyro, accel, mag = self.imu_true(x, xdot)
@@ -325,7 +392,7 @@ class SensorModel:
         gb, ab, mb = p.gyro_bias_rad_s, p.accel_bias_m_s2, p.mag_bias_uT
         gs, as_, ms = p.gyro_noise_std_rad_s, p.accel_noise_std_m_s2, p.mag_noise_std_uT
         gl, al, ml = sc.gyro_rad_s_per_count, sc.accel_m_s2_per_count, sc.mag_uT_per_count
-        return ImuCounts(
+        counts = ImuCounts(
             (
                 _i16((gyro[0] + gb[0] + gs * n[0]) / gl),
                 _i16((gyro[1] + gb[1] + gs * n[1]) / gl),
@@ -341,4 +408,10 @@ class SensorModel:
                 _i16((mag[1] + mb[1] + ms * n[7]) / ml),
                 _i16((mag[2] + mb[2] + ms * n[8]) / ml),
             ),
+        )
+        mounting = self.mounting
+        if mounting.identity:
+            return counts
+        return ImuCounts(
+            mounting.to_sensor(counts.gyro), mounting.to_sensor(counts.accel), mounting.to_sensor(counts.mag)
         )

@@ -6,20 +6,19 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
-from twiplab import protocol as p
 from twiplab.analysis import format_summary, json_safe
 from twiplab.commands import add_set_option, output_path
 from twiplab.commands.sim import default_log_path
 from twiplab.config import Experiment, load_experiment
 from twiplab.control import make_controller
-from twiplab.daemon import Daemon, HandshakeError
-from twiplab.link import CanLink, SerialLink
-from twiplab.log.mcap_log import LogWriter, experiment_metadata, run_metadata
-from twiplab.log.records import META_EXPERIMENT, META_RUN, META_SUMMARY
+from twiplab.daemon import Daemon, stop_signals
+from twiplab.errors import TwiplabError
+from twiplab.log.mcap_log import LogWriter
+from twiplab.log.records import META_SUMMARY
 from twiplab.log.threaded import ThreadedSink
-from twiplab.transport import CanTransport, SerialTransport
+from twiplab.session import open_link, write_run_header
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -31,28 +30,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p_
 
 
-def open_link(exp: Experiment) -> tuple[SerialLink | CanLink, Any, Any]:
-    """(link, truth function or None, in-process device server or None)."""
-    t = exp.transport
-    if t.kind == "sim":
-        from twiplab.device.server import in_process
-
-        host_end, server = in_process(exp)
-        return SerialLink(host_end), (lambda: server.board.x), server
-    if t.kind == "serial":
-        return SerialLink(SerialTransport(t.serial.port, t.serial.baudrate)), None, None
-    return CanLink(CanTransport(t.can.interface, t.can.channel, t.can.bitrate)), None, None
-
-
 def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> list[Any]:
     mode = args.view or exp.view.mode
     if mode == "off":
         return []
-    try:
-        from twiplab.view.live import make_live_sink
-    except ImportError:
-        print("warning: live view is not available in this build", file=sys.stderr)
-        return []
+    from twiplab.view.live import make_live_sink
+
     sink = make_live_sink(
         exp.view, log_path, mode=mode, recording_name=f"{exp.name} · {exp.controller.type}", experiment=exp
     )
@@ -62,20 +45,22 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
     return [sink]
 
 
-def write_run_header(log: Any, exp: Experiment, link: SerialLink | CanLink, **extra: str) -> None:
-    """The metadata every device log starts with: the experiment, and what ran it over which link."""
-    log.metadata(META_EXPERIMENT, experiment_metadata(exp))
-    log.metadata(
-        META_RUN,
-        run_metadata(
-            "device",
-            transport=exp.transport.kind,
-            link=link.name,
-            protocol_hash=f"0x{p.PROTOCOL_HASH:08x}",
-            epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
-            **extra,
-        ),
-    )
+def _open_log(out: Path) -> tuple[LogWriter, BinaryIO]:
+    """The log and its file, unbuffered: every chunk goes to the disk when it is closed, and a full disk
+    (or ``-o /dev/full``) fails the write that met it — here, at the header: one line, exit 2, before
+    anything is armed."""
+    existed = out.exists()
+    try:
+        file = open(out, "wb", buffering=0)  # noqa: SIM115 - closed by run() after the log
+    except OSError as exc:
+        raise TwiplabError(f"{out}: cannot create the log: {exc.strerror or exc}") from None
+    try:
+        return LogWriter(file), file
+    except OSError as exc:
+        file.close()
+        if not existed and out.is_file():
+            out.unlink()
+        raise TwiplabError(f"{out}: cannot write the log: {exc.strerror or exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,38 +72,52 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = default_log_path(exp.name)
         out.parent.mkdir(parents=True, exist_ok=True)
-    link, truth, _server = open_link(exp)  # a missing or busy port is one line, exit 2, nothing written
-    writer = LogWriter(out)
-    # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in lockstep
-    # no deadline is at stake and handing the interpreter lock back and forth only slows the run down.
-    lockstep = exp.transport.kind == "sim" and exp.device.clock == "lockstep"
-    log: Any = writer if lockstep else ThreadedSink(writer)
-    sinks: list[Any] = [log]
-    try:
-        write_run_header(log, exp, link)
-        sinks.extend(_live_sinks(exp, args, out))
-        daemon = Daemon(exp, link, sinks, truth=truth)
+    with stop_signals() as signals:
+        link, truth, _server = open_link(exp)  # a missing or busy port: one line, exit 2, nothing written
         try:
-            outcome = daemon.run()
-        except HandshakeError:
+            writer, file = _open_log(out)
+        except TwiplabError:
+            link.close()
             raise
-        summary = json_safe(outcome.summary)
-        for s in sinks:
-            s.metadata(META_SUMMARY, {"json": json.dumps(summary)})
-    finally:
-        for s in sinks[1:]:
-            close = getattr(s, "close", None)
-            if close is not None:
-                close()
-        log.close()
-        link.close()
+        # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in
+        # lockstep no deadline is at stake and handing the interpreter lock back and forth only slows it.
+        lockstep = exp.transport.kind == "sim" and exp.device.clock == "lockstep"
+        log: Any = writer if lockstep else ThreadedSink(writer)
+        sinks: list[Any] = [log]
+        log_error: str | None = None
+        try:
+            write_run_header(log, exp, link)
+            sinks.extend(_live_sinks(exp, args, out))
+            daemon = Daemon(exp, link, sinks, truth=truth, signals=signals)
+            outcome = daemon.run()
+            summary = json_safe(outcome.summary)
+            for s in daemon.sinks:
+                s.metadata(META_SUMMARY, {"json": json.dumps(summary)})
+        finally:
+            signals.quiet()  # the log is finalised whatever arrives now
+            for s in sinks[1:]:
+                s.close()
+            try:
+                log.close()
+            except OSError as exc:
+                log_error = exc.strerror or str(exc)
+            file.close()
+            link.close()
+    if log_error is not None and outcome.reason != "log_write":
+        outcome.reason, outcome.exit_code = "log_write", 1
+        outcome.message = f"cannot write the log: {log_error}"
     print(
         f"{exp.name}: {outcome.message or outcome.reason} ({daemon.telemetry_count} samples, "
-        f"{daemon.telemetry_lost} lost, latency p50 {summary.get('latency_p50_us') or float('nan'):.0f} µs "
+        f"{daemon.missing_samples} missing samples, {summary.get('sequence_gaps', 0)} sequence gaps, "
+        f"latency p50 {summary.get('latency_p50_us') or float('nan'):.0f} µs "
         f"p99 {summary.get('latency_p99_us') or float('nan'):.0f} µs)"
     )
     if "reaching_time_s" in summary:
         print(format_summary({k: (float("nan") if v is None else v) for k, v in summary.items()}))
+    if outcome.reason == "log_write":
+        print(f"log: {out} (incomplete: `twiplab log recover {out}` reads what was written)")
+        print(f"twiplab: {out}: {outcome.message}", file=sys.stderr)
+        return 1
     print(f"log: {out}")
     if outcome.exit_code:
         print(f"twiplab: {outcome.message}", file=sys.stderr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import socket
@@ -11,9 +12,12 @@ from typing import Any
 
 from twiplab.commands import add_set_option
 from twiplab.config import load_experiment
-from twiplab.device.server import SocketTransport, can_server, open_pty, serial_server
+from twiplab.device.server import DeviceServer, can_server, serial_server
 from twiplab.errors import TwiplabError
-from twiplab.transport import CanTransport
+from twiplab.transport import CanTransport, SocketTransport, open_pty
+
+# the signals that end a served board cleanly (its transport closed, exit 0)
+_STOP_SIGNALS = ("SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -36,41 +40,56 @@ class _Stop(Exception):
     pass
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise TwiplabError(f"--duration {args.duration}: must be a finite number of seconds > 0")
+    if args.tcp is not None and not 0 <= args.tcp <= 65535:
+        raise TwiplabError(f"--tcp {args.tcp}: a TCP port is 0..65535 (0: any free port)")
+    if args.can:
+        _interface, _, channel = args.can.partition(":")
+        if not channel:
+            raise TwiplabError(f"--can {args.can}: expected INTERFACE:CHANNEL, e.g. socketcan:vcan0")
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_args(args)
     exp = load_experiment(args.experiment, args.overrides)
     clock = args.clock or exp.device.clock
 
     def on_signal(signum: int, frame: Any) -> None:
         raise _Stop()
 
-    signal.signal(signal.SIGTERM, on_signal)
+    for name in _STOP_SIGNALS:
+        signal.signal(getattr(signal, name), on_signal)
+    server: DeviceServer | None = None
+    slave: int | None = None
     try:
         if args.can:
             interface, _, channel = args.can.partition(":")
-            if not channel:
-                raise TwiplabError(f"--can {args.can}: expected INTERFACE:CHANNEL, e.g. socketcan:vcan0")
             server = can_server(exp, CanTransport(interface, channel, exp.transport.can.bitrate), clock)
             print(f"simdevice: serving on CAN {interface}:{channel} ({clock})", flush=True)
-            server.run(args.duration)
         elif args.tcp is not None:
-            listener = socket.create_server((args.bind, args.tcp))
-            port = listener.getsockname()[1]
-            print(f"simdevice: serving on socket://{args.bind}:{port} ({clock})", flush=True)
-            conn, peer = listener.accept()
+            with socket.create_server((args.bind, args.tcp)) as listener:
+                port = listener.getsockname()[1]
+                print(f"simdevice: serving on socket://{args.bind}:{port} ({clock})", flush=True)
+                conn, peer = listener.accept()
             server = serial_server(exp, SocketTransport(conn, f"tcp {peer[0]}:{peer[1]}"), clock)
-            server.run(args.duration)
         else:
             transport, path, slave = open_pty()
             print(f"simdevice: serving on {path} ({clock})", flush=True)
             server = serial_server(exp, transport, clock)
-            try:
-                server.run(args.duration)
-            finally:
-                os.close(slave)
+        server.run(args.duration)
     except (_Stop, KeyboardInterrupt):
-        return 0
+        pass
     except OSError as exc:
-        raise TwiplabError(f"simdevice: {exc}") from None
-    if server.error is not None:
+        raise TwiplabError(f"simdevice: {exc.strerror or exc}") from None
+    finally:
+        for name in _STOP_SIGNALS:  # a second signal must not interrupt the shutdown
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+        if server is not None:
+            server.link.close()  # a python-can bus is shut down properly
+        if slave is not None:
+            os.close(slave)
+    if server is not None and server.error is not None:
         print(f"simdevice: {server.error}", file=sys.stderr)
     return 0

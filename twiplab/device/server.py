@@ -2,42 +2,33 @@
 
 from __future__ import annotations
 
-import os
-import select
-import socket
 import threading
 import time
-import tty
 from typing import Any
 
-from twiplab import protocol as p
+from twiplab import protocol
 from twiplab.config import Experiment
+from twiplab.device.faults import FaultInjector, FaultyByteTransport, FaultyFrameTransport
 from twiplab.device.simstm32 import SimulatedStm32, onboard_controller
-from twiplab.link import (
-    CanLink,
-    FaultInjector,
-    FaultyByteTransport,
-    FaultyFrameTransport,
-    SerialLink,
-)
+from twiplab.link import CanLink, Link, SerialLink
 from twiplab.transport import ByteTransport, CanTransport, TransportError, pipe_pair
+
+LOST_FRAME_WAIT_S = 0.005  # lockstep across processes: how long an unanswered Telemetry holds the clock
 
 
 class DeviceServer:
     """A :class:`SimulatedStm32` behind a link, driven by its clock (``lockstep`` or ``realtime``)."""
 
-    def __init__(self, board: SimulatedStm32, link: SerialLink | CanLink, clock: str = "lockstep") -> None:
+    def __init__(self, board: SimulatedStm32, link: Link, clock: str = "lockstep") -> None:
         self.board = board
         self.link = link
         self.clock = clock
         self._resets_seen = board.resets
         self._rejected_seen = 0
+        self._awaiting: int | None = None  # lockstep: sequence number of the Telemetry awaiting its Command
         self.clock_started = False  # lockstep: set by the first Command
         self.stop_event = threading.Event()
         self.error: BaseException | None = None
-
-    def _rejected(self) -> int:
-        return self.link.rejected()
 
     def flush(self) -> None:
         """Send everything the board has queued."""
@@ -48,32 +39,42 @@ class DeviceServer:
         for msg in board.take_outbox():
             seq = self.link.tx_seq
             self.link.send(msg)
-            if isinstance(msg, p.Telemetry):
+            if isinstance(msg, protocol.Telemetry):
                 board.mark_sent(seq)
+                self._awaiting = seq & 0xFF
 
     def handle_received(self, timeout: float) -> int:
-        """Receive and handle host messages; returns how many Commands arrived."""
-        commands = 0
+        """Receive and handle host messages; returns how many Commands advanced the lockstep clock.
+
+        In lockstep a Command answering the latest Telemetry (echoing its sequence number) advances the
+        board one period; one answering an older sample (its answer came late) is applied but does not, so
+        the board never runs ahead of the host.
+        """
+        advanced = 0
         for item in self.link.receive(timeout):
-            self.board.handle(item.message, item.seq)
-            if isinstance(item.message, p.Command):
-                commands += 1
+            msg = item.message
+            self.board.handle(msg, item.seq)
+            if isinstance(msg, protocol.Command):
                 self.clock_started = True
-                if self.clock == "lockstep":
+                if self.clock == "lockstep" and (
+                    self._awaiting is None or msg.telemetry_seq_echo == self._awaiting
+                ):
+                    advanced += 1
+                    self._awaiting = -1  # answered
                     self.flush()
                     self.board.advance()
             self.flush()
-        rejected = self._rejected()
+        rejected = self.link.rejected()
         self.board.note_rejected_frames(rejected - self._rejected_seen)
         self._rejected_seen = rejected
-        return commands
+        return advanced
 
     def service(self) -> None:
         """Lockstep step in the caller's thread, called when the host waits for bytes.
 
-        Whatever the host sent is handled (each Command advances one period). If the host is waiting but
-        sent no Command since the last period — it lost that Telemetry — the clock advances anyway, as the
-        real board's would: a lost frame is a lost sample, never a deadlock.
+        Whatever the host sent is handled (a Command answering the latest Telemetry advances one period).
+        If the host is waiting but answered nothing since the last period — it lost that Telemetry — the
+        clock advances anyway, as the real board's would: a lost frame is a lost sample, never a deadlock.
         """
         self.flush()
         if self.handle_received(0.0) == 0 and self.clock_started:
@@ -92,9 +93,12 @@ class DeviceServer:
                 if duration_s is not None and now - start >= duration_s:
                     break
                 if self.clock == "lockstep":
-                    # one period per Command; 50 ms without one after the clock started: the host lost
-                    # a Telemetry (or stopped), so the clock advances anyway
-                    if self.handle_received(0.05) == 0 and self.clock_started:
+                    # One period per answered Telemetry. No answer within LOST_FRAME_WAIT_S after the clock
+                    # started: the host lost that Telemetry (or stopped), so the clock advances anyway — a
+                    # lost frame costs one device period and a short wait the host's silence timeout
+                    # (50 ms by default) never notices.
+                    wait = LOST_FRAME_WAIT_S if self.clock_started else 0.05
+                    if self.handle_received(wait) == 0 and self.clock_started:
                         board.advance()
                         self.flush()
                     continue
@@ -106,9 +110,7 @@ class DeviceServer:
                     next_tick += board.period_s
                     if now - next_tick > 0.1:  # fell far behind (suspended?): resynchronise
                         next_tick = now + board.period_s
-        except TransportError as exc:
-            self.error = exc
-        except OSError as exc:
+        except (TransportError, OSError) as exc:
             self.error = exc
 
 
@@ -146,87 +148,6 @@ def in_process(exp: Experiment) -> tuple[ByteTransport, DeviceServer]:
     server = serial_server(exp, device_end)
     if server.clock == "lockstep":
         host_end.on_idle = server.service
-        host_end.device_time = lambda: server.board.t
     else:
         threading.Thread(target=server.run, name="simdevice", daemon=True).start()
     return host_end, server
-
-
-# -- byte transports the device listens on ------------------------------------------------------------------
-
-
-class FdTransport:
-    """The master side of a pty as a byte transport (select + os.read/os.write)."""
-
-    def __init__(self, fd: int, name: str) -> None:
-        self.fd = fd
-        self.name = name
-        self.dropped_bytes = 0
-
-    def read(self, timeout: float) -> bytes:
-        r, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
-        if not r:
-            return b""
-        try:
-            return os.read(self.fd, 65536)
-        except OSError:  # EIO on a pty whose other side is closed: nothing to read
-            return b""
-
-    def write(self, data: bytes) -> None:
-        """Like a UART's transmitter, never blocks the firmware: when nobody reads the other side and the
-        pty's buffer is full, the rest of the frame is lost (counted in ``dropped_bytes``)."""
-        view = memoryview(data)
-        while view:
-            try:
-                n = os.write(self.fd, view)
-            except BlockingIOError:
-                self.dropped_bytes += len(view)
-                return
-            view = view[n:]
-
-    def close(self) -> None:
-        try:
-            os.close(self.fd)
-        except OSError:
-            pass
-
-
-def open_pty() -> tuple[FdTransport, str, int]:
-    """A new pty: (transport on the master side, the slave's path for the host, slave fd to keep open)."""
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    os.set_blocking(master, False)
-    path = os.ttyname(slave)
-    return FdTransport(master, path), path, slave
-
-
-class SocketTransport:
-    """An accepted TCP connection as a byte transport (the host uses pyserial's ``socket://``)."""
-
-    def __init__(self, conn: socket.socket, name: str) -> None:
-        self.conn = conn
-        self.name = name
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.setblocking(False)
-
-    def read(self, timeout: float) -> bytes:
-        r, _, _ = select.select([self.conn], [], [], max(0.0, timeout))
-        if not r:
-            return b""
-        try:
-            data = self.conn.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        if not data:
-            raise TransportError(f"{self.name}: the host closed the connection")
-        return data
-
-    def write(self, data: bytes) -> None:
-        self.conn.setblocking(True)
-        try:
-            self.conn.sendall(data)
-        finally:
-            self.conn.setblocking(False)
-
-    def close(self) -> None:
-        self.conn.close()

@@ -15,7 +15,12 @@
   the experiment's SMC and streams DeviceControl (σ, u) with every Telemetry.
 * Faults on request (``device.faults``): going silent, a reset mid-run, Command latency, a broken
   receive line (``deaf_after_s``: Commands stop arriving, so the watchdog trips); frame drops and
-  corruption are applied by the serving link (:class:`twiplab.link.FaultInjector`).
+  corruption are applied on the board's outgoing side (:class:`twiplab.device.faults.FaultInjector`).
+* A new session is a fresh robot: a HostHello that arrives, disarmed, after a host has commanded the board
+  (the previous host left) restarts the firmware (reset cause SOFTWARE) with the plant back at
+  ``plant.x0`` — as if the lab had reset the board and set the robot up again.
+* ARM_REFUSED (detail: the StatusFlags that forbid arming) is sent at the first refused Command and then
+  at most every 100 ms while the host keeps asking.
 
 Time: ``self.t`` is the plant's time in seconds. The clock that drives :meth:`advance` belongs to the
 server: ``lockstep`` advances one period per Command received (deterministic, as fast as the host), and
@@ -35,7 +40,7 @@ from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.model import Coefficients, make_fast_dynamics
 from twiplab.motor import duty_for_torque, motor_torque
-from twiplab.sensors import SensorModel, SensorParams
+from twiplab.sensors import ImuMounting, SensorModel, SensorParams, wrap_i32
 
 _FW_VERSION = tuple(int(v) for v in __version__.split(".")[:3])
 # Status bits as plain ints: IntFlag arithmetic costs microseconds, and this runs every period.
@@ -50,6 +55,7 @@ _LATCHED = _WATCHDOG | _TILT | _ESTOP
 _MODE_ARMED = int(p.Mode.ARMED)
 _MODE_ONBOARD = int(p.Mode.ONBOARD)
 _FALLEN_PITCH_RAD = 1.45  # the body lies on the ground beyond this (about 83°)
+_ARM_REFUSED_REPEAT_S = 0.1  # ARM_REFUSED at most this often while the host keeps asking
 
 
 def _param_defaults() -> dict[int, float]:
@@ -113,6 +119,8 @@ class SimulatedStm32:
         self.rx_rejected = 0
         self.telemetry_seq = 0
         self.last_heartbeat_t = -math.inf
+        self.last_arm_refused_t = -math.inf
+        self.commanded = False  # a Command arrived since reset (a host has been here)
         self.reset_cause = cause
         self._pending.clear()
         enc = self.sensors.encoder_counts(self.x)
@@ -180,6 +188,7 @@ class SimulatedStm32:
             return  # the receive line is broken: nothing from the host arrives
         self.rx_ok += 1
         if isinstance(msg, p.Command):
+            self.commanded = True
             self.last_command_t = self.t
             sent = self.last_telemetry_sent_t.get(msg.telemetry_seq_echo)
             if sent is not None:
@@ -190,6 +199,8 @@ class SimulatedStm32:
             else:
                 self._apply(msg, seq)
         elif isinstance(msg, p.HostHello):
+            if self.commanded and not self.armed:
+                self.new_session()
             match = msg.protocol_hash == self.protocol_hash
             self.handshake = p.Handshake.MATCH if match else p.Handshake.MISMATCH
             if match:
@@ -206,6 +217,13 @@ class SimulatedStm32:
                     self.outbox.append(p.ParamValue(pid, 0.0, p.ParamStatus.UNKNOWN_PARAM))
         elif isinstance(msg, p.ParamSet):
             self.outbox.append(self._set_param(msg.param_id, msg.value))
+
+    def new_session(self) -> None:
+        """A new host after the previous one left: the firmware restarts, the robot is set up at x0."""
+        self.x = [float(v) for v in self.exp.plant.x0]
+        self.held = self.exp.device.hold_until_armed
+        self.resets += 1
+        self._boot(p.ResetCause.SOFTWARE)
 
     def _set_param(self, pid: int, value: float) -> p.ParamValue:
         info = next((i for i in p.PARAMS if i.id == pid), None)
@@ -250,7 +268,9 @@ class SimulatedStm32:
                 if self.handshake != p.Handshake.MATCH:
                     forbidding |= _HANDSHAKE_OK
                 if forbidding:
-                    self._event(p.EventCode.ARM_REFUSED, int(forbidding))
+                    if self.t - self.last_arm_refused_t >= _ARM_REFUSED_REPEAT_S - 1e-9:
+                        self.last_arm_refused_t = self.t
+                        self._event(p.EventCode.ARM_REFUSED, int(forbidding))
                     return
                 self.mode = p.Mode(mode)
                 self.held = False
@@ -393,10 +413,10 @@ class SimulatedStm32:
             time_us=self.time_us,
             status_flags=int(flags),
             device_mode=int(self.mode),
-            encoder_left=_i32(enc_l - z_l),
+            encoder_left=wrap_i32(enc_l - z_l),
             applied_duty_left_bp=round(self.duty[0] * 1e4),
             last_command_seq=self.last_command_seq & 0xFF,
-            encoder_right=_i32(enc_r - z_r),
+            encoder_right=wrap_i32(enc_r - z_r),
             applied_duty_right_bp=round(self.duty[1] * 1e4),
             gyro_x=imu.gyro[0],
             gyro_y=imu.gyro[1],
@@ -420,10 +440,6 @@ def _zero(t: float, x1: float, x2: float, x3: float, x4: float) -> float:
     return 0.0
 
 
-def _i32(v: int) -> int:
-    return ((v + 0x80000000) & 0xFFFFFFFF) - 0x80000000
-
-
 def onboard_controller(
     exp: Experiment, board: SimulatedStm32
 ) -> Callable[[float, p.Telemetry], tuple[float, float]]:
@@ -436,15 +452,17 @@ def onboard_controller(
     ctrl = make_controller(smc_exp)
     # the firmware runs the same algorithms with the same settings as the host would
     est = make_estimator(exp, board.sensor_params.scales)
+    mounting = ImuMounting(board.sensor_params.imu_axes)  # the firmware knows how its IMU is mounted
+    sl, sr = board.sensor_params.encoder_signs
 
     def step(t: float, tel: p.Telemetry) -> tuple[float, float]:
         x = est.update(
             t,
-            tel.encoder_left,
-            tel.encoder_right,
-            (tel.gyro_x, tel.gyro_y, tel.gyro_z),
-            (tel.accel_x, tel.accel_y, tel.accel_z),
-            (tel.mag_x, tel.mag_y, tel.mag_z),
+            sl * tel.encoder_left,
+            sr * tel.encoder_right,
+            mounting.to_body((tel.gyro_x, tel.gyro_y, tel.gyro_z)),
+            mounting.to_body((tel.accel_x, tel.accel_y, tel.accel_z)),
+            mounting.to_body((tel.mag_x, tel.mag_y, tel.mag_z)),
         )
         out = ctrl.step(t, *x)
         rel = x[1] - x[3]

@@ -4,7 +4,9 @@ The MCAP writer's periodic work — encoding a block of rows, compressing and wr
 milliseconds every 100–500 ms. Done in the 1 kHz loop, those pauses would delay the Commands that follow
 them. :class:`ThreadedSink` moves it to a thread: ``write`` is a ``deque.append`` (thread-safe, no lock),
 and the thread drains the queue every ``interval_s``. Closing drains everything, so nothing is lost on a
-normal end, an error, Ctrl-C or SIGTERM. (Use ``sys.setswitchinterval`` to bound how long the loop waits for
+normal end, an error, Ctrl-C or SIGTERM. A write that fails in the thread (a full disk) is not swallowed:
+the next ``write`` or ``metadata`` call raises it in the caller's thread, and ``close`` raises it too.
+(Use ``sys.setswitchinterval`` to bound how long the loop waits for
 the interpreter lock when data arrives; the daemon sets it to 0.2 ms while it runs.)
 """
 
@@ -27,13 +29,27 @@ class ThreadedSink:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
+    def _raise_error(self) -> None:
+        error = self.error
+        if isinstance(error, OSError):
+            raise OSError(
+                error.errno, error.strerror
+            )  # a fresh one: the caller's traceback, not the thread's
+        raise RuntimeError(f"log writer failed: {error!r}")
+
     def write(self, spec: Any, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
+        if self.error is not None:
+            self._raise_error()
         self._queue.append((0, spec, t_ns, values, sequence))
 
     def write_columns(self, spec: Any, t_ns: Sequence[int], columns: Sequence[Any]) -> None:
+        if self.error is not None:
+            self._raise_error()
         self._queue.append((1, spec, t_ns, columns, 0))
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
+        if self.error is not None:
+            self._raise_error()
         self._queue.append((2, name, 0, values, 0))
 
     def _drain(self) -> None:
@@ -49,21 +65,25 @@ class ThreadedSink:
                 inner.metadata(a, v)
 
     def _run(self) -> None:
-        while not self._stop:
+        while not self._stop and self.error is None:
             self._wake.wait(self.interval_s)
             try:
                 self._drain()
-            except BaseException as exc:  # keep the loop alive; reported at close
-                self.error = exc
+            except Exception as exc:  # raised in the caller's thread by the next write, and by close
                 self._queue.clear()
+                self.error = exc
 
     def close(self) -> None:
         self._stop = True
         self._wake.set()
         self._thread.join()
-        self._drain()
-        close = getattr(self.inner, "close", None)
-        if close is not None:
-            close()
+        if self.error is None:
+            try:
+                self._drain()
+            except Exception as exc:
+                self.error = exc
+        self._queue.clear()
+        if self.error is None:
+            self.inner.close()
         if self.error is not None:
-            raise self.error
+            self._raise_error()

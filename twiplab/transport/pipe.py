@@ -24,7 +24,6 @@ class PipeTransport:
         self._cond = threading.Condition()
         self.peer: PipeTransport | None = None
         self.on_idle: Callable[[], None] | None = None
-        self.device_time: Callable[[], float] | None = None  # the lockstep device's clock, seconds
         self.closed = False
 
     def _deliver(self, data: bytes) -> None:

@@ -1,0 +1,59 @@
+"""The session layer: opening the link an experiment names, and the header every device log starts with.
+
+Used by ``twiplab run`` and by closed-loop replay (which runs the daemon against a recorded board), so
+neither imports the other or the CLI.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+from twiplab import protocol
+from twiplab.config import Experiment
+from twiplab.link import CanLink, Link, SerialLink
+from twiplab.log.mcap_log import experiment_metadata, run_metadata
+from twiplab.log.records import META_EXPERIMENT, META_RUN
+from twiplab.transport import CanTransport, SerialTransport
+
+State4 = tuple[float, float, float, float]
+
+
+class OpenedLink(NamedTuple):
+    """A link to the experiment's device; for ``transport: sim`` also the in-process board."""
+
+    link: Link
+    truth: Callable[[], State4] | None  # the simulated plant's true state (in-process board only)
+    server: Any  # the in-process DeviceServer, or None
+
+
+def open_link(exp: Experiment) -> OpenedLink:
+    """Open what ``exp.transport`` names. A missing or busy port raises TransportError (one line)."""
+    t = exp.transport
+    if t.kind == "sim":
+        from twiplab.device.server import in_process
+
+        host_end, server = in_process(exp)
+        board = server.board
+        lockstep = server.clock == "lockstep"
+        link = SerialLink(host_end, device_time=(lambda: board.t) if lockstep else None)
+        return OpenedLink(link, lambda: (board.x[0], board.x[1], board.x[2], board.x[3]), server)
+    if t.kind == "serial":
+        return OpenedLink(SerialLink(SerialTransport(t.serial.port, t.serial.baudrate)), None, None)
+    return OpenedLink(CanLink(CanTransport(t.can.interface, t.can.channel, t.can.bitrate)), None, None)
+
+
+def write_run_header(log: Any, exp: Experiment, link: Link, **extra: str) -> None:
+    """The metadata every device log starts with: the experiment, and what ran it over which link."""
+    log.metadata(META_EXPERIMENT, experiment_metadata(exp))
+    log.metadata(
+        META_RUN,
+        run_metadata(
+            "device",
+            transport=exp.transport.kind,
+            link=link.name,
+            protocol_hash=f"0x{protocol.PROTOCOL_HASH:08x}",
+            epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
+            **extra,
+        ),
+    )
