@@ -302,6 +302,7 @@ class SafetyConfig:
     def validate(self, source: str, prefix: str) -> None:
         if not (math.isfinite(self.arm_timeout_ms) and 0 < self.arm_timeout_ms <= 10_000):
             raise ConfigError(source, f"{prefix}.arm_timeout_ms", "must be in (0, 10000] ms")
+
     on_device_reset: Literal["stop", "continue"] = "stop"
 
 

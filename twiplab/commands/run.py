@@ -45,6 +45,9 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
     return [sink]
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def _open_log(out: Path) -> tuple[LogWriter, BinaryIO]:
     """The log and its file, unbuffered: every chunk goes to the disk when it is closed, and a full disk
     (or ``-o /dev/full``) fails the write that met it — here, at the header: one line, exit 2, before
@@ -55,6 +58,8 @@ def _open_log(out: Path) -> tuple[LogWriter, BinaryIO]:
     except OSError as exc:
         raise TwiplabError(f"{out}: cannot create the log: {exc.strerror or exc}") from None
     try:
+        file.write(_MCAP_MAGIC)  # through to the disk now (the writer buffers its header)
+        file.seek(0)
         return LogWriter(file), file
     except OSError as exc:
         file.close()

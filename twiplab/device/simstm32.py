@@ -51,6 +51,7 @@ _ESTOP = int(p.StatusFlags.ESTOP)
 _HANDSHAKE_OK = int(p.StatusFlags.HANDSHAKE_OK)
 _DUTY_SATURATED = int(p.StatusFlags.DUTY_SATURATED)
 _RX_ERRORS = int(p.StatusFlags.RX_ERRORS)
+_LOW_BATTERY = int(p.StatusFlags.LOW_BATTERY)
 _LATCHED = _WATCHDOG | _TILT | _ESTOP
 _MODE_ARMED = int(p.Mode.ARMED)
 _MODE_ONBOARD = int(p.Mode.ONBOARD)
@@ -135,6 +136,10 @@ class SimulatedStm32:
     @property
     def time_us(self) -> int:
         return round((self.t - self.boot_t) * 1e6) & 0xFFFFFFFF
+
+    @property
+    def battery_low(self) -> bool:
+        return self.exp.device.battery_voltage_V < self.params[p.Param.LOW_BATTERY_CUTOFF_V]
 
     @property
     def armed(self) -> bool:
@@ -265,6 +270,9 @@ class SimulatedStm32:
         if mode in (p.Mode.ARMED, p.Mode.ONBOARD):
             if not self.armed:
                 forbidding = self.flags & _LATCHED
+                if self.battery_low:  # latched while the battery is below the cut-off
+                    self.flags |= _LOW_BATTERY
+                    forbidding |= _LOW_BATTERY
                 if self.handshake != p.Handshake.MATCH:
                     forbidding |= _HANDSHAKE_OK
                 if forbidding:

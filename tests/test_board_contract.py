@@ -1,0 +1,197 @@
+"""The board contract (issue 10) and hard faults (issue 11) through the real pty and CLI paths."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.conftest import EXPERIMENTS, run_cli
+from twiplab import protocol as wire
+from twiplab.log.mcap_log import read_log
+
+SIL = EXPERIMENTS / "paper_sil.yaml"
+FRD = '["+x", "-y", "-z"]'
+
+
+def _simdevice(*args: str) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "twiplab", "simdevice", str(SIL), "--pty", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    line = proc.stdout.readline()  # waits for "simdevice: serving on /dev/pts/N (clock)", no sleep
+    assert line.startswith("simdevice: serving on "), line + proc.stderr.read()
+    return proc, line.split(" serving on ")[1].split(" (")[0]
+
+
+def _run_args(path: str, out, *overrides: str) -> list[str]:
+    args = ["run", str(SIL), "-o", str(out), "--set", "transport.kind=serial"]
+    args += ["--set", f"transport.serial.port={path}"]
+    # not a test of the silence timeout: a stall of this shared machine must not end a run early
+    args += ["--set", "safety.silence_timeout_ms=500"]
+    for o in overrides:
+        args += ["--set", o]
+    return args
+
+
+def _modes(log) -> set[int]:
+    return set(log.topic("/wire/command")["mode"].tolist())
+
+
+def test_an_frd_mounted_imu_balances_with_its_axes_and_is_refused_without(tmp_path):
+    proc, path = _simdevice("--set", f"device.sensors.imu_axes={FRD}")
+    try:
+        refused = run_cli(*_run_args(path, tmp_path / "refused.mcap", "run.duration_s=1.0"))
+        # the same board, a new session (a fresh robot at x0), now with the mounting declared
+        ok = run_cli(
+            *_run_args(path, tmp_path / "ok.mcap", "run.duration_s=2.0", f"estimator.imu_axes={FRD}")
+        )
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert refused.returncode == 2, refused.stderr
+    line = refused.stderr.strip().splitlines()[-1]
+    assert "gravity reads along −z" in line and "estimator.imu_axes" in line
+    assert "Traceback" not in refused.stderr
+    assert int(wire.Mode.ARMED) not in _modes(read_log(tmp_path / "refused.mcap"))
+    assert ok.returncode == 0, ok.stderr
+    log = read_log(tmp_path / "ok.mcap")
+    pitch = log.topic("/twip/state")["pitch_rad"]
+    assert pitch[0] == pytest.approx(0.4363, abs=0.03)  # the second session starts at x0 again
+    assert np.abs(pitch[-200:]).max() < 0.05  # balanced
+    infos = log.topic("/wire/device_info")
+    assert int(infos["reset_cause"][-1]) == wire.ResetCause.SOFTWARE  # the new session restarted it
+
+
+def test_a_board_that_refuses_to_arm_is_never_reported_armed(tmp_path):
+    """A board whose battery is below its cut-off latches LOW_BATTERY and refuses every arming."""
+    out = tmp_path / "refusing.mcap"
+    done = run_cli("run", str(SIL), "-o", str(out), "--set", "device.battery_voltage_V=9.0")
+    assert done.returncode != 0
+    line = done.stderr.strip().splitlines()[-1]
+    assert "did not arm within safety.arm_timeout_ms = 200" in line and "LOW_BATTERY" in line
+    log = read_log(out)
+    assert not log.topic("/twip/actuator")["armed"].any()
+    events = log.topic("/twip/event")
+    assert "device_arm_refused" in events["code"].tolist()
+    assert log.summary["stop_reason"] == "arm_refused"
+
+
+def test_device_parameters_are_written_read_back_and_a_refused_one_refuses_arming(tmp_path):
+    good = run_cli("run", str(SIL), "-o", str(tmp_path / "g.mcap"), "--set", "run.duration_s=0.3")
+    assert good.returncode == 0, good.stderr
+    log = read_log(tmp_path / "g.mcap")
+    sets = log.topic("/wire/param_set")
+    assert set(sets["param_id"].tolist()) == {
+        wire.Param.WATCHDOG_TIMEOUT_MS,
+        wire.Param.TELEMETRY_RATE_HZ,
+        wire.Param.TILT_LIMIT_RAD,
+    }
+    assert len(log.topic("/wire/param_value")) >= len(wire.PARAMS)
+    assert "watchdog_timeout_ms" in log.metadata["twiplab.device"]["parameters"]
+    bad = run_cli("run", str(SIL), "-o", str(tmp_path / "b.mcap"), "--set", "device.watchdog_ms=5")
+    assert bad.returncode == 2
+    assert "did not accept device.watchdog_ms = 5" in bad.stderr and "Traceback" not in bad.stderr
+    assert int(wire.Mode.ARMED) not in _modes(read_log(tmp_path / "b.mcap"))
+
+
+def test_lockstep_with_corrupted_and_dropped_frames_runs_the_whole_experiment(tmp_path):
+    proc, path = _simdevice(
+        "--set", "device.faults.corrupt_fraction=0.05", "--set", "device.faults.drop_fraction=0.02"
+    )
+    try:
+        done = run_cli(*_run_args(path, tmp_path / "lossy.mcap", "run.duration_s=1.5"))
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert done.returncode == 0, done.stderr
+    log = read_log(tmp_path / "lossy.mcap")
+    s = log.summary
+    assert s["stop_reason"] == "end"
+    # ~7 % of ~1500 Telemetry frames are lost: counted both ways, each named
+    assert s["missing_samples"] > 40 and s["sequence_gaps"] > 40
+    assert f"{s['missing_samples']} missing samples, {s['sequence_gaps']} sequence gaps" in done.stdout
+
+
+@pytest.mark.parametrize("signame", ["SIGHUP", "SIGQUIT", "SIGUSR1", "SIGINT"])
+def test_every_stop_signal_disarms_and_finalises_even_with_a_second_one(tmp_path, signame):
+    proc, path = _simdevice("--clock", "realtime")
+    out = tmp_path / "sig.mcap"
+    try:
+        run = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "twiplab",
+                *_run_args(path, out, "run.duration_s=30", "run.status_rate_hz=20"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(3):  # status lines: the loop is running
+            assert run.stderr.readline()
+        sig = getattr(signal, signame)
+        run.send_signal(sig)
+        run.send_signal(sig)  # a second one, during the shutdown
+        _, err = run.communicate(timeout=60)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert run.returncode == 128 + sig, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    log = read_log(out)
+    assert log.complete and log.summary is not None
+    assert int(log.topic("/wire/command")["mode"][-1]) == wire.Mode.DISARMED
+
+
+def _limit_file_size() -> None:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead
+    resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+
+
+def test_a_full_disk_mid_run_disarms_and_stops_at_once(tmp_path):
+    out = tmp_path / "full.mcap"
+    done = subprocess.run(
+        [sys.executable, "-m", "twiplab", "run", str(SIL), "-o", str(out), "--set", "run.duration_s=20"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=_limit_file_size,
+    )
+    assert done.returncode == 1, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert "cannot write the log" in lines[-1] and "Traceback" not in done.stderr
+    assert 0 < os.path.getsize(out) <= 300_000
+    rec = run_cli("log", "recover", str(out), "-o", str(tmp_path / "rec.mcap"))
+    assert rec.returncode == 0, rec.stderr
+    kept = read_log(tmp_path / "rec.mcap").topic("/wire/telemetry")
+    assert len(kept) > 100 and kept.t[-1] < 20.0  # what was written is readable; the run stopped early
+
+
+def test_output_on_dev_full_is_one_line_exit_2():
+    done = run_cli("run", str(SIL), "-o", "/dev/full", "--set", "run.duration_s=0.2")
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "twiplab: error: /dev/full: cannot write the log: No space left on device"
+    ]
+
+
+@pytest.mark.parametrize("args", [["--duration", "nan"], ["--tcp", "99999"], ["--duration", "-1"]])
+def test_simdevice_bad_numbers_are_one_line_exit_2(args):
+    done = run_cli("simdevice", str(SIL), *args, timeout=30)
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert args[0] in done.stderr and "Traceback" not in done.stderr
+
+
+def test_can_virtual_simdevice_shuts_its_bus_down(tmp_path):
+    done = run_cli("simdevice", str(SIL), "--can", f"virtual:twip-shut-{os.getpid()}", "--duration", "0.3")
+    assert done.returncode == 0, done.stderr
+    assert "not properly shut down" not in done.stderr
