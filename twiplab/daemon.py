@@ -433,11 +433,11 @@ class Daemon:
                 return False
 
             name = infos[pid].name
-            self._exchange(
-                f"no answer to ParamSet {name}",
-                lambda pid=pid, want=want: self.send(protocol.ParamSet(pid, want)),
-                is_answer,
-            )
+
+            def send_set(pid: int = pid, want: float = want) -> None:
+                self.send(protocol.ParamSet(pid, want))
+
+            self._exchange(f"no answer to ParamSet {name}", send_set, is_answer)
             got = answers[0]
             status = (
                 protocol.ParamStatus(got.status).name
@@ -863,8 +863,8 @@ class Daemon:
         except SinkError:
             pass
         if self.failed_sinks and outcome.reason != "log_write":
-            _sink, exc = self.failed_sinks[0]
-            outcome = Outcome("log_write", f"cannot write the log: {exc}: disarmed, stopped", 1)
+            failure = self.failed_sinks[0][1]
+            outcome = Outcome("log_write", f"cannot write the log: {failure}: disarmed, stopped", 1)
         outcome.summary = self.summary(outcome)
         return outcome
 

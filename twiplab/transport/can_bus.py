@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import can
 
 from twiplab.transport.base import TransportError
@@ -12,7 +14,7 @@ class CanTransport:
 
     def __init__(self, interface: str, channel: str, bitrate: int = 1_000_000, **kwargs: object) -> None:
         self.name = f"{interface}:{channel}"
-        options = dict(kwargs)
+        options: dict[str, Any] = dict(kwargs)
         if interface not in ("virtual",):
             options["bitrate"] = bitrate
         try:
