@@ -41,6 +41,10 @@ def _run_args(path: str, out, *overrides: str) -> list[str]:
     return args
 
 
+# a test of signals, not of balancing in realtime on a loaded machine
+_NO_TILT_STOP = ("safety.tilt_limit_rad=1.5", "device.tilt_cutoff_rad=1.5")
+
+
 def _modes(log) -> set[int]:
     return set(log.topic("/wire/command")["mode"].tolist())
 
@@ -130,7 +134,7 @@ def test_every_stop_signal_disarms_and_finalises_even_with_a_second_one(tmp_path
                 sys.executable,
                 "-m",
                 "twiplab",
-                *_run_args(path, out, "run.duration_s=30", "run.status_rate_hz=20"),
+                *_run_args(path, out, "run.duration_s=30", "run.status_rate_hz=20", *_NO_TILT_STOP),
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

@@ -281,6 +281,10 @@ def test_sigterm_disarms_and_finalises_the_log(tmp_path):
                 "run.status_rate_hz=20",
                 "--set",
                 "safety.silence_timeout_ms=500",  # the test is of the signal, not of a stall of this machine
+                "--set",
+                "safety.tilt_limit_rad=1.5",  # nor of balancing in realtime on a loaded machine
+                "--set",
+                "device.tilt_cutoff_rad=1.5",
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -326,6 +330,10 @@ def test_sigkill_then_log_recover(tmp_path):
                 "run.status_rate_hz=10",
                 "--set",
                 "safety.silence_timeout_ms=500",  # the test is of the signal, not of a stall of this machine
+                "--set",
+                "safety.tilt_limit_rad=1.5",  # nor of balancing in realtime on a loaded machine
+                "--set",
+                "device.tilt_cutoff_rad=1.5",
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

@@ -57,7 +57,8 @@ def csv_column(cells: list[str], values: np.ndarray) -> list | np.ndarray:
     if values.dtype.kind in "iu":
         return np.array([int(c) for c in cells], dtype=values.dtype)
     if values.dtype.kind == "f":
-        return np.array([float(c) for c in cells])  # shortest round-trip text: exactly the logged value
+        # shortest round-trip text of the logged type (an f32 as f32): exactly the logged value
+        return np.array([float(c) for c in cells]).astype(values.dtype)
     return [bytes.fromhex(c) if isinstance(v, bytes) else c for c, v in zip(cells, values, strict=True)]
 
 
