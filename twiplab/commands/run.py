@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -49,20 +50,22 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _open_log(out: Path) -> tuple[LogWriter, BinaryIO]:
-    """The log and its file, unbuffered: every chunk goes to the disk when it is closed, and a full disk
-    (or ``-o /dev/full``) fails the write that met it — here, at the header: one line, exit 2, before
-    anything is armed."""
+    """The log and its file. The file's first bytes go through to the disk at once, so a full disk (or
+    ``-o /dev/full``) is one line, exit 2, before anything is armed; later, a chunk that cannot be written
+    stops the run (the daemon disarms first)."""
     existed = out.exists()
     try:
-        file = open(out, "wb", buffering=0)  # noqa: SIM115 - closed by run() after the log
+        file = open(out, "wb")  # noqa: SIM115 - closed by run() after the log
     except OSError as exc:
         raise TwiplabError(f"{out}: cannot create the log: {exc.strerror or exc}") from None
     try:
         file.write(_MCAP_MAGIC)  # through to the disk now (the writer buffers its header)
+        file.flush()
         file.seek(0)
         return LogWriter(file), file
     except OSError as exc:
-        file.close()
+        with contextlib.suppress(OSError):
+            file.close()  # flushing the rest fails again
         if not existed and out.is_file():
             out.unlink()
         raise TwiplabError(f"{out}: cannot write the log: {exc.strerror or exc}") from None
@@ -104,9 +107,13 @@ def run(args: argparse.Namespace) -> int:
                 s.close()
             try:
                 log.close()
+                file.flush()
             except OSError as exc:
                 log_error = exc.strerror or str(exc)
-            file.close()
+            try:
+                file.close()
+            except OSError as exc:
+                log_error = log_error or exc.strerror or str(exc)
             link.close()
     if log_error is not None and outcome.reason != "log_write":
         outcome.reason, outcome.exit_code = "log_write", 1
