@@ -13,7 +13,7 @@ import pytest
 
 from tests.conftest import EXPERIMENTS, run_cli
 from twiplab import protocol as wire
-from twiplab.log.mcap_log import read_log
+from twiplab.log import read_log
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
 FRD = '["+x", "-y", "-z"]'

@@ -18,7 +18,7 @@ from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError
 from twiplab.device.server import can_server
 from twiplab.link import CanLink
-from twiplab.log.mcap_log import LogWriter, read_log
+from twiplab.log import LogWriter, read_log
 from twiplab.session import open_link
 from twiplab.transport import CanTransport, open_pty
 

@@ -26,6 +26,10 @@ COMMAND_MODULES = (
     "twiplab.commands.report",
     "twiplab.commands.replay",
     "twiplab.commands.fit",
+    "twiplab.commands.init",
+    "twiplab.commands.config",
+    "twiplab.commands.sweep",
+    "twiplab.commands.pil",
 )
 
 

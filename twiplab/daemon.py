@@ -61,6 +61,8 @@ from twiplab.link import Link
 from twiplab.log.device_records import ESTIMATOR_STATE, LINK_RX, LINK_STATS, LINK_TX, SIM_TRUTH
 from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, EVENT, PLANT_STATE
 from twiplab.log.schema import RecordSpec
+from twiplab.log.sink import Sink
+from twiplab.log.wire_records import log_record_specs, to_log_values
 from twiplab.pipeline import ControlPipeline, DeviceClock, arm_after_samples
 from twiplab.protocol.handshake import HELLO_INTERVAL_S, hash_mismatch_message, host_hello
 from twiplab.recorder import actuator_row, controller_state_row, plant_state_row
@@ -70,8 +72,7 @@ Mode = protocol.Mode
 StatusFlags = protocol.StatusFlags
 
 WIRE_SPECS: dict[type, RecordSpec] = {
-    info.message_class: spec
-    for info, spec in zip(protocol.MESSAGE_INFOS, protocol.log_record_specs(), strict=True)
+    info.message_class: spec for info, spec in zip(protocol.MESSAGE_INFOS, log_record_specs(), strict=True)
 }
 
 META_DEVICE = "twiplab.device"  # the board's parameters as read back, and the host's arming rule
@@ -80,18 +81,6 @@ META_DEVICE = "twiplab.device"  # the board's parameters as read back, and the h
 _LATCHED_FLAGS = (
     StatusFlags.WATCHDOG_TRIPPED | StatusFlags.TILT_CUTOFF | StatusFlags.ESTOP | StatusFlags.LOW_BATTERY
 )
-# The board's Events that are errors (each disarms the board; the host stops).
-_SEVERE_EVENTS = frozenset(
-    {
-        protocol.EventCode.WATCHDOG_TRIP,
-        protocol.EventCode.TILT_LIMIT,
-        protocol.EventCode.LOW_BATTERY,
-        protocol.EventCode.ESTOP,
-        protocol.EventCode.IMU_FAULT,
-        protocol.EventCode.ENCODER_FAULT,
-    }
-)
-_WARNING_EVENTS = frozenset({protocol.EventCode.ARM_REFUSED, protocol.EventCode.RX_OVERFLOW})
 
 # The upright check before arming (over the first arm_after_samples Telemetry samples).
 UPRIGHT_ACCEL_NORM_G = (0.8, 1.2)  # the accelerometer's mean magnitude at rest
@@ -218,7 +207,7 @@ class Daemon:
         self,
         exp: Experiment,
         link: Link,
-        sinks: Sequence[Any],
+        sinks: Sequence[Sink],
         *,
         out: IO[str] = sys.stderr,
         truth: Callable[[], tuple[float, float, float, float]] | None = None,
@@ -312,7 +301,7 @@ class Daemon:
         """A decoded wire message; the frame's sequence number goes in the MCAP message's ``sequence``."""
         spec = WIRE_SPECS.get(type(msg))
         if spec is not None:
-            self._write(spec, protocol.to_log_values(msg), None, seq)
+            self._write(spec, to_log_values(msg), None, seq)
 
     def event(self, severity: str, code: str, message: str, *, echo: bool = True) -> None:
         self.events.append((self.t, severity, code, message))
@@ -887,10 +876,13 @@ class Daemon:
                 f"the device refused to arm (forbidden by {_flag_names(ev.detail & 0xFFFF)})",
             )
             return
-        severe = ev.code in _SEVERE_EVENTS
-        severity = "error" if severe else "warning" if ev.code in _WARNING_EVENTS else "info"
+        severity = protocol.EVENT_CODE_SEVERITY.get(ev.code, "warning")  # a code this host does not know
+        severe = severity == "error"
         self.event(
-            severity, f"device_{name.lower()}", f"device event {name} (detail {ev.detail})", echo=severe
+            severity,
+            f"device_{name.lower()}",
+            f"device event {name} (detail {ev.detail})",
+            echo=severity != "info",
         )
         if severe and self.armed:
             raise _Stop(

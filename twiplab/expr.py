@@ -21,9 +21,11 @@ aliases ``wheel_angle wheel_rate pitch pitch_rate``; constants ``pi`` and ``e``.
 from __future__ import annotations
 
 import ast
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from twiplab.errors import ConfigError, ExpressionError
 
@@ -291,3 +293,75 @@ def parse_expression(text: str | float | int, source: str = "<expression>", key:
             why = exc.problem if isinstance(exc, ExpressionError) else str(exc)
             raise ConfigError(source, key, f"expression cannot be evaluated: {why}") from None
     return expr
+
+
+# -- the same expressions on numpy arrays (the batch simulator: many runs at once) ------------------------
+
+
+def _reduce(op: Any) -> Callable[..., Any]:
+    return lambda *args: functools.reduce(op, args)
+
+
+def _array_namespace() -> dict[str, Any]:
+    import numpy as np
+
+    return {
+        "__builtins__": {},
+        "sin": np.sin, "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos,
+        "atan": np.arctan, "atan2": np.arctan2, "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh,
+        "exp": np.exp, "log": np.log, "sqrt": np.sqrt, "abs": np.abs, "sign": np.sign,
+        "sat": lambda v: np.clip(v, -1.0, 1.0), "min": _reduce(np.minimum), "max": _reduce(np.maximum),
+        "hypot": _reduce(np.hypot), "_where": np.where, "_and": _reduce(np.logical_and), **CONSTANTS,
+    }  # fmt: skip
+
+
+class _ToArrays(ast.NodeTransformer):
+    """``a if c else b`` → ``where(c, a, b)``; ``a < b < c`` → ``and(a < b, b < c)``: element-wise."""
+
+    def visit_IfExp(self, node: ast.IfExp) -> ast.AST:
+        self.generic_visit(node)
+        args = [node.test, node.body, node.orelse]
+        return ast.copy_location(ast.Call(ast.Name("_where", ast.Load()), args, []), node)
+
+    def visit_Compare(self, node: ast.Compare) -> ast.AST:
+        self.generic_visit(node)
+        if len(node.ops) == 1:
+            return node
+        operands = [node.left, *node.comparators]
+        pairs: list[ast.expr] = [
+            ast.Compare(operands[i], [op], [operands[i + 1]]) for i, op in enumerate(node.ops)
+        ]
+        return ast.copy_location(ast.Call(ast.Name("_and", ast.Load()), pairs, []), node)
+
+
+@functools.lru_cache(maxsize=256)
+def _compile_array(text: str, key: str) -> Callable[..., Any]:
+    import numpy as np
+
+    tree = ast.parse(text, mode="eval")
+    _Check().visit(tree)  # the text passed parse_expression: the same whitelist, checked again
+    body = _ToArrays().visit(_Rewrite().visit(tree)).body
+    args = ast.arguments(posonlyargs=[], args=[ast.arg(arg=n) for n in VARIABLES], kwonlyargs=[],
+                         kw_defaults=[], defaults=[])  # fmt: skip
+    lam = ast.fix_missing_locations(ast.Expression(body=ast.Lambda(args=args, body=body)))
+    raw = eval(compile(lam, f"<{key or 'expression'} on arrays>", "eval"), _array_namespace())
+    shown = _short(text, 60)
+
+    def fn(t: Any, x1: Any, x2: Any, x3: Any, x4: Any) -> Any:
+        with np.errstate(all="ignore"):
+            value = raw(t, x1, x2, x3, x4)
+        if not np.isfinite(value).all():  # as the float path: NaN or ±inf is an error, never a value
+            first = np.flatnonzero(~np.isfinite(np.broadcast_to(value, np.shape(x3) or (1,))))[0]
+            when = float(np.broadcast_to(t, np.shape(x3) or (1,))[first])
+            raise ExpressionError(key, when, f"{shown} gave {np.ravel(value)[first % np.size(value)]}")
+        return value
+
+    return fn
+
+
+def array_function(expr: Expression) -> Callable[..., Any]:
+    """``expr`` element-wise on numpy arrays (many runs at once): ``fn(t, x1, x2, x3, x4)``, arguments
+    broadcasting; the same checked expression as :attr:`Expression.fn`, with numpy's functions (which may
+    differ from :mod:`math`'s in the last bit), raising :class:`ExpressionError` where a value is not
+    finite, as the float path does."""
+    return _compile_array(expr.text, expr.key)

@@ -12,8 +12,8 @@ from typing import Any, NamedTuple
 from twiplab import protocol
 from twiplab.config import Experiment
 from twiplab.link import CanLink, Link, SerialLink
-from twiplab.log.mcap_log import experiment_metadata, run_metadata
 from twiplab.log.records import META_EXPERIMENT, META_RUN
+from twiplab.log.writer import experiment_metadata, run_metadata
 from twiplab.transport import CanTransport, SerialTransport
 
 State4 = tuple[float, float, float, float]
@@ -53,7 +53,7 @@ def write_run_header(log: Any, exp: Experiment, link: Link, **extra: str) -> Non
             transport=exp.transport.kind,
             link=link.name,
             protocol_hash=f"0x{protocol.PROTOCOL_HASH:08x}",
-            epoch="log_time = ns of experiment time; t = 0 at the first Telemetry after the handshake",
+            epoch="t = 0 at the first Telemetry after the handshake",
             **extra,
         ),
     )

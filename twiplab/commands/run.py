@@ -16,9 +16,9 @@ from twiplab.config import Experiment, load_experiment
 from twiplab.control import make_controller
 from twiplab.daemon import Daemon, stop_signals
 from twiplab.errors import TwiplabError
-from twiplab.log.mcap_log import LogWriter
 from twiplab.log.records import META_SUMMARY
 from twiplab.log.threaded import ThreadedSink
+from twiplab.log.writer import LogWriter
 from twiplab.session import open_link, write_run_header
 
 
@@ -49,7 +49,7 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _open_log(out: Path) -> tuple[LogWriter, BinaryIO]:
+def _open_log(out: Path, flush_interval_s: float) -> tuple[LogWriter, BinaryIO]:
     """The log and its file. The file's first bytes go through to the disk at once, so a full disk (or
     ``-o /dev/full``) is one line, exit 2, before anything is armed; later, a chunk that cannot be written
     stops the run (the daemon disarms first)."""
@@ -62,7 +62,7 @@ def _open_log(out: Path) -> tuple[LogWriter, BinaryIO]:
         file.write(_MCAP_MAGIC)  # through to the disk now (the writer buffers its header)
         file.flush()
         file.seek(0)
-        return LogWriter(file), file
+        return LogWriter(file, flush_interval_s=flush_interval_s), file
     except OSError as exc:
         with contextlib.suppress(OSError):
             file.close()  # flushing the rest fails again
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     with stop_signals() as signals:
         link, truth, _server = open_link(exp)  # a missing or busy port: one line, exit 2, nothing written
         try:
-            writer, file = _open_log(out)
+            writer, file = _open_log(out, exp.log.flush_interval_s)
         except TwiplabError:
             link.close()
             raise

@@ -22,11 +22,12 @@ field comment keeps the original type and unit.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import Message
 
 _FDP = descriptor_pb2.FieldDescriptorProto
 
@@ -47,7 +48,6 @@ _SCALARS: dict[str, tuple[int, str | None, int]] = {
     "bytes": (_FDP.TYPE_BYTES, None, 2),
 }
 
-SCALAR_TYPES = frozenset(_SCALARS)
 _NUMPY_CODES = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4", "?": "?"}
 
 
@@ -82,6 +82,17 @@ class RecordSpec:
     @property
     def field_names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.fields)
+
+    def field(self, name: str) -> FieldSpec:
+        """The field called ``name`` (its type, unit and meaning); KeyError naming the record if none."""
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"{self.name} has no field {name!r}")
+
+    def unit(self, name: str) -> str:
+        """The unit of field ``name`` ("" when it has none)."""
+        return self.field(name).unit
 
 
 def _varint(value: int) -> bytes:
@@ -124,7 +135,7 @@ def schema_bytes(spec: RecordSpec) -> bytes:
     return fds.SerializeToString()
 
 
-def message_class_from_schema(full_name: str, data: bytes) -> type:
+def message_class_from_schema(full_name: str, data: bytes) -> type[Message]:
     """A protobuf message class for ``full_name`` from a serialized ``FileDescriptorSet``."""
     fds = descriptor_pb2.FileDescriptorSet.FromString(data)
     pool = descriptor_pool.DescriptorPool()
@@ -140,7 +151,7 @@ class RecordCodec:
     spec: RecordSpec
     _struct: struct.Struct | None = field(init=False, default=None)
     _template: list[Any] = field(init=False, default_factory=list)
-    _message_class: type | None = field(init=False, default=None)
+    _message_class: type[Message] | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         codes = []
@@ -161,7 +172,12 @@ class RecordCodec:
         return self._struct is not None
 
     @property
-    def message_class(self) -> type:
+    def tags(self) -> list[bytes]:
+        """The protobuf tag bytes in front of each field of a fixed-layout message, in field order."""
+        return list(self._template[0::2])
+
+    @property
+    def message_class(self) -> type[Message]:
         if self._message_class is None:
             self._message_class = message_class_from_schema(self.spec.full_name, schema_bytes(self.spec))
         return self._message_class
@@ -217,9 +233,6 @@ class RecordCodec:
             return self._struct.pack(*buf)
         return self.message_class(**dict(zip(self.spec.field_names, values, strict=True))).SerializeToString()
 
-    def encode_dict(self, values: Mapping[str, Any]) -> bytes:
-        return self.encode([values[name] for name in self.spec.field_names])
-
     def decode(self, data: bytes) -> dict[str, Any]:
         """Decode one message to ``{field: value}``; absent fields take their protobuf default."""
         if self._struct is not None and len(data) == self._struct.size:
@@ -231,7 +244,3 @@ class RecordCodec:
                 return dict(zip(self.spec.field_names, raw[1::2], strict=True))
         msg = self.message_class.FromString(data)
         return {name: getattr(msg, name) for name in self.spec.field_names}
-
-
-def codecs(specs: Iterable[RecordSpec]) -> dict[str, RecordCodec]:
-    return {spec.topic: RecordCodec(spec) for spec in specs}

@@ -1,4 +1,7 @@
-"""Log schemas of the wire messages: one :class:`~twiplab.log.schema.RecordSpec` per message.
+"""Log schemas of the wire messages: one :class:`~twiplab.log.schema.RecordSpec` per protocol message.
+
+Built from the protocol definition (``protocols/twip.toml`` through :mod:`twiplab.protocol`); the protocol
+package itself knows nothing of logs.
 
 The records hold the RAW wire values (so a log replays bit-exactly); each field is named with its raw
 unit (``battery_voltage_mV``) and its doc states the scale to the physical value. The frame's sequence
@@ -7,21 +10,30 @@ number belongs in the MCAP message's own ``sequence`` field.
 
 from __future__ import annotations
 
+from enum import IntFlag
 from functools import cache
 
+from twiplab import protocol
 from twiplab.log.schema import FieldSpec, RecordSpec
-
-from ._generated import MESSAGE_INFOS, Message
-from .info import FieldInfo, MessageInfo
+from twiplab.protocol import MESSAGE_INFOS, FieldInfo, Message, MessageInfo
 
 LOG_PACKAGE = "twiplab.wire"
 TOPIC_PREFIX = "/wire/"
 
 
+def enum_names(enum: str) -> str:
+    """The values of a protocol enum (``0 DISARMED, 1 ARMED, ...``) or the bits of a flag set
+    (``bit 0x0001 ARMED, ...``), as the schema comment states them for viewers that show comments."""
+    cls = getattr(protocol, enum)
+    if issubclass(cls, IntFlag):
+        return ", ".join(f"bit 0x{int(m):04X} {m.name}" for m in cls)
+    return ", ".join(f"{int(m)} {m.name}" for m in cls)
+
+
 def _field_doc(f: FieldInfo) -> str:
     doc = f.doc
     if f.enum:
-        doc += f" ({f.enum})"
+        doc += f" ({f.enum}: {enum_names(f.enum)})"
     if f.scale != 1:
         doc += f"; raw wire value, {f.physical_name} [{f.unit}] = raw x {f.scale!r}"
     return doc
