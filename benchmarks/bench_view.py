@@ -253,7 +253,7 @@ def bench_daemon(workdir: Path, seconds: float, repeats: int = 2) -> None:
                 f"{worker:.2f} s CPU incl. start-up; simdevice {device_share * 100:3.0f} % of a core); "
                 f"latency p50 {sm['latency_p50_us']:.0f} µs, p99 {sm['latency_p99_us']:.0f} µs, max "
                 f"{sm['latency_max_us']:.0f} µs; {sm['telemetry_received']} ticks, "
-                f"{sm['frames_lost']} lost{end}"
+                f"{sm['missing_samples']} missing samples, {sm['sequence_gaps']} sequence gaps{end}"
             )
 
     def median(key: str) -> float | None:  # over the runs that lasted (one ended early is another load)

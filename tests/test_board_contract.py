@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import resource
 import signal
@@ -13,7 +14,10 @@ import pytest
 
 from tests.conftest import EXPERIMENTS, run_cli
 from twiplab import protocol as wire
-from twiplab.log import read_log
+from twiplab.config import load_experiment
+from twiplab.daemon import Daemon
+from twiplab.log import LogWriter, read_log
+from twiplab.session import open_link
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
 FRD = '["+x", "-y", "-z"]'
@@ -199,3 +203,90 @@ def test_can_virtual_simdevice_shuts_its_bus_down(tmp_path):
     done = run_cli("simdevice", str(SIL), "--can", f"virtual:twip-shut-{os.getpid()}", "--duration", "0.3")
     assert done.returncode == 0, done.stderr
     assert "not properly shut down" not in done.stderr
+
+
+def test_after_the_pty_vanishes_the_host_says_the_disarm_could_not_be_written(tmp_path):
+    proc, path = _simdevice("--clock", "realtime")
+    out = tmp_path / "vanished.mcap"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "twiplab", *_run_args(path, out, "run.duration_s=30", *_NO_TILT_STOP)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        for _ in range(2):  # status lines: the loop is running
+            assert run.stderr.readline()
+        proc.kill()  # the board and its pty are gone
+        proc.wait(10)
+        _, err = run.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert run.returncode == 1, err
+    last = err.strip().splitlines()[-1]
+    assert "the DISARMED Command could not be written" in last and "NOT disarmed by the host" in last
+    assert "Traceback" not in err
+    assert read_log(out).summary["disarm_written"] is False
+
+
+def test_an_expression_that_fails_mid_run_is_a_clean_stop(tmp_path):
+    out = tmp_path / "expr.mcap"
+    done = run_cli("run", str(SIL), "-o", str(out), "--set", "controller.beta=sqrt(1 - t)")
+    assert done.returncode == 1
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("twiplab: controller.beta: ") and "at t = 1.0" in last and "disarmed" in last
+    assert "Traceback" not in done.stderr
+    log = read_log(out)
+    assert log.complete and log.summary["stop_reason"] == "expression"
+    assert int(log.topic("/wire/command")["mode"][-1]) == wire.Mode.DISARMED
+
+
+def test_onboard_mode_reports_what_the_board_did(tmp_path):
+    out = tmp_path / "onboard.mcap"
+    done = run_cli(
+        "run", str(SIL), "-o", str(out), "--set", "controller.type=none", "--set", "run.duration_s=1.5"
+    )
+    assert done.returncode == 0, done.stderr
+    status = [line for line in done.stderr.splitlines() if line.startswith("t=")]
+    assert status and "σ=nan" not in status[-1] and "u=nan" not in status[-1]
+    log = read_log(out)
+    act = log.topic("/twip/actuator")
+    tel = log.topic("/wire/telemetry")
+    assert np.abs(act["duty_left"]).max() > 0.05  # the duties the board applied
+    assert np.abs(tel["applied_duty_left_bp"]).max() > 500
+    assert np.abs(act["torque_total_Nm"]).max() > 0.1
+    assert act["armed"][-1]
+    assert log.summary["peak_abs_u_Nm"] > 0.1
+
+
+def _garbage_burst_run(tmp_path, garbage: bytes):
+    exp = load_experiment(SIL, ["run.duration_s=2.0"])
+    link, truth, server = open_link(exp)
+    host_end = link.transport
+    serve = host_end.on_idle
+    calls = [0]
+
+    def serve_then_burst() -> None:
+        serve()
+        calls[0] += 1
+        if calls[0] == 300:  # ~0.3 s into the run, the line delivers a burst of noise
+            server.link.transport.write(garbage)
+
+    host_end.on_idle = serve_then_burst
+    with LogWriter(tmp_path / "burst.mcap") as log:
+        outcome = Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
+    link.close()
+    return outcome
+
+
+@pytest.mark.parametrize("zeros", [False, True], ids=["no-delimiters", "with-delimiters"])
+def test_a_4_kB_garbage_burst_is_counted_and_stops_like_a_crc_burst(tmp_path, zeros):
+    rng = np.random.default_rng(7)
+    garbage = rng.integers(0 if zeros else 1, 256, 4096, dtype=np.uint8).tobytes()
+    outcome = _garbage_burst_run(tmp_path, garbage)
+    assert outcome.reason == "crc_burst", outcome.message
+    s = outcome.summary
+    assert s["bytes_discarded"] >= 4000
+    assert s["rejected_frames"] >= 50  # the bytes of ~55 maximum-length frames, not "one lost frame"
+    assert "bytes discarded" in outcome.message

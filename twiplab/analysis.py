@@ -98,7 +98,7 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"  chattering: {f(summary['u_sign_changes_per_s'], ' sign changes/s')}, "
         f"RMS Δu {f(summary['rms_delta_u_Nm'], ' N·m')}",
     ]
-    for k in ("frames_lost", "disturbance_bound_exceeded_samples"):
+    for k in ("missing_samples", "sequence_gaps", "frames_lost", "disturbance_bound_exceeded_samples"):
         if k in summary:
             lines.append(f"  {k.replace('_', ' ')}: {summary[k]}")
     return "\n".join(lines)

@@ -56,7 +56,7 @@ import numpy as np
 from twiplab import protocol
 from twiplab.analysis import summarise
 from twiplab.config import Experiment
-from twiplab.errors import TwiplabError
+from twiplab.errors import ExpressionError, TwiplabError
 from twiplab.link import Link
 from twiplab.log.device_records import ESTIMATOR_STATE, LINK_RX, LINK_STATS, LINK_TX, SIM_TRUTH
 from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, EVENT, PLANT_STATE
@@ -822,6 +822,8 @@ class Daemon:
             outcome = Outcome("log_write", f"{exc}: disarmed, stopped", 1)
         except HandshakeError as exc:
             refused = exc
+        except ExpressionError as exc:  # β, γ (the controller) or τ_B, τ_W (an in-process simulated plant)
+            outcome = Outcome("expression", f"{exc}: disarmed, stopped", 1)
         except TwiplabError as exc:
             outcome = Outcome("link_error", f"{exc}", 1)
         finally:
@@ -836,10 +838,11 @@ class Daemon:
             raise refused
         if not self.disarm_written:
             outcome.exit_code = outcome.exit_code or 1
+            why = "" if str(self.disarm_error) == outcome.message else f" ({self.disarm_error})"
             outcome.message = (
-                outcome.message.removesuffix(": disarmed").removesuffix(": disarmed, stopped")
-                + f"; the DISARMED Command could not be written ({self.disarm_error}): "
-                "the board's watchdog must disarm it"
+                outcome.message.removesuffix(": disarmed, stopped").removesuffix(": disarmed")
+                + f"; the DISARMED Command could not be written{why}: NOT disarmed by the host, "
+                "only the board's own watchdog can disarm it"
             )
         if outcome.reason == "link_error" and self.disarm_written:
             outcome.message += ": disarmed"

@@ -74,7 +74,7 @@ def plant_state_row(t_s: Any, x: Sequence[Any], wheel_radius_m: float, is_estima
 
 def controller_state_row(
     t_s: Any,
-    controller: str,
+    controller_kind: str,
     x: Sequence[Any],
     x_d: Sequence[float],
     control: ControlOutput | Mapping[str, Any] | None,
@@ -85,11 +85,12 @@ def controller_state_row(
     """A ControllerState row: errors e = x − x_d (eq. 10), the controller's internals, the torques.
 
     ``control`` is one :class:`ControlOutput`, a mapping of its attribute names to columns (a simulation),
-    or None (nothing but what ``extra`` gives, e.g. σ from the board).
+    or None (nothing but what ``extra`` gives, e.g. σ from the board). ``extra`` sets fields by name
+    (e.g. ``controller`` as a column of codes for a whole simulation).
     """
     values: dict[str, Any] = {
         "t_s": t_s,
-        "controller": CONTROLLER_CODES[controller],
+        "controller": CONTROLLER_CODES[controller_kind],
         "e1_rad": x[0] - x_d[0],
         "e2_rad_s": x[1] - x_d[1],
         "e3_rad": x[2] - x_d[2],

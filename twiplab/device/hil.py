@@ -78,7 +78,7 @@ class HilPlant:
 
 def serve_hil(exp: Experiment, conn: socket.socket, name: str) -> HilPlant:
     """Answer one firmware's HIL link on an accepted connection until it closes; returns the plant."""
-    from twiplab.device.server import SocketTransport
+    from twiplab.transport import SocketTransport
 
     plant = HilPlant(exp)
     link = SerialLink(SocketTransport(conn, name))

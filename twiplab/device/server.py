@@ -10,8 +10,9 @@ from twiplab import protocol
 from twiplab.config import Experiment
 from twiplab.device.faults import FaultInjector, FaultyByteTransport, FaultyFrameTransport
 from twiplab.device.simstm32 import SimulatedStm32, onboard_controller
+from twiplab.errors import TwiplabError
 from twiplab.link import CanLink, Link, SerialLink
-from twiplab.transport import ByteTransport, CanTransport, TransportError, pipe_pair
+from twiplab.transport import ByteTransport, CanTransport, pipe_pair
 
 LOST_FRAME_WAIT_S = 0.005  # lockstep across processes: how long an unanswered Telemetry holds the clock
 
@@ -110,7 +111,7 @@ class DeviceServer:
                     next_tick += board.period_s
                     if now - next_tick > 0.1:  # fell far behind (suspended?): resynchronise
                         next_tick = now + board.period_s
-        except (TransportError, OSError) as exc:
+        except (TwiplabError, OSError) as exc:  # a link that failed, an expression of the plant that did
             self.error = exc
 
 

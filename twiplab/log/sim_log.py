@@ -25,6 +25,7 @@ from twiplab.log.records import (
 from twiplab.log.sink import Sink
 from twiplab.log.writer import LogWriter, experiment_metadata, run_metadata
 from twiplab.motor import duty_for_torque_array
+from twiplab.recorder import actuator_row, controller_state_row, plant_state_row
 from twiplab.sim import SimResult
 
 
@@ -50,38 +51,28 @@ def emit_sim_result(result: SimResult, exp: Experiment, sinks: Sequence[Sink]) -
     t = result.t
     x = result.x
     R = exp.plant.params.R
-    e = x - np.asarray(exp.reference.x_d)
     c = result.control
     code = CONTROLLER_CODES[result.controller_kind]
     per_motor = result.u_applied / 2.0
     duty, _ = duty_for_torque_array(per_motor, x[:, 1] - x[:, 3], exp.motor_params())
     ones = np.ones(n, dtype=bool)
+    columns = [x[:, 0], x[:, 1], x[:, 2], x[:, 3]]
     topics = [
-        (PLANT_STATE, [t, x[:, 0], x[:, 1], x[:, 2], x[:, 3], R * x[:, 0], ~ones]),
+        (PLANT_STATE, plant_state_row(t, columns, R, ~ones)),
         (
             CONTROLLER_STATE,
-            [
+            controller_state_row(
                 t,
-                np.full(n, code),
-                e[:, 0],
-                e[:, 1],
-                e[:, 2],
-                e[:, 3],
-                c["omega1"],
-                c["omega2"],
-                c["omega3"],
-                c["omega4"],
-                c["sigma"],
-                c["beta"],
-                c["gamma"],
-                c["switching_gain"],
-                c["u_equivalent"],
-                c["u_switching"],
+                result.controller_kind,
+                columns,
+                exp.reference.x_d,
+                c,
                 c["u"],
                 result.u_applied,
-            ],
+                controller=np.full(n, code),
+            ),
         ),
-        (ACTUATOR, [t, result.u_applied, per_motor, per_motor, duty, duty, result.saturated, ones]),
+        (ACTUATOR, actuator_row(t, result.u_applied, duty, duty, result.saturated, ones)),
         (
             DISTURBANCE,
             [

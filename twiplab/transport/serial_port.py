@@ -25,7 +25,10 @@ def _reason(exc: BaseException) -> str:
         return "busy: another program has it open"
     if "Connection refused" in text or "[Errno 111]" in text:
         return "connection refused: nothing is listening there"
-    return text.splitlines()[0] if text else type(exc).__name__
+    line = text.splitlines()[0] if text else type(exc).__name__
+    for prefix in ("write failed: ", "read failed: "):  # pyserial's own words, said again by the caller
+        line = line.removeprefix(prefix)
+    return line
 
 
 class SerialTransport:
