@@ -116,6 +116,7 @@ from twiplab.config import Experiment
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log import Log
 from twiplab.model import Coefficients, TwipParameters, eq4_terms
+from twiplab.pipeline import unwrap_time_us
 from twiplab.sensors import encoder_rad_per_count, gyro_rad_s_per_count
 
 __all__ = [
@@ -171,12 +172,6 @@ class Recording:
     driving: np.ndarray  # bool: armed and no safety flag latched
 
 
-def _unwrap_us(raw: np.ndarray) -> np.ndarray:
-    t = raw.astype(np.int64)
-    wraps = np.concatenate([[0], np.cumsum((np.diff(t) < -(1 << 31)).astype(np.int64))])
-    return t + (wraps << 32)
-
-
 def recording_from_log(log: Log, source: str | None = None) -> Recording:
     """The fit's signals from a device log; one without them raises :class:`LogFormatError`."""
     src = source or str(log.path)
@@ -212,7 +207,7 @@ def recording_from_log(log: Log, source: str | None = None) -> Recording:
     battery[battery <= 0.0] = np.nan
     return Recording(
         source=src,
-        time_us=_unwrap_us(tel["time_us"]),
+        time_us=unwrap_time_us(tel["time_us"]),
         period_s=1.0 / rate_hz,
         encoder_rad=enc * encoder_rad_per_count(cpr),
         gyro_rad_s=tel["gyro_y"].astype(np.float64) * gyro_rad_s_per_count(gyro_fs),

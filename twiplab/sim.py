@@ -23,6 +23,7 @@ from twiplab.control import Controller, make_controller
 from twiplab.expr import Expression, array_function
 from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, linearise
+from twiplab.pipeline import saturate_torque
 
 CONTROL_FIELDS = (
     "u",
@@ -97,11 +98,7 @@ def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult
     for k in range(n):
         t = k * dt
         out = ctrl_step(t, x1, x2, x3, x4)
-        u = out[0]
-        if u > lim:
-            u = lim
-        elif u < -lim:
-            u = -lim
+        u, _limited = saturate_torque(out[0], limit)
         states.append((x1, x2, x3, x4))
         outs.append(out)
         applied.append(u)
