@@ -72,9 +72,9 @@ def test_emitted_estimator_and_smc_match_the_host_on_every_recorded_sample(tmp_p
     # the estimate itself: float32 Mahony filter and observer against float64
     worst = np.max(np.abs(c[:, :4] - x_py), axis=0)
     assert np.all(worst < [1e-5, 2e-4, 1e-5, 1e-5]), worst
-    sigma_py = np.array([s.out.sigma for s in ref])
-    u_py = np.array([s.u_cmd for s in ref])
-    size = np.array([abs(s.out.u_equivalent) + abs(s.out.u_switching) for s in ref])
+    sigma_py = np.array([s.control.sigma for s in ref])
+    u_py = np.array([s.u_commanded_Nm for s in ref])
+    size = np.array([abs(s.control.u_equivalent) + abs(s.control.u_switching) for s in ref])
     assert_smc_agrees(c[:, 4], c[:, 5], sigma_py, u_py, size)
     # the torque limit and the motor map: the duty of each motor
     decided = np.abs(sigma_py) > 1e-4

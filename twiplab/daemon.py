@@ -636,7 +636,13 @@ class Daemon:
         self._rows["t"].append(self.t)
         self._rows["x"].append(x)
         if checking and index == self.arm_after - 1:
-            self._check_upright()
+            try:
+                self._check_upright()
+            except _Stop as refused:
+                if self.exp.run.arm:
+                    raise
+                # a log-only run (run.arm: false) is how the signs are checked: say it, keep logging
+                self.event("warning", refused.reason, refused.message.replace("refusing to arm: ", ""))
         if abs(x[2]) > self.exp.safety.tilt_limit_rad and self.armed:
             raise _Stop(
                 "tilt_limit",
@@ -848,7 +854,12 @@ class Daemon:
             outcome.message += ": disarmed"
         try:
             if outcome.reason != "end":
-                self.event("error" if outcome.exit_code else "info", outcome.reason, outcome.message)
+                self.event(
+                    "error" if outcome.exit_code else "info",
+                    outcome.reason,
+                    outcome.message,
+                    echo=outcome.exit_code != 2,  # a refusal (exit 2) is the one line the CLI prints
+                )
             elif self.status_tty:
                 self.out.write("\r\x1b[2K")
             self._link_stats(self.clock())

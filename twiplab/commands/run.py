@@ -131,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"twiplab: {out}: {outcome.message}", file=sys.stderr)
         return 1
     print(f"log: {out}")
-    if outcome.exit_code:
+    if outcome.exit_code == 2:  # refused to arm: the one-line form of every refusal
+        print(f"twiplab: error: {outcome.message}", file=sys.stderr)
+    elif outcome.exit_code:
         print(f"twiplab: {outcome.message}", file=sys.stderr)
     return outcome.exit_code

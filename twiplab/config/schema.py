@@ -569,6 +569,7 @@ declare_foreign(
         "wheel_radius_m": (positive(10), "m"),
         "gravity_m_s2": (positive(100), "m/s²"),
         "earth_field_world_uT": (between(-1e5, 1e5), "world frame (heading, left, up), µT"),
+        "encoder_signs": (one_of(-1, 1), "sign of each counter (left, right): -1 for a mirrored motor"),
         "seed": (SEED, "seed of the sensor noise"),
     },
 )
