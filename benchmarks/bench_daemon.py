@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from twiplab.commands.run import open_link
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon
 from twiplab.link import SerialLink
 from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
+from twiplab.session import open_link
 from twiplab.transport import SerialTransport
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,9 +90,9 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> Non
         f"  latency (last Telemetry byte read -> Command written): p50 {np.percentile(lat, 50):.0f} µs, "
         f"p99 {np.percentile(lat, 99):.0f} µs, max {lat.max():.0f} µs over {lat.size} ticks"
     )
-    print(f"  ticks missed: {daemon.telemetry_lost} Telemetry lost, {late} Commands later than one period")
+    print(f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period")
     print(f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s)")
-    floor_met = np.percentile(lat, 99) <= 1000 and daemon.telemetry_lost == 0 and late == 0
+    floor_met = np.percentile(lat, 99) <= 1000 and daemon.missing_samples == 0 and late == 0
     print(
         f"  floor p99 <= 1000 µs and no tick missed: "
         f"{'met' if floor_met else 'MISSED'}; "

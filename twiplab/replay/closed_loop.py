@@ -63,8 +63,8 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
         result = simulate(exp, make_controller(exp))
         write_sim_log(result, exp, out)
         return "simulation done"
-    from twiplab.commands.run import open_link, write_run_header
     from twiplab.daemon import Daemon
+    from twiplab.session import open_link, write_run_header
 
     link, truth, _server = open_link(exp)
     try:
