@@ -378,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
         if info.damaged:  # which parts: the one reader's checks (CRC per chunk) name them
             from twiplab.log import read_log
 
-            why = read_log(args.log, need_messages=False).what_is_wrong() or info.problem
+            why = read_log(args.log, need_messages=False).what_is_wrong() or info.problem or "damaged"
             raise LogFormatError(why if why.startswith(str(args.log)) else f"{args.log}: {why}")
         if not info.complete or info.problem:  # what could be read is shown; the file itself is bad input
             raise LogFormatError(f"{args.log}: {info.problem}")
