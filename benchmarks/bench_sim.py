@@ -18,7 +18,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from twiplab.config import load_experiment
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.log.sim_log import write_sim_log
 from twiplab.model import Coefficients, xdot
 from twiplab.sim import simulate

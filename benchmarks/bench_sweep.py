@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from twiplab.config import load_experiment
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.sim import simulate
 from twiplab.sweep.batch import Run, simulate_batch
 from twiplab.sweep.run import run_sweep

@@ -196,7 +196,7 @@ def bench_daemon(workdir: Path, seconds: float, repeats: int = 2) -> None:
     import io
 
     from twiplab.config import load_experiment
-    from twiplab.control import make_controller
+    from twiplab.control.factory import make_controller
     from twiplab.daemon import Daemon
     from twiplab.link import SerialLink
     from twiplab.log.threaded import ThreadedSink

@@ -104,6 +104,9 @@ def start_xvfb(display: str) -> subprocess.Popen[bytes]:
     raise SystemExit(f"Xvfb {display} did not start")
 
 
+VULKAN = ("--renderer", "vulkan")
+
+
 def capture(rrd: Path, png: Path, display: str, window: str) -> None:
     exe = shutil.which("rerun")
     if exe is None:
@@ -111,7 +114,8 @@ def capture(rrd: Path, png: Path, display: str, window: str) -> None:
     env = dict(os.environ, DISPLAY=display, WGPU_BACKEND="vulkan", WINIT_X11_SCALE_FACTOR="1")
     env.pop("WAYLAND_DISPLAY", None)
     r = subprocess.run(
-        [exe, str(rrd), "--screenshot-to", str(png), "--window-size", window, "--renderer", "vulkan"],
+        # --new: a viewer of its own on a free port (another viewer on 9876 would otherwise get the data)
+        [exe, str(rrd), "--new", "--screenshot-to", str(png), "--window-size", window, *VULKAN],
         capture_output=True,
         text=True,
         timeout=600,

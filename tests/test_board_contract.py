@@ -185,10 +185,16 @@ def test_a_full_disk_mid_run_disarms_and_stops_at_once(tmp_path):
 
 
 def test_output_on_dev_full_is_one_line_exit_2():
-    done = run_cli("run", str(SIL), "-o", "/dev/full", "--set", "run.duration_s=0.2")
+    # /dev/full exists, so only --force gets past the no-overwrite rule to the full disk
+    done = run_cli("run", str(SIL), "-o", "/dev/full", "--force", "--set", "run.duration_s=0.2")
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         "twiplab: error: /dev/full: cannot write the log: No space left on device"
+    ]
+    refused = run_cli("run", str(SIL), "-o", "/dev/full", "--set", "run.duration_s=0.2")
+    assert refused.returncode == 2
+    assert refused.stderr.strip().splitlines() == [
+        "twiplab: error: /dev/full: exists; refusing to overwrite it (give --force to replace it)"
     ]
 
 

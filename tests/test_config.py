@@ -18,7 +18,7 @@ from twiplab.config import (
     load_experiment,
     load_experiment_text,
 )
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.errors import ConfigError, ExpressionError
 from twiplab.log.writer import experiment_metadata
 from twiplab.motor import DCMotorParams

@@ -18,7 +18,7 @@ import pytest
 from tests.conftest import EXPERIMENTS, ROOT, run_cli
 from tests.firmware_support import FIRMWARE, need
 from twiplab.config import load_experiment
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.emit_c import emit_design, experiment_hash
 from twiplab.pipeline import ControlPipeline, DeviceClock, sensor_scales
 from twiplab.replay import load_recording

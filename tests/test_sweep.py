@@ -16,7 +16,7 @@ import pytest
 
 from tests.conftest import EXPERIMENTS, ROOT, run_cli
 from twiplab.config import load_experiment
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.log import read_log
 from twiplab.sim import simulate
 from twiplab.sweep.batch import Run, simulate_batch

@@ -13,7 +13,8 @@ import numpy as np
 
 from twiplab import protocol as p
 from twiplab.config import Experiment
-from twiplab.control import ControlOutput, make_controller
+from twiplab.control import ControlOutput
+from twiplab.control.factory import make_controller
 from twiplab.estimation import StateEstimator
 from twiplab.motor import duty_for_torque
 from twiplab.sensors import Counts3, ImuMounting, SensorScales

@@ -19,7 +19,8 @@ import numpy as np
 
 from twiplab.analysis import summarise
 from twiplab.config import Experiment
-from twiplab.control import Controller, make_controller
+from twiplab.control import Controller
+from twiplab.control.factory import make_controller
 from twiplab.expr import Expression, array_function
 from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, linearise

@@ -12,13 +12,14 @@ from typing import Any, BinaryIO
 from twiplab.analysis import format_summary, json_safe
 from twiplab.commands import add_force_option, add_set_option
 from twiplab.config import Experiment, load_experiment
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.daemon import Daemon, stop_signals
 from twiplab.errors import TwiplabError
 from twiplab.log.paths import default_log_path, output_path
 from twiplab.log.records import META_SUMMARY
 from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
+from twiplab.realtime import apply as apply_realtime
 from twiplab.session import open_link, write_run_header
 
 
@@ -97,7 +98,19 @@ def run(args: argparse.Namespace) -> int:
             write_run_header(log, exp, link)
             sinks.extend(_live_sinks(exp, args, out))
             daemon = Daemon(exp, link, sinks, truth=truth, signals=signals)
-            outcome = daemon.run()
+            rt = exp.run.realtime
+            scheduling = apply_realtime(rt.priority, rt.cpu, rt.lock_memory)  # each answer said, never silent
+            for grant in scheduling.grants:
+                print(grant.line(), file=sys.stderr)
+            if scheduling.grants:
+                log.metadata(
+                    "twiplab.realtime",
+                    {g.what: "granted" if g.granted else f"refused: {g.reason}" for g in scheduling.grants},
+                )
+            try:
+                outcome = daemon.run()
+            finally:
+                scheduling.restore()
             summary = json_safe(outcome.summary)
             for s in daemon.sinks:
                 s.metadata(META_SUMMARY, {"json": json.dumps(summary)})

@@ -9,7 +9,7 @@ import time
 from twiplab.analysis import format_summary
 from twiplab.commands import add_force_option, add_set_option
 from twiplab.config import load_experiment
-from twiplab.control import make_controller
+from twiplab.control.factory import make_controller
 from twiplab.log.paths import default_log_path, output_path
 from twiplab.log.sim_log import write_sim_log
 from twiplab.progress import working

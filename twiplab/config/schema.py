@@ -437,6 +437,19 @@ class SafetyConfig(_Section):
 
 
 @dataclass(frozen=True)
+class RealtimeConfig(_Section):
+    """Real-time scheduling of ``twiplab run``'s loop (Linux); each request is reported granted or refused."""
+
+    KEY: ClassVar[str] = "run.realtime"
+
+    priority: int | None = setting(
+        None, integer(1, 99), "SCHED_FIFO priority of the loop (null: not real-time)"
+    )
+    cpu: int | None = setting(None, integer(0, 4095), "pin the loop to this CPU (null: any)")
+    lock_memory: bool = setting(False, doc="mlockall: no page of the process is swapped out")
+
+
+@dataclass(frozen=True)
 class RunConfig(_Section):
     """``twiplab run``: how long, and what to show."""
 
@@ -445,6 +458,7 @@ class RunConfig(_Section):
     duration_s: float = setting(10.0, positive(DAY_S), "s")
     status_rate_hz: float = setting(5.0, positive(1000), "status line updates, Hz")
     arm: bool = setting(True, doc="false: connect, handshake and log, never arm")
+    realtime: RealtimeConfig = section(RealtimeConfig)
 
 
 @dataclass(frozen=True)

@@ -425,7 +425,7 @@ def onboard_controller(
     exp: Experiment, board: SimulatedStm32
 ) -> Callable[[float, p.Telemetry], tuple[float, float]]:
     """The board's own estimator + SMC for ONBOARD mode: returns (σ, u) and sets the board's duties."""
-    from twiplab.control import make_controller
+    from twiplab.control.factory import make_controller
     from twiplab.pipeline import make_estimator
 
     smc_exp = replace(exp, controller=replace(exp.controller, type="smc"))

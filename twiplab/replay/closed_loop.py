@@ -56,7 +56,7 @@ def rerun_experiment(exp: Experiment, out: Path, kind: str) -> str:
     from twiplab.log.writer import LogWriter
 
     if kind != "device":
-        from twiplab.control import make_controller
+        from twiplab.control.factory import make_controller
         from twiplab.log.sim_log import write_sim_log
         from twiplab.sim import simulate
 

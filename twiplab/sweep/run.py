@@ -25,7 +25,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from twiplab.analysis import json_safe
-from twiplab.control import Controller, make_controller
+from twiplab.control import Controller
+from twiplab.control.factory import make_controller
 from twiplab.errors import TwiplabError
 from twiplab.sweep.batch import OUTCOME_COLUMNS, Run, simulate_batch
 from twiplab.sweep.spec import ResolvedSweep

@@ -1,0 +1,94 @@
+"""run.realtime: each request is granted or refused by the kernel and reported, never silently."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from twiplab import realtime
+
+PROBE = """
+import os, sys
+from twiplab import realtime
+if sys.argv[3] == "nobody":  # drop root after start-up (the interpreter's own files may not be readable)
+    os.setgroups([])
+    os.setgid(65534)
+    os.setuid(65534)
+state = realtime.apply(priority=int(sys.argv[1]), cpu=int(sys.argv[2]), lock_memory=True)
+for g in state.grants:
+    print(g.line())
+policy = os.sched_getscheduler(0)
+print("policy", policy, "affinity", sorted(os.sched_getaffinity(0)))
+state.restore()
+print("restored", os.sched_getscheduler(0), sorted(os.sched_getaffinity(0)))
+"""
+
+
+def _probe(priority: int, cpu: int, as_nobody: bool) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-c", PROBE, str(priority), str(cpu), "nobody" if as_nobody else "root"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="granting SCHED_FIFO and mlockall needs root (CI runs as root)")
+def test_root_is_granted_everything_and_restore_undoes_it() -> None:
+    cpu = min(os.sched_getaffinity(0))
+    r = _probe(10, cpu, as_nobody=False)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert "realtime: SCHED_FIFO priority 10: granted" in lines
+    assert f"realtime: CPU affinity {{{cpu}}}: granted" in lines
+    assert "realtime: mlockall (current and future pages): granted" in lines
+    assert f"policy {os.SCHED_FIFO} affinity [{cpu}]" in lines
+    before = sorted(os.sched_getaffinity(0))
+    assert lines[-1] == f"restored {os.SCHED_OTHER} {before}"
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an unprivileged user needs root to start with")
+def test_an_unprivileged_user_is_refused_with_the_reason() -> None:
+    r = _probe(80, 999, as_nobody=True)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "realtime: SCHED_FIFO priority 80: refused (not root and RLIMIT_RTPRIO is" in out
+    assert "realtime: CPU affinity {999}: refused (Invalid argument; CPUs here:" in out
+    assert "realtime: mlockall (current and future pages): refused (RLIMIT_MEMLOCK is" in out
+    assert f"policy {os.SCHED_OTHER}" in out  # nothing was changed by the refusals
+
+
+def test_nothing_requested_changes_nothing() -> None:
+    state = realtime.apply(priority=None, cpu=None, lock_memory=False)
+    assert state.grants == []
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="granting SCHED_FIFO needs root (CI runs as root)")
+def test_twiplab_run_says_what_was_granted_and_records_it(tmp_path) -> None:
+    from tests.conftest import EXPERIMENTS, run_cli
+    from twiplab.log import read_log
+
+    out = tmp_path / "rt.mcap"
+    r = run_cli(
+        "run", str(EXPERIMENTS / "paper_sil.yaml"), "-o", str(out),
+        "--set", "run.duration_s=0.2", "--set", "run.realtime.priority=10",
+        "--set", "run.realtime.lock_memory=true",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "realtime: SCHED_FIFO priority 10: granted" in r.stderr
+    assert "realtime: mlockall (current and future pages): granted" in r.stderr
+    meta = read_log(out, need_messages=False).metadata["twiplab.realtime"]
+    assert meta == {"SCHED_FIFO priority 10": "granted", "mlockall (current and future pages)": "granted"}
+
+
+def test_a_priority_out_of_range_is_refused_by_the_loader() -> None:
+    from tests.conftest import EXPERIMENTS, run_cli
+
+    r = run_cli("run", str(EXPERIMENTS / "paper_sil.yaml"), "--set", "run.realtime.priority=100")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "twiplab: error: --set: run.realtime.priority: must be an integer in 1..99, got 100"
+    ]
