@@ -96,11 +96,6 @@ class SmcDesign:
         return np.array([*self.delta, 1.0])
 
     @property
-    def sliding_row_x(self) -> np.ndarray:
-        """σ as a row on the error e = x − x_d: [δ1, δ2, δ3, 1] T_r."""
-        return self.sigma_row @ self.T_r
-
-    @property
     def hurwitz(self) -> bool:
         return bool(np.all(self.A11s_eigenvalues.real < 0))
 
