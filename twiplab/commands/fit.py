@@ -11,7 +11,6 @@ import argparse
 import copy
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from twiplab.fit import (
     recording_from_log,
 )
 from twiplab.log import Log, read_log
+from twiplab.log.paths import write_text_atomically
 
 _TOPICS = ("/wire/telemetry", "/wire/device_info", "/twip/state")
 
@@ -286,11 +286,5 @@ def _write_experiment(
     ]
     text = "\n".join(header) + "\n" + _fitted_text(exp, data, out)
     load_experiment_text(text, str(out))  # what is written loads (a failure here is a bug, not the user's)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise TwiplabError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    write_text_atomically(out, text)
     return out

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -11,6 +10,7 @@ from twiplab.commands import add_set_option, output_path
 from twiplab.config import Experiment, experiment_from_data, load_experiment
 from twiplab.config.template import template
 from twiplab.errors import TwiplabError
+from twiplab.log.paths import write_text_atomically
 
 SHIPPED = Path(__file__).resolve().parents[2] / "experiments"
 
@@ -58,12 +58,6 @@ def run(args: argparse.Namespace) -> int:
     if out is None:
         sys.stdout.write(text)
         return 0
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise TwiplabError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    write_text_atomically(out, text)
     print(f"wrote {out}")
     return 0

@@ -669,6 +669,25 @@ class _Decoders:
         return values
 
 
+def _define(
+    op: int, buf: bytes, s0: int, schemas: dict[int, tuple[str, str, bytes]], channels: dict[int, Channel]
+) -> bool:
+    """Take a Schema (0x03) or Channel (0x04) record's body at ``s0``; True when a new channel was added."""
+    if op == 0x03:
+        (sid,) = struct.unpack_from("<H", buf, s0)
+        name, enc, after = _strings(buf, s0 + 2, 2)
+        (n,) = struct.unpack_from("<I", buf, after)
+        schemas[sid] = (name, enc, bytes(buf[after + 4 : after + 4 + n]))
+    elif op == 0x04:
+        cid, sid = struct.unpack_from("<HH", buf, s0)
+        topic, menc, _ = _strings(buf, s0 + 4, 2)
+        if cid not in channels:
+            sname, senc, sdata = schemas.get(sid, ("", "", b""))
+            channels[cid] = Channel(cid, topic, menc, sname, senc, sdata)
+            return True
+    return False
+
+
 def _interesting(channels: dict[int, Channel]) -> dict[int, str]:
     want = {DEVICE_TOPIC: "device", LINK_TOPIC: "link", **dict.fromkeys(EVENT_TOPICS, "event")}
     return {cid: want[ch.topic] for cid, ch in channels.items() if ch.topic in want}
@@ -847,19 +866,9 @@ def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
                 c[2] = lt
 
     def define(op: int, buf: bytes, s0: int) -> None:
-        if op == 0x03:
-            (sid,) = struct.unpack_from("<H", buf, s0)
-            name, enc, after = _strings(buf, s0 + 2, 2)
-            (n,) = struct.unpack_from("<I", buf, after)
-            schemas[sid] = (name, enc, bytes(buf[after + 4 : after + 4 + n]))
-        elif op == 0x04:
-            cid, sid = struct.unpack_from("<HH", buf, s0)
-            topic, menc, _ = _strings(buf, s0 + 4, 2)
-            if cid not in channels:
-                sname, senc, sdata = schemas.get(sid, ("", "", b""))
-                channels[cid] = Channel(cid, topic, menc, sname, senc, sdata)
-                interesting.clear()
-                interesting.update(_interesting(channels))
+        if _define(op, buf, s0, schemas, channels):
+            interesting.clear()
+            interesting.update(_interesting(channels))
 
     def walk(inner: bytes, only_defs: bool, counted: bool) -> None:
         """The records of a decompressed chunk: definitions, and messages (counted unless ``counted``)."""
@@ -1330,17 +1339,7 @@ class TopicReader:
         pos = len(MCAP_MAGIC)
 
         def define(op: int, buf: bytes, s0: int) -> None:
-            if op == 0x03:
-                (sid,) = struct.unpack_from("<H", buf, s0)
-                name, enc, after = _strings(buf, s0 + 2, 2)
-                (n,) = struct.unpack_from("<I", buf, after)
-                schemas[sid] = (name, enc, bytes(buf[after + 4 : after + 4 + n]))
-            elif op == 0x04:
-                cid, sid = struct.unpack_from("<HH", buf, s0)
-                topic, menc, _ = _strings(buf, s0 + 4, 2)
-                if cid not in channels:
-                    sname, senc, sdata = schemas.get(sid, ("", "", b""))
-                    channels[cid] = Channel(cid, topic, menc, sname, senc, sdata)
+            _define(op, buf, s0, schemas, channels)
 
         while True:
             head = f.read(9)

@@ -133,3 +133,14 @@ def derived_path(source: str | Path, suffix: str) -> Path:
     numbered when taken (``run.recovered_2.mcap``); created, claimed."""
     src = Path(source)
     return claim_new(src.with_name(src.stem + suffix))
+
+
+def write_text_atomically(out: Path, text: str) -> None:
+    """Write ``text`` to ``out`` through a temporary file beside it: a reader never sees half a file."""
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise TwiplabError(f"{out}: cannot write: {exc.strerror or exc}") from None
