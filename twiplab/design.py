@@ -91,11 +91,6 @@ class SmcDesign:
         return abs(self.delta[1]) + 1.0
 
     @property
-    def sigma_row(self) -> np.ndarray:
-        """σ = [δ1, δ2, δ3, 1] · ω, eq. (18)."""
-        return np.array([*self.delta, 1.0])
-
-    @property
     def hurwitz(self) -> bool:
         return bool(np.all(self.A11s_eigenvalues.real < 0))
 

@@ -37,8 +37,3 @@ def spec_for_topic(topic: str) -> RecordSpec:
 def field_of(topic: str, name: str) -> FieldSpec:
     """The field ``name`` of the record on ``topic`` (type, unit, meaning)."""
     return spec_for_topic(topic).field(name)
-
-
-def unit_of(topic: str, name: str) -> str:
-    """The unit of field ``name`` of the record on ``topic`` ("" when it has none)."""
-    return field_of(topic, name).unit

@@ -182,12 +182,6 @@ class ViewContext:
     boundary_layer: float | None = None  # φ, only when switching is sat or tanh
     from_experiment: bool = False
 
-    @classmethod
-    def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]]) -> ViewContext:
-        ctx = cls()
-        ctx.update(metadata)
-        return ctx
-
     def update(self, metadata: Mapping[str, Mapping[str, str]]) -> bool:
         """Take what ``metadata`` says; True if anything the view draws changed."""
         before = self.signature()
@@ -587,7 +581,3 @@ class EntityMapper:
         self.entities.add(entity)
         built = b.build()
         return [built] if built is not None else []
-
-
-def finite_or_none(v: float) -> float | None:
-    return v if math.isfinite(v) else None

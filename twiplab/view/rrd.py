@@ -25,9 +25,3 @@ def rrd_contents(path: str | Path) -> dict[str, dict[str, int]]:
                 name = meta.get(b"rerun:component", f.name.encode()).decode()
                 comps[name] = comps.get(name, 0) + chunk.num_rows
     return out
-
-
-def rrd_has_blueprint(path: str | Path) -> bool:
-    from rerun.chunk import RrdReader
-
-    return bool(RrdReader(str(path)).blueprints())
