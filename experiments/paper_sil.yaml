@@ -22,11 +22,12 @@ motor: {}                           # the 30:1 12 V gearmotor defaults of twipla
 transport:
   kind: sim
 
-device:
+device:                             # written to the board with ParamSet (real firmware too)
   telemetry_rate_hz: 1000
-  clock: lockstep                   # deterministic; realtime runs by the wall clock
   watchdog_ms: 100
-  seed: 7
+  sim:                              # the simulated board only
+    clock: lockstep                 # deterministic; realtime runs by the wall clock
+    seed: 7
 
 safety:
   tilt_limit_rad: 0.8

@@ -25,9 +25,10 @@ transport:
   kind: serial                      # twiplab pil sets the port to QEMU's pty
   serial: {port: /dev/null, baudrate: 921600}
 
-device:                             # the HIL plant's settings (sensors, seed)
+device:
   telemetry_rate_hz: 500            # the firmware's default rate
-  seed: 7
+  sim:                              # the HIL plant's settings (sensors, seed)
+    seed: 7
 
 safety:
   tilt_limit_rad: 0.8

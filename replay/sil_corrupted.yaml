@@ -3,7 +3,7 @@
 log: sil_corrupted.mcap
 made_with: >-
   twiplab run experiments/paper_sil.yaml --set device.telemetry_rate_hz=500 --set run.duration_s=2.0
-  --set device.faults.corrupt_fraction=0.05 --set device.faults.drop_fraction=0.02
+  --set device.sim.faults.corrupt_fraction=0.05 --set device.sim.faults.drop_fraction=0.02
 expect:
   recording:
     outcome: end

@@ -2,7 +2,7 @@
 log: sil_reset.mcap
 made_with: >-
   twiplab run experiments/paper_sil.yaml --set device.telemetry_rate_hz=500 --set run.duration_s=2.0
-  --set device.faults.reset_at_s=1.2
+  --set device.sim.faults.reset_at_s=1.2
 expect:
   recording:
     outcome: device_reset

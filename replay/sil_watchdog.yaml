@@ -3,7 +3,7 @@
 log: sil_watchdog.mcap
 made_with: >-
   twiplab run experiments/paper_sil.yaml --set device.telemetry_rate_hz=500 --set run.duration_s=2.0
-  --set device.faults.deaf_after_s=1.0
+  --set device.sim.faults.deaf_after_s=1.0
 expect:
   recording:
     outcome: device_watchdog_trip

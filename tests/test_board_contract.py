@@ -54,7 +54,7 @@ def _modes(log) -> set[int]:
 
 
 def test_an_frd_mounted_imu_balances_with_its_axes_and_is_refused_without(tmp_path):
-    proc, path = _simdevice("--set", f"device.sensors.imu_axes={FRD}")
+    proc, path = _simdevice("--set", f"device.sim.sensors.imu_axes={FRD}")
     try:
         refused = run_cli(*_run_args(path, tmp_path / "refused.mcap", "run.duration_s=1.0"))
         # the same board, a new session (a fresh robot at x0), now with the mounting declared
@@ -81,7 +81,7 @@ def test_an_frd_mounted_imu_balances_with_its_axes_and_is_refused_without(tmp_pa
 def test_a_board_that_refuses_to_arm_is_never_reported_armed(tmp_path):
     """A board whose battery is below its cut-off latches LOW_BATTERY and refuses every arming."""
     out = tmp_path / "refusing.mcap"
-    done = run_cli("run", str(SIL), "-o", str(out), "--set", "device.battery_voltage_V=9.0")
+    done = run_cli("run", str(SIL), "-o", str(out), "--set", "device.sim.battery_voltage_V=9.0")
     assert done.returncode != 0
     line = done.stderr.strip().splitlines()[-1]
     assert "did not arm within safety.arm_timeout_ms = 200" in line and "LOW_BATTERY" in line
@@ -112,7 +112,7 @@ def test_device_parameters_are_written_read_back_and_a_refused_one_refuses_armin
 
 def test_lockstep_with_corrupted_and_dropped_frames_runs_the_whole_experiment(tmp_path):
     proc, path = _simdevice(
-        "--set", "device.faults.corrupt_fraction=0.05", "--set", "device.faults.drop_fraction=0.02"
+        "--set", "device.sim.faults.corrupt_fraction=0.05", "--set", "device.sim.faults.drop_fraction=0.02"
     )
     try:
         done = run_cli(*_run_args(path, tmp_path / "lossy.mcap", "run.duration_s=1.5"))

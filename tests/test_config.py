@@ -72,14 +72,16 @@ def test_an_experiment_pickles_with_its_expressions():
 
 
 def test_motor_is_typed_and_device_motor_overrides_it():
-    exp = load_experiment(PAPER, ["motor.gear_ratio=50", "device.motor.armature_resistance_ohm=3.0"])
+    exp = load_experiment(PAPER, ["motor.gear_ratio=50", "device.sim.motor.armature_resistance_ohm=3.0"])
     assert isinstance(exp.motor, DCMotorParams) and exp.motor.gear_ratio == 50.0
     dev = exp.device_motor_params()
     assert dev.gear_ratio == 50.0 and dev.armature_resistance_ohm == 3.0
     with pytest.raises(ConfigError, match=r"motor\.gear_ratioo: unknown key"):
         load_experiment(PAPER, ["motor.gear_ratioo=50"])
-    with pytest.raises(ConfigError, match=r"device\.motor\.max_duty: must be a finite number in \(0, 1\]"):
-        load_experiment(PAPER, ["device.motor.max_duty=1.5"])
+    with pytest.raises(
+        ConfigError, match=r"device\.sim\.motor\.max_duty: must be a finite number in \(0, 1\]"
+    ):
+        load_experiment(PAPER, ["device.sim.motor.max_duty=1.5"])
 
 
 def test_design_error_names_the_key_it_refers_to():

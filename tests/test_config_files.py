@@ -52,7 +52,8 @@ def test_shipped_experiments_satisfy_the_json_schema(path: Path, validator):
         {"controller": {"type": "smc"}, "plant": {"x0": [0, 0, 0]}},
         {"controller": {"type": "smc"}, "safety": {"tilt_limit_rad": 4}},
         {"controller": {"type": "smc"}, "name": "../escape"},
-        {"controller": {"type": "smc"}, "device": {"motor": {"gear_ratioo": 3}}},
+        {"controller": {"type": "smc"}, "device": {"sim": {"motor": {"gear_ratioo": 3}}}},
+        {"controller": {"type": "smc"}, "device": {"clock": "lockstep"}},
     ],
 )
 def test_the_json_schema_refuses_what_the_loader_refuses(doc, validator):
@@ -124,16 +125,18 @@ def test_edits_keep_the_comments_of_the_file():
         {
             "motor": {"gear_ratio": 50.0},
             "plant": {"params": {"L": 0.1}},
-            "device": {"motor": {"max_duty": 0.9}},
+            "device": {"sim": {"motor": {"max_duty": 0.9}}},
         },
     )
     assert "# Section 4.1 of the paper" in edited and "# ρ of the reaching condition (27)" in edited
     new = load_experiment_text(edited, "edited.yaml")
     assert (
-        new.motor.gear_ratio == 50.0 and new.plant.params.L == 0.1 and new.device.motor == {"max_duty": 0.9}
+        new.motor.gear_ratio == 50.0
+        and new.plant.params.L == 0.1
+        and new.device.sim.motor == {"max_duty": 0.9}
     )
     assert differences(new, exp) == {
         "plant": {"params": {"L": 0.1}},
         "motor": {"gear_ratio": 50.0},
-        "device": {"motor": {"max_duty": 0.9}},
+        "device": {"sim": {"motor": {"max_duty": 0.9}}},
     }

@@ -115,13 +115,13 @@ def test_lockstep_runs_are_deterministic(tmp_path):
         assert np.array_equal(ta.log_time_ns, tb.log_time_ns)
         for name in ta.columns:
             assert np.array_equal(ta[name], tb[name], equal_nan=True), (topic, name)
-    _, c, _ = run_sil(tmp_path, "run.duration_s=1.0", "device.seed=8", name="c")
+    _, c, _ = run_sil(tmp_path, "run.duration_s=1.0", "device.sim.seed=8", name="c")
     assert not np.array_equal(a.topic("/wire/telemetry")["gyro_y"], c.topic("/wire/telemetry")["gyro_y"])
 
 
 def test_balances_and_counts_with_5_percent_corrupted_frames(tmp_path):
     outcome, log, _daemon = run_sil(
-        tmp_path, "run.duration_s=4.0", "device.faults.corrupt_fraction=0.05", "safety.crc_burst_count=50"
+        tmp_path, "run.duration_s=4.0", "device.sim.faults.corrupt_fraction=0.05", "safety.crc_burst_count=50"
     )
     assert outcome.reason == "end", outcome.message
     stats = log.topic("/link/stats")
@@ -133,7 +133,7 @@ def test_balances_and_counts_with_5_percent_corrupted_frames(tmp_path):
 
 
 def test_device_going_silent_disarms_within_100_ms(tmp_path):
-    outcome, log, _ = run_sil(tmp_path, "run.duration_s=3.0", "device.faults.silent_after_s=0.5")
+    outcome, log, _ = run_sil(tmp_path, "run.duration_s=3.0", "device.sim.faults.silent_after_s=0.5")
     assert outcome.exit_code != 0 and outcome.reason == "telemetry_silence"
     assert "no Telemetry" in outcome.message
     rx = log.topic("/link/rx")
@@ -147,7 +147,7 @@ def test_device_going_silent_disarms_within_100_ms(tmp_path):
 
 
 def test_device_reset_mid_run_is_detected_and_logged(tmp_path):
-    outcome, log, _ = run_sil(tmp_path, "run.duration_s=3.0", "device.faults.reset_at_s=1.0")
+    outcome, log, _ = run_sil(tmp_path, "run.duration_s=3.0", "device.sim.faults.reset_at_s=1.0")
     assert outcome.reason == "device_reset" and outcome.exit_code != 0
     codes = list(log.topic("/twip/event")["code"])
     assert "device_reset" in codes
@@ -156,7 +156,7 @@ def test_device_reset_mid_run_is_detected_and_logged(tmp_path):
 
 
 def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):
-    exp = load_experiment(SIL, [f"device.protocol_hash={p.PROTOCOL_HASH ^ 0x55}"])
+    exp = load_experiment(SIL, [f"device.sim.protocol_hash={p.PROTOCOL_HASH ^ 0x55}"])
     link, truth, _ = open_link(exp)
     out = tmp_path / "m.mcap"
     with LogWriter(out) as log, pytest.raises(HandshakeError) as err:
@@ -168,7 +168,7 @@ def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):
 
 
 def test_cli_hash_mismatch_is_exit_2(tmp_path):
-    r = run_cli("run", str(SIL), "-o", str(tmp_path / "x.mcap"), "--set", "device.protocol_hash=1")
+    r = run_cli("run", str(SIL), "-o", str(tmp_path / "x.mcap"), "--set", "device.sim.protocol_hash=1")
     assert r.returncode == 2
     assert "protocol hash mismatch" in r.stderr and "0x00000001" in r.stderr
     assert "Traceback" not in r.stderr

@@ -1,7 +1,7 @@
 """``twiplab fit``: least squares on device recordings recovers the parameters the simulated STM32 ran with.
 
 The recordings come from the full stack in-process (``twiplab run`` against the lockstep simulated board,
-default sensor noise). The board's motors (``device.motor``) and its friction (``disturbance``, which the
+default sensor noise). The board's motors (``device.sim.motor``) and its friction (``disturbance``, which the
 simulated board applies to its plant) are set to KNOWN values unlike the host's model (``motor``: the
 datasheet defaults, no friction). The fit sees only what a real log has (Telemetry, the estimator's
 pitch); the expected values below are computed here from those known constants, not by twiplab.
@@ -42,9 +42,9 @@ WIDTH = 0.1  # rad/s, the Coulomb law's width (fit's default --coulomb-width)
 TRUTH = {"a": TRUE_A, "b": TRUE_B, "f_B": TRUE_FB, "c_W": TRUE_CW}
 
 DEVICE = (
-    f"device.motor.torque_constant_Nm_per_A={TRUE_KT}",
-    f"device.motor.back_emf_V_s_per_rad={TRUE_KE}",
-    f"device.motor.armature_resistance_ohm={TRUE_RA}",
+    f"device.sim.motor.torque_constant_Nm_per_A={TRUE_KT}",
+    f"device.sim.motor.back_emf_V_s_per_rad={TRUE_KE}",
+    f"device.sim.motor.armature_resistance_ohm={TRUE_RA}",
     f"disturbance.tau_B=-{TRUE_FB}*tanh((x2 - x4)/{WIDTH})",
     f"disturbance.tau_W={TRUE_CW}*x2",
 )
@@ -136,7 +136,7 @@ def test_written_experiment_loads_with_the_fitted_values_and_runs(
         got["f_B"]["estimate"] * math.tanh(1.0), rel=1e-5
     )
     # the simulated device itself is unchanged: still the "real" motors
-    assert exp.device.motor["torque_constant_Nm_per_A"] == TRUE_KT
+    assert exp.device.sim.motor["torque_constant_Nm_per_A"] == TRUE_KT
     assert exp.name == "paper_sil_fitted"
     # it runs: the full stack with the fitted host model balances the robot
     log_path = tmp_path / "check.mcap"
@@ -194,7 +194,7 @@ def test_duty_is_scaled_by_the_logged_battery_voltage(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     # a board on a 10.8 V battery (it reports it in Telemetry); its motors see 10.8 V at full duty
-    low = ("device.battery_voltage_V=10.8", "device.motor.supply_voltage_V=10.8")
+    low = ("device.sim.battery_voltage_V=10.8", "device.sim.motor.supply_voltage_V=10.8")
     log = str(record(tmp_path / "low.mcap", *DEVICE, *low, *RUNS["balance"]))
     doc, _ = fit_json(capsys, log)
     assert doc["battery_V"] == pytest.approx(10.8)

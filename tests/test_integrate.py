@@ -24,8 +24,8 @@ N_PERIODS = 400  # 0.4 s at 1 kHz
 def _board(overrides: list[str]) -> SimulatedStm32:
     base = [
         "device.telemetry_rate_hz=1000",
-        "device.substeps=1",
-        "device.hold_until_armed=false",
+        "device.sim.substeps=1",
+        "device.sim.hold_until_armed=false",
         "device.watchdog_ms=1000",
         "device.tilt_cutoff_rad=1.5",
     ]

@@ -84,10 +84,13 @@ def test_expectations_that_do_not_hold_are_reported():
 
 def test_plant_mode_sees_a_robot_unlike_the_model(tmp_path):
     """The lab's question: how far is the model from the robot? A board whose motors are stronger than the
-    host's model (``device.motor``) must show a larger prediction error than one that matches it."""
+    host's model (``device.sim.motor``) must show a larger prediction error than one that matches it."""
     common = ["--set", "device.telemetry_rate_hz=500", "--set", "run.duration_s=1.5"]
     runs = {}
-    for name, extra in (("same", []), ("stronger", ["--set", "device.motor.torque_constant_Nm_per_A=0.014"])):
+    for name, extra in (
+        ("same", []),
+        ("stronger", ["--set", "device.sim.motor.torque_constant_Nm_per_A=0.014"]),
+    ):
         out = tmp_path / f"{name}.mcap"
         done = run_cli("run", str(SIL), *common, *extra, "-o", str(out))
         assert done.returncode == 0, done.stderr
@@ -161,7 +164,7 @@ def test_a_log_of_another_protocol_version_names_both_hashes(tmp_path):
 
 def test_a_session_refused_for_a_hash_mismatch_names_both_hashes(tmp_path):
     out = tmp_path / "refused.mcap"
-    done = run_cli("run", str(SIL), "--set", "device.protocol_hash=0x0badf00d", "-o", str(out))
+    done = run_cli("run", str(SIL), "--set", "device.sim.protocol_hash=0x0badf00d", "-o", str(out))
     assert done.returncode == 2
     replayed = run_cli("replay", str(out))
     assert replayed.returncode == 2

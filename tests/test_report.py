@@ -34,7 +34,7 @@ def logs(tmp_path_factory) -> dict[str, Path]:
     sim, device = d / "sim.mcap", d / "device.mcap"
     r = run_cli("sim", str(NOMINAL), "-o", str(sim), "--set", "simulation.duration_s=3.0")
     assert r.returncode == 0, r.stderr
-    faults = ("--set", "device.faults.corrupt_fraction=0.02", "--set", "safety.crc_burst_count=50")
+    faults = ("--set", "device.sim.faults.corrupt_fraction=0.02", "--set", "safety.crc_burst_count=50")
     r = run_cli("run", str(SIL), "-o", str(device), "--set", "run.duration_s=1.5", *faults)
     assert r.returncode == 0, r.stderr
     return {"sim": sim, "device": device}

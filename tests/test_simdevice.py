@@ -129,7 +129,7 @@ def test_parameters_get_and_set():
 
 
 def test_reset_fault_reboots_the_board():
-    b = armed_board("device.faults.reset_at_s=0.05")
+    b = armed_board("device.sim.faults.reset_at_s=0.05")
     for k in range(100):
         b.handle(p.Command(0, 0, int(p.Mode.ARMED), k), k)
         b.advance()
@@ -144,7 +144,7 @@ def test_reset_fault_reboots_the_board():
 
 
 def test_silent_fault_stops_all_output():
-    b = armed_board("device.faults.silent_after_s=0.01")
+    b = armed_board("device.sim.faults.silent_after_s=0.01")
     for k in range(30):
         b.handle(p.Command(0, 0, int(p.Mode.ARMED), k), k)
         b.advance()
@@ -155,8 +155,8 @@ def test_silent_fault_stops_all_output():
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_same_seed_same_readings(seed):
-    a = armed_board(f"device.seed={seed}")
-    c = armed_board(f"device.seed={seed}")
+    a = armed_board(f"device.sim.seed={seed}")
+    c = armed_board(f"device.sim.seed={seed}")
     for k in range(20):
         for x in (a, c):
             x.handle(p.Command(1000, 1000, int(p.Mode.ARMED), k), k)

@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
             raise
         # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in
         # lockstep no deadline is at stake and handing the interpreter lock back and forth only slows it.
-        lockstep = exp.transport.kind == "sim" and exp.device.clock == "lockstep"
+        lockstep = exp.transport.kind == "sim" and exp.device.sim.clock == "lockstep"
         log: Any = writer if lockstep else ThreadedSink(writer)
         sinks: list[Any] = [log]
         log_error: str | None = None

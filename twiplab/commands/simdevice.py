@@ -22,7 +22,7 @@ _STOP_SIGNALS = ("SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2")
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser("simdevice", help="serve a simulated STM32 (firmware behaviour around the plant)")
-    p.add_argument("experiment", help="experiment YAML file (plant, device, faults)")
+    p.add_argument("experiment", help="experiment YAML file (plant, device, device.sim)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--pty", action="store_true", help="serve on a new pty and print its path (default)")
     where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0: any free port)")
@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         action="store_true",
         help="serve only the plant to a firmware in the loop (HIL link on --tcp PORT, default: a free port)",
     )
-    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override device.clock")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override device.sim.clock")
     p.add_argument("--bind", default="127.0.0.1", help="address for --tcp (default 127.0.0.1)")
     p.add_argument("--duration", type=float, help="stop after this many seconds of wall time")
     add_set_option(p)
@@ -59,7 +59,7 @@ def _check_args(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
     exp = load_experiment(args.experiment, args.overrides)
-    clock = args.clock or exp.device.clock
+    clock = args.clock or exp.device.sim.clock
 
     def on_signal(signum: int, frame: Any) -> None:
         raise _Stop()

@@ -25,7 +25,7 @@ from typing import Any
 import yaml
 
 from twiplab.config.domain import show
-from twiplab.config.schema import Experiment
+from twiplab.config.schema import DeviceConfig, Experiment
 from twiplab.config.strict import load_dataclass
 from twiplab.errors import ConfigError
 
@@ -247,14 +247,32 @@ def load_experiment(path: str | Path, overrides: Iterable[str] | None = None) ->
     return load_experiment_text(text, show(str(path), 200)[1:-1], overrides)
 
 
+def migrate_recorded(data: Any) -> Any:
+    """The experiment recorded by an older twiplab in today's keys: the simulated board's settings that sat
+    in ``device`` (``device.clock``, ``device.faults``, ...) move to ``device.sim`` (a file written by hand
+    with the old keys is refused instead, naming the new place)."""
+    device = data.get("device") if isinstance(data, dict) else None
+    if not isinstance(device, dict):
+        return data
+    moved = [name for name in DeviceConfig.MOVED_KEYS if name in device]
+    if moved:
+        sim = device.setdefault("sim", {})
+        if not isinstance(sim, dict):
+            return data  # not a recording of any twiplab: the loader names what is wrong
+        for name in moved:
+            sim.setdefault(name, device.pop(name))
+    return data
+
+
 def experiment_from_log_metadata(
     metadata: Mapping[str, str], source: str, overrides: Iterable[str] = ()
 ) -> Experiment:
     """The experiment recorded in a log (its ``twiplab.experiment`` metadata record) with ``--set`` overrides.
 
     The record's ``resolved`` (every setting as JSON) is used when present, else its ``yaml`` (the text as
-    written). ``source`` names the log in errors, e.g. ``"run.mcap (recorded experiment)"``; the experiment
-    keeps the provenance the record states (``source`` and ``yaml``)."""
+    written), with the keys of older versions migrated (:func:`migrate_recorded`). ``source`` names the log
+    in errors, e.g. ``"run.mcap (recorded experiment)"``; the experiment keeps the provenance the record
+    states (``source`` and ``yaml``)."""
     resolved = metadata.get("resolved")
     written = metadata.get("yaml") or ""
     if resolved:
@@ -268,5 +286,5 @@ def experiment_from_log_metadata(
         data = parse_yaml(written, source)
     else:
         raise ConfigError(source, "", "no experiment recorded (metadata twiplab.experiment)")
-    exp = experiment_from_data(data, source, overrides)
+    exp = experiment_from_data(migrate_recorded(data), source, overrides)
     return replace(exp, source=str(metadata.get("source") or source), text=str(written))

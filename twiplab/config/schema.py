@@ -20,7 +20,7 @@ Every field is declared with :func:`~twiplab.config.domain.setting`::
   :class:`~twiplab.errors.ConfigError` with the key from ``self._key(name)``.
 
 Fields of the core's own dataclasses that the schema uses as they are (``plant.params``: the model's
-:class:`TwipParameters`, ``motor``: :class:`DCMotorParams`, ``device.sensors``: overrides of
+:class:`TwipParameters`, ``motor``: :class:`DCMotorParams`, ``device.sim.sensors``: overrides of
 :class:`SensorParams`) get their domains from the table at the end of this module.
 """
 
@@ -330,7 +330,7 @@ class TransportConfig(_Section):
 class FaultConfig(_Section):
     """Faults the simulated STM32 injects (tests of the daemon's safety paths)."""
 
-    KEY: ClassVar[str] = "device.faults"
+    KEY: ClassVar[str] = "device.sim.faults"
 
     drop_fraction: float = setting(0.0, fraction_below_one(), "of device → host frames, dropped")
     corrupt_fraction: float = setting(0.0, fraction_below_one(), "of device → host frames, one bit flipped")
@@ -348,19 +348,18 @@ class FaultConfig(_Section):
 
 
 @dataclass(frozen=True)
-class DeviceConfig(_Section):
-    """The simulated STM32 (``twiplab simdevice`` and ``transport: sim``)."""
+class SimBoardConfig(_Section):
+    """What only the simulated board has: nothing here reaches real firmware.
 
-    KEY: ClassVar[str] = "device"
+    Used by ``twiplab simdevice``, ``transport: sim`` and the plant of ``twiplab pil`` (``--hil``)."""
 
-    telemetry_rate_hz: int = setting(500, integer(1, 1000), "Telemetry rate, Hz")
-    clock: Literal["lockstep", "realtime"] = setting("lockstep", doc="lockstep | realtime")
-    watchdog_ms: int = setting(
-        100, integer(1, 10_000), "the firmware disarms without a Command this long, ms"
+    KEY: ClassVar[str] = "device.sim"
+
+    clock: Literal["lockstep", "realtime"] = setting(
+        "lockstep", doc="lockstep (one period per Command answered) | realtime (the wall clock)"
     )
-    tilt_cutoff_rad: float = setting(1.2, positive(math.pi), "the firmware disarms beyond this |θ|, rad")
     substeps: int = setting(1, integer(1, 1000), "RK4 steps per telemetry period")
-    battery_voltage_V: float = setting(12.0, positive(100), "V")
+    battery_voltage_V: float = setting(12.0, positive(100), "the battery voltage the board reports, V")
     # Someone holds the robot still at x0 until the first arming (as in the paper's experiment: "placed
     # stationary ... tilted"); false: it starts falling the moment the simulation starts.
     hold_until_armed: bool = setting(True, doc="the robot is held still at x0 until the first arming")
@@ -370,7 +369,7 @@ class DeviceConfig(_Section):
     )
     sensors: dict[str, Any] = dataclasses.field(
         default_factory=dict,
-        metadata={OVERRIDES: SensorParams, "doc": "sensor model overrides (noise, biases, ...)"},
+        metadata={OVERRIDES: SensorParams, "doc": "sensor model overrides (noise, biases, mounting, ...)"},
     )
     faults: FaultConfig = section(FaultConfig)
     protocol_hash: int | None = setting(
@@ -387,6 +386,41 @@ class DeviceConfig(_Section):
             SensorParams(**self.sensors)
         except (ValueError, TypeError) as exc:
             raise self._refuse("sensors", str(exc)) from None
+
+
+@dataclass(frozen=True)
+class DeviceConfig(_Section):
+    """The board's settings: the host writes them with ParamSet at session start and reads them back.
+
+    They reach real firmware and the simulated board alike; ``sim`` holds what only the simulated board
+    has."""
+
+    KEY: ClassVar[str] = "device"
+    # keys that moved: an experiment file that still uses one is refused naming the new place; the
+    # experiment recorded in an older log is migrated (config.load)
+    MOVED_KEYS: ClassVar[dict[str, str]] = {
+        name: f"device.sim.{name}"
+        for name in (
+            "clock",
+            "substeps",
+            "battery_voltage_V",
+            "hold_until_armed",
+            "motor",
+            "sensors",
+            "faults",
+            "protocol_hash",
+            "seed",
+        )
+    }
+
+    telemetry_rate_hz: int = setting(500, integer(1, 1000), "Telemetry rate, Hz (ParamSet)")
+    watchdog_ms: int = setting(
+        100, integer(1, 10_000), "the firmware disarms without a Command this long, ms (ParamSet)"
+    )
+    tilt_cutoff_rad: float = setting(
+        1.2, positive(math.pi), "the firmware disarms beyond this |θ| of its own estimate, rad (ParamSet)"
+    )
+    sim: SimBoardConfig = section(SimBoardConfig)
 
 
 @dataclass(frozen=True)
@@ -514,8 +548,8 @@ class Experiment(_Section):
         return self.motor
 
     def device_motor_params(self) -> DCMotorParams:
-        """The simulated device's motors: the host's model with ``device.motor`` overrides."""
-        return self.motor.with_overrides(self.device.motor)
+        """The simulated device's motors: the host's model with ``device.sim.motor`` overrides."""
+        return self.motor.with_overrides(self.device.sim.motor)
 
     def resolved(self) -> dict[str, Any]:
         """Every setting with defaults filled in, as plain data."""

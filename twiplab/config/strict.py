@@ -121,7 +121,7 @@ def convert(value: Any, tp: Any, source: str, key: str, domain: Domain | None = 
 
 
 def _overrides(cls: type, value: Any, source: str, key: str) -> dict[str, Any]:
-    """Partial overrides of the fields of ``cls`` (e.g. ``device.motor``: some DCMotorParams fields)."""
+    """Partial overrides of the fields of ``cls`` (e.g. ``device.sim.motor``: some DCMotorParams fields)."""
     if value is None:
         return {}
     if not isinstance(value, dict):
@@ -156,6 +156,9 @@ def load_dataclass(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
     unknown = [k for k in data if k not in fields]
     if unknown:
         k = str(unknown[0])
+        moved: dict[str, str] = getattr(cls, "MOVED_KEYS", {})
+        if k in moved:
+            raise ConfigError(source, _join(prefix, k), f"moved to {moved[k]}")
         near = [n for n in fields if n.lower() == k.lower() or n.startswith(k[:3])]
         hint = f" (did you mean {near[0]!r}?)" if near else f" (known keys: {', '.join(fields)})"
         raise ConfigError(source, _join(prefix, show(k, 40).strip("'")), f"unknown key{hint}")

@@ -1,4 +1,4 @@
-"""Link faults the simulated board injects on its outgoing side (``device.faults``).
+"""Link faults the simulated board injects on its outgoing side (``device.sim.faults``).
 
 A real UART or CAN bus loses and corrupts frames on the way to the host; the simulated board reproduces
 that on what it sends, with a seeded generator (deterministic for a seed), so the host's loss counting and

@@ -7,12 +7,12 @@ the simulated board — :class:`~twiplab.device.simstm32.SimulatedStm32`'s nonli
 sensor models, one copy of the physics — and nothing of its protocol behaviour:
 
 * each HilActuation carries the duties and whether the H-bridges are enabled for the next ``period_us``;
-  the plant advances exactly that long (RK4, the board's ``device.substeps``) and answers with HilSensors:
+  the plant advances exactly that long (RK4, the board's ``device.sim.substeps``) and answers with HilSensors:
   encoder counts and raw IMU counts at the end of the period, echoing the request's ``step``;
 * one control period per exchange: the plant's time is the sum of the periods the firmware asked for, so a
   run is deterministic however fast the firmware (or its emulator) runs;
 * as on the simulated board, the robot is held still at ``plant.x0`` until the motors are first enabled
-  (``device.hold_until_armed``).
+  (``device.sim.hold_until_armed``).
 """
 
 from __future__ import annotations

@@ -123,20 +123,20 @@ def build_board(exp: Experiment) -> SimulatedStm32:
 
 
 def _injector(exp: Experiment) -> FaultInjector:
-    f = exp.device.faults
+    f = exp.device.sim.faults
     return FaultInjector(f.drop_fraction, f.corrupt_fraction, f.seed)
 
 
 def serial_server(exp: Experiment, transport: ByteTransport, clock: str | None = None) -> DeviceServer:
     faults = _injector(exp)
     wire: Any = FaultyByteTransport(transport, faults) if faults.active else transport
-    return DeviceServer(build_board(exp), SerialLink(wire), clock or exp.device.clock)
+    return DeviceServer(build_board(exp), SerialLink(wire), clock or exp.device.sim.clock)
 
 
 def can_server(exp: Experiment, transport: CanTransport, clock: str | None = None) -> DeviceServer:
     faults = _injector(exp)
     wire: Any = FaultyFrameTransport(transport, faults) if faults.active else transport
-    return DeviceServer(build_board(exp), CanLink(wire), clock or exp.device.clock)
+    return DeviceServer(build_board(exp), CanLink(wire), clock or exp.device.sim.clock)
 
 
 def in_process(exp: Experiment) -> tuple[ByteTransport, DeviceServer]:

@@ -6,14 +6,14 @@
   DeviceInfo; its ``handshake`` says whether the host's protocol hash matches (arming is refused if not).
 * Commands: mode DISARMED / ARMED / ESTOP / ONBOARD; the duties go through the DC-motor model
   (:mod:`twiplab.motor`) into the nonlinear plant of eq. (3); the duty limit parameter clips them.
-* Every telemetry period: the plant advances (RK4, ``device.substeps`` steps, the motor torques
+* Every telemetry period: the plant advances (RK4, ``device.sim.substeps`` steps, the motor torques
   re-evaluated at every stage, the experiment's disturbances applied), encoder counts and raw IMU counts
   are produced by :class:`~twiplab.sensors.SensorModel` (seeded noise), and a Telemetry is sent.
 * Safety as on the board: the watchdog disarms when no Command arrived for ``watchdog_timeout_ms`` while
   armed; the tilt cut-off disarms beyond ``tilt_limit_rad``; both latch a status flag and send an Event.
 * ONBOARD mode (log-only runs, ``controller.type: none`` on the host): the board runs its own estimator and
   the experiment's SMC and streams DeviceControl (σ, u) with every Telemetry.
-* Faults on request (``device.faults``): going silent, a reset mid-run, Command latency, a broken
+* Faults on request (``device.sim.faults``): going silent, a reset mid-run, Command latency, a broken
   receive line (``deaf_after_s``: Commands stop arriving, so the watchdog trips); frame drops and
   corruption are applied on the board's outgoing side (:class:`twiplab.device.faults.FaultInjector`).
 * A new session is a fresh robot: a HostHello that arrives, disarmed, after a host has commanded the board
@@ -70,7 +70,7 @@ class SimulatedStm32:
 
     def __init__(self, exp: Experiment) -> None:
         self.exp = exp
-        dev = exp.device
+        dev = exp.device.sim
         self.protocol_hash = p.PROTOCOL_HASH if dev.protocol_hash is None else int(dev.protocol_hash)
         self.coefficients = Coefficients.from_parameters(exp.plant.params)
         self._f = make_fast_dynamics(self.coefficients)
@@ -99,9 +99,9 @@ class SimulatedStm32:
         self.held = dev.hold_until_armed
         self._pending: list[tuple[float, p.Command, int]] = []
         self.params = _param_defaults()
-        self.params[p.Param.WATCHDOG_TIMEOUT_MS] = float(dev.watchdog_ms)
-        self.params[p.Param.TELEMETRY_RATE_HZ] = float(dev.telemetry_rate_hz)
-        self.params[p.Param.TILT_LIMIT_RAD] = float(dev.tilt_cutoff_rad)
+        self.params[p.Param.WATCHDOG_TIMEOUT_MS] = float(exp.device.watchdog_ms)
+        self.params[p.Param.TELEMETRY_RATE_HZ] = float(exp.device.telemetry_rate_hz)
+        self.params[p.Param.TILT_LIMIT_RAD] = float(exp.device.tilt_cutoff_rad)
         self.params[p.Param.GYRO_FULL_SCALE_DPS] = self.sensor_params.gyro_full_scale_dps
         self.params[p.Param.ACCEL_FULL_SCALE_G] = self.sensor_params.accel_full_scale_g
         self.device_id = zlib.crc32(f"twiplab-simdevice-{dev.seed}".encode())
@@ -143,7 +143,7 @@ class SimulatedStm32:
 
     @property
     def battery_low(self) -> bool:
-        return self.exp.device.battery_voltage_V < self.params[p.Param.LOW_BATTERY_CUTOFF_V]
+        return self.exp.device.sim.battery_voltage_V < self.params[p.Param.LOW_BATTERY_CUTOFF_V]
 
     @property
     def armed(self) -> bool:
@@ -230,7 +230,7 @@ class SimulatedStm32:
     def new_session(self) -> None:
         """A new host after the previous one left: the firmware restarts, the robot is set up at x0."""
         self.x = [float(v) for v in self.exp.plant.x0]
-        self.held = self.exp.device.hold_until_armed
+        self.held = self.exp.device.sim.hold_until_armed
         self.resets += 1
         self._boot(p.ResetCause.SOFTWARE)
 
@@ -321,7 +321,7 @@ class SimulatedStm32:
         the ground."""
         drive, damping = self._held_command()
         f = self._plant
-        n = self.exp.device.substeps
+        n = self.exp.device.sim.substeps
         h = duration / n
         x1, x2, x3, x4 = self.x
         t = self.t
@@ -412,7 +412,7 @@ class SimulatedStm32:
             mag_x=imu.mag[0],
             mag_y=imu.mag[1],
             mag_z=imu.mag[2],
-            battery_voltage_mV=round(self.exp.device.battery_voltage_V * 1e3),
+            battery_voltage_mV=round(self.exp.device.sim.battery_voltage_V * 1e3),
             imu_temperature_cdegC=3150,
         )
 

@@ -94,7 +94,9 @@ def replay_closed_loop(
     exp = replace(exp, plant=replace(exp.plant, x0=x0))
     if rec.kind == "device":
         exp = replace(
-            exp, transport=replace(exp.transport, kind="sim"), device=replace(exp.device, clock="lockstep")
+            exp,
+            transport=replace(exp.transport, kind="sim"),
+            device=replace(exp.device, sim=replace(exp.device.sim, clock="lockstep")),
         )
     exp = replace(exp, source=str(rec.path))
     out = Path(output)

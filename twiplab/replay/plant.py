@@ -149,10 +149,10 @@ def _replay_plant(
     st = rec.log.topic("/twip/state")
     est = np.column_stack([st[name][:n] for name in STATE_NAMES])
     x0 = (float(est[0, 0]), float(est[0, 1]), float(est[0, 2]), float(est[0, 3]))
-    # The model is the host's: its motor section (a simulated board's ``device.motor`` stands for a robot
+    # The model is the host's: its motor section (a simulated board's ``device.sim.motor`` stands for a robot
     # unlike the model, which is what this mode is for finding); no injected faults (replay what was sent).
-    dev = replace(exp.device, motor={}, faults=FaultConfig(seed=exp.device.faults.seed))
-    board_exp = replace(exp, plant=replace(exp.plant, x0=x0), device=dev)
+    sim = replace(exp.device.sim, motor={}, faults=FaultConfig(seed=exp.device.sim.faults.seed))
+    board_exp = replace(exp, plant=replace(exp.plant, x0=x0), device=replace(exp.device, sim=sim))
     board = SimulatedStm32(board_exp)
     board.handle(p.HostHello(p.PROTOCOL_HASH), 0)
     if rec.start_command is not None:
