@@ -68,8 +68,9 @@ def test_driven_board_and_sim_integrate_the_same_motor_torque():
     duty_l, duty_r = 0.03, 0.04
     drive = k * motor.supply_voltage_V * (duty_l + duty_r)
     damping = 2.0 * k * motor.gear_ratio * motor.back_emf_V_s_per_rad
-    board = _board(["plant.x0=[0.0, 0.0, 0.05, 0.0]"])
+    board = _board(["plant.x0=[0.0, 0.0, 0.05, 0.0]", "device.sim.hold_until_armed=true"])
     board.handle(p.HostHello(p.PROTOCOL_HASH), 0)
+    board.advance()  # held at x0: one IMU sample, so the board has the attitude it needs to arm
     xs = _sim_states(
         "plant: {x0: [0.0, 0.0, 0.05, 0.0]}\ncontroller: {type: none}\n"
         f"disturbance: {{tau_B: '{drive!r} - {damping!r}*(x2 - x4)'}}"

@@ -24,6 +24,7 @@ def of_type(msgs, kind):
 def armed_board(*overrides: str) -> SimulatedStm32:
     b = board(*overrides)
     b.handle(p.HostHello(p.PROTOCOL_HASH), 0)
+    b.advance()  # one IMU sample: a board without an attitude estimate refuses to arm (as the firmware)
     b.handle(p.Command(0, 0, int(p.Mode.ARMED), 0), 1)
     b.take_outbox()
     return b

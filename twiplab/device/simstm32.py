@@ -9,8 +9,15 @@
 * Every telemetry period: the plant advances (RK4, ``device.sim.substeps`` steps, the motor torques
   re-evaluated at every stage, the experiment's disturbances applied), encoder counts and raw IMU counts
   are produced by :class:`~twiplab.sensors.SensorModel` (seeded noise), and a Telemetry is sent.
-* Safety as on the board: the watchdog disarms when no Command arrived for ``watchdog_timeout_ms`` while
-  armed; the tilt cut-off disarms beyond ``tilt_limit_rad``; both latch a status flag and send an Event.
+* Safety as on the board (the C firmware, ``firmware/core/twip_fw.c``, is the reference): the watchdog
+  disarms when no Command arrived for ``watchdog_timeout_ms`` while armed; the tilt cut-off disarms beyond
+  ``tilt_limit_rad`` of the board's OWN pitch estimate (:meth:`SimulatedStm32.update_pitch`: a
+  complementary filter of its raw IMU counts, as the firmware's, never the plant's true state), checked on
+  each IMU sample before its Telemetry goes out; both latch a status flag and send an Event. Arming is
+  refused while that estimate is beyond ``tilt_limit_rad`` or there is none yet (ARM_REFUSED, detail
+  TILT_CUTOFF; not latched: a block, not a fault).
+* A mismatching HostHello while armed disarms at once (Event DISARMED, detail 1): another host with
+  another definition has taken the link.
 * ONBOARD mode (log-only runs, ``controller.type: none`` on the host): the board runs its own estimator and
   the experiment's SMC and streams DeviceControl (σ, u) with every Telemetry.
 * Faults on request (``device.sim.faults``): going silent, a reset mid-run, Command latency, a broken
@@ -19,8 +26,10 @@
 * A new session is a fresh robot: a HostHello that arrives, disarmed, after a host has commanded the board
   (the previous host left) restarts the firmware (reset cause SOFTWARE) with the plant back at
   ``plant.x0`` — as if the lab had reset the board and set the robot up again.
-* ARM_REFUSED (detail: the StatusFlags that forbid arming) is sent at the first refused Command and then
-  at most every 100 ms while the host keeps asking.
+* ARM_REFUSED (detail: the StatusFlags that forbid arming) is sent at the first refused Command, then
+  at most every 100 ms while the host keeps asking, and at once when its detail changes. Switching
+  between ARMED and ONBOARD without disarming is refused (detail ARMED), as is ONBOARD on a board without
+  an on-board controller.
 
 Time: ``self.t`` is the plant's time in seconds. The clock that drives :meth:`advance` belongs to the
 server: ``lockstep`` advances one period per Command received (deterministic, as fast as the host), and
@@ -56,8 +65,15 @@ _LOW_BATTERY = int(p.StatusFlags.LOW_BATTERY)
 _LATCHED = _WATCHDOG | _TILT | _ESTOP
 _MODE_ARMED = int(p.Mode.ARMED)
 _MODE_ONBOARD = int(p.Mode.ONBOARD)
+_DISARMED_BY_HOST_HELLO = 1  # Event DISARMED detail: a mismatching HostHello (0: a DISARMED Command)
 _FALLEN_PITCH_RAD = 1.45  # the body lies on the ground beyond this (about 83°)
 _ARM_REFUSED_REPEAT_S = 0.1  # ARM_REFUSED at most this often while the host keeps asking
+# The tilt cut-off's pitch estimate, as the C firmware's (firmware/core/twip_fw.c, update_pitch): a
+# complementary filter of the gyro's body-y rate and atan2(−a_forward, a_up) of the raw accelerometer.
+PITCH_FILTER_TIME_S = 0.5  # trusts the accelerometer below ~0.3 Hz
+_PITCH_RESTART_S = (
+    0.5  # a gap longer than this between IMU samples restarts the filter from the accelerometer
+)
 
 
 def _param_defaults() -> dict[int, float]:
@@ -125,6 +141,10 @@ class SimulatedStm32:
         self.telemetry_seq = 0
         self.last_heartbeat_t = -math.inf
         self.last_arm_refused_t = -math.inf
+        self.last_arm_refused_detail: int | None = None  # None: no ARM_REFUSED since the last arming
+        self.pitch_rad = 0.0  # the board's own estimate (update_pitch); valid after the first IMU sample
+        self.pitch_valid = False
+        self._pitch_t = -math.inf
         self.commanded = False  # a Command arrived since reset (a host has been here)
         self.reset_cause = cause
         self._pending.clear()
@@ -216,6 +236,10 @@ class SimulatedStm32:
                 self.flags |= _HANDSHAKE_OK
             else:
                 self.flags &= ~_HANDSHAKE_OK
+                if self.armed:  # another host with another definition has taken the link
+                    self.mode = p.Mode.DISARMED
+                    self.duty = (0.0, 0.0)
+                    self._event(p.EventCode.DISARMED, _DISARMED_BY_HOST_HELLO)
             self.outbox.append(self.device_info())
         elif isinstance(msg, p.ParamGet):
             ids = [info.id for info in p.PARAMS] if msg.param_id == p.PARAM_ALL else [msg.param_id]
@@ -272,6 +296,9 @@ class SimulatedStm32:
             self.mode = p.Mode.ESTOP
             return
         if mode in (p.Mode.ARMED, p.Mode.ONBOARD):
+            if self.armed and self.mode != mode:
+                self._refuse_arming(_ARMED)  # ARMED <-> ONBOARD: the host must disarm first
+                return
             if not self.armed:
                 forbidding = self.flags & _LATCHED
                 if self.battery_low:  # latched while the battery is below the cut-off
@@ -279,11 +306,12 @@ class SimulatedStm32:
                     forbidding |= _LOW_BATTERY
                 if self.handshake != p.Handshake.MATCH:
                     forbidding |= _HANDSHAKE_OK
-                if forbidding:
-                    if self.t - self.last_arm_refused_t >= _ARM_REFUSED_REPEAT_S - 1e-9:
-                        self.last_arm_refused_t = self.t
-                        self._event(p.EventCode.ARM_REFUSED, int(forbidding))
+                if not self.pitch_valid or not abs(self.pitch_rad) <= self.params[p.Param.TILT_LIMIT_RAD]:
+                    forbidding |= _TILT  # tilted (or no attitude yet): a block, not a latched fault
+                if forbidding or (mode == p.Mode.ONBOARD and self.onboard is None):
+                    self._refuse_arming(forbidding)
                     return
+                self.last_arm_refused_detail = None
                 self.mode = p.Mode(mode)
                 self.held = False
                 self._event(p.EventCode.ARMED, int(mode))
@@ -294,6 +322,55 @@ class SimulatedStm32:
                 self.duty = (max(-limit, min(limit, dl)), max(-limit, min(limit, dr)))
                 if sat:
                     self.flags |= _DUTY_SATURATED
+
+    def _refuse_arming(self, detail: int) -> None:
+        """ARM_REFUSED for the first refused Command, then at most every 100 ms, and at once when the
+        reason changes."""
+        if (
+            detail != self.last_arm_refused_detail
+            or self.t - self.last_arm_refused_t >= _ARM_REFUSED_REPEAT_S - 1e-9
+        ):
+            self.last_arm_refused_t = self.t
+            self.last_arm_refused_detail = detail
+            self._event(p.EventCode.ARM_REFUSED, int(detail))
+
+    # -- the board's own attitude -------------------------------------------------------------------------
+
+    def update_pitch(self, gyro: tuple[int, int, int], accel: tuple[int, int, int]) -> None:
+        """The board's pitch estimate from one raw IMU sample (the sensor's axes, as sent in Telemetry),
+        as the C firmware's ``update_pitch``: the counts in body axes (the board knows how its IMU is
+        mounted), ``atan2(−a_forward, a_up)`` blended with the integrated body-y gyro rate by a
+        complementary filter of time constant ``PITCH_FILTER_TIME_S``. The first sample (or one after a
+        gap) starts it from the accelerometer; a NaN never survives."""
+        mounting = self.sensors.mounting
+        a_forward, _, a_up = mounting.to_body(accel)
+        if a_forward == 0 and a_up == 0:
+            return  # no gravity reference in this sample
+        accel_pitch = math.atan2(-a_forward, a_up)
+        dt = self.t - self._pitch_t
+        self._pitch_t = self.t
+        if not self.pitch_valid or not 0.0 < dt <= _PITCH_RESTART_S:
+            self.pitch_rad = accel_pitch
+            self.pitch_valid = True
+            return
+        rate = mounting.to_body(gyro)[1] * self.sensors.scales.gyro_rad_s_per_count
+        pitch = self.pitch_rad + rate * dt
+        pitch += dt / (PITCH_FILTER_TIME_S + dt) * (accel_pitch - pitch)
+        self.pitch_rad = pitch if pitch == pitch else accel_pitch
+
+    def _tilt_cutoff(self, tel: p.Telemetry) -> p.Telemetry:
+        """The period's IMU sample updates the pitch estimate; armed beyond the cut-off, the board disarms
+        before the sample goes out (the Telemetry reports it, as the firmware's does)."""
+        self.update_pitch((tel.gyro_x, tel.gyro_y, tel.gyro_z), (tel.accel_x, tel.accel_y, tel.accel_z))
+        if not self.armed or abs(self.pitch_rad) <= self.params[p.Param.TILT_LIMIT_RAD]:
+            return tel
+        self._disarm(_TILT, p.EventCode.TILT_LIMIT, round(self.pitch_rad * 1e3))
+        return tel._replace(
+            status_flags=int(self.flags),
+            device_mode=int(self.mode),
+            applied_duty_left_bp=0,
+            applied_duty_right_bp=0,
+        )
 
     # -- time ---------------------------------------------------------------------------------------------
 
@@ -361,9 +438,7 @@ class SimulatedStm32:
             since = math.inf if self.last_command_t is None else self.t - self.last_command_t
             if since > wd:
                 self._disarm(_WATCHDOG, p.EventCode.WATCHDOG_TRIP, round(since * 1e3))
-            elif abs(self.x[2]) > self.params[p.Param.TILT_LIMIT_RAD]:
-                self._disarm(_TILT, p.EventCode.TILT_LIMIT, round(self.x[2] * 1e3))
-        tel = self.telemetry()
+        tel = self._tilt_cutoff(self.telemetry())
         self.outbox.append(tel)
         if self.mode == p.Mode.ONBOARD and self.onboard is not None:
             sigma, u = self.onboard(self.t - self.boot_t, tel)
