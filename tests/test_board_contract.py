@@ -45,8 +45,12 @@ def _run_args(path: str, out, *overrides: str) -> list[str]:
     return args
 
 
-# a test of signals, not of balancing in realtime on a loaded machine
-_NO_TILT_STOP = ("safety.tilt_limit_rad=1.5", "device.tilt_cutoff_rad=1.5")
+# A test of signals, not of balancing in realtime on a loaded machine: the board balances by itself
+# (ONBOARD: its physics and controller run period by period whatever the host's timing), so no tilt limit
+# is reached. (A high cut-off alone is not enough: the board's own estimate of a robot falling under full
+# duty overshoots the ground's 1.45 rad, as the firmware's would.)
+_NO_TILT_STOP = ("safety.tilt_limit_rad=1.5", "device.tilt_cutoff_rad=1.5", "controller.type=none")
+_ONBOARD_BOARD = ("--set", "controller.type=none")
 
 
 def _modes(log) -> set[int]:
@@ -130,7 +134,7 @@ def test_lockstep_with_corrupted_and_dropped_frames_runs_the_whole_experiment(tm
 
 @pytest.mark.parametrize("signame", ["SIGHUP", "SIGQUIT", "SIGUSR1", "SIGINT"])
 def test_every_stop_signal_disarms_and_finalises_even_with_a_second_one(tmp_path, signame):
-    proc, path = _simdevice("--clock", "realtime")
+    proc, path = _simdevice("--clock", "realtime", *_ONBOARD_BOARD)
     out = tmp_path / "sig.mcap"
     try:
         run = subprocess.Popen(
@@ -212,7 +216,7 @@ def test_can_virtual_simdevice_shuts_its_bus_down(tmp_path):
 
 
 def test_after_the_pty_vanishes_the_host_says_the_disarm_could_not_be_written(tmp_path):
-    proc, path = _simdevice("--clock", "realtime")
+    proc, path = _simdevice("--clock", "realtime", *_ONBOARD_BOARD)
     out = tmp_path / "vanished.mcap"
     run = subprocess.Popen(
         [sys.executable, "-m", "twiplab", *_run_args(path, out, "run.duration_s=30", *_NO_TILT_STOP)],

@@ -259,7 +259,7 @@ def test_end_to_end_over_a_python_can_virtual_bus(tmp_path):
 
 
 def test_sigterm_disarms_and_finalises_the_log(tmp_path):
-    proc, path = _start_simdevice("--pty", "--clock", "realtime")
+    proc, path = _start_simdevice("--pty", "--clock", "realtime", "--set", "controller.type=none")
     out = tmp_path / "term.mcap"
     try:
         run = subprocess.Popen(
@@ -285,6 +285,8 @@ def test_sigterm_disarms_and_finalises_the_log(tmp_path):
                 "safety.tilt_limit_rad=1.5",  # nor of balancing in realtime on a loaded machine
                 "--set",
                 "device.tilt_cutoff_rad=1.5",
+                "--set",
+                "controller.type=none",  # the board balances by itself (ONBOARD), whatever the host's timing
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -308,7 +310,7 @@ def test_sigterm_disarms_and_finalises_the_log(tmp_path):
 
 
 def test_sigkill_then_log_recover(tmp_path):
-    proc, path = _start_simdevice("--pty", "--clock", "realtime")
+    proc, path = _start_simdevice("--pty", "--clock", "realtime", "--set", "controller.type=none")
     out = tmp_path / "kill.mcap"
     try:
         run = subprocess.Popen(
@@ -334,6 +336,8 @@ def test_sigkill_then_log_recover(tmp_path):
                 "safety.tilt_limit_rad=1.5",  # nor of balancing in realtime on a loaded machine
                 "--set",
                 "device.tilt_cutoff_rad=1.5",
+                "--set",
+                "controller.type=none",  # the board balances by itself (ONBOARD), whatever the host's timing
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
