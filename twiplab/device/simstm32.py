@@ -71,9 +71,8 @@ _ARM_REFUSED_REPEAT_S = 0.1  # ARM_REFUSED at most this often while the host kee
 # The tilt cut-off's pitch estimate, as the C firmware's (firmware/core/twip_fw.c, update_pitch): a
 # complementary filter of the gyro's body-y rate and atan2(−a_forward, a_up) of the raw accelerometer.
 PITCH_FILTER_TIME_S = 0.5  # trusts the accelerometer below ~0.3 Hz
-_PITCH_RESTART_S = (
-    0.5  # a gap longer than this between IMU samples restarts the filter from the accelerometer
-)
+# a gap longer than this between IMU samples restarts the filter from the accelerometer
+_PITCH_RESTART_S = 0.5
 
 
 def _param_defaults() -> dict[int, float]:
