@@ -251,9 +251,12 @@ def test_a_flip_in_a_chunk_names_that_chunk_and_recover_skips_it(small_log, tmp_
     b[second.chunk_start_offset + second.chunk_length - 200] ^= 0x10  # inside the compressed records
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b)
-    line = run_cli("log", "info", str(bad))
-    assert line.returncode == 2 and "Traceback" not in line.stderr
+    quick = run_cli("log", "info", str(bad))  # the summary only, as `mcap info`: it says it did not verify
+    assert quick.returncode == 0 and "verified:          no" in quick.stdout
+    line = run_cli("log", "info", "--verify", str(bad))
+    assert line.returncode == 2 and "Traceback" not in line.stderr and "DAMAGED" in line.stdout
     assert f"bytes {second.chunk_start_offset}-" in line.stderr and "chunk 2" in line.stderr
+    assert len(line.stderr.strip().splitlines()) == 1
     rec = recover_log(bad, tmp_path / "rec.mcap")
     assert rec.messages == sum(n for _, n in chunks) - chunks[1][1]
     assert [d.start for d in rec.damage] == [second.chunk_start_offset]

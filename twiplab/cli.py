@@ -12,8 +12,9 @@ import re
 import sys
 import textwrap
 from collections.abc import Sequence
+from typing import Any
 
-from twiplab import __version__
+import twiplab
 from twiplab.errors import TwiplabError
 
 # Each module defines add_parser(subparsers) -> ArgumentParser and run(args) -> int.
@@ -104,6 +105,17 @@ def finish_help(parser: argparse.ArgumentParser, name: str | None) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
 
 
+class _Version(argparse.Action):
+    """``--version``: the version is looked up only when asked for (it costs start-up time)."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
+        print(f"twiplab {twiplab.__version__}")
+        parser.exit()
+
+
 def _module_name(command: str) -> str:
     return f"twiplab.commands.{command}"
 
@@ -115,7 +127,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         prog="twiplab",
         description="Host-side toolkit for a two-wheeled inverted pendulum balanced by regular-form SMC.",
     )
-    parser.add_argument("--version", action="version", version=f"twiplab {__version__}")
+    parser.add_argument("--version", action=_Version, help="show the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     names = [_module_name(only)] if only is not None else COMMAND_MODULES
@@ -130,7 +142,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv == ["--version"]:  # without building every command's parser
-        print(f"twiplab {__version__}")
+        print(f"twiplab {twiplab.__version__}")
         return 0
     first = next((a for a in argv if not a.startswith("-")), None)
     known = first is not None and _module_name(first) in COMMAND_MODULES and argv.index(first) == 0

@@ -8,7 +8,14 @@ import math
 from twiplab.errors import TwiplabError
 from twiplab.log.paths import output_path
 
-__all__ = ["add_force_option", "add_set_option", "add_window_options", "check_window", "output_path"]
+__all__ = [
+    "add_force_option",
+    "add_set_option",
+    "add_window_options",
+    "check_window",
+    "output_path",
+    "seconds",
+]
 
 
 def add_set_option(p: argparse.ArgumentParser) -> None:
@@ -30,10 +37,19 @@ def add_force_option(p: argparse.ArgumentParser) -> None:
     )
 
 
+def seconds(text: str) -> float:
+    """An experiment time on the command line (``--start``/``--end``): finite, ≥ 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a number of seconds") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite time ≥ 0 s")
+    return v
+
+
 def add_window_options(p: argparse.ArgumentParser, what: str = "rows") -> None:
     """``--start S`` / ``--end S``: a window of experiment time (seconds; the records' t_s)."""
-    from twiplab.commands.report import seconds  # the one parser of an experiment time (finite, >= 0)
-
     p.add_argument(
         "--start", type=seconds, metavar="S", help=f"only {what} at experiment time t >= S seconds"
     )

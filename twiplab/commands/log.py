@@ -14,7 +14,8 @@ from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.paths import derived_path, output_path
 
 _EXAMPLES = {
-    "info": "twiplab log info runs/paper_sim_20261214-101500.mcap\n  twiplab log info run.mcap --json",
+    "info": "twiplab log info runs/paper_sim_20261214-101500.mcap\n  twiplab log info run.mcap --json\n"
+    "  twiplab log info run.mcap --verify",
     "cat": "twiplab log cat run.mcap /twip/state --fields pitch_rad,wheel_rate_rad_s --start 1 --end 2\n"
     "  twiplab log cat run.mcap /wire/telemetry --fields device_mode,status_flags --every 100 --format csv",
     "plot": "twiplab log plot run.mcap /twip/state.pitch_rad /twip/control.sigma -o pitch.png\n"
@@ -53,10 +54,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "Describe a log like `ros2 bag info`: file size, wall-clock start and end, duration, per topic the "
         "message count, rate and time span, the experiment and the settings that differ from the defaults, "
         "the device (firmware, hash, reset cause), events, link losses, and whether the file is complete. "
-        "Read from the summary section when the file has one (fast); a file cut short is scanned.",
+        "Read from the summary section when the file has one (fast; its CRC is checked, the data is not "
+        "read, as with `mcap info`); a file cut short is scanned, and says so. --verify reads the whole "
+        "file and checks every CRC (each chunk, the data section, the summary), like `mcap doctor`.",
     )
     i.add_argument("log", help="MCAP log")
     i.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    i.add_argument(
+        "--verify", action="store_true", help="read the whole file and check every CRC (exit 2 if damaged)"
+    )
 
     c = _verb(
         verbs,
@@ -370,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
     if verb == "info":
         from twiplab.log.inspect import format_info, info_json, log_info
 
-        info = log_info(args.log)
+        info = log_info(args.log, verify=args.verify)
         if args.json:
             print(json.dumps(info_json(info), ensure_ascii=False, default=str))
         else:
@@ -378,7 +384,8 @@ def run(args: argparse.Namespace) -> int:
         if info.damaged:  # which parts: the one reader's checks (CRC per chunk) name them
             from twiplab.log import read_log
 
-            why = read_log(args.log, need_messages=False).what_is_wrong() or info.problem or "damaged"
+            why = info.problem if info.verified else None
+            why = why or read_log(args.log, need_messages=False).what_is_wrong() or info.problem or "damaged"
             raise LogFormatError(why if why.startswith(str(args.log)) else f"{args.log}: {why}")
         if not info.complete or info.problem:  # what could be read is shown; the file itself is bad input
             raise LogFormatError(f"{args.log}: {info.problem}")

@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from twiplab.commands import add_force_option
+from twiplab.commands import add_force_option, seconds
 from twiplab.errors import LogFormatError, TwiplabError
 from twiplab.log.paths import output_dir
 from twiplab.report import FIGURE_KEYS, FORMATS
@@ -48,17 +48,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--end", type=seconds, metavar="S", help="report up to this experiment time [s]")
     add_force_option(p)
     return p
-
-
-def seconds(text: str) -> float:
-    """An experiment time on the command line (``--start``/``--end``): finite, ≥ 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: not a number of seconds") from None
-    if not math.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite time ≥ 0 s")
-    return v
 
 
 def _dpi(text: str) -> float:

@@ -22,6 +22,14 @@ def all_specs() -> tuple[RecordSpec, ...]:
 
 
 @cache
+def decodable_specs() -> tuple[RecordSpec, ...]:
+    """Every record layout a twiplab log may hold: today's, and each record with enums as logs written
+    before enums were declared hold it (plain fixed-width integers): those logs keep their bulk decoding."""
+    current = all_specs()
+    return (*current, *(s.without_enums() for s in current if s.enums))
+
+
+@cache
 def _by_topic() -> dict[str, RecordSpec]:
     return {spec.topic: spec for spec in all_specs()}
 

@@ -16,9 +16,12 @@ The schema decoder here is a few lines of protobuf wire format (descriptors are 
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import struct
+import threading
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -342,7 +345,8 @@ def _open(path: Path) -> IO[bytes]:
 
 
 def read_summary(f: IO[bytes]) -> Summary | None:
-    """The summary section (spec: mcap.dev/spec, "Summary Section"), or None when the file has none.
+    """The summary section (spec: mcap.dev/spec, "Summary Section"), or None when the file has none or its
+    CRC (the footer's summary CRC) does not match.
 
     Parsed here with ``struct``: the ``mcap`` library's reader takes about 0.4 ms a chunk index, which on a
     10-minute log (1200 chunks) is more than everything else ``log info`` does.
@@ -355,7 +359,7 @@ def read_summary(f: IO[bytes]) -> Summary | None:
         tail = f.read(29 + len(MCAP_MAGIC))
         if tail[-len(MCAP_MAGIC) :] != MCAP_MAGIC or tail[0] != 0x02:
             return None
-        summary_start, _offsets_start, _crc = struct.unpack_from("<QQI", tail, 9)
+        summary_start, _offsets_start, crc = struct.unpack_from("<QQI", tail, 9)
         if summary_start == 0 or summary_start >= size:
             return None
         f.seek(len(MCAP_MAGIC))
@@ -365,6 +369,8 @@ def read_summary(f: IO[bytes]) -> Summary | None:
         profile, library = _strings(header, 0, 2)[:2] if header else ("", "")
         f.seek(summary_start)
         data = f.read(size - len(MCAP_MAGIC) - 29 - summary_start)
+        if crc and zlib.crc32(tail[:25], zlib.crc32(data)) != crc:  # through the footer's offsets
+            return None  # a damaged summary is no summary: the file is scanned instead
         summary = _parse_summary(f, data, profile, library)
         f.seek(summary_start - 13)
         end_rec = f.read(13)
@@ -438,23 +444,23 @@ def _parse_summary(f: IO[bytes], data: bytes, profile: str, library: str) -> Sum
     )
 
 
-_dctx: Any = None
+_local = threading.local()  # a zstd decompressor per thread (one is not safe to share)
 
 
-def _decompress(compression: str, raw: bytes, size: int) -> bytes:
-    global _dctx
+def _decompress(compression: str, raw: bytes | memoryview, size: int) -> bytes:
     if compression == "zstd":
-        if _dctx is None:
+        dctx = getattr(_local, "dctx", None)
+        if dctx is None:
             import zstandard
 
-            _dctx = zstandard.ZstdDecompressor()
-        return _dctx.decompress(raw, max_output_size=size)
+            dctx = _local.dctx = zstandard.ZstdDecompressor()
+        return bytes(dctx.decompress(raw, max_output_size=size))
     if compression == "lz4":
         import lz4.frame
 
-        return lz4.frame.decompress(raw)
+        return bytes(lz4.frame.decompress(raw))
     if compression == "":
-        return raw
+        return bytes(raw)
     raise ValueError(f"unsupported chunk compression {compression!r}")
 
 
@@ -469,6 +475,55 @@ def chunk_data(f: IO[bytes], chunk: Chunk) -> bytes:
     pos += 4 + n
     (rlen,) = struct.unpack_from("<Q", rec, pos)
     return _decompress(compression, rec[pos + 8 : pos + 8 + rlen], chunk.uncompressed_size)
+
+
+def _chunk_records(fd: int, chunk: Chunk) -> bytes:
+    """The decompressed records of a chunk (read with ``pread`` from file descriptor ``fd``, so threads
+    share the file), checked against the chunk's CRC (ValueError saying what is wrong)."""
+    rec = os.pread(fd, chunk.length, chunk.offset)
+    if len(rec) < 41 or rec[0] != _OP_CHUNK:
+        raise ValueError("no chunk record where the chunk index points")
+    (usize, crc, n) = struct.unpack_from("<QII", rec, 25)
+    compression = rec[41 : 41 + n].decode("utf-8", "replace")
+    q = 41 + n
+    (rlen,) = struct.unpack_from("<Q", rec, q)
+    if q + 8 + rlen > len(rec) or usize != chunk.uncompressed_size:
+        raise ValueError("chunk record inconsistent with its index")
+    with memoryview(rec)[q + 8 : q + 8 + rlen] as raw:
+        try:
+            data = _decompress(compression, raw, usize)
+        except Exception as exc:  # zstd / lz4 errors of a damaged frame
+            raise ValueError(f"does not decompress ({str(exc)[:60]})") from None
+    if len(data) != usize:
+        raise ValueError(f"decompresses to {len(data)} bytes, not {usize}")
+    if crc and zlib.crc32(data) != crc:
+        raise ValueError("CRC mismatch")
+    return data
+
+
+def _index_arrays(fd: int, chunk: Chunk, channel_ids: Iterable[int]) -> tuple[Any, Any]:
+    """numpy (log times, offsets) of the messages of some channels in a chunk, in file order (read with
+    ``pread`` from file descriptor ``fd``)."""
+    import numpy as np
+
+    pair = np.dtype([("t", "<u8"), ("o", "<u8")])
+    arrays = []
+    for cid in channel_ids:
+        off = chunk.message_index_offsets.get(cid)
+        if off is None:
+            continue
+        head = os.pread(fd, 15, off)
+        op, _length, _cid, nbytes = struct.unpack("<BQHI", head) if len(head) == 15 else (0, 0, 0, 0)
+        body = os.pread(fd, nbytes, off + 15) if op == _OP_MESSAGE_INDEX else b""
+        if op != _OP_MESSAGE_INDEX or len(body) != nbytes or nbytes % 16:
+            raise ValueError(f"no message index at byte {off}")
+        arrays.append(np.frombuffer(body, dtype=pair))
+    arr = np.concatenate(arrays) if len(arrays) != 1 else arrays[0]
+    times, offsets = arr["t"].astype(np.int64), arr["o"].astype(np.int64)
+    if len(offsets) > 1 and not (offsets[1:] > offsets[:-1]).all():
+        order = np.argsort(offsets, kind="stable")
+        times, offsets = times[order], offsets[order]
+    return times, offsets
 
 
 def message_index(f: IO[bytes], chunk: Chunk, channel_id: int) -> list[tuple[int, int]]:
@@ -489,19 +544,6 @@ def _message_index_bytes(f: IO[bytes], chunk: Chunk, channel_id: int) -> bytes:
     if op != _OP_MESSAGE_INDEX:
         raise ValueError(f"no message index at byte {off}")
     return f.read(nbytes)
-
-
-def message_index_arrays(f: IO[bytes], chunk: Chunk, channel_ids: Iterable[int]) -> tuple[Any, Any]:
-    """numpy (log times, offsets) of the messages of some channels in a chunk, in file order."""
-    import numpy as np
-
-    body = b"".join(_message_index_bytes(f, chunk, cid) for cid in channel_ids)
-    arr = np.frombuffer(body, dtype=np.dtype([("t", "<u8"), ("o", "<u8")]))
-    times, offsets = arr["t"].astype(np.int64), arr["o"].astype(np.int64)
-    if len(offsets) > 1 and not (offsets[1:] > offsets[:-1]).all():
-        order = np.argsort(offsets, kind="stable")
-        times, offsets = times[order], offsets[order]
-    return times, offsets
 
 
 def chunk_messages(data: bytes, offsets: Iterable[int]) -> Iterator[tuple[int, int, bytes]]:
@@ -575,6 +617,7 @@ class LogInfo:
     summary: dict[str, Any] | None = None
     epoch_ns: int = 0  # log_time of experiment time 0
     damaged: bool = False  # the file is complete, but what it holds does not match its checks
+    verified: bool = False  # every CRC was checked (``log info --verify``)
 
     def t_s(self, log_time_ns: int | None) -> float | None:
         """Experiment time of a log time."""
@@ -693,8 +736,12 @@ def _interesting(channels: dict[int, Channel]) -> dict[int, str]:
     return {cid: want[ch.topic] for cid, ch in channels.items() if ch.topic in want}
 
 
-def log_info(path: str | Path) -> LogInfo:
-    """Describe a log: from its summary when it has one with message indexes, else by scanning it."""
+def log_info(path: str | Path, *, verify: bool = False) -> LogInfo:
+    """Describe a log: from its summary when it has one with message indexes, else by scanning it.
+
+    The summary's own CRC is checked (it is read anyway); the data is not read, like ``mcap info`` and
+    ``ros2 bag info``. ``verify=True`` reads the whole file through :func:`twiplab.log.read_log`, which
+    checks every CRC (each chunk, the data section, the summary), and says what is damaged."""
     p = Path(path)
     f = _open(p)
     with f:
@@ -702,15 +749,26 @@ def log_info(path: str | Path) -> LogInfo:
         summary = read_summary(f)
         if summary is not None and summary.has_message_indexes:
             info = _from_summary(p, f, size, summary)
-            if summary.data_crc and _crc32(f, summary.data_end) != summary.data_crc:
-                info.damaged = True
-                info.problem = "the data section's CRC does not match: the file is damaged"
         else:
             info = _from_scan(p, f, size, summary)
             if summary is not None and summary.message_count != info.message_count:
                 info.damaged = True
                 claimed, held = summary.message_count, info.message_count
                 info.problem = f"the summary claims {claimed} messages, the file holds {held}"
+            elif summary is None and info.complete and _has_summary_offset(f, size):
+                info.damaged = True
+                info.problem = "the summary section's CRC does not match (damaged): described from a scan"
+    if verify:
+        from twiplab.log.reader import read_log
+
+        log = read_log(p, need_messages=False)
+        info.verified = True
+        why = log.what_is_wrong()
+        if log.damage:
+            info.damaged = True
+            info.problem = why
+        elif why and info.problem is None and not log.complete:
+            info.problem = why
     run = info.metadata.get("twiplab.run", {})
     exp = info.metadata.get("twiplab.experiment", {})
     info.kind = run.get("kind")
@@ -737,19 +795,13 @@ def log_info(path: str | Path) -> LogInfo:
     return info
 
 
-def _crc32(f: IO[bytes], end: int) -> int:
-    """CRC-32 of the file's bytes before ``end`` (read in blocks; nothing is decompressed)."""
-    import zlib
-
-    f.seek(0)
-    crc, left = 0, end
-    while left > 0:
-        block = f.read(min(left, 1 << 23))
-        if not block:
-            break
-        crc = zlib.crc32(block, crc)
-        left -= len(block)
-    return crc
+def _has_summary_offset(f: IO[bytes], size: int) -> bool:
+    """The footer points at a summary section (whether or not that summary is intact)."""
+    if size < 2 * len(MCAP_MAGIC) + 29:
+        return False
+    f.seek(size - len(MCAP_MAGIC) - 29)
+    tail = f.read(29)
+    return tail[0] == 0x02 and struct.unpack_from("<Q", tail, 9)[0] != 0
 
 
 def _base(p: Path, size: int, summary: Summary | None) -> LogInfo:
@@ -1055,6 +1107,7 @@ def info_json(info: LogInfo) -> dict[str, Any]:
         "complete": info.complete,
         "problem": info.problem,
         "read_from": info.read_from,
+        "verified": info.verified,
         "library": info.library,
         "start_log_time_ns": info.start_ns,
         "end_log_time_ns": info.end_ns,
@@ -1119,6 +1172,10 @@ def format_info(info: LogInfo) -> str:
     )
     row("chunks", f"{info.chunks} ({comp}{ratio})")
     row("read from", "the summary section" if info.read_from == "summary" else "a scan of every record")
+    if info.verified:
+        row("verified", "DAMAGED (see below)" if info.damaged else "every CRC checked: chunks, data, summary")
+    else:
+        row("verified", "no: the data was not read (--verify checks every CRC)")
     if info.library:
         row("written by", info.library)
     if info.device:
@@ -1388,24 +1445,38 @@ class TopicReader:
                 self.problem = f"unreadable record after byte {pos}: {exc}"
                 return
 
+    BATCH_BYTES = 8 << 20  # decompressed chunk bytes decoded at once
+
     def _located(self, lo_ns: int | None, hi_ns: int | None) -> Iterator[tuple[bytes, Any, Any]]:
-        """(chunk bytes, log times, record offsets) of this topic's messages, chunk by chunk."""
+        """(records, log times, record offsets) of this topic's messages, a batch of chunks at a time.
+
+        With message indexes, the chunks holding the topic are read, decompressed and checked against
+        their CRC on worker threads (zstd and zlib release the GIL), a batch or two ahead of the decoding;
+        a batch's chunks are joined into one buffer, so it is decoded at once.
+        A chunk whose CRC does not match is skipped and named in :attr:`problem`."""
         import numpy as np
 
         want = set(self.channel_ids)
         if self.indexed:
             assert self.summary is not None
             margin = 1_000_000_000  # t_s and log_time may differ a little (device clock vs host clock)
-            for c in self.summary.chunks:
+            batches: list[list[tuple[int, Chunk]]] = [[]]
+            size = 0
+            for number, c in enumerate(self.summary.chunks, start=1):
                 if not want & c.message_index_offsets.keys():
                     continue
                 if lo_ns is not None and c.end_ns < lo_ns - margin:
                     continue
                 if hi_ns is not None and c.start_ns > hi_ns + margin:
                     continue
-                data = chunk_data(self._f, c)
-                times, offsets = message_index_arrays(self._f, c, self.channel_ids)
-                yield data, times, offsets
+                if size >= self.BATCH_BYTES:
+                    batches.append([])
+                    size = 0
+                batches[-1].append((number, c))
+                size += c.uncompressed_size
+            if not batches[-1]:
+                return
+            yield from self._read_ahead(batches)
             return
         for data, msgs, _ in self._scan():
             sel = [(lt, o) for cid, lt, o, _rs in msgs if cid in want]
@@ -1413,63 +1484,109 @@ class TopicReader:
                 arr = np.array(sel, dtype=np.uint64).reshape(-1, 2)
                 yield data, arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64)
 
+    def _read_ahead(self, batches: list[list[tuple[int, Chunk]]]) -> Iterator[tuple[bytes, Any, Any]]:
+        """The batches loaded by worker threads (one a core, at most two), in order, a few ahead."""
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+
+        workers = max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1))
+        with ThreadPoolExecutor(workers, thread_name_prefix="twiplab-read") as pool:
+            ahead: deque[Any] = deque()
+            for batch in batches:
+                ahead.append(pool.submit(self._load, batch))
+                if len(ahead) > workers:
+                    yield ahead.popleft().result()
+            while ahead:
+                yield ahead.popleft().result()
+
+    def _load(self, batch: list[tuple[int, Chunk]]) -> tuple[bytes, Any, Any]:
+        """The records of a batch of chunks joined, with the log times and offsets (into the joined
+        records) of this topic's messages, in file order."""
+        import numpy as np
+
+        fd = self._f.fileno()
+        parts: list[bytes] = []
+        times: list[Any] = []
+        offsets: list[Any] = []
+        base = 0
+        for number, c in batch:
+            try:
+                data = _chunk_records(fd, c)
+                t, o = _index_arrays(fd, c, self.channel_ids)
+            except (ValueError, struct.error) as exc:
+                where = f"chunk {number} (bytes {c.offset}-{c.offset + c.length})"
+                self.problem = self.problem or f"{where}: {exc}, skipped"
+                continue
+            parts.append(data)
+            times.append(t)
+            offsets.append(o + base)
+            base += len(data)
+        if not parts:
+            return b"", np.zeros(0, np.int64), np.zeros(0, np.int64)
+        joined = parts[0] if len(parts) == 1 else b"".join(parts)
+        return joined, np.concatenate(times), np.concatenate(offsets)
+
     # -- decoding ------------------------------------------------------------------------------------------
 
     def _decode(self, data: bytes, offsets: Any, fields: list[str]) -> dict[str, Any]:
+        if self._dtype is not None and len(offsets):
+            try:
+                return self._decode_fixed(data, offsets, fields)
+            except ValueError:  # not all in twiplab's fixed layout: the general decoder below
+                pass
+        return self._decode_general(data, offsets, fields)
+
+    def _decode_fixed(self, data: bytes, offsets: Any, fields: list[str]) -> dict[str, Any]:
+        """Messages in the fixed layout (every field present, in order, fixed width) copied out with numpy:
+        each record's opcode, length, channel and every field's tag are checked first (ValueError if one
+        differs)."""
         import numpy as np
 
-        n = len(offsets)
         dt = self._dtype
-        if dt is not None and n:
-            # runs of back-to-back records of one size (how writers lay out a channel's block) are strided
-            # numpy views: every record's length and every field's tag are checked, then fields are copied
-            size = dt.itemsize
-            rs = 31 + size
-            breaks = np.flatnonzero(np.diff(offsets) != rs) + 1
-            starts = np.concatenate(([0], breaks)).tolist()
-            ends = np.concatenate((breaks, [n])).tolist()
-            parts = []
-            try:
-                if len(starts) > 8 + n // 16:  # interleaved records: gather them all at once
-                    u8 = np.frombuffer(data, dtype=np.uint8)
-                    if int(offsets.max()) + rs > len(data):
-                        raise ValueError("record past the chunk")
-                    lens = u8[(offsets + 1)[:, None] + np.arange(8)].view("<u8").reshape(-1)
-                    if not (lens == 22 + size).all():
-                        raise ValueError("record size")
-                    # only the wanted fields, each with its tag (checked): the full size says all are present
-                    out = {}
-                    for name in fields:
-                        i = self.field_names.index(name)
-                        pos = dt.fields[f"_tag{i}"][1]
-                        width = dt[f"_tag{i}"].itemsize + dt[name].itemsize
-                        sub = np.dtype([("tag", dt[f"_tag{i}"]), ("v", dt[name])])
-                        got = u8[(offsets + 31 + pos)[:, None] + np.arange(width)].reshape(-1).view(sub)
-                        if not (got["tag"] == np.void(self._tags[i])).all():
-                            raise ValueError("layout")
-                        out[name] = got["v"].copy()
-                    return out
-                for s0, e0 in zip(starts, ends, strict=True):
-                    o = int(offsets[s0])
-                    m = e0 - s0
-                    lens = np.ndarray((m,), "<u8", data, o + 1, (rs,))
-                    if not (lens == 22 + size).all():
-                        raise ValueError("record size")
-                    parts.append(np.ndarray((m,), dt, data, o + 31, (rs,)))
-                good = True
-                for part in parts:
-                    for i, tag in enumerate(self._tags):
-                        if not (part[f"_tag{i}"] == np.void(tag)).all():
-                            good = False
-                if good:
-                    return {
-                        name: np.concatenate([part[name] for part in parts])
-                        if len(parts) > 1
-                        else parts[0][name].copy()
-                        for name in fields
-                    }
-            except (ValueError, TypeError):
-                pass
+        assert dt is not None
+        size = dt.itemsize
+        rs = 31 + size  # Message record: opcode, length, channel, sequence, log and publish time, payload
+        n = len(offsets)
+        if int(offsets.min()) < 0 or int(offsets.max()) + rs > len(data):
+            raise ValueError("record past the chunk")
+        u8 = np.frombuffer(data, dtype=np.uint8)
+        breaks = np.flatnonzero(np.diff(offsets) != rs) + 1
+        if len(breaks) * 4 > n:  # records of several channels interleaved: gather them one by one
+            recs = u8[offsets[:, None] + np.arange(rs)]
+        else:  # runs of back-to-back records (how writers lay out a channel's block): whole slices
+            bounds = [0, *breaks.tolist(), n]
+            runs = []
+            for a, b in itertools.pairwise(bounds):
+                o = int(offsets[a])
+                runs.append(u8[o : o + (b - a) * rs].reshape(b - a, rs))
+            recs = runs[0] if len(runs) == 1 else np.concatenate(runs)
+        cols, expect = self._layout_check(rs)
+        if not (recs[:, cols] == expect).all():
+            raise ValueError("layout")
+        if len(self.channel_ids) == 1:
+            cid = np.frombuffer(struct.pack("<H", self.channel_ids[0]), dtype=np.uint8)
+            if not (recs[:, 9:11] == cid).all():
+                raise ValueError("channel")
+        full = np.dtype({"names": dt.names, "formats": [dt.fields[k][0] for k in dt.names],
+                         "offsets": [31 + dt.fields[k][1] for k in dt.names], "itemsize": rs})  # fmt: skip
+        arr = recs.reshape(-1).view(full)
+        return {name: np.ascontiguousarray(arr[name]) for name in fields}
+
+    def _layout_check(self, rs: int) -> tuple[Any, Any]:
+        """The byte positions in a Message record that a fixed-layout message fixes (opcode, length, each
+        field's tag) and their values."""
+        import numpy as np
+
+        dt = self._dtype
+        assert dt is not None
+        fixed = {0: _OP_MESSAGE, **{1 + i: b for i, b in enumerate(struct.pack("<Q", rs - 9))}}
+        for i, tag in enumerate(self._tags):
+            at = 31 + dt.fields[f"_tag{i}"][1]
+            fixed.update({at + k: b for k, b in enumerate(tag)})
+        cols = np.array(sorted(fixed), dtype=np.intp)
+        return cols, np.array([fixed[c] for c in cols.tolist()], dtype=np.uint8)
+
+    def _decode_general(self, data: bytes, offsets: Any, fields: list[str]) -> dict[str, Any]:
         # the general case: every message through the protobuf wire decoder
         cols: dict[str, list[Any]] = {name: [] for name in fields}
         for o in offsets.tolist():

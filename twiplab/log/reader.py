@@ -40,7 +40,7 @@ from google.protobuf import descriptor_pb2
 from mcap.opcode import Opcode
 
 from twiplab.errors import LogFormatError
-from twiplab.log.catalog import all_specs
+from twiplab.log.catalog import decodable_specs
 from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
 from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
@@ -709,7 +709,7 @@ def _layout(full_name: str, data: bytes) -> _Layout | None:
 
 @cache
 def _known_layouts() -> dict[tuple[str, _Layout | None], RecordSpec]:
-    return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in all_specs()}
+    return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in decodable_specs()}
 
 
 def _mirror_channel(ch: ChannelInfo) -> bool:

@@ -24,11 +24,12 @@ The device topics (``/wire/*`` decoded messages, ``/link/*`` raw frames and link
 
 from __future__ import annotations
 
-from twiplab.log.schema import FieldSpec, RecordSpec
+from twiplab.log.schema import EnumSpec, FieldSpec, RecordSpec
 
 F = FieldSpec
 
 CONTROLLER_CODES = {"none": 0, "smc": 1, "lqr": 2, "pid": 3, "device": 4}
+CONTROLLER = EnumSpec("Controller", tuple((name.upper(), code) for name, code in CONTROLLER_CODES.items()))
 
 PLANT_STATE = RecordSpec(
     name="PlantState",
@@ -51,7 +52,7 @@ CONTROLLER_STATE = RecordSpec(
     doc="Controller internals at one sample (SMC quantities NaN for other controllers)",
     fields=(
         F("t_s", "f64", "s", "experiment time"),
-        F("controller", "u8", "", "0 none, 1 smc, 2 lqr, 3 pid, 4 device (firmware controls)"),
+        F("controller", "u8", "", "0 none, 1 smc, 2 lqr, 3 pid, 4 device (firmware controls)", CONTROLLER),
         F("e1_rad", "f64", "rad", "e1 = x1 − x1d (eq. 10)"),
         F("e2_rad_s", "f64", "rad/s", "e2 = x2 − x2d"),
         F("e3_rad", "f64", "rad", "e3 = x3 − x3d"),

@@ -17,13 +17,19 @@ from ``protocols/twip.toml``, so their log schemas come from that definition too
 Scalar type names follow the wire protocol: ``f64 f32 i64 i32 i16 i8 u64 u32 u16 u8 bool``, plus the
 variable-length ``string`` and ``bytes``. Integers narrower than 32 bits are logged as (s)fixed32; the
 field comment keeps the original type and unit.
+
+An unsigned integer field can name an :class:`EnumSpec`: it is then a real protobuf ``enum`` (declared inside
+the record's message, so viewers show value names). Every declared value is in 0..127, so a value is one
+varint byte and the record keeps its fixed layout; a value the enum does not declare is still logged as it
+is (proto3 enums are open): one of 128 or more takes a longer varint, and that message is encoded in the
+general protobuf layout, which every reader decodes (twiplab's own in the slower general path).
 """
 
 from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -51,6 +57,33 @@ _SCALARS: dict[str, tuple[int, str | None, int]] = {
 _NUMPY_CODES = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4", "?": "?"}
 
 
+_ENUM_TYPES = ("u8", "u16", "u32")  # unsigned, so a value is never a 10-byte negative varint
+ENUM_MAX = 127  # the largest value of one varint byte
+
+
+@dataclass(frozen=True)
+class EnumSpec:
+    """A protobuf enum: its name (CamelCase) and its values as (NAME, number) pairs, 0 among them (proto3
+    wants a zero value first) and every number in 0..127 (one varint byte)."""
+
+    name: str
+    values: tuple[tuple[str, int], ...]
+
+    def __post_init__(self) -> None:
+        numbers = [v for _, v in self.values]
+        names = [n for n, _ in self.values]
+        if 0 not in numbers:
+            raise ValueError(f"enum {self.name}: proto3 needs a value 0")
+        if len(set(numbers)) != len(numbers) or len(set(names)) != len(names):
+            raise ValueError(f"enum {self.name}: a value or a name is declared twice")
+        bad = [f"{n} = {v}" for n, v in self.values if not 0 <= v <= ENUM_MAX]
+        if bad:
+            raise ValueError(f"enum {self.name}: {', '.join(bad)} outside 0..{ENUM_MAX} (one varint byte)")
+
+    def names(self) -> dict[int, str]:
+        return {v: n for n, v in self.values}
+
+
 @dataclass(frozen=True)
 class FieldSpec:
     """One field of a record: ``name`` (snake_case with the unit as suffix where it has one)."""
@@ -59,10 +92,13 @@ class FieldSpec:
     type: str
     unit: str = ""
     doc: str = ""
+    enum: EnumSpec | None = None  # a protobuf enum (unsigned integers only)
 
     def __post_init__(self) -> None:
         if self.type not in _SCALARS:
             raise ValueError(f"field {self.name!r}: unknown type {self.type!r}")
+        if self.enum is not None and self.type not in _ENUM_TYPES:
+            raise ValueError(f"field {self.name!r}: an enum must be one of {', '.join(_ENUM_TYPES)}")
 
 
 @dataclass(frozen=True)
@@ -94,6 +130,22 @@ class RecordSpec:
         """The unit of field ``name`` ("" when it has none)."""
         return self.field(name).unit
 
+    @property
+    def enums(self) -> tuple[EnumSpec, ...]:
+        """The enums its fields use, each once (declared inside the message)."""
+        out: dict[str, EnumSpec] = {}
+        for f in self.fields:
+            if f.enum is not None and out.setdefault(f.enum.name, f.enum) != f.enum:
+                raise ValueError(f"{self.name}: two different enums named {f.enum.name}")
+        return tuple(out.values())
+
+    def without_enums(self) -> RecordSpec:
+        """The record as logs before enums were declared wrote it: every enum field a plain fixed integer
+        (its value names stay in the comment). Logs of either layout decode."""
+        if not self.enums:
+            return self
+        return replace(self, fields=tuple(replace(f, enum=None) for f in self.fields))
+
 
 def _varint(value: int) -> bytes:
     out = bytearray()
@@ -108,15 +160,31 @@ def _varint(value: int) -> bytes:
 
 
 def file_descriptor_proto(spec: RecordSpec) -> descriptor_pb2.FileDescriptorProto:
-    """The ``.proto`` file for one record, as a descriptor (proto3, one message)."""
+    """The ``.proto`` file for one record, as a descriptor (proto3, one message, its enums inside it)."""
     fdp = descriptor_pb2.FileDescriptorProto(
         name=f"{spec.package.replace('.', '/')}/{spec.name}.proto",
         package=spec.package,
         syntax="proto3",
     )
     msg = fdp.message_type.add(name=spec.name)
+    value_names: dict[str, str] = {}  # enum value names share the message's scope (C++ rules)
+    for e in spec.enums:
+        enum = msg.enum_type.add(name=e.name)
+        for vname, number in sorted(e.values, key=lambda nv: nv[1]):  # the zero value first
+            if value_names.setdefault(vname, e.name) != e.name:
+                raise ValueError(f"{spec.name}: value {vname} in both {value_names[vname]} and {e.name}")
+            enum.value.add(name=vname, number=number)
     for number, f in enumerate(spec.fields, start=1):
-        msg.field.add(name=f.name, number=number, type=_SCALARS[f.type][0], label=_FDP.LABEL_OPTIONAL)
+        if f.enum is not None:
+            msg.field.add(
+                name=f.name,
+                number=number,
+                type=_FDP.TYPE_ENUM,
+                type_name=f".{spec.full_name}.{f.enum.name}",
+                label=_FDP.LABEL_OPTIONAL,
+            )
+        else:
+            msg.field.add(name=f.name, number=number, type=_SCALARS[f.type][0], label=_FDP.LABEL_OPTIONAL)
     # Field documentation (type, unit, meaning) as source-code comments, which viewers can show.
     info = fdp.source_code_info
     for number, f in enumerate(spec.fields):
@@ -144,6 +212,9 @@ def message_class_from_schema(full_name: str, data: bytes) -> type[Message]:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(full_name))
 
 
+_INT_MAX = {"u8": 0xFF, "u16": 0xFFFF, "u32": 0xFFFF_FFFF}
+
+
 @dataclass
 class RecordCodec:
     """Encoder and decoder of one record type."""
@@ -152,14 +223,18 @@ class RecordCodec:
     _struct: struct.Struct | None = field(init=False, default=None)
     _template: list[Any] = field(init=False, default_factory=list)
     _message_class: type[Message] | None = field(init=False, default=None)
+    _enum_at: tuple[int, ...] = field(init=False, default=())  # positions of the enum fields
 
     def __post_init__(self) -> None:
         codes = []
         template: list[Any] = []
+        self._enum_at = tuple(i for i, f in enumerate(self.spec.fields) if f.enum is not None)
         for number, f in enumerate(self.spec.fields, start=1):
             _, code, wire = _SCALARS[f.type]
             if code is None:
                 break
+            if f.enum is not None:  # a varint of one byte: values 0..127
+                code, wire = "B", 0
             tag = _varint((number << 3) | wire)
             codes.append(f"{len(tag)}s{code}")
             template.extend((tag, None))
@@ -192,8 +267,29 @@ class RecordCodec:
         parts: list[tuple[str, str]] = []
         for i, f in enumerate(self.spec.fields):
             parts.append((f"_tag{i}", f"V{len(self._template[2 * i])}"))
-            parts.append((f.name, _NUMPY_CODES[_SCALARS[f.type][1] or ""]))
+            code = "u1" if f.enum is not None else _NUMPY_CODES[_SCALARS[f.type][1] or ""]
+            parts.append((f.name, code))
         return np.dtype(parts)
+
+    def _enum_value(self, i: int, v: Any) -> int:
+        """Value ``v`` of enum field ``i``, checked against the field's integer type."""
+        f = self.spec.fields[i]
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= _INT_MAX[f.type]:
+            raise ValueError(f"{self.spec.name}.{f.name}: {v!r} is not a {f.type} value")
+        return int(v)
+
+    def _encode_general(self, values: Sequence[Any]) -> bytes:
+        """A fixed-layout record with an enum value of 128 or more: that value as a longer varint, every
+        other field as in the fixed layout (valid protobuf; readers take their general path for it)."""
+        assert self._struct is not None
+        parts = []
+        for i, (f, v) in enumerate(zip(self.spec.fields, values, strict=True)):
+            tag = self._template[2 * i]
+            if f.enum is not None:
+                parts.append(tag + _varint(self._enum_value(i, v)))
+            else:
+                parts.append(tag + struct.pack("<" + (_SCALARS[f.type][1] or ""), v))
+        return b"".join(parts)
 
     def encode_columns(self, columns: Sequence[Any]) -> list[bytes]:
         """Encode many messages at once from per-field columns (arrays or lists, spec order)."""
@@ -202,13 +298,28 @@ class RecordCodec:
         if self._struct is None:
             return [self.encode(row) for row in zip(*columns, strict=True)]
         n = len(columns[0])
+        wide: Any = None  # rows with an enum value outside one varint byte
+        given, columns = columns, list(columns)
+        for i in self._enum_at:
+            col = np.asarray(columns[i])
+            if col.dtype.kind not in "iu":
+                raise ValueError(f"{self.spec.name}.{self.spec.fields[i].name}: not integers ({col.dtype})")
+            out = (col < 0) | (col > ENUM_MAX)
+            if out.any():
+                wide = out if wide is None else wide | out
+                columns[i] = np.where(out, 0, col)
         arr = np.empty(n, dtype=self.numpy_dtype)
         for i, (f, col) in enumerate(zip(self.spec.fields, columns, strict=True)):
             arr[f"_tag{i}"] = np.void(self._template[2 * i])
             arr[f.name] = col
         raw = arr.tobytes()
         size = self._struct.size
-        return [raw[i : i + size] for i in range(0, n * size, size)]
+        payloads = [raw[i : i + size] for i in range(0, n * size, size)]
+        if wide is not None:
+            for k in np.flatnonzero(wide).tolist():
+                row = [c[k].item() if hasattr(c[k], "item") else c[k] for c in given]
+                payloads[k] = self._encode_general(row)
+        return payloads
 
     def decode_columns(self, payloads: Sequence[bytes]) -> dict[str, Any] | None:
         """Decode many fixed-layout messages at once; None if any is not in the exact layout."""
@@ -228,9 +339,15 @@ class RecordCodec:
     def encode(self, values: Sequence[Any]) -> bytes:
         """Encode field values given in the spec's order."""
         if self._struct is not None:
+            for i in self._enum_at:
+                v = values[i]
+                if not (isinstance(v, int) and 0 <= v <= ENUM_MAX) or isinstance(v, bool):
+                    return self._encode_general(values)
             buf = self._template[:]
             buf[1::2] = values
             return self._struct.pack(*buf)
+        for i in self._enum_at:
+            self._enum_value(i, values[i])
         return self.message_class(**dict(zip(self.spec.field_names, values, strict=True))).SerializeToString()
 
     def decode(self, data: bytes) -> dict[str, Any]:
