@@ -9,9 +9,14 @@ process, as a user runs it, with its bytecode cached as an installed package has
 
 * ``twiplab log info LOG`` beside its peer ``rerun mcap info LOG`` (the Rerun CLI, native code), and the
   ratio;
-* ``twiplab log cat LOG /twip/state --fields pitch_rad --format csv``: rows per second, beside its peer,
-  the ``mcap`` library's reader with the protobuf runtime reading the same field (over the first
-  ``--peer-seconds`` of the log).
+* ``twiplab log cat LOG /twip/state --fields pitch_rad --format csv``: rows per second, beside its peer
+  (``rerun mcap`` has no ``cat``): what ``mcap cat --json`` does, the ``mcap`` library's reader with the
+  protobuf runtime decoding each message and writing the same CSV rows (over the first ``--peer-seconds``
+  of the log; in this process, so without its start-up time), and the ratio of the two rates.
+
+``log info`` reads only the summary (the data is not read: ``log info --verify`` checks every CRC and is
+timed too, for the record, without a target). The machine's load average is printed with the figures:
+on a shared machine they vary with it.
 
     python benchmarks/bench_logtools.py [--repeat 3] [--workdir DIR] [--log FILE]
 """
@@ -19,6 +24,7 @@ process, as a user runs it, with its bytecode cached as an installed package has
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import shutil
 import subprocess
@@ -77,12 +83,14 @@ def main() -> int:
     subprocess.run(warm, env=env, capture_output=True)  # compiles the bytecode cache once
     t_info, text = timed([*twiplab, "log", "info", str(log)], env, args.repeat)
     t_rerun, _ = timed([rerun, "mcap", "info", str(log)], env, args.repeat)
+    t_verify, _ = timed([*twiplab, "log", "info", "--verify", str(log)], env, 1)
     messages = next((line.split()[-1] for line in text.splitlines() if "messages:" in line), "?")
-    print(f"log: {log} ({size / 2**20:.1f} MiB, {messages} messages)")
+    print(f"log: {log} ({size / 2**20:.1f} MiB, {messages} messages); load average {_load()}")
     ratio = t_info / t_rerun
     print(f"  twiplab log info        {t_info:7.3f} s")
     print(f"  rerun mcap info (peer)  {t_rerun:7.3f} s")
     print(f"  ratio                   {ratio:7.2f}x  (target <= 3x: {'met' if ratio <= 3 else 'NOT met'})")
+    print(f"  twiplab log info --verify (every CRC, whole file)  {t_verify:7.3f} s")
 
     cat = [*twiplab, "log", "cat", str(log), "/twip/state", "--fields", "pitch_rad", "--format", "csv"]
     t_cat, out = timed(cat, env, args.repeat)
@@ -98,20 +106,31 @@ def main() -> int:
 
     t0 = time.perf_counter()
     n = 0
+    sink = io.StringIO()
     with open(log, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)  # as twiplab checks every chunk's CRC
         first = reader.get_summary().statistics.message_start_time
         end = first + int(args.peer_seconds * 1e9)
         cls = None
-        for schema, _ch, m in reader.iter_messages(topics=["/twip/state"], end_time=end):
+        sink.write("t_s,pitch_rad\n")
+        for schema, _ch, m in reader.iter_messages(topics=["/twip/state"], ending_at=end):
             if cls is None:
                 cls = message_class_from_schema(schema.name, schema.data)
             msg = cls.FromString(m.data)
-            _ = msg.pitch_rad  # the peer formats nothing: a lower bound of its cost
+            sink.write(f"{msg.t_s!r},{msg.pitch_rad!r}\n")
             n += 1
     t_peer = time.perf_counter() - t0
-    print(f"  peer: mcap reader + protobuf    {n} rows in {t_peer:.3f} s: {n / t_peer / 1e6:.2f} M rows/s")
+    peer_rate = n / t_peer
+    print(f"  peer: mcap reader + protobuf + csv  {n} rows in {t_peer:.3f} s: {peer_rate / 1e6:.3f} M rows/s")
+    print(f"  ratio (log cat rows/s over the peer's)  {rate / peer_rate:.1f}x")
     return 0
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover - not on Linux
+        return "?"
 
 
 if __name__ == "__main__":

@@ -704,7 +704,7 @@ class _Decoders:
         except ValueError:
             return None
         if cid not in self.namers:
-            kinds = {**protocol_enums(t.full_name), **t.enums}
+            kinds = {**known_enums(t.full_name), **t.enums}
             self.namers[cid] = {name: _namer(kind) for name, kind in kinds.items()}
         for name, namer in self.namers[cid].items():
             if isinstance(values.get(name), int):
@@ -761,9 +761,9 @@ def log_info(path: str | Path, *, verify: bool = False) -> LogInfo:
     if verify:
         from twiplab.log.reader import read_log
 
-        log = read_log(p, need_messages=False)
+        log = read_log(p, (), need_messages=False)  # every chunk decompressed and checked, none decoded
         info.verified = True
-        why = log.what_is_wrong()
+        why = log.what_is_wrong(())
         if log.damage:
             info.damaged = True
             info.problem = why
@@ -1294,21 +1294,26 @@ class Block:
         return len(self.t_s)
 
 
-def protocol_enums(schema_name: str) -> dict[str, dict[int, str] | type]:
-    """Enum fields of a wire message's log record, from the protocol definition (for logs whose schema
-    does not declare them): field name -> IntEnum / IntFlag class."""
-    if not schema_name.startswith("twiplab.wire."):
-        return {}
-    try:
-        from twiplab import protocol
-    except ImportError:  # pragma: no cover - the protocol package is part of twiplab
-        return {}
+def known_enums(schema_name: str) -> dict[str, dict[int, str] | type]:
+    """Enum fields of a twiplab record from its definition: field name -> {value: name}, or the IntEnum /
+    IntFlag class of a wire field. For flag sets (their bit names) and for logs whose schema does not
+    declare the enums (written before they were protobuf enums); the schema's own enums take precedence."""
     out: dict[str, dict[int, str] | type] = {}
-    for info in protocol.MESSAGE_INFOS:
-        if f"twiplab.wire.{info.name}" == schema_name:
-            for fi in info.fields:
-                if fi.enum and hasattr(protocol, fi.enum):
-                    out[fi.name] = getattr(protocol, fi.enum)
+    if schema_name.startswith("twiplab.wire."):
+        from twiplab import protocol
+
+        for info in protocol.MESSAGE_INFOS:
+            if f"twiplab.wire.{info.name}" == schema_name:
+                for fi in info.fields:
+                    if fi.enum and hasattr(protocol, fi.enum):
+                        out[fi.name] = getattr(protocol, fi.enum)
+    elif schema_name.startswith("twiplab."):
+        from twiplab.log.device_records import DEVICE_RECORDS
+        from twiplab.log.records import CORE_RECORDS
+
+        for spec in (*CORE_RECORDS, *DEVICE_RECORDS):
+            if spec.full_name == schema_name:
+                out.update({f.name: f.enum.names() for f in spec.fields if f.enum is not None})
     return out
 
 
@@ -1361,7 +1366,7 @@ class TopicReader:
             self._f.close()
             raise LogFormatError(f"{self.path}: {topic}: {exc}") from None
         self.field_names = [f.name for f in self.type.fields]
-        enums: dict[str, dict[int, str] | type] = {**protocol_enums(ch.schema_name), **self.type.enums}
+        enums: dict[str, dict[int, str] | type] = {**known_enums(ch.schema_name), **self.type.enums}
         self.enum_names = {name: _namer(kind) for name, kind in enums.items()}
         self._dtype = self.type.fixed_dtype()
         self._tags = self.type.tags()

@@ -451,6 +451,7 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
     n = len(data)
     pos = len(MCAP_MAGIC)
     end_read = pos  # end of the last record read
+    last = pos - 1  # start of the last record read (a damaged length may have carried the scan past records)
     while pos < n:
         bad: str | None = None
         if pos + 9 > n:
@@ -498,9 +499,16 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
             except (ValueError, UnicodeDecodeError) as exc:
                 bad = f"damaged record: {exc}"
         if bad is None:
-            pos = end_read = e
+            last, pos = pos, e
+            end_read = e
             continue
-        nxt = _resync(data, pos + 1, dctx)
+        nxt = _resync(data, last + 1, dctx)  # from the last record read: its length may be the damage
+        if nxt is not None and nxt < pos:  # it was: read on from the first sound record it covered
+            sc.damage.append(Damage(last, nxt, f"record length damaged (then {bad} at byte {pos})"))
+            last = pos = nxt
+            continue
+        if nxt == pos:
+            nxt = _resync(data, pos + 1, dctx)
         if nxt is None:
             if e > n and op in _TOP_LEVEL:  # most likely cut short by a crash inside this record
                 sc.problem = f"file ends inside a record at byte {pos} of {n}"

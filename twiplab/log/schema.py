@@ -30,28 +30,33 @@ from __future__ import annotations
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from google.protobuf.message import Message
+if TYPE_CHECKING:
+    from google.protobuf import descriptor_pb2
+    from google.protobuf.message import Message
 
-_FDP = descriptor_pb2.FieldDescriptorProto
+# FieldDescriptorProto.Type and .Label numbers (descriptor.proto; stable): the protobuf runtime is imported
+# only where a descriptor is built or parsed, so the field tables cost no start-up time
+_T_DOUBLE, _T_FLOAT, _T_FIXED64, _T_FIXED32, _T_BOOL, _T_STRING, _T_BYTES = 1, 2, 6, 7, 8, 9, 12
+_T_ENUM, _T_SFIXED32, _T_SFIXED64 = 14, 15, 16
+_LABEL_OPTIONAL = 1
 
 # name -> (protobuf type, struct code, wire type); struct code None = variable length
 _SCALARS: dict[str, tuple[int, str | None, int]] = {
-    "f64": (_FDP.TYPE_DOUBLE, "d", 1),
-    "f32": (_FDP.TYPE_FLOAT, "f", 5),
-    "i64": (_FDP.TYPE_SFIXED64, "q", 1),
-    "u64": (_FDP.TYPE_FIXED64, "Q", 1),
-    "i32": (_FDP.TYPE_SFIXED32, "i", 5),
-    "i16": (_FDP.TYPE_SFIXED32, "i", 5),
-    "i8": (_FDP.TYPE_SFIXED32, "i", 5),
-    "u32": (_FDP.TYPE_FIXED32, "I", 5),
-    "u16": (_FDP.TYPE_FIXED32, "I", 5),
-    "u8": (_FDP.TYPE_FIXED32, "I", 5),
-    "bool": (_FDP.TYPE_BOOL, "?", 0),  # varint; 0/1 is one byte
-    "string": (_FDP.TYPE_STRING, None, 2),
-    "bytes": (_FDP.TYPE_BYTES, None, 2),
+    "f64": (_T_DOUBLE, "d", 1),
+    "f32": (_T_FLOAT, "f", 5),
+    "i64": (_T_SFIXED64, "q", 1),
+    "u64": (_T_FIXED64, "Q", 1),
+    "i32": (_T_SFIXED32, "i", 5),
+    "i16": (_T_SFIXED32, "i", 5),
+    "i8": (_T_SFIXED32, "i", 5),
+    "u32": (_T_FIXED32, "I", 5),
+    "u16": (_T_FIXED32, "I", 5),
+    "u8": (_T_FIXED32, "I", 5),
+    "bool": (_T_BOOL, "?", 0),  # varint; 0/1 is one byte
+    "string": (_T_STRING, None, 2),
+    "bytes": (_T_BYTES, None, 2),
 }
 
 _NUMPY_CODES = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4", "?": "?"}
@@ -161,6 +166,8 @@ def _varint(value: int) -> bytes:
 
 def file_descriptor_proto(spec: RecordSpec) -> descriptor_pb2.FileDescriptorProto:
     """The ``.proto`` file for one record, as a descriptor (proto3, one message, its enums inside it)."""
+    from google.protobuf import descriptor_pb2
+
     fdp = descriptor_pb2.FileDescriptorProto(
         name=f"{spec.package.replace('.', '/')}/{spec.name}.proto",
         package=spec.package,
@@ -179,12 +186,12 @@ def file_descriptor_proto(spec: RecordSpec) -> descriptor_pb2.FileDescriptorProt
             msg.field.add(
                 name=f.name,
                 number=number,
-                type=_FDP.TYPE_ENUM,
+                type=_T_ENUM,
                 type_name=f".{spec.full_name}.{f.enum.name}",
-                label=_FDP.LABEL_OPTIONAL,
+                label=_LABEL_OPTIONAL,
             )
         else:
-            msg.field.add(name=f.name, number=number, type=_SCALARS[f.type][0], label=_FDP.LABEL_OPTIONAL)
+            msg.field.add(name=f.name, number=number, type=_SCALARS[f.type][0], label=_LABEL_OPTIONAL)
     # Field documentation (type, unit, meaning) as source-code comments, which viewers can show.
     info = fdp.source_code_info
     for number, f in enumerate(spec.fields):
@@ -198,6 +205,8 @@ def file_descriptor_proto(spec: RecordSpec) -> descriptor_pb2.FileDescriptorProt
 
 def schema_bytes(spec: RecordSpec) -> bytes:
     """The serialized ``FileDescriptorSet`` MCAP stores as the schema of a ``protobuf`` channel."""
+    from google.protobuf import descriptor_pb2
+
     fds = descriptor_pb2.FileDescriptorSet()
     fds.file.append(file_descriptor_proto(spec))
     return fds.SerializeToString()
@@ -205,6 +214,8 @@ def schema_bytes(spec: RecordSpec) -> bytes:
 
 def message_class_from_schema(full_name: str, data: bytes) -> type[Message]:
     """A protobuf message class for ``full_name`` from a serialized ``FileDescriptorSet``."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
     fds = descriptor_pb2.FileDescriptorSet.FromString(data)
     pool = descriptor_pool.DescriptorPool()
     for fdp in fds.file:
