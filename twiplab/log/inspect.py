@@ -1495,7 +1495,8 @@ class TopicReader:
         from concurrent.futures import ThreadPoolExecutor
 
         workers = max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1))
-        with ThreadPoolExecutor(workers, thread_name_prefix="twiplab-read") as pool:
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="twiplab-read")
+        try:
             ahead: deque[Any] = deque()
             for batch in batches:
                 ahead.append(pool.submit(self._load, batch))
@@ -1503,6 +1504,8 @@ class TopicReader:
                     yield ahead.popleft().result()
             while ahead:
                 yield ahead.popleft().result()
+        finally:  # also when the reader stops early (a closed pipe): what is not started is not read
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def _load(self, batch: list[tuple[int, Chunk]]) -> tuple[bytes, Any, Any]:
         """The records of a batch of chunks joined, with the log times and offsets (into the joined
