@@ -111,6 +111,13 @@ def test_parameters_that_need_a_disarmed_board_are_refused_while_armed(board):
     board.send(p.ParamSet(p.Param.DUTY_LIMIT_PCT, 50.0))  # writable always
     board.command(p.Mode.ARMED)
     assert board.wait(lambda m: isinstance(m, p.ParamValue)).status == p.ParamStatus.OK
+    # every parameter as twip.toml says (its default value, so nothing changes while armed)
+    expected = {"always": p.ParamStatus.OK, "disarmed": p.ParamStatus.REJECTED_WHILE_ARMED}
+    for info in p.PARAMS:
+        board.send(p.ParamSet(info.id, info.default))
+        board.command(p.Mode.ARMED)
+        v = board.wait(lambda m, i=info.id: isinstance(m, p.ParamValue) and m.param_id == i)
+        assert v.status == expected.get(info.writable, p.ParamStatus.READ_ONLY), info.name
 
 
 def test_watchdog_disarms_a_silent_host_within_its_timeout_and_latches(exe):
@@ -182,12 +189,40 @@ def test_a_mismatching_hello_while_armed_disarms_at_once(exe):
         board.wait(is_event(p.EventCode.ARMED))
         assert board.hello(p.PROTOCOL_HASH ^ 1).handshake == p.Handshake.MISMATCH
         tel = board.wait(lambda m: isinstance(m, p.Telemetry))
-        assert any(is_event(p.EventCode.DISARMED)(m) for m in board.received)  # Event DISARMED at once
+        disarmed = [m for m in board.received if is_event(p.EventCode.DISARMED)(m)]  # Event DISARMED at once
+        assert [m.detail for m in disarmed] == [1]  # detail 1: by a mismatching HostHello
         tel = board.wait(lambda m: isinstance(m, p.Telemetry))
         assert tel.device_mode == p.Mode.DISARMED and not tel.status_flags & F.HANDSHAKE_OK
         assert tel.applied_duty_left_bp == 0
     finally:
         board.close()
+
+
+def test_a_hello_after_the_previous_host_left_meets_a_freshly_reset_board(board):
+    board.hello()
+    board.send(p.ParamSet(p.Param.DUTY_LIMIT_PCT, 50.0))
+    board.command(p.Mode.ARMED)
+    board.wait(is_event(p.EventCode.ARMED))
+    board.command(p.Mode.ESTOP)  # the previous host leaves the board latched in ESTOP
+    board.wait(lambda m: isinstance(m, p.Telemetry) and m.device_mode == p.Mode.ESTOP)
+    start = len(board.received)
+    info = board.hello()  # the next host
+    assert info.handshake == p.Handshake.MATCH and info.reset_cause == p.ResetCause.SOFTWARE
+    restart = [m for m in board.received[start:] if isinstance(m, p.DeviceInfo | p.Event)]
+    assert [type(m) for m in restart] == [p.DeviceInfo, p.Event, p.DeviceInfo]  # as after a reset, then the answer
+    assert restart[0].handshake == p.Handshake.NO_HELLO and restart[1].code == p.EventCode.RESET
+    assert restart[1].detail == p.ResetCause.SOFTWARE
+    tel = board.wait(lambda m: isinstance(m, p.Telemetry))
+    assert tel.device_mode == p.Mode.DISARMED and tel.status_flags & F.HANDSHAKE_OK
+    assert not tel.status_flags & F.ESTOP and tel.time_us < 100_000  # nothing latched; device time restarted
+    board.send(p.ParamGet(p.Param.DUTY_LIMIT_PCT))
+    assert board.wait(lambda m: isinstance(m, p.ParamValue)).value == 95.0  # parameters at their defaults
+    board.command(p.Mode.ARMED)  # the new host arms without a DISARMED Command first
+    board.wait(is_event(p.EventCode.ARMED))
+    start = len(board.received)
+    board.hello(p.PROTOCOL_HASH ^ 1)  # a HostHello while armed is no new session (a mismatching one disarms)
+    board.wait(lambda m: isinstance(m, p.Telemetry))
+    assert not [m for m in board.received[start:] if isinstance(m, p.Event) and m.code == p.EventCode.RESET]
 
 
 def test_low_battery_for_one_second_disarms(exe):

@@ -15,7 +15,7 @@ import pytest
 
 from twiplab import protocol
 from twiplab.protocol.can import to_can_frames
-from twiplab.protocol.definition import Definition, MessageDef, load_definition
+from twiplab.protocol.definition import WRITABLE, Definition, MessageDef, load_definition
 
 ROOT = Path(__file__).resolve().parents[1]
 C_DIR = ROOT / "protocols" / "c"
@@ -557,3 +557,95 @@ def test_cortex_m4_build_and_code_size(tmp_path: Path, capsys: pytest.CaptureFix
     with capsys.disabled():
         print(f"\nCortex-M4 -Os code size of the C codec (protocols/c/):\n{size}", end="")
     assert text_bytes < 8 * 1024  # the codec must stay small next to the firmware
+
+
+def _f32_bits(value: float) -> int:
+    return struct.unpack("<I", struct.pack("<f", value))[0]
+
+
+def _bits_f32(bits: int) -> float:
+    return struct.unpack("<f", struct.pack("<I", bits))[0]
+
+
+def _param_cases(info: protocol.ParamInfo) -> list[float]:
+    """Values around every edge of a parameter's domain, as f32 (what a ParamSet carries)."""
+    edges = [info.minimum, info.maximum, info.default, *info.allowed]
+    cases = [float("nan"), float("inf"), -float("inf"), 0.0, -0.0, -1.0, 1e30, 0.5, 1.5]
+    for edge in edges:
+        bits = _f32_bits(edge)
+        cases += [_bits_f32(b) for b in (bits - 1, bits, bits + 1) if 0 <= b < 2**32]
+        cases += [edge + 0.5, edge - 0.5, edge + 1, edge - 1, edge * 2]
+    return [protocol.quantize.quantize_f32(v) for v in cases]
+
+
+PARAM_HARNESS = r"""
+#include <stdio.h>
+#include <string.h>
+#include "twip_protocol.h"
+
+static unsigned long bits(float f) { uint32_t b; memcpy(&b, &f, sizeof b); return (unsigned long)b; }
+static float from_bits(unsigned long b) { uint32_t u = (uint32_t)b; float f; memcpy(&f, &u, sizeof f); return f; }
+
+int main(void)
+{
+    unsigned int id;
+    unsigned long value;
+    size_t i;
+    uint8_t k;
+    for (i = 0; i < TWIP_PARAM_COUNT; ++i) {
+        const twip_param_desc_t *p = &twip_params[i];
+        printf("T %u %u %u %lx %lx %lx", (unsigned)p->id, (unsigned)p->writable, (unsigned)p->integer,
+               bits(p->default_value), bits(p->min), bits(p->max));
+        for (k = 0; k < p->n_allowed; ++k) {
+            printf(" %lx", bits(p->allowed[k]));
+        }
+        printf("\n");
+    }
+    while (scanf("%u %lx", &id, &value) == 2) {
+        const twip_param_desc_t *p = twip_param_find((uint16_t)id);
+        if (p == NULL) {
+            printf("V %u %lx unknown\n", id, value);
+        } else {
+            printf("V %u %lx %d %d %d\n", id, value, twip_param_value_allowed(p, from_bits(value)),
+                   twip_param_writable_now(p, 1), twip_param_writable_now(p, 0));
+        }
+    }
+    return 0;
+}
+"""
+
+
+@needs_gcc
+def test_c_parameter_table_and_rules_are_the_python_definition_s(tmp_path: Path) -> None:
+    """The firmware's ParamSet rules (the generated twip_params[] and the runtime's checks) accept and
+    refuse exactly what ParamInfo.accepts / writable_now do, on every edge of every domain."""
+    source = tmp_path / "params.c"
+    source.write_text(PARAM_HARNESS)
+    exe = tmp_path / "params"
+    build = [GCC, *STRICT, "-I", str(C_DIR), str(source), *C_SOURCES, "-o", str(exe)]
+    result = subprocess.run(build, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    cases = [(info, value) for info in protocol.PARAMS for value in _param_cases(info)]
+    stdin = "".join(f"{info.id} {_f32_bits(v):x}\n" for info, v in cases) + "999 0\n"
+    out = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, timeout=60).stdout
+    lines = out.splitlines()
+    table = [line.split()[1:] for line in lines if line.startswith("T ")]
+    f32 = protocol.quantize.quantize_f32
+    assert [[int(t[0]), int(t[1]), int(t[2]), *(_bits_f32(int(x, 16)) for x in t[3:])] for t in table] == [
+        [i.id, WRITABLE.index(i.writable), int(i.integer), f32(i.default), f32(i.minimum), f32(i.maximum),
+         *(f32(a) for a in i.allowed)]
+        for i in protocol.PARAMS
+    ]  # fmt: skip
+    verdicts = [line.split()[3:] for line in lines if line.startswith("V ")]
+    assert len(verdicts) == len(cases) + 1 and verdicts[-1] == ["unknown"]
+    for (info, value), verdict in zip(cases, verdicts, strict=False):
+        expected = [int(info.accepts(value)), int(info.writable_now(True)), int(info.writable_now(False))]
+        assert [int(v) for v in verdict] == expected, (info.name, value)
+    # the rule itself, on the values a user would try
+    watchdog = protocol.PARAM_BY_ID[protocol.Param.WATCHDOG_TIMEOUT_MS]
+    tilt = protocol.PARAM_BY_ID[protocol.Param.TILT_LIMIT_RAD]
+    gyro = protocol.PARAM_BY_ID[protocol.Param.GYRO_FULL_SCALE_DPS]
+    assert watchdog.accepts(100.0) and not watchdog.accepts(100.5) and not watchdog.accepts(float("nan"))
+    assert tilt.accepts(f32(0.1)) and tilt.accepts(1.5) and not tilt.accepts(float("nan"))
+    assert not tilt.accepts(float("inf")) and gyro.accepts(500.0) and not gyro.accepts(750.0)
+    assert not watchdog.writable_now(armed=True) and watchdog.writable_now(armed=False)

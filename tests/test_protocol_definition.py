@@ -12,7 +12,7 @@ from crccheck.crc import Crc32
 
 from twiplab import protocol
 from twiplab.protocol import generate
-from twiplab.protocol.definition import DefinitionError, load_definition
+from twiplab.protocol.definition import WRITABLE, DefinitionError, load_definition
 
 ROOT = Path(__file__).resolve().parents[1]
 TOML = ROOT / "protocols" / "twip.toml"
@@ -230,3 +230,59 @@ def test_the_c_runtime_in_protocols_is_the_generator_s_copy() -> None:
     assert names == ["twip_bytes.h", "twip_runtime.c", "twip_runtime.h"]
     for name in names:
         assert (ROOT / "protocols" / "c" / name).read_bytes() == (runtime / name).read_bytes()
+
+
+def _edited(tmp_path: Path, old: str, new: str) -> Path:
+    text = TOML.read_text()
+    assert old in text
+    edited = tmp_path / "twip.toml"
+    edited.write_text(text.replace(old, new, 1))
+    return edited
+
+
+TILT_PARAM = 'name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\nwritable = "disarmed"\n'
+
+
+@pytest.mark.parametrize(
+    "policy",
+    [
+        'name = "tilt_limit"\nunit = "rad"\ndefault = 0.5\nmin = 0.2\nmax = 1.2\nwritable = "always"\n',
+        'name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nallowed = [0.35, 0.7]\nwritable = "never"\n',
+    ],
+)
+def test_a_parameter_s_domain_and_writability_stay_out_of_the_protocol_hash(tmp_path: Path, policy: str) -> None:
+    """The replay recordings and deployed boards depend on the hash: a device may tighten a parameter's
+    range or when it may be written without becoming incompatible; the generated tables still follow."""
+    edited = load_definition(_edited(tmp_path, TILT_PARAM, policy))
+    assert edited.protocol_hash == load_definition().protocol_hash == protocol.PROTOCOL_HASH
+    tilt = next(p for p in edited.params if p.name == "tilt_limit_rad")
+    c_source = generate.c_codec.render_source(edited)
+    row = next(line for line in c_source.splitlines() if line.startswith("    {TWIP_PARAM_TILT_LIMIT_RAD,"))
+    assert f"TWIP_PARAM_WRITABLE_{tilt.writable.upper()}" in row
+    renamed = load_definition(_edited(tmp_path, 'name = "tilt_limit"\n', 'name = "tilt_cutoff"\n'))
+    assert renamed.protocol_hash != protocol.PROTOCOL_HASH  # the id and name are the interface
+
+
+@pytest.mark.parametrize(
+    ("new", "complaint"),
+    [
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nwritable = "disarmed"\n', "needs a domain"),
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = nan\nwritable = "disarmed"\n', "finite"),
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 2.0\nmin = 0.1\nmax = 1.5\nwritable = "disarmed"\n', "default"),
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\nwritable = "armed"\n', "writable"),
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\n', "writable"),
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\ninteger = true\n'
+         'writable = "disarmed"\n', "whole"),
+        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.0\nallowed = [0.7, 1.2]\n'
+         'writable = "disarmed"\n', "outside min..max"),
+    ],
+)  # fmt: skip
+def test_a_parameter_without_a_sound_domain_is_refused(tmp_path: Path, new: str, complaint: str) -> None:
+    with pytest.raises(DefinitionError, match=f"param 4: .*{complaint}"):
+        load_definition(_edited(tmp_path, TILT_PARAM, new))
+
+
+def test_the_c_writable_codes_are_the_definition_s() -> None:
+    runtime = (ROOT / "protocols" / "c" / "twip_runtime.h").read_text()
+    codes = dict(re.findall(r"#define TWIP_PARAM_WRITABLE_([A-Z]+) (\d+)u", runtime))
+    assert codes == {name.upper(): str(i) for i, name in enumerate(WRITABLE)}

@@ -13,53 +13,10 @@
 #define LOW_BATTERY_HOLD_US 1000000u
 #define ARM_REFUSED_REPEAT_US 100000u /* while the host keeps asking, at most one ARM_REFUSED per 100 ms */
 #define PITCH_FILTER_TIME_S 0.5f /* the cut-off's complementary filter trusts the accelerometer below ~0.3 Hz */
+#define DISARMED_BY_MISMATCHING_HELLO 1 /* Event DISARMED detail (0: by a DISARMED Command) */
 #define DEG_TO_RAD 0.017453292519943295f
 #define STANDARD_GRAVITY 9.80665f
 #define COUNTS_PER_FULL_SCALE 32768.0f
-
-enum { WRITABLE_NEVER = 0, WRITABLE_DISARMED = 1, WRITABLE_ALWAYS = 2 };
-
-typedef struct {
-    uint16_t id;
-    float default_value;
-    float min;
-    float max;
-    uint8_t integer;
-    uint8_t writable;
-    uint8_t n_allowed;
-    float allowed[4];
-} param_info_t;
-
-/* The parameter table of protocols/twip.toml (ids, defaults and ranges from the generated header). */
-static const param_info_t PARAMS[TWIP_FW_PARAM_COUNT] = {
-    {TWIP_PARAM_WATCHDOG_TIMEOUT_MS, TWIP_PARAM_WATCHDOG_TIMEOUT_MS_DEFAULT, TWIP_PARAM_WATCHDOG_TIMEOUT_MS_MIN,
-     TWIP_PARAM_WATCHDOG_TIMEOUT_MS_MAX, 1u, WRITABLE_DISARMED, 0u, {0.0f, 0.0f, 0.0f, 0.0f}},
-    {TWIP_PARAM_TELEMETRY_RATE_HZ, TWIP_PARAM_TELEMETRY_RATE_HZ_DEFAULT, TWIP_PARAM_TELEMETRY_RATE_HZ_MIN,
-     TWIP_PARAM_TELEMETRY_RATE_HZ_MAX, 1u, WRITABLE_DISARMED, 0u, {0.0f, 0.0f, 0.0f, 0.0f}},
-    {TWIP_PARAM_HEARTBEAT_RATE_HZ, TWIP_PARAM_HEARTBEAT_RATE_HZ_DEFAULT, TWIP_PARAM_HEARTBEAT_RATE_HZ_MIN,
-     TWIP_PARAM_HEARTBEAT_RATE_HZ_MAX, 1u, WRITABLE_ALWAYS, 0u, {0.0f, 0.0f, 0.0f, 0.0f}},
-    {TWIP_PARAM_TILT_LIMIT_RAD, TWIP_PARAM_TILT_LIMIT_RAD_DEFAULT, TWIP_PARAM_TILT_LIMIT_RAD_MIN,
-     TWIP_PARAM_TILT_LIMIT_RAD_MAX, 0u, WRITABLE_DISARMED, 0u, {0.0f, 0.0f, 0.0f, 0.0f}},
-    {TWIP_PARAM_LOW_BATTERY_CUTOFF_V, TWIP_PARAM_LOW_BATTERY_CUTOFF_V_DEFAULT, TWIP_PARAM_LOW_BATTERY_CUTOFF_V_MIN,
-     TWIP_PARAM_LOW_BATTERY_CUTOFF_V_MAX, 0u, WRITABLE_DISARMED, 0u, {0.0f, 0.0f, 0.0f, 0.0f}},
-    {TWIP_PARAM_DUTY_LIMIT_PCT, TWIP_PARAM_DUTY_LIMIT_PCT_DEFAULT, TWIP_PARAM_DUTY_LIMIT_PCT_MIN,
-     TWIP_PARAM_DUTY_LIMIT_PCT_MAX, 0u, WRITABLE_ALWAYS, 0u, {0.0f, 0.0f, 0.0f, 0.0f}},
-    {TWIP_PARAM_GYRO_FULL_SCALE_DPS, TWIP_PARAM_GYRO_FULL_SCALE_DPS_DEFAULT, TWIP_PARAM_GYRO_FULL_SCALE_DPS_MIN,
-     TWIP_PARAM_GYRO_FULL_SCALE_DPS_MAX, 1u, WRITABLE_DISARMED, 4u, {250.0f, 500.0f, 1000.0f, 2000.0f}},
-    {TWIP_PARAM_ACCEL_FULL_SCALE_G, TWIP_PARAM_ACCEL_FULL_SCALE_G_DEFAULT, TWIP_PARAM_ACCEL_FULL_SCALE_G_MIN,
-     TWIP_PARAM_ACCEL_FULL_SCALE_G_MAX, 1u, WRITABLE_DISARMED, 4u, {2.0f, 4.0f, 8.0f, 16.0f}},
-};
-
-static const param_info_t *param_info(uint16_t id)
-{
-    size_t i;
-    for (i = 0; i < TWIP_FW_PARAM_COUNT; ++i) {
-        if (PARAMS[i].id == id) {
-            return &PARAMS[i];
-        }
-    }
-    return NULL;
-}
 
 /* ---- sending ---------------------------------------------------------------------------------- */
 
@@ -155,8 +112,8 @@ void twip_fw_init(twip_fw_t *fw, const twip_hal_t *hal, void *hal_ctx, uint8_t r
     fw->hal_ctx = hal_ctx;
     fw->reset_cause = reset_cause;
     fw->device_id = device_id;
-    for (i = 0; i < TWIP_FW_PARAM_COUNT; ++i) {
-        fw->params[PARAMS[i].id] = PARAMS[i].default_value;
+    for (i = 0; i < TWIP_PARAM_COUNT; ++i) {
+        fw->params[twip_params[i].id] = twip_params[i].default_value;
     }
     fw->mode = TWIP_MODE_DISARMED;
     fw->handshake = TWIP_HANDSHAKE_NO_HELLO;
@@ -278,45 +235,26 @@ static void handle_command(twip_fw_t *fw, const twip_command_t *cmd, uint8_t seq
     }
 }
 
-static int value_allowed(const param_info_t *info, float value)
-{
-    uint8_t i;
-    if (!(value >= info->min && value <= info->max)) { /* also refuses NaN */
-        return 0;
-    }
-    if (info->integer && value != (float)(int32_t)value) {
-        return 0;
-    }
-    if (info->n_allowed == 0u) {
-        return 1;
-    }
-    for (i = 0; i < info->n_allowed; ++i) {
-        if (info->allowed[i] == value) {
-            return 1;
-        }
-    }
-    return 0;
-}
-
 static void handle_param_set(twip_fw_t *fw, const twip_param_set_t *set)
 {
-    const param_info_t *info = param_info(set->param_id);
+    /* the table, its domains and when each parameter is writable come from protocols/twip.toml */
+    const twip_param_desc_t *param = twip_param_find(set->param_id);
     float current;
-    if (info == NULL) {
+    if (param == NULL) {
         send_param_value(fw, set->param_id, 0.0f, TWIP_PARAM_STATUS_UNKNOWN_PARAM);
         return;
     }
-    current = fw->params[info->id];
-    if (info->writable == WRITABLE_NEVER) {
-        send_param_value(fw, info->id, current, TWIP_PARAM_STATUS_READ_ONLY);
-    } else if (info->writable == WRITABLE_DISARMED && twip_fw_armed(fw)) {
-        send_param_value(fw, info->id, current, TWIP_PARAM_STATUS_REJECTED_WHILE_ARMED);
-    } else if (!value_allowed(info, set->value)) {
-        send_param_value(fw, info->id, current, TWIP_PARAM_STATUS_OUT_OF_RANGE);
+    current = fw->params[param->id];
+    if (!twip_param_writable_now(param, twip_fw_armed(fw))) {
+        send_param_value(fw, param->id, current,
+                         param->writable == TWIP_PARAM_WRITABLE_NEVER ? TWIP_PARAM_STATUS_READ_ONLY
+                                                                      : TWIP_PARAM_STATUS_REJECTED_WHILE_ARMED);
+    } else if (!twip_param_value_allowed(param, set->value)) {
+        send_param_value(fw, param->id, current, TWIP_PARAM_STATUS_OUT_OF_RANGE);
     } else {
-        fw->params[info->id] = set->value;
-        send_param_value(fw, info->id, set->value, TWIP_PARAM_STATUS_OK);
-        send_event(fw, TWIP_EVENT_CODE_PARAM_CHANGED, (int32_t)info->id);
+        fw->params[param->id] = set->value;
+        send_param_value(fw, param->id, set->value, TWIP_PARAM_STATUS_OK);
+        send_event(fw, TWIP_EVENT_CODE_PARAM_CHANGED, (int32_t)param->id);
     }
 }
 
@@ -324,14 +262,24 @@ static void handle_param_get(twip_fw_t *fw, uint16_t id)
 {
     size_t i;
     if (id == TWIP_PARAM_ALL) {
-        for (i = 0; i < TWIP_FW_PARAM_COUNT; ++i) {
-            send_param_value(fw, PARAMS[i].id, fw->params[PARAMS[i].id], TWIP_PARAM_STATUS_OK);
+        for (i = 0; i < TWIP_PARAM_COUNT; ++i) {
+            send_param_value(fw, twip_params[i].id, fw->params[twip_params[i].id], TWIP_PARAM_STATUS_OK);
         }
-    } else if (param_info(id) != NULL) {
+    } else if (twip_param_find(id) != NULL) {
         send_param_value(fw, id, fw->params[id], TWIP_PARAM_STATUS_OK);
     } else {
         send_param_value(fw, id, 0.0f, TWIP_PARAM_STATUS_UNKNOWN_PARAM);
     }
+}
+
+/* A HostHello while disarmed after a Command since reset: a new host session. The firmware restarts as
+ * after a reset (reset cause SOFTWARE: DeviceInfo NO_HELLO and Event RESET go out first), except that
+ * the count of Commands received keeps running, so a lockstep port's clock does not see it go back. */
+static void new_session(twip_fw_t *fw)
+{
+    uint32_t commands = fw->commands_received;
+    twip_fw_init(fw, fw->hal, fw->hal_ctx, TWIP_RESET_CAUSE_SOFTWARE, fw->device_id);
+    fw->commands_received = commands;
 }
 
 static void handle_frame(twip_fw_t *fw, const twip_frame_t *frame)
@@ -347,6 +295,9 @@ static void handle_frame(twip_fw_t *fw, const twip_frame_t *frame)
     case TWIP_HOST_HELLO_ID: {
         twip_host_hello_t hello;
         twip_host_hello_unpack(frame->payload, &hello);
+        if (!twip_fw_armed(fw) && fw->have_command) {
+            new_session(fw); /* the previous host left: the next one meets a freshly reset board */
+        }
         fw->now_us = device_time(fw);
         if (hello.protocol_hash == TWIP_PROTOCOL_HASH) {
             fw->handshake = TWIP_HANDSHAKE_MATCH;
@@ -357,7 +308,7 @@ static void handle_frame(twip_fw_t *fw, const twip_frame_t *frame)
             if (twip_fw_armed(fw)) { /* another host with another definition has taken the link */
                 fw->mode = TWIP_MODE_DISARMED;
                 motors_off(fw);
-                send_event(fw, TWIP_EVENT_CODE_DISARMED, 0);
+                send_event(fw, TWIP_EVENT_CODE_DISARMED, DISARMED_BY_MISMATCHING_HELLO);
             }
         }
         send_device_info(fw);

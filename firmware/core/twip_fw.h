@@ -24,7 +24,6 @@
 #define TWIP_FW_VERSION_PATCH 0u
 #define TWIP_FW_ENCODER_COUNTS_PER_REV 1920u
 #define TWIP_FW_MAG_FULL_SCALE_UT 4900u
-#define TWIP_FW_PARAM_COUNT 8u
 
 /* What the on-board controller (ONBOARD mode) computed for one Telemetry sample. */
 typedef struct {
@@ -54,10 +53,10 @@ typedef struct {
     uint8_t mode;
     uint8_t handshake;
     uint16_t flags;           /* latched and per-sample StatusFlags (ARMED is derived from mode) */
-    float params[TWIP_FW_PARAM_COUNT + 1u];  /* indexed by parameter id 1..8 */
+    float params[TWIP_PARAM_ID_MAX + 1u];  /* current values, indexed by parameter id (twip_params[]) */
     int16_t duty_bp[2];       /* what the PWM applies */
     uint8_t last_command_seq;
-    uint8_t have_command;
+    uint8_t have_command;     /* a Command arrived since reset: a later HostHello is a new session */
     uint32_t last_command_us;
     uint32_t boot_us;         /* time_us() at init */
     uint32_t now_us;          /* device time (since init) of the current step */

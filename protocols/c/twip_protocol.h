@@ -25,6 +25,8 @@
 #define TWIP_CAN_MAX_PARTS 7u
 #define TWIP_CAN_BUFFER_LEN 172u
 #define TWIP_PARAM_ALL 0xFFFFu
+#define TWIP_PARAM_COUNT 8u
+#define TWIP_PARAM_ID_MAX 8u /* the largest parameter id */
 
 #include "twip_runtime.h" /* status codes, CRC, COBS, frames, receiver, CAN */
 
@@ -86,7 +88,8 @@ extern "C" {
 #define TWIP_PARAM_STATUS_READ_ONLY 3u /* set refused, parameter is read-only; value = current value */
 #define TWIP_PARAM_STATUS_REJECTED_WHILE_ARMED 4u /* set refused while armed; value = current value */
 
-/* Parameters: id, default, range. Values travel as f32. */
+/* Parameters: id, default, range (the whole table, writability included: twip_params[]).
+ * Values travel as f32. */
 #define TWIP_PARAM_WATCHDOG_TIMEOUT_MS 1u /* device disarms when no valid Command arrived for this long while armed [ms], writable disarmed */
 #define TWIP_PARAM_WATCHDOG_TIMEOUT_MS_DEFAULT 100.0f
 #define TWIP_PARAM_WATCHDOG_TIMEOUT_MS_MIN 10.0f

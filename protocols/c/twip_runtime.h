@@ -4,7 +4,7 @@
  * `python -m twiplab.protocol.generate` from twiplab/protocol/generate/c_runtime/ (edit it there).
  *
  * Do not include this file directly: include twip_protocol.h, which includes it after the constants it
- * sizes its buffers with (TWIP_MAX_ENCODED_LEN, TWIP_MESSAGE_COUNT, TWIP_CAN_BUFFER_LEN, ...). */
+ * sizes its buffers with (TWIP_MAX_ENCODED_LEN, TWIP_MESSAGE_COUNT, TWIP_CAN_BUFFER_LEN, TWIP_PARAM_COUNT, ...). */
 #ifndef TWIP_RUNTIME_H
 #define TWIP_RUNTIME_H
 
@@ -115,6 +115,34 @@ typedef struct {
 } twip_message_desc_t;
 
 extern const twip_message_desc_t twip_messages[TWIP_MESSAGE_COUNT];
+
+/* ---- Parameter table (defined in the generated twip_protocol.c) ---------------------------------- */
+
+/* When a ParamSet may change a parameter (twip.toml `writable`). */
+#define TWIP_PARAM_WRITABLE_NEVER 0u    /* read-only: ParamSet answers READ_ONLY */
+#define TWIP_PARAM_WRITABLE_DISARMED 1u /* refused while armed: REJECTED_WHILE_ARMED */
+#define TWIP_PARAM_WRITABLE_ALWAYS 2u
+
+typedef struct {
+    uint16_t id;
+    uint8_t writable;  /* TWIP_PARAM_WRITABLE_* */
+    uint8_t integer;   /* 1: whole numbers only */
+    float default_value;
+    float min;         /* the domain: min..max, and one of allowed[] when n_allowed > 0 */
+    float max;
+    uint8_t n_allowed;
+    const float *allowed;
+} twip_param_desc_t;
+
+extern const twip_param_desc_t twip_params[TWIP_PARAM_COUNT];
+
+/* The parameter with this id, or NULL. */
+const twip_param_desc_t *twip_param_find(uint16_t id);
+/* 1 if ParamSet may set `value`: within min..max (NaN never), whole for an integer parameter, one of
+ * the allowed values when the parameter lists them; else 0 (ParamSet answers OUT_OF_RANGE). */
+int twip_param_value_allowed(const twip_param_desc_t *param, float value);
+/* 1 if ParamSet may change the parameter now (armed: the device is in mode ARMED or ONBOARD). */
+int twip_param_writable_now(const twip_param_desc_t *param, int armed);
 
 #ifdef __cplusplus
 }

@@ -241,6 +241,7 @@ PARAMS: tuple[ParamInfo, ...] = (
     ParamInfo(7, 'gyro_full_scale_dps', 'dps', 2000.0, 250.0, 2000.0, (250.0, 500.0, 1000.0, 2000.0, ), True, 'disarmed', 'gyro range; raw i16 counts span +-full scale'),
     ParamInfo(8, 'accel_full_scale_g', 'g', 4.0, 2.0, 16.0, (2.0, 4.0, 8.0, 16.0, ), True, 'disarmed', 'accelerometer range; raw i16 counts span +-full scale'),
 )
+PARAM_BY_ID: dict[int, ParamInfo] = {info.id: info for info in PARAMS}
 
 
 class HostHello(NamedTuple):

@@ -90,17 +90,25 @@ class EnumDef:
         return any(v.severity is not None for v in self.values)
 
 
+WRITABLE = ("never", "disarmed", "always")  # ParamDef.writable; the C table's TWIP_PARAM_WRITABLE_* (0, 1, 2)
+
+
 @dataclass(frozen=True)
 class ParamDef:
+    """One device parameter. Only ``id`` and ``name`` enter the protocol hash: the domain (default,
+    min..max, allowed values, integer) and when it is writable are the device's policy, stated in the
+    definition so the firmware's table, the Python table and the spec agree, but changing them does not
+    make old and new peers refuse each other."""
+
     id: int
     base_name: str
     unit: str
     default: float
-    minimum: float | None
-    maximum: float | None
-    allowed: tuple[float, ...]
+    minimum: float  # every parameter has a domain: min..max, or the range of its allowed values
+    maximum: float
+    allowed: tuple[float, ...]  # empty: any value in minimum..maximum
     integer: bool
-    writable: str
+    writable: str  # one of WRITABLE
     doc: str
 
     @property
@@ -327,28 +335,46 @@ def _load_param(raw: dict[str, Any]) -> ParamDef:
         raise DefinitionError(f"{where}: unit {unit!r} is not an identifier-safe token")
     if not 0 < pid < 0xFFFF:
         raise DefinitionError(f"{where}: id must be 1..65534 (65535 means 'all')")
-    writable = raw.get("writable", "always")
-    if writable not in ("always", "disarmed", "never"):
-        raise DefinitionError(f"{where}: writable must be always, disarmed or never")
+    writable = _require(raw, "writable", where)
+    if writable not in WRITABLE:
+        raise DefinitionError(f"{where}: writable must be one of {', '.join(WRITABLE)}")
+    numbers = [raw[k] for k in ("default", "min", "max") if k in raw] + list(raw.get("allowed", ()))
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in numbers):
+        raise DefinitionError(f"{where}: default, min, max and allowed must be finite numbers")
     allowed = tuple(float(a) for a in raw.get("allowed", ()))
-    minimum = raw.get("min", min(allowed) if allowed else None)
-    maximum = raw.get("max", max(allowed) if allowed else None)
+    if not allowed and not ("min" in raw and "max" in raw):
+        raise DefinitionError(f"{where}: every parameter needs a domain: min and max, or allowed values")
+    if len(set(allowed)) != len(allowed):
+        raise DefinitionError(f"{where}: duplicate allowed value")
+    minimum = float(raw.get("min", min(allowed, default=0.0)))
+    maximum = float(raw.get("max", max(allowed, default=0.0)))
     default = float(_require(raw, "default", where))
-    if minimum is not None and maximum is not None and not minimum <= default <= maximum:
+    integer = raw.get("integer", False)
+    if not isinstance(integer, bool):
+        raise DefinitionError(f"{where}: integer must be true or false")
+    if not minimum <= default <= maximum:
         raise DefinitionError(f"{where}: default outside min..max")
+    if any(not minimum <= a <= maximum for a in allowed):
+        raise DefinitionError(f"{where}: an allowed value lies outside min..max")
     if allowed and default not in allowed:
         raise DefinitionError(f"{where}: default not in allowed")
+    if integer:
+        if any(not v.is_integer() for v in (minimum, maximum, default, *allowed)):
+            raise DefinitionError(f"{where}: an integer parameter's default, min, max and allowed are whole")
+        if not (-(2**24) <= minimum and maximum <= 2**24):
+            # the firmware's whole-number test casts to int32, and every integer up to 2**24 is an exact f32
+            raise DefinitionError(f"{where}: an integer parameter's range must lie within +-2**24")
     return ParamDef(
         id=int(pid),
         base_name=base,
         unit=unit,
         default=default,
-        minimum=None if minimum is None else float(minimum),
-        maximum=None if maximum is None else float(maximum),
+        minimum=minimum,
+        maximum=maximum,
         allowed=allowed,
-        integer=bool(raw.get("integer", False)),
+        integer=integer,
         writable=writable,
-        doc=raw.get("doc", ""),
+        doc=_require(raw, "doc", where),
     )
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from .quantize import quantize_f32
+
 DEVICE_TO_HOST = "device_to_host"
 HOST_TO_DEVICE = "host_to_device"
 
@@ -47,15 +49,32 @@ class MessageInfo(NamedTuple):
 
 
 class ParamInfo(NamedTuple):
-    """One device parameter (read with ParamGet, written with ParamSet; values travel as f32)."""
+    """One device parameter (read with ParamGet, written with ParamSet; values travel as f32).
+
+    :meth:`accepts` and :meth:`writable_now` are the rule every device applies to a ParamSet (the C
+    firmware's ``twip_param_value_allowed``, generated from the same table)."""
 
     id: int
-    name: str
+    name: str  # base name + unit, e.g. watchdog_timeout_ms
     unit: str
     default: float
-    minimum: float | None
-    maximum: float | None
+    minimum: float
+    maximum: float
     allowed: tuple[float, ...]  # empty: any value in minimum..maximum
     integer: bool
     writable: str  # "always", "disarmed" or "never"
     doc: str
+
+    def accepts(self, value: float) -> bool:
+        """Whether ``value`` (a wire f32) lies in the domain: finite, within minimum..maximum compared in
+        f32 as the firmware compares, whole for an integer parameter, one of ``allowed`` when listed."""
+        value = float(value)
+        if not quantize_f32(self.minimum) <= value <= quantize_f32(self.maximum):  # also refuses NaN
+            return False
+        if self.integer and not value.is_integer():
+            return False
+        return not self.allowed or any(quantize_f32(a) == value for a in self.allowed)
+
+    def writable_now(self, armed: bool) -> bool:
+        """Whether a ParamSet may change the parameter now (``disarmed``: refused while armed)."""
+        return self.writable == "always" or (self.writable == "disarmed" and not armed)

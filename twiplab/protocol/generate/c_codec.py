@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..definition import CAN_DATA_LEN, CRC_LEN, HEADER_LEN, Definition, FieldDef, MessageDef
+from ..definition import CAN_DATA_LEN, CRC_LEN, HEADER_LEN, Definition, FieldDef, MessageDef, ParamDef
 from .common import GENERATED_NOTE, field_summary, num, snake_upper
 
 OUT_DIR = Path("protocols/c")
@@ -40,6 +40,10 @@ def _float(value: float) -> str:
 
 def _msg_prefix(m: MessageDef) -> str:
     return f"TWIP_{m.snake_name.upper()}"
+
+
+def _param_prefix(p: ParamDef) -> str:
+    return f"TWIP_PARAM_{p.name.upper()}"
 
 
 def render_header(d: Definition) -> str:
@@ -68,7 +72,9 @@ def render_header(d: Definition) -> str:
     w(f"#define TWIP_CAN_DATA_LEN {CAN_DATA_LEN}u\n")
     w(f"#define TWIP_CAN_MAX_PARTS {max(len(m.can_parts) for m in d.messages)}u\n")
     w(f"#define TWIP_CAN_BUFFER_LEN {total_can_buffer}u\n")
-    w("#define TWIP_PARAM_ALL 0xFFFFu\n\n")
+    w("#define TWIP_PARAM_ALL 0xFFFFu\n")
+    w(f"#define TWIP_PARAM_COUNT {len(d.params)}u\n")
+    w(f"#define TWIP_PARAM_ID_MAX {max((p.id for p in d.params), default=0)}u /* the largest parameter id */\n\n")
     w('#include "twip_runtime.h" /* status codes, CRC, COBS, frames, receiver, CAN */\n\n')
     w('#ifdef __cplusplus\nextern "C" {\n#endif\n\n')
 
@@ -81,15 +87,14 @@ def render_header(d: Definition) -> str:
             w(f"#define {prefix}_{v.name} {literal} /* {_comment(doc)} */\n")
         w("\n")
 
-    w("/* Parameters: id, default, range. Values travel as f32. */\n")
+    w("/* Parameters: id, default, range (the whole table, writability included: twip_params[]).\n")
+    w(" * Values travel as f32. */\n")
     for p in d.params:
-        pre = f"TWIP_PARAM_{p.name.upper()}"
+        pre = _param_prefix(p)
         w(f"#define {pre} {p.id}u /* {_comment(p.doc)} [{p.unit}], writable {p.writable} */\n")
         w(f"#define {pre}_DEFAULT {_float(p.default)}\n")
-        if p.minimum is not None:
-            w(f"#define {pre}_MIN {_float(p.minimum)}\n")
-        if p.maximum is not None:
-            w(f"#define {pre}_MAX {_float(p.maximum)}\n")
+        w(f"#define {pre}_MIN {_float(p.minimum)}\n")
+        w(f"#define {pre}_MAX {_float(p.maximum)}\n")
     w("\n")
 
     for m in d.messages:
@@ -150,6 +155,20 @@ def render_source(d: Definition) -> str:
             f"twip_{m.snake_name}_can_part_len}},\n"
         )
         offset += m.payload_len
+    w("};\n\n")
+    w("/* ---- parameter table ---------------------------------------------------------------------- */\n\n")
+    for p in d.params:
+        if p.allowed:
+            values = ", ".join(_float(a) for a in p.allowed)
+            w(f"static const float twip_param_{p.name.lower()}_allowed[{len(p.allowed)}] = {{{values}}};\n")
+    w("\nconst twip_param_desc_t twip_params[TWIP_PARAM_COUNT] = {\n")
+    for p in d.params:
+        pre = _param_prefix(p)
+        allowed = f"{len(p.allowed)}u, twip_param_{p.name.lower()}_allowed" if p.allowed else "0u, NULL"
+        w(
+            f"    {{{pre}, TWIP_PARAM_WRITABLE_{p.writable.upper()}, {int(p.integer)}u, {pre}_DEFAULT, {pre}_MIN, "
+            f"{pre}_MAX, {allowed}}},\n"
+        )
     w("};\n\n")
     w("/* ---- messages " + "-" * 83 + " */\n\n")
     for m in d.messages:

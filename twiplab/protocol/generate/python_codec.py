@@ -79,14 +79,13 @@ def render(d: Definition) -> str:
     w("\n\nPARAM_ALL = 0xFFFF  # ParamGet.param_id asking for every parameter\n\n")
     w("PARAMS: tuple[ParamInfo, ...] = (\n")
     for p in d.params:
-        minimum = "None" if p.minimum is None else num(p.minimum)
-        maximum = "None" if p.maximum is None else num(p.maximum)
         allowed = "(" + "".join(f"{num(a)}, " for a in p.allowed) + ")"
         w(
-            f"    ParamInfo({p.id}, {p.name!r}, {p.unit!r}, {num(p.default)}, {minimum}, {maximum}, "
+            f"    ParamInfo({p.id}, {p.name!r}, {p.unit!r}, {num(p.default)}, {num(p.minimum)}, {num(p.maximum)}, "
             f"{allowed}, {p.integer}, {p.writable!r}, {p.doc!r}),\n"
         )
-    w(")\n\n")
+    w(")\n")
+    w("PARAM_BY_ID: dict[int, ParamInfo] = {info.id: info for info in PARAMS}\n\n")
 
     for m in d.messages:
         w(f"\nclass {m.name}(NamedTuple):\n")

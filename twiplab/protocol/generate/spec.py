@@ -62,8 +62,8 @@ def placeholders(d: Definition) -> dict[str, str]:
     for p in d.params:
         values[f"param.{p.name}.id"] = str(p.id)
         values[f"param.{p.name}.default"] = short_number(p.default)
-        values[f"param.{p.name}.min"] = short_number(p.minimum or 0)
-        values[f"param.{p.name}.max"] = short_number(p.maximum or 0)
+        values[f"param.{p.name}.min"] = short_number(p.minimum)
+        values[f"param.{p.name}.max"] = short_number(p.maximum)
     for e in d.enums:
         for v in e.values:
             values[f"enum.{e.name}.{v.name}"] = f"0x{v.value:04X}" if e.kind == "flags" else str(v.value)
@@ -95,7 +95,7 @@ def _param_row(p: ParamDef) -> str:
     if p.allowed:
         rng = ", ".join(short_number(a) for a in p.allowed)
     else:
-        rng = f"{short_number(p.minimum or 0)} .. {short_number(p.maximum or 0)}"
+        rng = f"{short_number(p.minimum)} .. {short_number(p.maximum)}"
     kind = "integer" if p.integer else "real"
     return (
         f"| {p.id} | `{p.name}` | {p.unit} | {short_number(p.default)} | {rng} | {kind} | {p.writable} "

@@ -1,5 +1,6 @@
 /* twip_runtime.c - the fixed part of the TWIP C codec (C99): CRC-32, COBS, frames, the byte receiver
- * and CAN parts, driven by the generated message table twip_messages[] (twip_protocol.c).
+ * and CAN parts, driven by the generated message table twip_messages[], and the ParamSet rules, driven by
+ * the generated parameter table twip_params[] (both in twip_protocol.c).
  * Not generated: copied verbatim by `python -m twiplab.protocol.generate` from
  * twiplab/protocol/generate/c_runtime/ (edit it there). */
 #include "twip_protocol.h"
@@ -349,4 +350,44 @@ twip_status_t twip_can_receive(twip_can_reassembler_t *r, uint16_t can_id, const
         return TWIP_OK;
     }
     return status;
+}
+
+/* ---- parameters ------------------------------------------------------------------------------ */
+
+const twip_param_desc_t *twip_param_find(uint16_t id)
+{
+    size_t i;
+    for (i = 0; i < TWIP_PARAM_COUNT; ++i) {
+        if (twip_params[i].id == id) {
+            return &twip_params[i];
+        }
+    }
+    return NULL;
+}
+
+int twip_param_value_allowed(const twip_param_desc_t *param, float value)
+{
+    uint8_t i;
+    if (!(value >= param->min && value <= param->max)) { /* also refuses NaN */
+        return 0;
+    }
+    /* the definition keeps an integer parameter's range within +-2^24, so the cast is defined */
+    if (param->integer && value != (float)(int32_t)value) {
+        return 0;
+    }
+    if (param->n_allowed == 0u) {
+        return 1;
+    }
+    for (i = 0; i < param->n_allowed; ++i) {
+        if (param->allowed[i] == value) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+int twip_param_writable_now(const twip_param_desc_t *param, int armed)
+{
+    return param->writable == TWIP_PARAM_WRITABLE_ALWAYS ||
+           (param->writable == TWIP_PARAM_WRITABLE_DISARMED && !armed);
 }
