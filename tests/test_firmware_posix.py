@@ -209,7 +209,7 @@ def test_a_hello_after_the_previous_host_left_meets_a_freshly_reset_board(board)
     info = board.hello()  # the next host
     assert info.handshake == p.Handshake.MATCH and info.reset_cause == p.ResetCause.SOFTWARE
     restart = [m for m in board.received[start:] if isinstance(m, p.DeviceInfo | p.Event)]
-    assert [type(m) for m in restart] == [p.DeviceInfo, p.Event, p.DeviceInfo]  # as after a reset, then the answer
+    assert [type(m) for m in restart] == [p.DeviceInfo, p.Event, p.DeviceInfo]  # a reset, then the answer
     assert restart[0].handshake == p.Handshake.NO_HELLO and restart[1].code == p.EventCode.RESET
     assert restart[1].detail == p.ResetCause.SOFTWARE
     tel = board.wait(lambda m: isinstance(m, p.Telemetry))

@@ -584,7 +584,13 @@ PARAM_HARNESS = r"""
 #include "twip_protocol.h"
 
 static unsigned long bits(float f) { uint32_t b; memcpy(&b, &f, sizeof b); return (unsigned long)b; }
-static float from_bits(unsigned long b) { uint32_t u = (uint32_t)b; float f; memcpy(&f, &u, sizeof f); return f; }
+static float from_bits(unsigned long b)
+{
+    uint32_t u = (uint32_t)b;
+    float f;
+    memcpy(&f, &u, sizeof f);
+    return f;
+}
 
 int main(void)
 {

@@ -250,7 +250,7 @@ TILT_PARAM = 'name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax =
         'name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nallowed = [0.35, 0.7]\nwritable = "never"\n',
     ],
 )
-def test_a_parameter_s_domain_and_writability_stay_out_of_the_protocol_hash(tmp_path: Path, policy: str) -> None:
+def test_a_parameter_s_domain_and_writability_stay_out_of_the_hash(tmp_path: Path, policy: str) -> None:
     """The replay recordings and deployed boards depend on the hash: a device may tighten a parameter's
     range or when it may be written without becoming incompatible; the generated tables still follow."""
     edited = load_definition(_edited(tmp_path, TILT_PARAM, policy))
@@ -263,20 +263,27 @@ def test_a_parameter_s_domain_and_writability_stay_out_of_the_protocol_hash(tmp_
     assert renamed.protocol_hash != protocol.PROTOCOL_HASH  # the id and name are the interface
 
 
+def _tilt(**keys: object) -> str:
+    """The tilt_limit parameter's TOML with these keys (None drops a key)."""
+    base: dict[str, object] = {"default": "0.7", "min": "0.1", "max": "1.5", "writable": '"disarmed"'}
+    base.update(keys)
+    return 'name = "tilt_limit"\nunit = "rad"\n' + "".join(
+        f"{k} = {v}\n" for k, v in base.items() if v is not None
+    )
+
+
 @pytest.mark.parametrize(
     ("new", "complaint"),
     [
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nwritable = "disarmed"\n', "needs a domain"),
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = nan\nwritable = "disarmed"\n', "finite"),
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 2.0\nmin = 0.1\nmax = 1.5\nwritable = "disarmed"\n', "default"),
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\nwritable = "armed"\n', "writable"),
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\n', "writable"),
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\ninteger = true\n'
-         'writable = "disarmed"\n', "whole"),
-        ('name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.0\nallowed = [0.7, 1.2]\n'
-         'writable = "disarmed"\n', "outside min..max"),
+        (_tilt(min=None, max=None), "needs a domain"),
+        (_tilt(max="nan"), "finite"),
+        (_tilt(default="2.0"), "default"),
+        (_tilt(writable='"armed"'), "writable"),
+        (_tilt(writable=None), "writable"),
+        (_tilt(integer="true"), "whole"),
+        (_tilt(max="1.0", allowed="[0.7, 1.2]"), "outside min..max"),
     ],
-)  # fmt: skip
+)
 def test_a_parameter_without_a_sound_domain_is_refused(tmp_path: Path, new: str, complaint: str) -> None:
     with pytest.raises(DefinitionError, match=f"param 4: .*{complaint}"):
         load_definition(_edited(tmp_path, TILT_PARAM, new))
@@ -286,3 +293,31 @@ def test_the_c_writable_codes_are_the_definition_s() -> None:
     runtime = (ROOT / "protocols" / "c" / "twip_runtime.h").read_text()
     codes = dict(re.findall(r"#define TWIP_PARAM_WRITABLE_([A-Z]+) (\d+)u", runtime))
     assert codes == {name.upper(): str(i) for i, name in enumerate(WRITABLE)}
+
+
+def _spec_section(number: int) -> str:
+    readme = (ROOT / "protocols" / "README.md").read_text()
+    return readme.split(f"\n## {number}. ", 1)[1].split("\n## ", 1)[0]
+
+
+def _numbered_items(section: str) -> dict[int, str]:
+    items = re.split(r"\n(?=\d+\. )", "\n" + section)
+    return {int(m.group(1)): m.group(2) for item in items if (m := re.match(r"(\d+)\. (.*)", item, re.S))}
+
+
+def test_the_checklist_ticks_off_every_device_rule_and_names_only_real_ones() -> None:
+    """Section 14 states each device rule once; the checklist (section 17) names every one of them."""
+    rules = _numbered_items(_spec_section(14))
+    checklist = _numbered_items(_spec_section(17))
+    assert sorted(rules) == list(range(1, len(rules) + 1)) and len(rules) >= 12
+    assert sorted(checklist) == list(range(1, len(checklist) + 1))
+    cited: set[int] = set()
+    for text in checklist.values():
+        refs = re.findall(r"\((\d+(?:, \d+)*)(?:, section \d+)?\)\.?$", " ".join(text.split()))
+        cited |= {int(n) for ref in refs for n in ref.split(",") if n.strip()}
+    assert cited == set(rules)
+    device_rules = " ".join(" ".join(rules.values()).split())
+    for flag in protocol.StatusFlags:  # every status bit the host reads has its rule
+        assert flag.name in device_rules, flag.name
+    for name in ("WATCHDOG_TRIP", "TILT_LIMIT", "LOW_BATTERY", "ESTOP", "ARM_REFUSED", "ARMED", "DISARMED"):
+        assert f"Event {name}" in device_rules, name

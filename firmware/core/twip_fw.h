@@ -1,8 +1,9 @@
 /* twip_fw.h - the device side of the TWIP protocol (protocols/README.md) in portable C99.
  *
- * The core is the spec's conformance checklist in code: handshake and protocol hash, DeviceInfo, modes,
- * arming and its refusal rules, latched faults, watchdog, tilt cut-off, low battery, parameters over
- * ParamGet/ParamSet, Heartbeat, Telemetry scheduling and DeviceControl in ONBOARD mode. It talks to the
+ * The core is the spec's conformance checklist in code: handshake and protocol hash, a new session as a
+ * fresh reset, DeviceInfo, modes, arming and its refusal rules, latched faults, watchdog, tilt cut-off, low
+ * battery, parameters over ParamGet/ParamSet (the generated table twip_params[]), Heartbeat, Telemetry
+ * scheduling and DeviceControl in ONBOARD mode. It talks to the
  * hardware only through twip_hal_t. No dynamic memory, no double, no printf.
  *
  * A port calls, from its main loop:

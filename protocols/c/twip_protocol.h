@@ -46,7 +46,7 @@ extern "C" {
 #define TWIP_STATUS_FLAGS_TILT_CUTOFF 0x0004u /* latched: |pitch| exceeded tilt_limit_rad, motors cut */
 #define TWIP_STATUS_FLAGS_LOW_BATTERY 0x0008u /* latched: battery below low_battery_cutoff_V for 1 s */
 #define TWIP_STATUS_FLAGS_ESTOP 0x0010u /* latched: ESTOP commanded */
-#define TWIP_STATUS_FLAGS_HANDSHAKE_OK 0x0020u /* a HostHello with this device's protocol hash was received since reset */
+#define TWIP_STATUS_FLAGS_HANDSHAKE_OK 0x0020u /* the latest HostHello since reset carried this device's protocol hash */
 #define TWIP_STATUS_FLAGS_DUTY_SATURATED 0x0040u /* a commanded duty was clipped to duty_limit_pct in this sample */
 #define TWIP_STATUS_FLAGS_IMU_FAULT 0x0080u /* IMU read failed or returned stale data in this sample */
 #define TWIP_STATUS_FLAGS_ENCODER_FAULT 0x0100u /* encoder counter fault (impossible step) in this sample */

@@ -85,7 +85,7 @@ class StatusFlags(IntFlag):
     """latched: ESTOP commanded"""
 
     HANDSHAKE_OK = 0x0020
-    """a HostHello with this device's protocol hash was received since reset"""
+    """the latest HostHello since reset carried this device's protocol hash"""
 
     DUTY_SATURATED = 0x0040
     """a commanded duty was clipped to duty_limit_pct in this sample"""

@@ -361,7 +361,7 @@ def _load_param(raw: dict[str, Any]) -> ParamDef:
     if integer:
         if any(not v.is_integer() for v in (minimum, maximum, default, *allowed)):
             raise DefinitionError(f"{where}: an integer parameter's default, min, max and allowed are whole")
-        if not (-(2**24) <= minimum and maximum <= 2**24):
+        if not (minimum >= -(2**24) and maximum <= 2**24):
             # the firmware's whole-number test casts to int32, and every integer up to 2**24 is an exact f32
             raise DefinitionError(f"{where}: an integer parameter's range must lie within +-2**24")
     return ParamDef(

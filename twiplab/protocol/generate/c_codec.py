@@ -74,7 +74,8 @@ def render_header(d: Definition) -> str:
     w(f"#define TWIP_CAN_BUFFER_LEN {total_can_buffer}u\n")
     w("#define TWIP_PARAM_ALL 0xFFFFu\n")
     w(f"#define TWIP_PARAM_COUNT {len(d.params)}u\n")
-    w(f"#define TWIP_PARAM_ID_MAX {max((p.id for p in d.params), default=0)}u /* the largest parameter id */\n\n")
+    max_id = max((p.id for p in d.params), default=0)
+    w(f"#define TWIP_PARAM_ID_MAX {max_id}u /* the largest parameter id */\n\n")
     w('#include "twip_runtime.h" /* status codes, CRC, COBS, frames, receiver, CAN */\n\n')
     w('#ifdef __cplusplus\nextern "C" {\n#endif\n\n')
 
@@ -166,8 +167,8 @@ def render_source(d: Definition) -> str:
         pre = _param_prefix(p)
         allowed = f"{len(p.allowed)}u, twip_param_{p.name.lower()}_allowed" if p.allowed else "0u, NULL"
         w(
-            f"    {{{pre}, TWIP_PARAM_WRITABLE_{p.writable.upper()}, {int(p.integer)}u, {pre}_DEFAULT, {pre}_MIN, "
-            f"{pre}_MAX, {allowed}}},\n"
+            f"    {{{pre}, TWIP_PARAM_WRITABLE_{p.writable.upper()}, {int(p.integer)}u, {pre}_DEFAULT, "
+            f"{pre}_MIN, {pre}_MAX, {allowed}}},\n"
         )
     w("};\n\n")
     w("/* ---- messages " + "-" * 83 + " */\n\n")

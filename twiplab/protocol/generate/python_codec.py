@@ -81,8 +81,8 @@ def render(d: Definition) -> str:
     for p in d.params:
         allowed = "(" + "".join(f"{num(a)}, " for a in p.allowed) + ")"
         w(
-            f"    ParamInfo({p.id}, {p.name!r}, {p.unit!r}, {num(p.default)}, {num(p.minimum)}, {num(p.maximum)}, "
-            f"{allowed}, {p.integer}, {p.writable!r}, {p.doc!r}),\n"
+            f"    ParamInfo({p.id}, {p.name!r}, {p.unit!r}, {num(p.default)}, {num(p.minimum)}, "
+            f"{num(p.maximum)}, {allowed}, {p.integer}, {p.writable!r}, {p.doc!r}),\n"
         )
     w(")\n")
     w("PARAM_BY_ID: dict[int, ParamInfo] = {info.id: info for info in PARAMS}\n\n")
