@@ -17,7 +17,7 @@
  * per millisecond here, so a Command and a HIL answer take tens of milliseconds of emulated time) */
 #define LOCKSTEP_SILENCE_US 200000u
 #define DEVICE_ID 0x51E40500u /* QEMU has no unique-id registers: a fixed id for the emulated board */
-#define USART_BRR_921600_AT_84MHZ 0x5Bu /* ignored by QEMU */
+#define USART2_BRR 0x5Bu /* ignored by QEMU */
 
 static twip_fw_t g_fw;
 static twip_onboard_state_t g_onboard;
@@ -29,18 +29,6 @@ static uint32_t hal_time_us(void *ctx)
 {
     (void)ctx;
     return g_loop.virtual_us;
-}
-
-static size_t hal_host_read(void *ctx, uint8_t *buf, size_t cap)
-{
-    (void)ctx;
-    return bsp_ring_read(&bsp_rx_usart1, buf, cap);
-}
-
-static void hal_host_write(void *ctx, const uint8_t *buf, size_t len)
-{
-    (void)ctx;
-    bsp_usart_write(USART1_BASE, buf, len);
 }
 
 static int hal_imu_read(void *ctx, twip_imu_sample_t *out)
@@ -91,16 +79,15 @@ static int hil_read(void *ctx, uint8_t *buf, size_t cap, uint32_t timeout_ms)
 }
 
 static const twip_hal_t HAL = {
-    hal_time_us, hal_host_read, hal_host_write, hal_imu_read, hal_encoders_read, hal_battery_mV, hal_pwm_write,
+    hal_time_us, bsp_host_read, bsp_host_write, hal_imu_read, hal_encoders_read, hal_battery_mV, hal_pwm_write,
 };
 
 int main(void)
 {
     twip_hil_channel_t channel;
-    RCC_APB2ENR |= RCC_APB2ENR_USART1EN;
+    bsp_host_link_init();
     RCC_APB1ENR |= RCC_APB1ENR_USART2EN;
-    bsp_usart_init(USART1_BASE, USART_BRR_921600_AT_84MHZ);
-    bsp_usart_init(USART2_BASE, USART_BRR_921600_AT_84MHZ);
+    bsp_usart_init(USART2_BASE, USART2_BRR); /* the HIL link */
     bsp_systick_init();
 
     channel.write = hil_write;

@@ -4,6 +4,7 @@
 #include "stm32f4.h"
 
 #define TICKS_PER_MS (BSP_CORE_CLOCK_HZ / 1000u)
+#define USART_BRR_921600_AT_84MHZ 0x5Bu
 
 static volatile uint32_t g_ms;
 bsp_ring_t bsp_rx_usart1;
@@ -99,4 +100,22 @@ int bsp_ring_empty(const bsp_ring_t *r)
 void bsp_wait_for_interrupt(void)
 {
     __asm__ volatile("wfi");
+}
+
+void bsp_host_link_init(void)
+{
+    RCC_APB2ENR |= RCC_APB2ENR_USART1EN;
+    bsp_usart_init(USART1_BASE, USART_BRR_921600_AT_84MHZ);
+}
+
+size_t bsp_host_read(void *ctx, uint8_t *buf, size_t cap)
+{
+    (void)ctx;
+    return bsp_ring_read(&bsp_rx_usart1, buf, cap);
+}
+
+void bsp_host_write(void *ctx, const uint8_t *buf, size_t len)
+{
+    (void)ctx;
+    bsp_usart_write(USART1_BASE, buf, len);
 }

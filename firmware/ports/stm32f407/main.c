@@ -21,7 +21,6 @@
 #include "twip_runtime.h"
 
 #define PWM_ARR 8399u /* 168 MHz / 8400 = 20 kHz */
-#define USART_BRR_921600_AT_84MHZ 0x5Bu
 #define ICM_WHO_AM_I 0xEAu
 #define BATTERY_DIVIDER 11u
 
@@ -234,18 +233,6 @@ static uint32_t hal_time_us(void *ctx)
     return bsp_clock_us();
 }
 
-static size_t hal_host_read(void *ctx, uint8_t *buf, size_t cap)
-{
-    (void)ctx;
-    return bsp_ring_read(&bsp_rx_usart1, buf, cap);
-}
-
-static void hal_host_write(void *ctx, const uint8_t *buf, size_t len)
-{
-    (void)ctx;
-    bsp_usart_write(USART1_BASE, buf, len);
-}
-
 static uint8_t reset_cause(void)
 {
     uint32_t csr = RCC_CSR;
@@ -275,7 +262,7 @@ static uint8_t reset_cause(void)
 }
 
 static const twip_hal_t HAL = {
-    hal_time_us, hal_host_read, hal_host_write, hal_imu_read, hal_encoders_read, hal_battery_mV, hal_pwm_write,
+    hal_time_us, bsp_host_read, bsp_host_write, hal_imu_read, hal_encoders_read, hal_battery_mV, hal_pwm_write,
 };
 
 int main(void)
@@ -284,10 +271,10 @@ int main(void)
     clock_init();
     RCC_AHB1ENR |= (1u << 0) | (1u << 1) | (1u << 4); /* GPIOA, GPIOB, GPIOE */
     RCC_APB1ENR |= (1u << 0) | (1u << 3);             /* TIM2, TIM5 */
-    RCC_APB2ENR |= (1u << 0) | RCC_APB2ENR_USART1EN | (1u << 8) | (1u << 12); /* TIM1, USART1, ADC1, SPI1 */
-    pin_af('A', 9u, 7u);
+    RCC_APB2ENR |= (1u << 0) | (1u << 8) | (1u << 12); /* TIM1, ADC1, SPI1 */
+    pin_af('A', 9u, 7u); /* the host link, USART1 */
     pin_af('A', 10u, 7u);
-    bsp_usart_init(USART1_BASE, USART_BRR_921600_AT_84MHZ);
+    bsp_host_link_init();
     bsp_systick_init();
     motors_init();
     encoders_init();
