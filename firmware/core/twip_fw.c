@@ -273,13 +273,18 @@ static void handle_param_get(twip_fw_t *fw, uint16_t id)
 }
 
 /* A HostHello while disarmed after a Command since reset: a new host session. The firmware restarts as
- * after a reset (reset cause SOFTWARE: DeviceInfo NO_HELLO and Event RESET go out first), except that
- * the count of Commands received keeps running, so a lockstep port's clock does not see it go back. */
+ * after a reset (reset cause SOFTWARE: DeviceInfo NO_HELLO and Event RESET go out first), except for
+ * what is not the session's: the count of Commands received keeps running (a lockstep port's clock must
+ * not see it go back), and the pitch estimate is kept (the robot did not move; arming needs it). */
 static void new_session(twip_fw_t *fw)
 {
     uint32_t commands = fw->commands_received;
+    float pitch_rad = fw->pitch_rad;
+    uint8_t pitch_valid = fw->pitch_valid;
     twip_fw_init(fw, fw->hal, fw->hal_ctx, TWIP_RESET_CAUSE_SOFTWARE, fw->device_id);
     fw->commands_received = commands;
+    fw->pitch_rad = pitch_rad;
+    fw->pitch_valid = pitch_valid;
 }
 
 static void handle_frame(twip_fw_t *fw, const twip_frame_t *frame)
