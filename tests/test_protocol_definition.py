@@ -12,7 +12,7 @@ from crccheck.crc import Crc32
 
 from twiplab import protocol
 from twiplab.protocol import generate
-from twiplab.protocol.definition import DefinitionError, load_definition
+from twiplab.protocol.definition import WRITABLE, DefinitionError, load_definition
 
 ROOT = Path(__file__).resolve().parents[1]
 TOML = ROOT / "protocols" / "twip.toml"
@@ -230,3 +230,94 @@ def test_the_c_runtime_in_protocols_is_the_generator_s_copy() -> None:
     assert names == ["twip_bytes.h", "twip_runtime.c", "twip_runtime.h"]
     for name in names:
         assert (ROOT / "protocols" / "c" / name).read_bytes() == (runtime / name).read_bytes()
+
+
+def _edited(tmp_path: Path, old: str, new: str) -> Path:
+    text = TOML.read_text()
+    assert old in text
+    edited = tmp_path / "twip.toml"
+    edited.write_text(text.replace(old, new, 1))
+    return edited
+
+
+TILT_PARAM = 'name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nmin = 0.1\nmax = 1.5\nwritable = "disarmed"\n'
+
+
+@pytest.mark.parametrize(
+    "policy",
+    [
+        'name = "tilt_limit"\nunit = "rad"\ndefault = 0.5\nmin = 0.2\nmax = 1.2\nwritable = "always"\n',
+        'name = "tilt_limit"\nunit = "rad"\ndefault = 0.7\nallowed = [0.35, 0.7]\nwritable = "never"\n',
+    ],
+)
+def test_a_parameter_s_domain_and_writability_stay_out_of_the_hash(tmp_path: Path, policy: str) -> None:
+    """The replay recordings and deployed boards depend on the hash: a device may tighten a parameter's
+    range or when it may be written without becoming incompatible; the generated tables still follow."""
+    edited = load_definition(_edited(tmp_path, TILT_PARAM, policy))
+    assert edited.protocol_hash == load_definition().protocol_hash == protocol.PROTOCOL_HASH
+    tilt = next(p for p in edited.params if p.name == "tilt_limit_rad")
+    c_source = generate.c_codec.render_source(edited)
+    row = next(line for line in c_source.splitlines() if line.startswith("    {TWIP_PARAM_TILT_LIMIT_RAD,"))
+    assert f"TWIP_PARAM_WRITABLE_{tilt.writable.upper()}" in row
+    renamed = load_definition(_edited(tmp_path, 'name = "tilt_limit"\n', 'name = "tilt_cutoff"\n'))
+    assert renamed.protocol_hash != protocol.PROTOCOL_HASH  # the id and name are the interface
+
+
+def _tilt(**keys: object) -> str:
+    """The tilt_limit parameter's TOML with these keys (None drops a key)."""
+    base: dict[str, object] = {"default": "0.7", "min": "0.1", "max": "1.5", "writable": '"disarmed"'}
+    base.update(keys)
+    return 'name = "tilt_limit"\nunit = "rad"\n' + "".join(
+        f"{k} = {v}\n" for k, v in base.items() if v is not None
+    )
+
+
+@pytest.mark.parametrize(
+    ("new", "complaint"),
+    [
+        (_tilt(min=None, max=None), "needs a domain"),
+        (_tilt(max="nan"), "finite"),
+        (_tilt(default="2.0"), "default"),
+        (_tilt(writable='"armed"'), "writable"),
+        (_tilt(writable=None), "writable"),
+        (_tilt(integer="true"), "whole"),
+        (_tilt(max="1.0", allowed="[0.7, 1.2]"), "outside min..max"),
+    ],
+)
+def test_a_parameter_without_a_sound_domain_is_refused(tmp_path: Path, new: str, complaint: str) -> None:
+    with pytest.raises(DefinitionError, match=f"param 4: .*{complaint}"):
+        load_definition(_edited(tmp_path, TILT_PARAM, new))
+
+
+def test_the_c_writable_codes_are_the_definition_s() -> None:
+    runtime = (ROOT / "protocols" / "c" / "twip_runtime.h").read_text()
+    codes = dict(re.findall(r"#define TWIP_PARAM_WRITABLE_([A-Z]+) (\d+)u", runtime))
+    assert codes == {name.upper(): str(i) for i, name in enumerate(WRITABLE)}
+
+
+def _spec_section(number: int) -> str:
+    readme = (ROOT / "protocols" / "README.md").read_text()
+    return readme.split(f"\n## {number}. ", 1)[1].split("\n## ", 1)[0]
+
+
+def _numbered_items(section: str) -> dict[int, str]:
+    items = re.split(r"\n(?=\d+\. )", "\n" + section)
+    return {int(m.group(1)): m.group(2) for item in items if (m := re.match(r"(\d+)\. (.*)", item, re.S))}
+
+
+def test_the_checklist_ticks_off_every_device_rule_and_names_only_real_ones() -> None:
+    """Section 14 states each device rule once; the checklist (section 17) names every one of them."""
+    rules = _numbered_items(_spec_section(14))
+    checklist = _numbered_items(_spec_section(17))
+    assert sorted(rules) == list(range(1, len(rules) + 1)) and len(rules) >= 12
+    assert sorted(checklist) == list(range(1, len(checklist) + 1))
+    cited: set[int] = set()
+    for text in checklist.values():
+        refs = re.findall(r"\((\d+(?:, \d+)*)(?:, section \d+)?\)\.?$", " ".join(text.split()))
+        cited |= {int(n) for ref in refs for n in ref.split(",") if n.strip()}
+    assert cited == set(rules)
+    device_rules = " ".join(" ".join(rules.values()).split())
+    for flag in protocol.StatusFlags:  # every status bit the host reads has its rule
+        assert flag.name in device_rules, flag.name
+    for name in ("WATCHDOG_TRIP", "TILT_LIMIT", "LOW_BATTERY", "ESTOP", "ARM_REFUSED", "ARMED", "DISARMED"):
+        assert f"Event {name}" in device_rules, name
