@@ -256,3 +256,21 @@ def test_arm_refused_is_sent_at_once_when_its_reason_changes_and_armed_onboard_s
     assert [(e.code, e.detail) for e in b.take_outbox() if isinstance(e, p.Event)] == [
         (p.EventCode.ARM_REFUSED, F.ARMED)
     ]
+
+
+def test_a_new_session_starts_with_the_stored_parameters_not_the_previous_hosts():
+    b = _board()
+    b.handle(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 250.0), 1)
+    b.handle(p.Command(0, 0, int(p.Mode.DISARMED), 2), 2)  # a host has been here
+    b.take_outbox()
+    b.handle(p.HostHello(p.PROTOCOL_HASH), 3)  # ... and left: the next one is a new session
+    infos = [m for m in b.take_outbox() if isinstance(m, p.DeviceInfo)]
+    assert [(i.handshake, i.reset_cause) for i in infos] == [
+        (p.Handshake.NO_HELLO, p.ResetCause.SOFTWARE),
+        (p.Handshake.MATCH, p.ResetCause.SOFTWARE),
+    ]
+    assert infos[-1].watchdog_timeout_ms == 100  # the experiment's device.watchdog_ms, not 250
+    b.handle(p.ParamGet(p.Param.WATCHDOG_TIMEOUT_MS), 4)
+    assert [m for m in b.take_outbox() if isinstance(m, p.ParamValue)] == [
+        p.ParamValue(p.Param.WATCHDOG_TIMEOUT_MS, 100.0, p.ParamStatus.OK)
+    ]

@@ -113,17 +113,24 @@ class SimulatedStm32:
         self._reset_done = False
         self.held = dev.hold_until_armed
         self._pending: list[tuple[float, p.Command, int]] = []
-        self.params = _param_defaults()
-        self.params[p.Param.WATCHDOG_TIMEOUT_MS] = float(exp.device.watchdog_ms)
-        self.params[p.Param.TELEMETRY_RATE_HZ] = float(exp.device.telemetry_rate_hz)
-        self.params[p.Param.TILT_LIMIT_RAD] = float(exp.device.tilt_cutoff_rad)
-        self.params[p.Param.GYRO_FULL_SCALE_DPS] = self.sensor_params.gyro_full_scale_dps
-        self.params[p.Param.ACCEL_FULL_SCALE_G] = self.sensor_params.accel_full_scale_g
+        self.params = self._stored_params()
         self.device_id = zlib.crc32(f"twiplab-simdevice-{dev.seed}".encode())
         self.onboard: Callable[[float, p.Telemetry], tuple[float, float]] | None = None
         self._boot(p.ResetCause.POWER_ON)
 
     # -- state --------------------------------------------------------------------------------------------
+
+    def _stored_params(self) -> dict[int, float]:
+        """The parameters after a reset: the definition's defaults with the experiment's device settings
+        (what this board has "stored")."""
+        exp = self.exp
+        params = _param_defaults()
+        params[p.Param.WATCHDOG_TIMEOUT_MS] = float(exp.device.watchdog_ms)
+        params[p.Param.TELEMETRY_RATE_HZ] = float(exp.device.telemetry_rate_hz)
+        params[p.Param.TILT_LIMIT_RAD] = float(exp.device.tilt_cutoff_rad)
+        params[p.Param.GYRO_FULL_SCALE_DPS] = self.sensor_params.gyro_full_scale_dps
+        params[p.Param.ACCEL_FULL_SCALE_G] = self.sensor_params.accel_full_scale_g
+        return params
 
     def _boot(self, cause: int) -> None:
         self.boot_t = self.t
@@ -254,6 +261,7 @@ class SimulatedStm32:
         """A new host after the previous one left: the firmware restarts, the robot is set up at x0."""
         self.x = [float(v) for v in self.exp.plant.x0]
         self.held = self.exp.device.sim.hold_until_armed
+        self.params = self._stored_params()  # what the previous host set does not outlive its session
         self.resets += 1
         self._boot(p.ResetCause.SOFTWARE)
 
