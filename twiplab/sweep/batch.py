@@ -142,9 +142,52 @@ def simulate_batch(
 
 
 def _coefficients(params: Sequence[TwipParameters]) -> Coefficients:
-    cs = [Coefficients.from_parameters(p) for p in params]
+    """One plant per run: n1..n4 as arrays over the runs (plain numbers when every run has the same plant:
+    they broadcast alike, and a fallen run then costs nothing to drop)."""
+    distinct = {p: Coefficients.from_parameters(p) for p in set(params)}
+    if len(distinct) == 1:
+        return next(iter(distinct.values()))
+    cs = [distinct[p] for p in params]
     arrays: list[Any] = [np.array([getattr(c, f) for c in cs]) for f in ("n1", "n2", "n3", "n4")]
-    return Coefficients(*arrays)  # one plant per run: the coefficients broadcast as arrays
+    return Coefficients(*arrays)
+
+
+def _keep_coefficients(c: Coefficients, keep: np.ndarray) -> Coefficients:
+    if not isinstance(c.n1, np.ndarray):
+        return c
+    return Coefficients(c.n1[keep], c.n2[keep], c.n3[keep], c.n4[keep])  # type: ignore[index]
+
+
+class _Figures:
+    """The outcome figures of the runs still in the arrays, accumulated sample by sample in place
+    (analysis.summarise's definitions), and written to the per-run results when a run leaves the arrays."""
+
+    def __init__(self, m: int, band: np.ndarray) -> None:
+        self.band = band  # |θ| beyond this is outside the settling band
+        self.peak_theta = np.zeros(m)
+        self.peak_u = np.zeros(m)
+        self.ubound = np.zeros(m)
+        self.last_sign = np.zeros(m)
+        self.changes = np.zeros(m)
+        self.saturated = np.zeros(m)
+        self.reach = np.full(m, np.nan)
+        self.last_outside = np.full(m, -1)
+        self.unreached = np.ones(m, dtype=bool)
+        self.abs_x3 = np.empty(m)
+        self.flag = np.empty(m, dtype=bool)
+        self.scratch = np.empty(m)
+
+    ARRAYS = ("band", "peak_theta", "peak_u", "ubound", "last_sign", "changes", "saturated", "reach",
+              "last_outside", "unreached", "abs_x3", "flag", "scratch")  # fmt: skip
+    RESULTS = ("peak_theta", "peak_u", "ubound", "changes", "saturated", "reach", "last_outside")
+
+    def keep(self, keep: np.ndarray) -> None:
+        for name in self.ARRAYS:
+            setattr(self, name, getattr(self, name)[keep])
+
+    def store(self, into: dict[str, np.ndarray], runs: np.ndarray, which: np.ndarray | slice) -> None:
+        for name in self.RESULTS:
+            into[name][runs] = getattr(self, name)[which]
 
 
 def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool) -> BatchResult:
@@ -158,16 +201,20 @@ def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool
     dist = exp.disturbance
     tau_B = dist.tau_B_expr if dist.active else None
     tau_W = dist.tau_W_expr if dist.active else None
-    f = plant_derivative(_coefficients([r.plant.plant.params for r in runs]), tau_B, tau_W, arrays=True)
+    coefficients = _coefficients([r.plant.plant.params for r in runs])
+    f = plant_derivative(coefficients, tau_B, tau_W, arrays=True)
     for r in runs:
         r.controller.reset()
     ctrl: Any = _stack_controllers([r.controller for r in runs])  # steps arrays of runs
+    smc = isinstance(ctrl, SlidingModeController)  # the others have no σ (no reaching time)
     lim = np.array(
         [math.inf if r.plant.plant.torque_limit_Nm is None else r.plant.plant.torque_limit_Nm for r in runs]
     )
+    limited = bool(np.isfinite(lim).any())
+    neg_lim = -lim
     x0 = np.array([r.plant.plant.x0 for r in runs], dtype=float).reshape(m_all, 4)
     x1, x2, x3, x4 = (x0[:, i].copy() for i in range(4))
-    x_d = np.asarray(exp.reference.x_d, dtype=float)
+    x_d = tuple(float(v) for v in exp.reference.x_d)
     sigma_threshold = exp.analysis.sigma_threshold
     band = exp.analysis.settle_fraction * np.abs(x0[:, 2])
     band[band == 0.0] = exp.analysis.settle_fraction
@@ -176,75 +223,76 @@ def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool
     active = np.arange(m_all)  # the runs still in the arrays (indices into runs)
     m = m_all
     fell_at = np.full(m_all, np.nan)
-    reach = np.full(m_all, np.nan)
-    last_outside = np.full(m_all, -1)
-    peak_theta = np.zeros(m_all)
-    peak_u = np.zeros(m_all)
-    ubound = np.zeros(m_all)
-    last_sign = np.zeros(m_all)
-    changes = np.zeros(m_all)
-    saturated = np.zeros(m_all)
+    results = {name: np.zeros(m_all) for name in _Figures.RESULTS}
+    acc = _Figures(m_all, band)
     xs = np.full((m_all, n, 4), np.nan) if record else None
     for k in range(n):
         t = k * dt
         out = ctrl.step(t, x1, x2, x3, x4)
-        u_cmd = np.broadcast_to(np.asarray(out[0], dtype=float), (m,))
-        u = np.minimum(np.maximum(u_cmd, -lim), lim)
-        # outcome figures of sample k (analysis.summarise's definitions, accumulated)
+        u_cmd = out[0] if np.ndim(out[0]) else np.full(m, float(out[0]))  # (none: a plain 0)
+        # the outcome figures of sample k, in place
         if xs is not None:
             xs[active, k] = np.stack([x1, x2, x3, x4], axis=1)
-        peak_theta[active] = np.maximum(peak_theta[active], np.abs(x3))
-        peak_u[active] = np.maximum(peak_u[active], np.abs(u))
-        saturated[active] += np.abs(u_cmd) > lim
-        sigma = np.broadcast_to(np.asarray(out[1], dtype=float), (m,))
-        newly = np.isnan(reach[active]) & (np.abs(sigma) < sigma_threshold)
-        if newly.any():
-            reach[active[newly]] = t
-        outside = np.abs(x3) > band[active]
-        last_outside[active[outside]] = k
+        abs_x3 = np.abs(x3, out=acc.abs_x3)
+        np.maximum(acc.peak_theta, abs_x3, out=acc.peak_theta)
+        np.copyto(acc.last_outside, k, where=np.greater(abs_x3, acc.band, out=acc.flag))
+        if limited:
+            u = np.minimum(np.maximum(u_cmd, neg_lim), lim)
+            acc.saturated += np.greater(np.abs(u_cmd, out=acc.scratch), lim, out=acc.flag)
+        else:
+            u = u_cmd
+        np.maximum(acc.peak_u, np.abs(u, out=acc.scratch), out=acc.peak_u)
+        if smc:
+            hit = np.less(np.abs(out[1], out=acc.scratch), sigma_threshold, out=acc.flag)
+            hit &= acc.unreached
+            if hit.any():
+                acc.reach[hit] = t
+                acc.unreached &= ~hit
         s = np.sign(u)
-        prev = last_sign[active]
-        changes[active] += (s != 0) & (prev != 0) & (s != prev)
-        last_sign[active] = np.where(s != 0, s, prev)
+        acc.changes += np.less(np.multiply(s, acc.last_sign, out=acc.scratch), 0.0, out=acc.flag)
+        np.copyto(acc.last_sign, s, where=np.not_equal(s, 0.0, out=acc.flag))
         if t >= window_start:
             e = np.sqrt((x1 - x_d[0]) ** 2 + (x2 - x_d[1]) ** 2 + (x3 - x_d[2]) ** 2 + (x4 - x_d[3]) ** 2)
-            ubound[active] = np.maximum(ubound[active], e)
+            np.maximum(acc.ubound, e, out=acc.ubound)
         ts = t
         for _ in range(sub):
             x1, x2, x3, x4 = rk4_step(f, ts, h, x1, x2, x3, x4, u)
             ts += h
-        down = ~(np.abs(x3) <= FALLEN_PITCH_RAD)  # NaN (diverged) counts as fallen
-        if down.any():
+        up = np.less_equal(np.abs(x3, out=acc.scratch), FALLEN_PITCH_RAD, out=acc.flag)
+        if not up.all():  # NaN (diverged) counts as fallen
+            down = ~up
             fell_at[active[down]] = t
-            keep = np.flatnonzero(~down)
+            acc.store(results, active[down], down)
+            keep = np.flatnonzero(up)
+            active = active[keep]
+            acc.keep(keep)
             if not keep.size:
-                active = keep
                 break
             ctrl = _take(ctrl, keep, m)
-            active = active[keep]
-            x1, x2, x3, x4, lim = x1[keep], x2[keep], x3[keep], x4[keep], lim[keep]
+            x1, x2, x3, x4, lim, neg_lim = x1[keep], x2[keep], x3[keep], x4[keep], lim[keep], neg_lim[keep]
             m = len(active)
-            f = plant_derivative(
-                _coefficients([runs[int(i)].plant.plant.params for i in active]), tau_B, tau_W, arrays=True
-            )
+            coefficients = _keep_coefficients(coefficients, keep)
+            f = plant_derivative(coefficients, tau_B, tau_W, arrays=True)
+    acc.store(results, active, slice(None))
     final_pitch = np.full(m_all, np.nan)
     final_pitch[active] = x3
     fell = ~np.isnan(fell_at)
     samples = np.where(fell, np.rint(np.nan_to_num(fell_at) / dt) + 1, n)
     duration = np.maximum((samples - 1) * dt, dt)
+    last_outside = results["last_outside"]
     settle = np.where(last_outside < 0, 0.0, (last_outside + 1) * dt)
     settle = np.where(last_outside + 1 >= n, np.nan, settle)
     outcomes = {
         "balanced": ~fell & (np.abs(final_pitch) < balanced_pitch_rad),
         "fell": fell,
         "fell_at_s": fell_at,
-        "reaching_time_s": reach,
+        "reaching_time_s": results["reach"],
         "settling_time_s": np.where(fell, np.nan, settle),
-        "peak_abs_pitch_rad": peak_theta,
-        "peak_abs_u_Nm": peak_u,
-        "ultimate_bound_error_norm": np.where(fell, np.nan, ubound),
-        "u_sign_changes_per_s": changes / duration,
-        "saturation_fraction": saturated / samples,
+        "peak_abs_pitch_rad": results["peak_theta"],
+        "peak_abs_u_Nm": results["peak_u"],
+        "ultimate_bound_error_norm": np.where(fell, np.nan, results["ubound"]),
+        "u_sign_changes_per_s": results["changes"] / duration,
+        "saturation_fraction": results["saturated"] / samples,
         "final_pitch_rad": final_pitch,
     }
     return BatchResult(outcomes, np.arange(n) * dt if record else None, xs)

@@ -47,22 +47,18 @@ def chunks_of(sweep: ResolvedSweep) -> list[range]:
 _CONTROLLERS: dict[str, Controller] = {}
 
 
-def _controller(design: Any) -> Controller:
-    """The design's controller; designs are shared by many runs, and a design solves Riccati/Lyapunov."""
-    key = json.dumps({k: design.resolved()[k] for k in ("plant", "controller", "reference")}, sort_keys=True)
-    ctrl = _CONTROLLERS.get(key)
-    if ctrl is None:
-        if len(_CONTROLLERS) > 1024:
-            _CONTROLLERS.clear()
-        ctrl = _CONTROLLERS[key] = make_controller(design)
-    return copy.copy(ctrl)  # each run its own state (PID integral)
-
-
 def runs_of(sweep: ResolvedSweep, indices: Sequence[int]) -> list[Run]:
+    """The closed loops of the given runs; runs of one design share its controller (each run its own copy,
+    for the PID's integral)."""
     runs = []
     for i in indices:
-        plant, design = sweep.experiments(i)
-        runs.append(Run(plant, _controller(design)))
+        key = sweep.design_key(i)
+        ctrl = _CONTROLLERS.get(key)
+        if ctrl is None:
+            if len(_CONTROLLERS) > 1024:
+                _CONTROLLERS.clear()
+            ctrl = _CONTROLLERS[key] = make_controller(sweep.experiments(i)[1])
+        runs.append(Run(sweep.plant_experiment(i), copy.copy(ctrl)))
     return runs
 
 

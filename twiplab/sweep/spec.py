@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -228,13 +229,32 @@ class ResolvedSweep:
     points: list[tuple[Any, ...]]  # one tuple of axis values per run
     draws: list[int]  # the random draw of each run (0 without random axes)
     paths: list[list[str | int]] = field(default_factory=list)
+    # the base's sections no axis touches, built once per process (not pickled: rebuilt by a worker)
+    _untouched: dict[str, Any] | None = field(default=None, repr=False, compare=False)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_untouched": None}
 
     @property
     def columns(self) -> list[str]:
         return [a.column for a in self.spec.axes]
 
+    @property
+    def mismatched(self) -> bool:
+        """Whether some axis applies to the plant only (the controller is then designed on another model)."""
+        return any(a.applies_to == "plant" for a in self.spec.axes)
+
+    @property
+    def touched(self) -> set[str]:
+        """The experiment's sections some axis sets."""
+        return {str(p[0]) for p in self.paths}
+
     def experiment_data(self, run: int, *, design: bool = False) -> dict[str, Any]:
-        data = copy.deepcopy(self.base_data)
+        """The resolved data of one run's experiment (``design``: without the ``applies_to: plant`` axes).
+        Sections no axis touches are the base's own objects (not copies): do not modify them."""
+        data = dict(self.base_data)
+        for name in self.touched:
+            data[name] = copy.deepcopy(self.base_data[name])
         for axis, path, value in zip(self.spec.axes, self.paths, self.points[run], strict=True):
             if design and axis.applies_to == "plant":
                 continue
@@ -244,11 +264,28 @@ class ResolvedSweep:
     def experiments(self, run: int) -> tuple[Experiment, Experiment]:
         """(plant, design) experiments of one run: the plant runs with every axis applied; the controller
         is designed on ``design``'s model (without the ``applies_to: plant`` axes)."""
-        where = f"{self.source} (run {run})"
-        plant = build_experiment(self.experiment_data(run), where)
-        if not any(a.applies_to == "plant" for a in self.spec.axes):
+        plant = self.plant_experiment(run)
+        if not self.mismatched:
             return plant, plant
-        return plant, build_experiment(self.experiment_data(run, design=True), where)
+        return plant, self._build(self.experiment_data(run, design=True), run)
+
+    def plant_experiment(self, run: int) -> Experiment:
+        """The experiment one run simulates (every axis applied)."""
+        return self._build(self.experiment_data(run), run)
+
+    def _build(self, data: dict[str, Any], run: int) -> Experiment:
+        where = f"{self.source} (run {run})"
+        if self._untouched is None:
+            base = build_experiment(self.base_data, self.source)
+            self._untouched = {k: getattr(base, k) for k in self.base_data if k not in self.touched}
+        return build_experiment(data, where, self._untouched)
+
+    def design_key(self, run: int) -> str:
+        """What the controller of a run is made from (:func:`twiplab.control.factory.make_controller`
+        reads the model's parameters, the controller section and the reference, nothing else of the
+        experiment): runs with equal keys share one design (a design solves Riccati/Lyapunov)."""
+        data = self.experiment_data(run, design=True)
+        return json.dumps([data["plant"]["params"], data["controller"], data["reference"]], sort_keys=True)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -269,15 +306,23 @@ class ResolvedSweep:
 _SECTIONS: dict[tuple[str, str], Any] = {}
 
 
-def build_experiment(data: dict[str, Any], source: str) -> Experiment:
+@functools.cache
+def _experiment_hints() -> dict[str, Any]:
+    return get_type_hints(Experiment)
+
+
+def build_experiment(data: dict[str, Any], source: str, built: dict[str, Any] | None = None) -> Experiment:
     """An experiment from resolved data, as the strict loader builds it, with each section built once per
-    distinct content (a sweep's runs share most sections; building one costs a millisecond)."""
-    hints = get_type_hints(Experiment)
+    distinct content (a sweep's runs share most sections; building one costs a millisecond). ``built``:
+    sections already built from ``data`` (by name), taken as they are."""
+    hints = _experiment_hints()
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(Experiment):
         if not f.init or f.name not in data or f.name in ("source", "text"):
             continue
-        if dataclasses.is_dataclass(hints[f.name]):
+        if built is not None and f.name in built:
+            kwargs[f.name] = built[f.name]
+        elif dataclasses.is_dataclass(hints[f.name]):
             key = (f.name, json.dumps(data[f.name], sort_keys=True))
             section = _SECTIONS.get(key)
             if section is None:
