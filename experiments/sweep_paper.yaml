@@ -10,4 +10,3 @@ axes:
     values: [null, 1.0, 0.6, 0.4]
   - key: controller.type
     values: [smc, lqr, pid]
-balanced_pitch_rad: 0.05

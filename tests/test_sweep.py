@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from distributed import LocalCluster
+from distributed.diagnostics.plugin import SchedulerPlugin
 
 from tests.conftest import EXPERIMENTS, ROOT, run_cli
 from twiplab.config import load_experiment
@@ -20,6 +24,7 @@ from twiplab.control.factory import make_controller
 from twiplab.log import read_log
 from twiplab.sim import simulate
 from twiplab.sweep.batch import Run, simulate_batch
+from twiplab.sweep.run import run_sweep
 from twiplab.sweep.spec import load_sweep
 
 NOMINAL = EXPERIMENTS / "paper_sim_nominal.yaml"
@@ -99,6 +104,35 @@ def test_a_fallen_run_stops_being_integrated():
     k = int(round(batch.outcomes["fell_at_s"][1] * 1000))
     assert np.isfinite(batch.x[1, k]).all() and np.isnan(batch.x[1, k + 1 :]).all()
     assert np.isfinite(batch.x[0]).all()
+
+
+@pytest.mark.parametrize("balanced_pitch_rad", [0.05, 0.2])
+def test_twiplab_sim_and_the_batch_judge_balanced_by_the_experiments_analysis_key(balanced_pitch_rad):
+    given = f"analysis.balanced_pitch_rad={balanced_pitch_rad}"
+    exps = [
+        load_experiment(NOMINAL, [f"plant.x0=[0.02, 0, {th}, 0]", f"simulation.duration_s={d}",
+                                  "controller.switching=tanh", given])
+        for th, d in ((0.6, 0.5), (0.6, 1.0), (1.0, 1.0), (1.0, 0.3))
+    ]  # fmt: skip
+    batch, singles = _compare(exps)
+    judged = [bool(r.summary["balanced"]) for r in singles]
+    assert batch.outcomes["balanced"].tolist() == judged
+    # |θ(end)| is 0.076, 0.045, 0.164 and 1.06 rad (fell): the threshold decides the first and the third
+    assert judged == (
+        [False, True, False, False] if balanced_pitch_rad == 0.05 else [True, True, True, False]
+    )
+
+
+def test_the_older_sweep_key_balanced_pitch_rad_sets_the_experiments(tmp_path):
+    sweep = load_sweep(
+        _sweep_file(tmp_path, "axes:\n  - key: plant.x0[2]\n    values: [0.2]\nbalanced_pitch_rad: 0.2\n")
+    )
+    assert sweep.plant_experiment(0).analysis.balanced_pitch_rad == 0.2
+    assert sweep.to_json()["base_experiment"]["analysis"]["balanced_pitch_rad"] == 0.2
+    swept = load_sweep(
+        _sweep_file(tmp_path, "axes:\n  - key: analysis.balanced_pitch_rad\n    values: [0.1, 0.3]\n")
+    )
+    assert [swept.plant_experiment(i).analysis.balanced_pitch_rad for i in (0, 1)] == [0.1, 0.3]
 
 
 def test_design_model_vs_plant_mismatch(tmp_path):
@@ -234,6 +268,10 @@ def test_a_directory_of_another_sweep_is_refused_unless_forced(tmp_path):
         ("axes:\n  - key: plant.x0[2]\n    range: {start: 0, stop: 1}\n", "axes[0].range"),
         ("axes:\n  - key: controller.rate_hz\n    values: [1000, -5]\n", "axes[0] (controller.rate_hz = -5)"),
         ("axes:\n  - key: plant.x0[2]\n    lattice: {low: 0, high: 1}\n", "axes[0].lattice"),
+        (
+            "axes:\n  - key: plant.x0[2]\n    values: [0.2]\nbalanced_pitch_rad: 2\n",
+            "analysis.balanced_pitch_rad",
+        ),
     ],
 )
 def test_bad_sweep_files_are_one_line_exit_2_and_nothing_written(tmp_path, body, key):
@@ -274,3 +312,65 @@ def test_the_paper_sweeps_load():
     mismatch = load_sweep(EXPERIMENTS / "sweep_mismatch.yaml")
     assert {a.applies_to for a in mismatch.spec.axes if a.key.startswith("plant.params")} == {"plant"}
     assert os.fspath(ROOT)  # the sweep files live in the repository's experiments/
+
+
+class _ChunkWatch(SchedulerPlugin):
+    """A scheduler plugin (the LocalCluster's scheduler runs in this process): which worker each sweep
+    chunk task is processing on, and where its result ended up; ``started`` is set when a chunk task is
+    first reported processing on a worker."""
+
+    def __init__(self, scheduler) -> None:
+        super().__init__()
+        self.scheduler = scheduler
+        self.started = threading.Event()
+        self.first: tuple[str, str] | None = None  # (task key, worker address)
+        self.done_on: dict[str, set[str]] = {}
+
+    def transition(self, key, start, finish, *args, **kwargs) -> None:
+        if not str(key).startswith("compute_chunk"):
+            return
+        ts = self.scheduler.tasks.get(key)
+        if ts is None:
+            return
+        if finish == "processing" and ts.processing_on is not None and self.first is None:
+            self.first = (str(key), ts.processing_on.address)
+            self.started.set()
+        if finish == "memory":
+            self.done_on[str(key)] = {ws.address for ws in ts.who_has}
+
+
+def test_a_lost_workers_chunk_is_recomputed(tmp_path):
+    """A real two-worker LocalCluster; as soon as the scheduler reports a chunk processing on a worker, that
+    worker's process is SIGKILLed. The chunk is computed again elsewhere and the sweep completes with every
+    row exactly once, identical to the local run's rows."""
+    spec_path = _sweep_file(tmp_path, SMALL.replace("chunk_runs: 3", "chunk_runs: 2"))
+    sweep = load_sweep(spec_path)
+    run_sweep(sweep, tmp_path / "local", workers=1, progress=io.StringIO())
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        watch = _ChunkWatch(cluster.scheduler)
+        cluster.scheduler.add_plugin(watch, name="chunk-watch")
+        failure: list[BaseException] = []
+
+        def sweep_on_the_cluster() -> None:
+            try:
+                run_sweep(sweep, tmp_path / "dask", cluster=cluster.scheduler_address, progress=io.StringIO())
+            except BaseException as exc:  # reported by the test thread
+                failure.append(exc)
+
+        runner = threading.Thread(target=sweep_on_the_cluster)
+        runner.start()
+        try:
+            assert watch.started.wait(timeout=180), "no chunk was ever processing on a worker"
+            assert watch.first is not None
+            key, address = watch.first
+            pid = cluster.scheduler.workers[address].pid
+            assert pid not in (os.getpid(), 0)
+            os.kill(pid, signal.SIGKILL)  # a worker process this test's LocalCluster started
+        finally:
+            runner.join(timeout=300)
+        assert not runner.is_alive(), "the sweep did not complete after a worker was lost"
+    assert not failure, failure
+    assert watch.done_on[key] and address not in watch.done_on[key]  # that chunk was computed again elsewhere
+    rows = _rows(tmp_path / "dask")
+    assert [r["run"] for r in rows] == list(range(len(sweep.points)))  # every row exactly once
+    assert rows == _rows(tmp_path / "local")

@@ -7,6 +7,16 @@ from typing import Any
 
 import numpy as np
 
+FALLEN_PITCH_RAD = math.pi / 2  # |θ| beyond this: the robot fell
+
+
+def is_balanced(peak_abs_pitch_rad: Any, final_pitch_rad: Any, balanced_pitch_rad: float | Any) -> Any:
+    """Balanced: |θ| never beyond π/2 (the peak over the run) and |θ(end)| below ``balanced_pitch_rad``
+    (``analysis.balanced_pitch_rad``). NaN (a diverged run) is not balanced. On floats or arrays of runs."""
+    return (np.asarray(peak_abs_pitch_rad) <= FALLEN_PITCH_RAD) & (
+        np.abs(np.asarray(final_pitch_rad)) < balanced_pitch_rad
+    )
+
 
 def reaching_time(t: np.ndarray, sigma: np.ndarray, threshold: float) -> float:
     """First time |σ| falls below ``threshold`` (NaN if never, or if σ is not defined)."""
@@ -59,19 +69,26 @@ def summarise(
     *,
     sigma_threshold: float = 0.05,
     settle_fraction: float = 0.02,
+    balanced_pitch_rad: float = 0.05,
+    x_final: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The figures every command prints and ``summary.json`` holds (SI units, names carry the unit)."""
+    """The figures every command prints and ``summary.json`` holds (SI units, names carry the unit).
+    ``x_final``: the state after the last sample (default: the last sample), judged for ``balanced``."""
     x_d = np.zeros(4) if x_d is None else np.asarray(x_d, dtype=float)
     e = x - x_d
     changes, rms_du = chattering(t, u)
+    peak_pitch = float(np.max(np.abs(x[:, 2]))) if t.size else math.nan
+    final_pitch = float(x_final[2] if x_final is not None else x[-1, 2]) if t.size else math.nan
     return {
+        "balanced": bool(is_balanced(max(peak_pitch, abs(final_pitch)), final_pitch, balanced_pitch_rad)),
+        "balanced_pitch_rad": balanced_pitch_rad,
         "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
         "samples": int(t.size),
         "reaching_time_s": reaching_time(t, sigma, sigma_threshold),
         "sigma_threshold": sigma_threshold,
         "settling_time_s": settling_time(t, x[:, 2], settle_fraction),
         "settle_fraction": settle_fraction,
-        "peak_abs_pitch_rad": float(np.max(np.abs(x[:, 2]))) if t.size else math.nan,
+        "peak_abs_pitch_rad": peak_pitch,
         "peak_abs_u_Nm": float(np.max(np.abs(u))) if t.size else math.nan,
         "rms_u_Nm": float(np.sqrt(np.mean(u**2))) if t.size else math.nan,
         "final_state_norm": float(np.linalg.norm(x[-1])) if t.size else math.nan,
@@ -87,7 +104,12 @@ def format_summary(summary: dict[str, Any]) -> str:
             return "n/a" if math.isnan(v) else f"{v:.{digits}g}{unit}"
         return f"{v}{unit}"
 
-    lines = [
+    lines = []
+    if "balanced" in summary:
+        within = f(summary["balanced_pitch_rad"], " rad")
+        verdict = "yes" if summary["balanced"] else "no"
+        lines.append(f"  balanced (|θ| never beyond π/2, |θ(end)| < {within}): {verdict}")
+    lines += [
         f"  reaching time of σ (|σ| < {summary['sigma_threshold']:g}): {f(summary['reaching_time_s'], ' s')}",
         f"  settling time of θ ({summary['settle_fraction'] * 100:g}% band):  "
         f"{f(summary['settling_time_s'], ' s')}",

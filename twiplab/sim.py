@@ -169,6 +169,8 @@ def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult
         np.asarray(exp.reference.x_d),
         sigma_threshold=a.sigma_threshold,
         settle_fraction=a.settle_fraction,
+        balanced_pitch_rad=a.balanced_pitch_rad,
+        x_final=result.x_final,
     )
     result.summary["final_state_norm"] = float(np.linalg.norm(result.x_final))
     result.summary["controller"] = ctrl.kind

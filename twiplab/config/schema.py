@@ -269,6 +269,9 @@ class AnalysisConfig(_Section):
     settle_fraction: float = setting(
         0.02, unit_interval_open_low(), "settled: |θ| within this fraction of |θ(0)|"
     )
+    balanced_pitch_rad: float = setting(
+        0.05, positive(math.pi / 2), "balanced: |θ| never beyond π/2 and |θ(end)| below this, rad"
+    )
 
 
 @dataclass(frozen=True)

@@ -23,12 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from twiplab.analysis import FALLEN_PITCH_RAD, is_balanced
 from twiplab.config import Experiment
 from twiplab.control import Controller, LqrController, NoController, PidController, SlidingModeController
 from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, TwipParameters
-
-FALLEN_PITCH_RAD = math.pi / 2
 
 OUTCOME_COLUMNS = (
     "balanced",
@@ -112,10 +111,9 @@ class BatchResult:
     x: np.ndarray | None = None  # (runs, N, 4), NaN after a run fell
 
 
-def simulate_batch(
-    runs: Sequence[Run], *, balanced_pitch_rad: float = 0.05, record: bool = False
-) -> BatchResult:
-    """Run every closed loop; runs are grouped (:func:`group_key`) and each group is one vectorised loop."""
+def simulate_batch(runs: Sequence[Run], *, record: bool = False) -> BatchResult:
+    """Run every closed loop; runs are grouped (:func:`group_key`) and each group is one vectorised loop.
+    A run is balanced by :func:`twiplab.analysis.is_balanced` with its ``analysis.balanced_pitch_rad``."""
     n_runs = len(runs)
     outcomes = {name: np.full(n_runs, np.nan) for name in OUTCOME_COLUMNS}
     outcomes["balanced"] = np.zeros(n_runs, dtype=bool)
@@ -126,7 +124,7 @@ def simulate_batch(
     t_rec: np.ndarray | None = None
     x_rec: np.ndarray | None = None
     for members in groups.values():
-        res = _simulate_group([runs[i] for i in members], balanced_pitch_rad, record)
+        res = _simulate_group([runs[i] for i in members], record)
         idx = np.array(members)
         for name in OUTCOME_COLUMNS:
             outcomes[name][idx] = res.outcomes[name]
@@ -190,7 +188,7 @@ class _Figures:
             into[name][runs] = getattr(self, name)[which]
 
 
-def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool) -> BatchResult:
+def _simulate_group(runs: Sequence[Run], record: bool) -> BatchResult:
     exp = runs[0].plant
     m_all = len(runs)
     rate = exp.controller.rate_hz
@@ -274,6 +272,7 @@ def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool
             coefficients = _keep_coefficients(coefficients, keep)
             f = plant_derivative(coefficients, tau_B, tau_W, arrays=True)
     acc.store(results, active, slice(None))
+    balanced_pitch_rad = np.array([r.plant.analysis.balanced_pitch_rad for r in runs])
     final_pitch = np.full(m_all, np.nan)
     final_pitch[active] = x3
     fell = ~np.isnan(fell_at)
@@ -283,7 +282,7 @@ def _simulate_group(runs: Sequence[Run], balanced_pitch_rad: float, record: bool
     settle = np.where(last_outside < 0, 0.0, (last_outside + 1) * dt)
     settle = np.where(last_outside + 1 >= n, np.nan, settle)
     outcomes = {
-        "balanced": ~fell & (np.abs(final_pitch) < balanced_pitch_rad),
+        "balanced": ~fell & is_balanced(results["peak_theta"], final_pitch, balanced_pitch_rad),
         "fell": fell,
         "fell_at_s": fell_at,
         "reaching_time_s": results["reach"],

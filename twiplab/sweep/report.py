@@ -52,6 +52,12 @@ def _label(v: Any) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
+def _balanced_pitch_rad(meta: dict[str, Any]) -> float:
+    """The base experiment's analysis.balanced_pitch_rad (a sweep of an older version: its own key)."""
+    base = meta.get("base_experiment", {}).get("analysis", {}).get("balanced_pitch_rad")
+    return float(base if base is not None else meta.get("sweep", {}).get("balanced_pitch_rad", 0.05))
+
+
 def write_sweep_report(out: Path, *, x_axis: str | None = None, y_axis: str | None = None) -> list[Path]:
     import matplotlib
 
@@ -85,7 +91,7 @@ def write_sweep_report(out: Path, *, x_axis: str | None = None, y_axis: str | No
     fig, panels = plt.subplots(1, len(controllers), figsize=(4.2 * len(controllers) + 1, 3.6), squeeze=False)
     summary = [f"# Sweep {meta.get('sweep', {}).get('name') or meta.get('source', out)}", "",
                f"{len(balanced)} runs; balanced: |θ| never beyond π/2 and |θ(end)| below "
-               f"{meta.get('sweep', {}).get('balanced_pitch_rad', 0.05):g} rad.", "",
+               f"{_balanced_pitch_rad(meta):g} rad (analysis.balanced_pitch_rad).", "",
                f"| controller | runs | balanced | critical {x_axis} (first not balanced) per {y_axis} |",
                "|---|---|---|---|"]  # fmt: skip
     critical_lines = []

@@ -65,7 +65,7 @@ def runs_of(sweep: ResolvedSweep, indices: Sequence[int]) -> list[Run]:
 def compute_chunk(sweep: ResolvedSweep, start: int, stop: int) -> dict[str, list[Any]]:
     """One chunk's rows (a plain picklable table): what a worker process or Dask task computes."""
     indices = range(start, stop)
-    res = simulate_batch(runs_of(sweep, indices), balanced_pitch_rad=sweep.spec.balanced_pitch_rad)
+    res = simulate_batch(runs_of(sweep, indices))
     rows: dict[str, list[Any]] = {"run": list(indices)}
     for j, col in enumerate(sweep.columns):
         rows[col] = [_cell(sweep.points[i][j]) for i in indices]

@@ -18,7 +18,10 @@
         template: "{value}*(abs(x4)/40)"  # an expression key: the value replaces {value}
     draws: 200                          # random draws (each combined with every grid point)
     seed: 1
-    balanced_pitch_rad: 0.05            # balanced: |θ| never beyond π/2 and |θ(end)| below this
+
+"Balanced" is the experiment's ``analysis.balanced_pitch_rad`` (as for ``twiplab sim``): set it in the base
+experiment, or sweep it as an axis. A top-level ``balanced_pitch_rad:`` (sweep files of an older version)
+still works: it sets the base experiment's ``analysis.balanced_pitch_rad``.
 
 Grid axes form a Cartesian product; the random axes' ``draws`` samples (seeded) are combined with every
 grid point. Loading is strict, as for experiments: an unknown key (in the file or an axis naming a key
@@ -159,7 +162,6 @@ class SweepSpec:
     description: str = ""
     draws: int = 0  # samples of the random axes
     seed: int = 0
-    balanced_pitch_rad: float = 0.05
     chunk_runs: int = 200  # runs per task (a worker's unit of work)
 
     def __post_init__(self) -> None:
@@ -176,11 +178,11 @@ class SweepSpec:
             raise _refuse("draws", "random axes need draws >= 1")
         if not random_axes and self.draws:
             raise _refuse("draws", "draws without a random axis (uniform, normal, latin)")
-        if not (0 < self.balanced_pitch_rad < math.pi / 2):
-            raise _refuse("balanced_pitch_rad", f"must be in (0, π/2), got {self.balanced_pitch_rad}")
         if self.chunk_runs < 1:
             raise _refuse("chunk_runs", "must be at least 1")
 
+
+MOVED_KEY = "balanced_pitch_rad"  # now the experiment's analysis.balanced_pitch_rad
 
 _PATH_ITEM = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
 
@@ -360,6 +362,7 @@ def load_sweep(path: str | Path) -> ResolvedSweep:
         raise ConfigError(source, "", "not a sweep YAML file") from None
     except yaml.YAMLError as exc:
         raise ConfigError(source, "", f"not valid YAML: {str(exc).splitlines()[0]}") from None
+    moved = data.pop(MOVED_KEY, None) if isinstance(data, dict) else None
     spec = load_dataclass(SweepSpec, data, source)
     base_path = p.parent / spec.base
     try:
@@ -367,6 +370,12 @@ def load_sweep(path: str | Path) -> ResolvedSweep:
     except ConfigError as exc:
         raise ConfigError(source, "base", f"{exc}") from None
     base_data = base.resolved()
+    if moved is not None:  # the older spelling of the experiment's analysis.balanced_pitch_rad
+        base_data["analysis"]["balanced_pitch_rad"] = moved
+        try:
+            load_dataclass(Experiment, base_data, source)
+        except ConfigError as exc:
+            raise ConfigError(source, exc.key, f"{exc.problem} (given as {MOVED_KEY})") from None
     paths: list[list[str | int]] = []
     for i, axis in enumerate(spec.axes):
         try:
