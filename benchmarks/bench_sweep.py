@@ -2,10 +2,16 @@
 
 Printed side by side, measured in the same run:
 
+* the load average before and after (the machine may be shared: read the figures beside it);
 * ``twiplab sim``'s simulator per run, in a loop (the peer);
-* the batch simulator at 1, 10, 100 and 1000 runs in one process (how the cost per run scales);
-* the whole sweep (1000 runs, initial pitch × torque limit) on the local process pool and on a Dask
-  LocalCluster with as many workers: target < 30 s on a 2-core machine (aim < 10 s), Dask overhead ≤ 20 %;
+* the batch simulator at 1, 10, 100 and 1000 runs in one process (how the cost per run scales), wall and
+  CPU time;
+* one chunk of the sweep computed in this process (a second peer: what one worker does per chunk);
+* the whole sweep (1000 runs, initial pitch × torque limit) on the local process pool: target < 30 s on a
+  2-core machine (aim < 10 s);
+* the same sweep on Dask: ``--cluster local`` end to end (the LocalCluster's start and stop included), and
+  on a LocalCluster that is already running (as ``--cluster tcp://…`` finds a cluster; its workers are
+  fresh processes that import twiplab on their first task): the overhead over the local pool, limit 20 %;
 * memory: the peak RSS of the sweeping process and of its workers for 250 and 1000 runs (flat: the rows
   stream to Parquet chunk by chunk).
 
@@ -25,7 +31,7 @@ from twiplab.config import load_experiment
 from twiplab.control.factory import make_controller
 from twiplab.sim import simulate
 from twiplab.sweep.batch import Run, simulate_batch
-from twiplab.sweep.run import run_sweep
+from twiplab.sweep.run import chunks_of, compute_chunk, run_sweep
 from twiplab.sweep.spec import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,12 +58,22 @@ chunk_runs: {max(1, runs // 4)}
     return path
 
 
+def load_average() -> str:
+    return Path("/proc/loadavg").read_text().strip() if Path("/proc/loadavg").exists() else "n/a"
+
+
+def overhead(name: str, t: float, t_local: float) -> None:
+    ratio = t / t_local - 1.0
+    print(f"{name}: {t:6.1f} s, overhead over the local pool {ratio * 100:+.0f} % "
+          f"(limit 20 %: {'met' if ratio <= 0.2 else 'MISSED'})")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
-    base = load_experiment(NOMINAL)
+    print(f"load average before: {load_average()}")
     pitches = [0.05 + 1.35 * i / 9 for i in range(10)]
 
     t0 = time.perf_counter()
@@ -72,27 +88,42 @@ def main() -> None:
             load_experiment(NOMINAL, [f"plant.x0=[0.02, 0, {pitches[i % 10]}, 0]"]) for i in range(min(n, 10))
         ]
         runs = [Run(exps[i % len(exps)], make_controller(exps[i % len(exps)])) for i in range(n)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         simulate_batch(runs)
-        dt = time.perf_counter() - t0
-        print(f"batch of {n:5d} runs, 1 process  : {dt:7.2f} s, {dt / n * 1e3:8.1f} ms per run "
-              f"({per_sim / (dt / n):5.1f}× twiplab sim)")  # fmt: skip
-    del base
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"batch of {n:5d} runs, 1 process  : {dt:7.2f} s ({cpu:6.2f} s CPU), "
+              f"{dt / n * 1e3:8.1f} ms per run ({per_sim / (dt / n):5.1f}× twiplab sim)")  # fmt: skip
 
     with tempfile.TemporaryDirectory() as d, open(os.devnull, "w") as quiet:
         spec = load_sweep(sweep_file(Path(d), args.runs, 5.0))
+        chunk = chunks_of(spec)[1]
+        t0, c0 = time.perf_counter(), time.process_time()
+        compute_chunk(spec, chunk.start, chunk.stop)
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"one sweep chunk ({len(chunk)} runs) in this process: {dt:6.2f} s ({cpu:.2f} s CPU)")
         t0 = time.perf_counter()
         run_sweep(spec, Path(d) / "local", workers=args.workers, progress=quiet)
         t_local = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        run_sweep(spec, Path(d) / "dask", workers=args.workers, cluster="local", progress=quiet)
-        t_dask = time.perf_counter() - t0
         print(f"sweep of {len(spec.points)} runs × 5 s, {args.workers} local processes: {t_local:6.1f} s "
               f"(target < 30 s: {'met' if t_local < 30 else 'MISSED'}; aim < 10 s: "
               f"{'met' if t_local < 10 else 'not met'})")  # fmt: skip
-        overhead = t_dask / t_local - 1.0
-        print(f"same sweep on a Dask LocalCluster ({args.workers} workers): {t_dask:6.1f} s, overhead "
-              f"{overhead * 100:+.0f} % (limit 20 %: {'met' if overhead <= 0.2 else 'MISSED'})")  # fmt: skip
+        t0 = time.perf_counter()
+        run_sweep(spec, Path(d) / "dask", workers=args.workers, cluster="local", progress=quiet)
+        overhead(f"same sweep, --cluster local ({args.workers} workers, start and stop included)",
+                 time.perf_counter() - t0, t_local)  # fmt: skip
+        from distributed import LocalCluster
+
+        t0 = time.perf_counter()
+        with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster:  # fmt: skip
+            t_start = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            run_sweep(spec, Path(d) / "running", cluster=cluster.scheduler_address, progress=quiet)
+            t_running = time.perf_counter() - t0
+            t0 = time.perf_counter()
+        t_stop = time.perf_counter() - t0
+        overhead(f"same sweep on a running LocalCluster ({args.workers} workers)", t_running, t_local)
+        print(f"  (starting that LocalCluster took {t_start:.1f} s, stopping it {t_stop:.1f} s)")
         for n in (250, 1000):
             s = load_sweep(sweep_file(Path(d), n, 0.5))
             run_sweep(s, Path(d) / f"mem{n}", workers=args.workers, progress=quiet)
@@ -102,6 +133,7 @@ def main() -> None:
                 f"memory after a sweep of {n:5d} runs: this process {me:6.0f} MB peak, "
                 f"workers {kids:6.0f} MB peak"
             )
+    print(f"load average after: {load_average()}")
 
 
 if __name__ == "__main__":

@@ -96,6 +96,28 @@ def test_batch_agrees_with_twiplab_sim_for_sign_switching_and_the_baselines():
             np.testing.assert_allclose(batch.x[i, k, j], r.x[k, j], rtol=0, atol=tol)
 
 
+def test_batch_agrees_with_twiplab_sim_when_every_run_has_its_own_plant():
+    """One plant per run (the mismatch sweeps): the coefficients are arrays, and runs fall at different
+    times, so the arrays are compacted while the others go on."""
+    exps = [
+        load_experiment(NOMINAL, ["controller.switching=tanh", f"plant.x0=[0, 0, {th}, 0]",
+                                  f"plant.params.M_B={m_b}", f"plant.params.L={length}",
+                                  "plant.torque_limit_Nm=0.6", "simulation.duration_s=1.5"])
+        for th, m_b, length in ((0.2, 0.8, 0.07), (1.1, 1.2, 0.1), (0.6, 1.0, 0.12), (0.7, 1.2, 0.08),
+                                (0.5, 0.9, 0.1), (1.3, 0.9, 0.09))
+    ]  # fmt: skip
+    batch, singles = _compare(exps)
+    assert 0 < batch.outcomes["fell"].sum() < len(exps)
+    assert (batch.outcomes["saturation_fraction"][~batch.outcomes["fell"]] > 0).any()
+    for i, r in enumerate(singles):
+        assert bool(batch.outcomes["fell"][i]) == _fell(r), i
+        k = _until_fall(batch.x[i], r)
+        for j in (0, 2):
+            np.testing.assert_allclose(batch.x[i, k, j], r.x[k, j], rtol=0, atol=1e-9)
+        if not _fell(r):
+            assert batch.outcomes["saturation_fraction"][i] == pytest.approx(float(np.mean(r.saturated)))
+
+
 def test_a_fallen_run_stops_being_integrated():
     exps = [load_experiment(NOMINAL, [f"plant.x0=[0, 0, {th}, 0]", "plant.torque_limit_Nm=0.4",
                                       "simulation.duration_s=1.0"]) for th in (0.1, 1.3)]  # fmt: skip
