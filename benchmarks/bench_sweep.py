@@ -62,6 +62,12 @@ def load_average() -> str:
     return Path("/proc/loadavg").read_text().strip() if Path("/proc/loadavg").exists() else "n/a"
 
 
+def children_cpu_s() -> float:
+    """CPU time of the finished worker processes (the local pool's, once it has shut down)."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def overhead(name: str, t: float, t_local: float) -> None:
     ratio = t / t_local - 1.0
     print(f"{name}: {t:6.1f} s, overhead over the local pool {ratio * 100:+.0f} % "
@@ -101,12 +107,12 @@ def main() -> None:
         compute_chunk(spec, chunk.start, chunk.stop)
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         print(f"one sweep chunk ({len(chunk)} runs) in this process: {dt:6.2f} s ({cpu:.2f} s CPU)")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), children_cpu_s()
         run_sweep(spec, Path(d) / "local", workers=args.workers, progress=quiet)
-        t_local = time.perf_counter() - t0
+        t_local, cpu = time.perf_counter() - t0, children_cpu_s() - c0
         print(f"sweep of {len(spec.points)} runs × 5 s, {args.workers} local processes: {t_local:6.1f} s "
-              f"(target < 30 s: {'met' if t_local < 30 else 'MISSED'}; aim < 10 s: "
-              f"{'met' if t_local < 10 else 'not met'})")  # fmt: skip
+              f"({cpu:.1f} s CPU in the workers; target < 30 s: {'met' if t_local < 30 else 'MISSED'}; "
+              f"aim < 10 s: {'met' if t_local < 10 else 'not met'})")  # fmt: skip
         t0 = time.perf_counter()
         run_sweep(spec, Path(d) / "dask", workers=args.workers, cluster="local", progress=quiet)
         overhead(f"same sweep, --cluster local ({args.workers} workers, start and stop included)",
