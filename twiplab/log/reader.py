@@ -40,7 +40,7 @@ from google.protobuf import descriptor_pb2
 from mcap.opcode import Opcode
 
 from twiplab.errors import LogFormatError
-from twiplab.log.catalog import all_specs
+from twiplab.log.catalog import decodable_specs
 from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
 from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
@@ -451,6 +451,7 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
     n = len(data)
     pos = len(MCAP_MAGIC)
     end_read = pos  # end of the last record read
+    last = pos - 1  # start of the last record read (a damaged length may have carried the scan past records)
     while pos < n:
         bad: str | None = None
         if pos + 9 > n:
@@ -498,9 +499,16 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
             except (ValueError, UnicodeDecodeError) as exc:
                 bad = f"damaged record: {exc}"
         if bad is None:
-            pos = end_read = e
+            last, pos = pos, e
+            end_read = e
             continue
-        nxt = _resync(data, pos + 1, dctx)
+        nxt = _resync(data, last + 1, dctx)  # from the last record read: its length may be the damage
+        if nxt is not None and nxt < pos:  # it was: read on from the first sound record it covered
+            sc.damage.append(Damage(last, nxt, f"record length damaged (then {bad} at byte {pos})"))
+            last = pos = nxt
+            continue
+        if nxt == pos:
+            nxt = _resync(data, pos + 1, dctx)
         if nxt is None:
             if e > n and op in _TOP_LEVEL:  # most likely cut short by a crash inside this record
                 sc.problem = f"file ends inside a record at byte {pos} of {n}"
@@ -709,7 +717,7 @@ def _layout(full_name: str, data: bytes) -> _Layout | None:
 
 @cache
 def _known_layouts() -> dict[tuple[str, _Layout | None], RecordSpec]:
-    return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in all_specs()}
+    return {(s.full_name, _layout(s.full_name, schema_bytes(s))): s for s in decodable_specs()}
 
 
 def _mirror_channel(ch: ChannelInfo) -> bool:
