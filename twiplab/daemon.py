@@ -62,7 +62,7 @@ from twiplab.log.device_records import ESTIMATOR_STATE, LINK_RX, LINK_STATS, LIN
 from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, EVENT, PLANT_STATE
 from twiplab.log.schema import RecordSpec
 from twiplab.log.sink import Sink
-from twiplab.log.wire_records import log_record_specs, to_log_values
+from twiplab.log.wire_records import log_record_specs
 from twiplab.pipeline import ControlPipeline, DeviceClock, arm_after_samples
 from twiplab.protocol.handshake import HELLO_INTERVAL_S, hash_mismatch_message, host_hello
 from twiplab.recorder import actuator_row, controller_state_row, plant_state_row
@@ -76,6 +76,9 @@ WIRE_SPECS: dict[type, RecordSpec] = {
 }
 
 META_DEVICE = "twiplab.device"  # the board's parameters as read back, and the host's arming rule
+
+_ARMED_FLAG = int(StatusFlags.ARMED)  # plain ints on the 1 kHz path (IntFlag arithmetic is slow)
+_DISARMED = int(Mode.DISARMED)
 
 # Latched device faults that end a run (and forbid arming).
 _LATCHED_FLAGS = (
@@ -265,6 +268,13 @@ class Daemon:
         self.last_sigma = math.nan
         self.last_u_Nm = math.nan
         self._last_duty = (0.0, 0.0)
+        # what the 1 kHz path reads every sample, looked up once
+        self._mode_int = int(self.mode)
+        self._arm = exp.run.arm
+        self._x_d = tuple(exp.reference.x_d)
+        self._wheel_radius_m = exp.plant.params.R
+        self._telemetry_spec = WIRE_SPECS[protocol.Telemetry]
+        self._command_spec = WIRE_SPECS[protocol.Command]
 
     # -- sinks ------------------------------------------------------------------------------------------
 
@@ -278,6 +288,16 @@ class Daemon:
         for s in self.sinks:
             try:
                 s.write(spec, t_ns, values, sequence)
+            except OSError as exc:
+                self._sink_failed(s, exc)
+
+    def _write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
+        """Several records at one time (the 1 kHz path: one call per sink, not per record)."""
+        for s in self.sinks:
+            write = s.write
+            try:
+                for spec, values, sequence in rows:
+                    write(spec, t_ns, values, sequence)
             except OSError as exc:
                 self._sink_failed(s, exc)
 
@@ -301,7 +321,7 @@ class Daemon:
         """A decoded wire message; the frame's sequence number goes in the MCAP message's ``sequence``."""
         spec = WIRE_SPECS.get(type(msg))
         if spec is not None:
-            self._write(spec, to_log_values(msg), None, seq)
+            self._write(spec, msg, None, seq)  # a message is the tuple of its raw values, in field order
 
     def event(self, severity: str, code: str, message: str, *, echo: bool = True) -> None:
         self.events.append((self.t, severity, code, message))
@@ -515,22 +535,25 @@ class Daemon:
     def _on_telemetry(self, tel: protocol.Telemetry, seq: int, t_rx: float) -> None:
         prev_t = self.t
         first = self.telemetry_count == 0
-        self.t = self.device_clock.seconds(tel.time_us)
+        t = self.t = self.device_clock.seconds(tel.time_us)
+        t_ns = max(0, round(t * 1e9))
         index = self.telemetry_count
         self.telemetry_count += 1
         if not first:
-            missing = round((self.t - prev_t) * self.telemetry_rate_hz) - 1
+            missing = round((t - prev_t) * self.telemetry_rate_hz) - 1
             if missing > 0:
                 self.missing_samples += missing
-        self._log_wire(tel, seq)
+        radius = self._wheel_radius_m
+        received: list[tuple[RecordSpec, Sequence[Any], int]] = [(self._telemetry_spec, tel, seq)]
         if self.truth is not None:
-            self._write(SIM_TRUTH, plant_state_row(self.t, self.truth(), self.exp.plant.params.R, False))
+            received.append((SIM_TRUTH, plant_state_row(t, self.truth(), radius, False), 0))
+        self._write_rows(t_ns, received)
         pipeline = self.pipeline
         assert pipeline is not None
         # armed means the board says so
         board_mode = tel.device_mode
         was_armed = self.armed
-        self.armed = board_mode == self.mode and bool(tel.status_flags & StatusFlags.ARMED)
+        self.armed = board_mode == self.mode and bool(tel.status_flags & _ARMED_FLAG)
         if was_armed and not self.armed:
             latched = tel.status_flags & _LATCHED_FLAGS
             mode_name = Mode(board_mode).name if board_mode in Mode._value2member_map_ else str(board_mode)
@@ -541,7 +564,7 @@ class Daemon:
         if not was_armed and self.armed:
             self.event("info", "armed", f"the device reports {self.mode.name}", echo=False)
         if self.arm_requested_t is not None and not self.armed:
-            waited = self.t - self.arm_requested_t
+            waited = t - self.arm_requested_t
             if waited * 1e3 > self.exp.safety.arm_timeout_ms:
                 reason = f"flags {_flag_names(tel.status_flags & ~StatusFlags.ARMED)}"
                 if self.arm_refused_detail is not None:
@@ -551,7 +574,7 @@ class Daemon:
                     f"the device did not arm within safety.arm_timeout_ms = "
                     f"{self.exp.safety.arm_timeout_ms:g} ({reason})",
                 )
-        step = pipeline.step(self.t, tel)
+        step = pipeline.step(t, tel)
         x = step.x
         self.last_x = x
         control = step.control
@@ -563,78 +586,86 @@ class Daemon:
         if control is not None and not math.isfinite(step.u_commanded_Nm):
             raise _Stop(
                 "controller_output",
-                f"the controller's torque is {step.u_commanded_Nm} at t = {self.t:.3f} s "
+                f"the controller's torque is {step.u_commanded_Nm} at t = {t:.3f} s "
                 "(an expression or the state is not finite)",
             )
-        arming = self.exp.run.arm and not checking
-        mode = int(self.mode) if arming else int(Mode.DISARMED)
-        bp_l, bp_r = step.duty_bp if arming else (0, 0)
+        arming = self._arm and not checking
+        mode = self._mode_int if arming else _DISARMED
+        if arming:
+            bp_l, bp_r = round(step.duty_left * 1e4), round(step.duty_right * 1e4)  # Step.duty_bp
+        else:
+            bp_l = bp_r = 0
         cmd = protocol.Command(bp_l, bp_r, mode, seq & 0xFF)
-        cmd_seq = self.link.tx_seq
-        raw = self.link.send(cmd)
+        link = self.link
+        cmd_seq = link.tx_seq
+        raw = link.send(cmd)
         latency = (self.clock() - t_rx) * 1e6
         self.commands_sent += 1
         self._last_cmd_seq = seq & 0xFF
         if arming and self.arm_requested_t is None:
-            self.arm_requested_t = self.t
+            self.arm_requested_t = t
             self.event("info", "arming", f"commanding {self.mode.name}", echo=False)
         self.latencies_us.append(latency)
         self._window_latencies.append(latency)
         self._window_ticks += 1
         # log (after the Command is on the wire: the latency covers only what the loop must do)
-        self._write(LINK_TX, (self.t, time.monotonic_ns(), self.link.kind, raw))
-        self._log_wire(cmd, cmd_seq)
-        self._write(PLANT_STATE, plant_state_row(self.t, x, self.exp.plant.params.R, True))
         est = pipeline.estimator
         q = est.quaternion
         b = est.gyro_bias
-        self._write(
-            ESTIMATOR_STATE,
+        sent: list[tuple[RecordSpec, Sequence[Any], int]] = [
+            (LINK_TX, (t, time.monotonic_ns(), link.kind, raw), 0),
+            (self._command_spec, cmd, cmd_seq),
+            (PLANT_STATE, plant_state_row(t, x, radius, True), 0),
             (
-                self.t,
-                q[0],
-                q[1],
-                q[2],
-                q[3],
-                b[0],
-                b[1],
-                b[2],
-                est.encoder_angle,
-                est.encoder_rate,
-                est.last_dt_s,
+                ESTIMATOR_STATE,
+                (
+                    t,
+                    q[0],
+                    q[1],
+                    q[2],
+                    q[3],
+                    b[0],
+                    b[1],
+                    b[2],
+                    est.encoder_angle,
+                    est.encoder_rate,
+                    est.last_dt_s,
+                ),
+                0,
             ),
-        )
-        applied = (tel.applied_duty_left_bp * 1e-4, tel.applied_duty_right_bp * 1e-4)
+        ]
+        rows = self._rows
         if control is not None:
-            self._write(
-                CONTROLLER_STATE,
-                controller_state_row(
-                    self.t,
-                    self.controller_kind,
-                    x,
-                    self.exp.reference.x_d,
-                    control,
-                    step.u_commanded_Nm,
-                    step.u_applied_Nm,
-                ),
+            u_applied = step.u_applied_Nm
+            sent.append(
+                (
+                    CONTROLLER_STATE,
+                    controller_state_row(
+                        t, self.controller_kind, x, self._x_d, control, step.u_commanded_Nm, u_applied
+                    ),
+                    0,
+                )
             )
+            sent.append(
+                (
+                    ACTUATOR,
+                    actuator_row(t, u_applied, step.duty_left, step.duty_right, step.saturated, self.armed),
+                    0,
+                )
+            )
+            self._write_rows(t_ns, sent)
             self.last_sigma = control.sigma
-            self.last_u_Nm = step.u_applied_Nm
-            self._rows["sigma"].append(control.sigma)
-            self._rows["u"].append(step.u_applied_Nm)
-            self._write(
-                ACTUATOR,
-                actuator_row(
-                    self.t, step.u_applied_Nm, step.duty_left, step.duty_right, step.saturated, self.armed
-                ),
-            )
+            self.last_u_Nm = u_applied
+            rows["sigma"].append(control.sigma)
+            rows["u"].append(u_applied)
         else:
+            self._write_rows(t_ns, sent)
             # ONBOARD: what the board did (its σ and u arrive in DeviceControl, its duties in Telemetry)
-            self._last_duty = applied
-            self._rows["sigma"].append(math.nan)
-            self._rows["u"].append(0.0 if not self.armed else math.nan)
-        self._rows["t"].append(self.t)
-        self._rows["x"].append(x)
+            self._last_duty = (tel.applied_duty_left_bp * 1e-4, tel.applied_duty_right_bp * 1e-4)
+            rows["sigma"].append(math.nan)
+            rows["u"].append(0.0 if not self.armed else math.nan)
+        rows["t"].append(t)
+        rows["x"].append(x)
         if checking and index == self.arm_after - 1:
             try:
                 self._check_upright()

@@ -34,6 +34,7 @@ REJECTED_FRAME_COUNTERS = (
     "length_errors",
     "torn_samples",
 )
+_ZEROS = (0,) * len(REJECTED_FRAME_COUNTERS)
 
 
 def rejected_frames(stats: Mapping[str, Any]) -> int:
@@ -43,7 +44,7 @@ def rejected_frames(stats: Mapping[str, Any]) -> int:
     number of maximum-length frames that would fit in the bytes thrown away, so a 4 kB burst of noise
     weighs like the ~50 frames it displaced, not like one.
     """
-    frames = sum(stats.get(name, 0) for name in REJECTED_FRAME_COUNTERS)
+    frames = sum(map(stats.get, REJECTED_FRAME_COUNTERS, _ZEROS))  # (this runs every loop: no generator)
     return max(frames, stats.get("bytes_discarded", 0) // (MAX_ENCODED_LEN + 1))
 
 

@@ -1,16 +1,20 @@
 """One place that turns a control step into log rows, by field name (``twiplab run``, ``sim``, replay).
 
 The records of :mod:`twiplab.log.records` are positional (their field order is the schema). Building an
-18-value ControllerState row by position in several places let them drift; here every row is built from a
-mapping of field names, checked against the record, and missing numeric fields are NaN. The same functions
-work on scalars (one sample, the daemon) and on numpy columns (a whole simulation,
-:mod:`twiplab.log.sim_log`).
+18-value ControllerState row by position in several places let them drift; here every row is named field
+by field, checked against the record, and missing numeric fields are NaN. The same functions work on
+scalars (one sample, the daemon) and on numpy columns (a whole simulation, :mod:`twiplab.log.sim_log`).
+
+The daemon builds these rows at 1 kHz, so the names are resolved once, at import: a :class:`RowLayout`
+maps the values a builder gives (in the builder's own order) to the schema's order with one C-level
+``itemgetter`` call per row, no dictionary per sample.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from operator import itemgetter
 from typing import Any
 
 from twiplab.control.base import ControlOutput
@@ -32,44 +36,72 @@ CONTROL_OUTPUT_FIELDS: dict[str, str] = {
 }
 
 _FLOAT_TYPES = frozenset({"f64", "f32"})
-_FIELD_NAMES: dict[str, tuple[str, ...]] = {}
 
 
-def row(spec: RecordSpec, values: Mapping[str, Any]) -> list[Any]:
-    """The record's values in schema order from ``values`` by field name; a float field not given is NaN.
+class RowLayout:
+    """The fields of ``spec`` a builder gives, in the builder's order; :meth:`row` puts them in schema
+    order, with NaN for every float field not given.
 
-    An unknown name, or a missing non-float field, is a programming error (KeyError naming it).
+    An unknown name, or a non-float field not given, is a programming error: KeyError naming it, raised
+    when the layout is made (at import for the builders below), not per row.
     """
-    names = _FIELD_NAMES.get(spec.full_name)
-    if names is None:
-        names = _FIELD_NAMES[spec.full_name] = tuple(f.name for f in spec.fields)
-    unknown = set(values) - set(names)
-    if unknown:
-        raise KeyError(f"{spec.name} has no field {sorted(unknown)[0]!r}")
-    out: list[Any] = []
-    for f in spec.fields:
-        if f.name in values:
-            out.append(values[f.name])
-        elif f.type in _FLOAT_TYPES:
-            out.append(math.nan)
-        else:
-            raise KeyError(f"{spec.name}.{f.name} is required")
-    return out
+
+    def __init__(self, spec: RecordSpec, names: Sequence[str]) -> None:
+        known = spec.field_names
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise KeyError(f"{spec.name} has no field {unknown[0]!r}")
+        self.spec = spec
+        self.names = tuple(names)
+        given = {name: i for i, name in enumerate(self.names)}
+        missing = len(self.names)  # the index of the NaN appended to the values
+        order = []
+        for f in spec.fields:
+            if f.name in given:
+                order.append(given[f.name])
+            elif f.type in _FLOAT_TYPES:
+                order.append(missing)
+            else:
+                raise KeyError(f"{spec.name}.{f.name} is required")
+        self._order = itemgetter(*order)
+
+    def row(self, values: Sequence[Any]) -> tuple[Any, ...]:
+        """``values`` (one per name, the layout's order) in schema order."""
+        return self._order((*values, math.nan))
 
 
-def plant_state_row(t_s: Any, x: Sequence[Any], wheel_radius_m: float, is_estimate: Any) -> list[Any]:
-    return row(
-        PLANT_STATE,
-        {
-            "t_s": t_s,
-            "wheel_angle_rad": x[0],
-            "wheel_rate_rad_s": x[1],
-            "pitch_rad": x[2],
-            "pitch_rate_rad_s": x[3],
-            "wheel_travel_m": wheel_radius_m * x[0],
-            "is_estimate": is_estimate,
-        },
-    )
+def row(spec: RecordSpec, values: Mapping[str, Any]) -> tuple[Any, ...]:
+    """The record's values in schema order from ``values`` by field name; a float field not given is NaN."""
+    return RowLayout(spec, tuple(values)).row(tuple(values.values()))
+
+
+_PLANT = RowLayout(
+    PLANT_STATE,
+    (
+        "t_s",
+        "wheel_angle_rad",
+        "wheel_rate_rad_s",
+        "pitch_rad",
+        "pitch_rate_rad_s",
+        "wheel_travel_m",
+        "is_estimate",
+    ),
+)
+
+
+def plant_state_row(t_s: Any, x: Sequence[Any], wheel_radius_m: float, is_estimate: Any) -> tuple[Any, ...]:
+    return _PLANT.row((t_s, x[0], x[1], x[2], x[3], wheel_radius_m * x[0], is_estimate))
+
+
+_CONTROLLER_BASE = ("t_s", "controller", "e1_rad", "e2_rad_s", "e3_rad", "e4_rad_s", "u_Nm", "u_applied_Nm")
+# the logged attributes of a ControlOutput, picked from it in one call, and their fields
+_CONTROL_ATTRIBUTES = tuple(a for a in ControlOutput._fields if a in CONTROL_OUTPUT_FIELDS.values())
+_CONTROL_PICK = itemgetter(*(ControlOutput._fields.index(a) for a in _CONTROL_ATTRIBUTES))
+_CONTROL_FIELD_OF = {attr: field for field, attr in CONTROL_OUTPUT_FIELDS.items()}
+_CONTROLLER_WITH_OUTPUT = RowLayout(
+    CONTROLLER_STATE, _CONTROLLER_BASE + tuple(_CONTROL_FIELD_OF[a] for a in _CONTROL_ATTRIBUTES)
+)
+_CONTROLLER_BARE = RowLayout(CONTROLLER_STATE, _CONTROLLER_BASE)
 
 
 def controller_state_row(
@@ -81,23 +113,29 @@ def controller_state_row(
     u_Nm: Any,
     u_applied_Nm: Any,
     **extra: Any,
-) -> list[Any]:
+) -> tuple[Any, ...]:
     """A ControllerState row: errors e = x − x_d (eq. 10), the controller's internals, the torques.
 
     ``control`` is one :class:`ControlOutput`, a mapping of its attribute names to columns (a simulation),
     or None (nothing but what ``extra`` gives, e.g. σ from the board). ``extra`` sets fields by name
     (e.g. ``controller`` as a column of codes for a whole simulation).
     """
-    values: dict[str, Any] = {
-        "t_s": t_s,
-        "controller": CONTROLLER_CODES[controller_kind],
-        "e1_rad": x[0] - x_d[0],
-        "e2_rad_s": x[1] - x_d[1],
-        "e3_rad": x[2] - x_d[2],
-        "e4_rad_s": x[3] - x_d[3],
-        "u_Nm": u_Nm,
-        "u_applied_Nm": u_applied_Nm,
-    }
+    base = (
+        t_s,
+        CONTROLLER_CODES[controller_kind],
+        x[0] - x_d[0],
+        x[1] - x_d[1],
+        x[2] - x_d[2],
+        x[3] - x_d[3],
+        u_Nm,
+        u_applied_Nm,
+    )
+    if not extra:
+        if isinstance(control, ControlOutput):
+            return _CONTROLLER_WITH_OUTPUT.row((*base, *_CONTROL_PICK(control)))
+        if control is None:
+            return _CONTROLLER_BARE.row(base)
+    values: dict[str, Any] = dict(zip(_CONTROLLER_BASE, base, strict=True))
     if isinstance(control, ControlOutput):
         for field, attr in CONTROL_OUTPUT_FIELDS.items():
             values[field] = getattr(control, attr)
@@ -108,6 +146,21 @@ def controller_state_row(
     return row(CONTROLLER_STATE, values)
 
 
+_ACTUATOR = RowLayout(
+    ACTUATOR,
+    (
+        "t_s",
+        "torque_total_Nm",
+        "torque_left_Nm",
+        "torque_right_Nm",
+        "duty_left",
+        "duty_right",
+        "saturated",
+        "armed",
+    ),
+)
+
+
 def actuator_row(
     t_s: Any,
     torque_total_Nm: Any,
@@ -115,18 +168,7 @@ def actuator_row(
     duty_right: Any,
     saturated: Any,
     armed: Any,
-) -> list[Any]:
+) -> tuple[Any, ...]:
     """An ActuatorCommand row; the total torque is shared equally by the two motors."""
-    return row(
-        ACTUATOR,
-        {
-            "t_s": t_s,
-            "torque_total_Nm": torque_total_Nm,
-            "torque_left_Nm": 0.5 * torque_total_Nm,
-            "torque_right_Nm": 0.5 * torque_total_Nm,
-            "duty_left": duty_left,
-            "duty_right": duty_right,
-            "saturated": saturated,
-            "armed": armed,
-        },
-    )
+    half = 0.5 * torque_total_Nm
+    return _ACTUATOR.row((t_s, torque_total_Nm, half, half, duty_left, duty_right, saturated, armed))

@@ -37,10 +37,13 @@ class DeviceServer:
         if board.resets != self._resets_seen:  # the firmware restarted: its sequence numbers too
             self._resets_seen = board.resets
             self.link.tx_seq = 0
+        if not board.outbox:  # (most calls: nothing queued)
+            return
+        link = self.link
         for msg in board.take_outbox():
-            seq = self.link.tx_seq
-            self.link.send(msg)
-            if isinstance(msg, protocol.Telemetry):
+            seq = link.tx_seq
+            link.send(msg)
+            if type(msg) is protocol.Telemetry:
                 board.mark_sent(seq)
                 self._awaiting = seq & 0xFF
 

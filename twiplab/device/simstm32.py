@@ -41,7 +41,7 @@ from twiplab.config import Experiment
 from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, make_fast_dynamics
 from twiplab.motor import duty_for_torque
-from twiplab.sensors import ImuMounting, SensorModel, SensorParams, wrap_i32
+from twiplab.sensors import ImuMounting, SensorModel, SensorParams
 
 _FW_VERSION = tuple(int(v) for v in __version__.split(".")[:3])
 # Status bits as plain ints: IntFlag arithmetic costs microseconds, and this runs every period.
@@ -303,13 +303,21 @@ class SimulatedStm32:
         Both motors obey τ = stall torque · duty − back-EMF damping · ω_rel
         (:func:`twiplab.motor.motor_torque`), so their sum has these two constants (duties clipped once).
         """
-        if not self.armed:
+        if self.mode not in (_MODE_ARMED, _MODE_ONBOARD):  # not self.armed (inlined)
             return 0.0, 0.0  # H-bridges off: the wheels coast
         m = self.motor
-        lim = m.max_duty
+        constants = self.__dict__.get("_motor_constants")
+        if constants is None or constants[0] is not m:  # the motor's derived figures, once per motor
+            constants = self._motor_constants = (
+                m,
+                m.max_duty,
+                m.stall_torque_Nm,
+                2.0 * m.back_emf_damping_Nm_s_per_rad,
+            )
+        _, lim, stall, damping = constants
         dl = max(-lim, min(lim, self.duty[0]))
         dr = max(-lim, min(lim, self.duty[1]))
-        return m.stall_torque_Nm * (dl + dr), 2.0 * m.back_emf_damping_Nm_s_per_rad
+        return stall * (dl + dr), damping
 
     def _torque(self, x2: float, x4: float) -> float:
         drive, damping = self._held_command()
@@ -338,11 +346,13 @@ class SimulatedStm32:
         if self.silent:
             self.t += self.period_s
             return
-        period = self.period_s
-        due = [item for item in self._pending if item[0] <= self.t + period]
-        for item in due:
-            self._pending.remove(item)
-            self._apply(item[1], item[2])
+        params = self.params
+        period = 1.0 / params[_P_TELEMETRY_RATE]  # self.period_s
+        if self._pending:
+            due = [item for item in self._pending if item[0] <= self.t + period]
+            for item in due:
+                self._pending.remove(item)
+                self._apply(item[1], item[2])
         if not self.held:
             self._integrate(period)
         self.t += period
@@ -356,20 +366,22 @@ class SimulatedStm32:
             self.resets += 1
             self._boot(p.ResetCause.SOFTWARE)
             return
-        if self.armed:
-            wd = self.params[p.Param.WATCHDOG_TIMEOUT_MS] * 1e-3
+        mode = self.mode
+        armed = mode in (_MODE_ARMED, _MODE_ONBOARD)
+        if armed:
+            wd = params[_P_WATCHDOG] * 1e-3
             since = math.inf if self.last_command_t is None else self.t - self.last_command_t
             if since > wd:
                 self._disarm(_WATCHDOG, p.EventCode.WATCHDOG_TRIP, round(since * 1e3))
-            elif abs(self.x[2]) > self.params[p.Param.TILT_LIMIT_RAD]:
+            elif abs(self.x[2]) > params[_P_TILT_LIMIT]:
                 self._disarm(_TILT, p.EventCode.TILT_LIMIT, round(self.x[2] * 1e3))
         tel = self.telemetry()
         self.outbox.append(tel)
-        if self.mode == p.Mode.ONBOARD and self.onboard is not None:
+        if self.mode == _MODE_ONBOARD and self.onboard is not None:
             sigma, u = self.onboard(self.t - self.boot_t, tel)
             self.outbox.append(p.DeviceControl(self.telemetry_seq & 0xFF, sigma, u))
         self.flags &= ~(_DUTY_SATURATED | _RX_ERRORS)
-        hb_period = 1.0 / self.params[p.Param.HEARTBEAT_RATE_HZ]
+        hb_period = 1.0 / params[_P_HEARTBEAT_RATE]
         if self.t - self.last_heartbeat_t >= hb_period - 1e-9:
             self.last_heartbeat_t = self.t
             self.outbox.append(
@@ -387,33 +399,38 @@ class SimulatedStm32:
 
     def telemetry(self) -> p.Telemetry:
         x = self.x
-        u = self._torque(x[1], x[3])
-        xdot = (0.0, 0.0, 0.0, 0.0) if self.held else self._f(x[1], x[2], x[3], u, 0.0)
-        imu = self.sensors.imu_counts(x, xdot)
+        _, x2, x3, x4 = x
+        drive, damping = self._held_command()
+        u = drive - damping * (x2 - x4)  # self._torque(x2, x4)
+        xdot = (0.0, 0.0, 0.0, 0.0) if self.held else self._f(x2, x3, x4, u, 0.0)
+        gyro, accel, mag = self.sensors.imu_counts(x, xdot)
         enc_l, enc_r = self.sensors.encoder_counts(x)
         z_l, z_r = self._encoder_zero
-        flags = self.flags | (_ARMED if self.armed else 0)
+        mode = self.mode
+        flags = self.flags | (_ARMED if mode in (_MODE_ARMED, _MODE_ONBOARD) else 0)
         self.telemetry_seq += 1
+        duty_l, duty_r = self.duty
+        # positional, in Telemetry's field order (checked at import, below)
         return p.Telemetry(
-            time_us=self.time_us,
-            status_flags=int(flags),
-            device_mode=int(self.mode),
-            encoder_left=wrap_i32(enc_l - z_l),
-            applied_duty_left_bp=round(self.duty[0] * 1e4),
-            last_command_seq=self.last_command_seq & 0xFF,
-            encoder_right=wrap_i32(enc_r - z_r),
-            applied_duty_right_bp=round(self.duty[1] * 1e4),
-            gyro_x=imu.gyro[0],
-            gyro_y=imu.gyro[1],
-            gyro_z=imu.gyro[2],
-            accel_x=imu.accel[0],
-            accel_y=imu.accel[1],
-            accel_z=imu.accel[2],
-            mag_x=imu.mag[0],
-            mag_y=imu.mag[1],
-            mag_z=imu.mag[2],
-            battery_voltage_mV=round(self.exp.device.battery_voltage_V * 1e3),
-            imu_temperature_cdegC=3150,
+            round((self.t - self.boot_t) * 1e6) & 0xFFFFFFFF,  # time_us
+            int(flags),
+            int(mode),
+            ((enc_l - z_l + 0x80000000) & 0xFFFFFFFF) - 0x80000000,  # wrap_i32
+            round(duty_l * 1e4),
+            self.last_command_seq & 0xFF,
+            ((enc_r - z_r + 0x80000000) & 0xFFFFFFFF) - 0x80000000,
+            round(duty_r * 1e4),
+            gyro[0],
+            gyro[1],
+            gyro[2],
+            accel[0],
+            accel[1],
+            accel[2],
+            mag[0],
+            mag[1],
+            mag[2],
+            round(self.exp.device.battery_voltage_V * 1e3),
+            3150,  # imu_temperature_cdegC
         )
 
     def mark_sent(self, seq: int) -> None:
@@ -451,3 +468,21 @@ def onboard_controller(
         return float(out.sigma), float(out.u)
 
     return step
+
+
+# -- the hot path's constants (advance, telemetry) -------------------------------------------------------
+# Parameter ids as plain ints (an IntEnum member costs a Python-level lookup every period), and the field
+# order SimulatedStm32.telemetry builds Telemetry in.
+_P_TELEMETRY_RATE = int(p.Param.TELEMETRY_RATE_HZ)
+_P_WATCHDOG = int(p.Param.WATCHDOG_TIMEOUT_MS)
+_P_TILT_LIMIT = int(p.Param.TILT_LIMIT_RAD)
+_P_HEARTBEAT_RATE = int(p.Param.HEARTBEAT_RATE_HZ)
+_TELEMETRY_ORDER = (
+    "time_us", "status_flags", "device_mode", "encoder_left", "applied_duty_left_bp", "last_command_seq",
+    "encoder_right", "applied_duty_right_bp", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z",
+    "mag_x", "mag_y", "mag_z", "battery_voltage_mV", "imu_temperature_cdegC",
+)  # fmt: skip
+if p.Telemetry._fields != _TELEMETRY_ORDER:
+    raise ImportError(
+        f"SimulatedStm32.telemetry builds Telemetry as {_TELEMETRY_ORDER}, not {p.Telemetry._fields}"
+    )

@@ -31,6 +31,8 @@ TOPICS = {
     SCENE_TOPIC: "foxglove.SceneUpdate",
 }
 TF_PERIOD_NS = 20_000_000
+_TRAVEL = PLANT_STATE.field_names.index("wheel_travel_m")
+_PITCH = PLANT_STATE.field_names.index("pitch_rad")
 _LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
 
@@ -76,15 +78,23 @@ class FoxgloveMirror:
             for t, (_, severity, code, text) in zip(log_times, rows, strict=True):
                 yield LOG_TOPIC, t, self._log(t, str(severity), str(code), str(text))
         elif topic == PLANT_STATE.topic:
-            travel = PLANT_STATE.field_names.index("wheel_travel_m")
-            pitch = PLANT_STATE.field_names.index("pitch_rad")
-            for t, row in zip(log_times, rows, strict=True):
-                if not self._scene_sent:
-                    self._scene_sent = True
-                    yield SCENE_TOPIC, t, self._scene(t)
-                if self._next_tf_ns is None or t >= self._next_tf_ns:
-                    self._next_tf_ns = t + TF_PERIOD_NS
-                    yield TF_TOPIC, t, self._tf(t, float(row[travel]), float(row[pitch]))
+            columns = list(zip(*rows, strict=True)) if rows else [()] * len(PLANT_STATE.fields)
+            yield from self.poses(log_times, columns)
+
+    def poses(self, log_times: Sequence[int], columns: Sequence[Any]) -> Iterator[tuple[str, int, bytes]]:
+        """The scene (once) and the pose (at most every TF_PERIOD_NS) of PlantState rows given as
+        per-field columns."""
+        travel = columns[_TRAVEL]
+        pitch = columns[_PITCH]
+        next_tf = self._next_tf_ns
+        for i, t in enumerate(log_times):
+            if next_tf is not None and t < next_tf:
+                continue
+            if not self._scene_sent:
+                self._scene_sent = True
+                yield SCENE_TOPIC, t, self._scene(t)
+            next_tf = self._next_tf_ns = t + TF_PERIOD_NS
+            yield TF_TOPIC, t, self._tf(t, float(travel[i]), float(pitch[i]))
 
     def _log(self, t: int, severity: str, code: str, text: str) -> bytes:
         msg = self._cls[LOG_TOPIC]()

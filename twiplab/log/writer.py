@@ -36,6 +36,7 @@ from twiplab.log.records import EVENT, META_CLOCK, PLANT_STATE
 from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
+_MIRRORED_TOPICS = frozenset((EVENT.topic, PLANT_STATE.topic))  # FoxgloveMirror makes Foxglove's of these
 
 
 class _PackedIndex(MessageIndex):
@@ -66,16 +67,50 @@ class _PackedIndex(MessageIndex):
         stream.finish_record()
 
 
+class _FixedRecords:
+    """MCAP Message records of one channel whose payload has a fixed layout, built in bulk with numpy.
+
+    One structured dtype covers the whole record: the Message header (opcode, length, channel, sequence,
+    log and publish time) and the payload's protobuf tags and values (:attr:`RecordCodec.numpy_dtype`,
+    the same bytes as :meth:`RecordCodec.encode`). A block of rows becomes one array, filled column by
+    column, and its bytes are the records: no payload per message is ever made.
+    """
+
+    def __init__(self, channel_id: int, codec: RecordCodec) -> None:
+        payload = codec.numpy_dtype
+        header = [("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"), ("pt", "<u8")]
+        self.dtype = np.dtype(header + [(name, payload.fields[name][0]) for name in payload.names])
+        self.size = self.dtype.itemsize
+        template = np.zeros(1, dtype=self.dtype)
+        template["op"] = Opcode.MESSAGE
+        template["len"] = self.size - 9  # everything after the opcode and the length itself
+        template["ch"] = channel_id
+        for i, tag in enumerate(codec.tags):
+            template[f"_tag{i}"] = np.void(tag)
+        self.template = template
+        self.names = codec.spec.field_names
+
+    def records(self, log_times: Any, sequences: Any, columns: Sequence[Any]) -> bytes:
+        arr = np.repeat(self.template, len(log_times))
+        arr["seq"] = sequences
+        arr["lt"] = log_times
+        arr["pt"] = log_times
+        for name, column in zip(self.names, columns, strict=True):
+            arr[name] = column
+        return arr.tobytes()
+
+
 class _Writer(Writer):
     """The ``mcap`` library's writer, with :meth:`add_records` adding many messages of a channel at once.
 
     The library builds each Message record with six small writes and a dataclass; at 1 kHz × a dozen
     topics that would dominate the control loop. ``add_records`` appends the same record bytes in one
-    write (built with numpy for fixed-size payloads) and updates the library's statistics and message
-    indexes exactly as ``Writer.add_message`` does; chunking, compression, the summary and the footer stay
-    the library's. The tests read the files back with the library's reader and ``rerun mcap check``. It relies
-    on private attributes of the ``mcap`` version pinned in pyproject.toml (tests/test_log.py checks the
-    writer against it) and falls back to ``add_message`` where they are absent.
+    write (built with numpy for fixed-size payloads, :class:`_FixedRecords`) and updates the library's
+    statistics and message indexes exactly as ``Writer.add_message`` does; chunking, compression, the
+    summary and the footer stay the library's. The tests read the files back with the library's reader and
+    ``rerun mcap check``. It relies on private attributes of the ``mcap`` version pinned in pyproject.toml
+    (tests/test_log.py checks the writer against it) and falls back to ``add_message`` where they are
+    absent.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -85,19 +120,14 @@ class _Writer(Writer):
             for a in ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__index_types")
         )
 
-    def add_records(
-        self, channel_id: int, log_times: Sequence[int], sequences: Sequence[int], payloads: Sequence[bytes]
-    ) -> int:
-        """Add messages (publish_time = log_time); returns the bytes added."""
-        n = len(log_times)
-        if n == 0:
-            return 0
-        builder = self._Writer__chunk_builder if self._fast else None  # type: ignore[attr-defined]
-        if builder is None:
-            for t, sq, d in zip(log_times, sequences, payloads, strict=True):
-                super().add_message(channel_id, t, d, t, sq)
-            return sum(31 + len(d) for d in payloads)
-        t_min, t_max = min(log_times), max(log_times)
+    @property
+    def fast(self) -> bool:
+        return self._fast and self._Writer__chunk_builder is not None  # type: ignore[attr-defined]
+
+    def _account(self, channel_id: int, t_min: int, t_max: int, n: int) -> _PackedIndex | None:
+        """The library's statistics and chunk bookkeeping for ``n`` messages; the chunk's index of the
+        channel (None without message indexes)."""
+        builder = self._Writer__chunk_builder  # type: ignore[attr-defined]
         stats = self._Writer__statistics  # type: ignore[attr-defined]
         if stats.message_count == 0 or t_min < stats.message_start_time:
             stats.message_start_time = t_min
@@ -110,63 +140,74 @@ class _Writer(Writer):
         if t_max > builder.message_end_time:
             builder.message_end_time = t_max
         builder.num_messages += n
-        index = None
-        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
-            index = builder.message_indices.get(channel_id)
-            if index is None:
-                index = builder.message_indices[channel_id] = _PackedIndex(channel_id)
-        buf = builder.record_writer._buffer
+        if not self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            return None
+        index = builder.message_indices.get(channel_id)
+        if index is None:
+            index = builder.message_indices[channel_id] = _PackedIndex(channel_id)
+        return index
+
+    def add_fixed(
+        self, channel_id: int, layout: _FixedRecords, log_times: Any, sequences: Any, columns: Sequence[Any]
+    ) -> int:
+        """Add ``len(log_times)`` messages of a fixed-layout channel from per-field columns (log times a
+        list of ints); returns the bytes added."""
+        n = len(log_times)
+        if n == 0:
+            return 0
+        if not self.fast:
+            codec_rows = np.frombuffer(layout.records(log_times, sequences, columns), dtype=layout.dtype)
+            payloads = [r.tobytes()[31:] for r in codec_rows]
+            return self.add_records(channel_id, log_times, sequences, payloads)
+        blob = layout.records(log_times, sequences, columns)
+        index = self._account(channel_id, min(log_times), max(log_times), n)
+        buf = self._Writer__chunk_builder.record_writer._buffer  # type: ignore[attr-defined]
         base = buf.tell()
-        size = len(payloads[0])
-        if size and all(len(d) == size for d in payloads):
-            rec = 31 + size
-            arr = np.empty(
-                n,
-                dtype=[
-                    ("op", "u1"),
-                    ("len", "<u8"),
-                    ("ch", "<u2"),
-                    ("seq", "<u4"),
-                    ("lt", "<u8"),
-                    ("pt", "<u8"),
-                    ("data", f"V{size}"),
-                ],
-            )
-            arr["op"] = Opcode.MESSAGE
-            arr["len"] = 22 + size
-            arr["ch"] = channel_id
-            arr["seq"] = sequences
-            arr["lt"] = log_times
-            arr["pt"] = log_times
-            arr["data"] = np.frombuffer(b"".join(payloads), dtype=f"V{size}")
-            blob = arr.tobytes()
-            if index is not None:
-                index.add(log_times, np.arange(base, base + n * rec, rec, dtype=np.uint64))
-        else:
-            parts = []
-            offsets = []
-            off = base
-            pack = _MESSAGE_RECORD.pack
+        if index is not None:
+            size = layout.size
+            index.add(log_times, np.arange(base, base + n * size, size, dtype=np.uint64))
+        buf.write(blob)
+        return len(blob)
+
+    def add_records(
+        self, channel_id: int, log_times: Sequence[int], sequences: Sequence[int], payloads: Sequence[bytes]
+    ) -> int:
+        """Add messages with payloads of any size (publish_time = log_time); returns the bytes added."""
+        n = len(log_times)
+        if n == 0:
+            return 0
+        if not self.fast:
             for t, sq, d in zip(log_times, sequences, payloads, strict=True):
-                parts.append(pack(Opcode.MESSAGE, 22 + len(d), channel_id, sq, t, t))
-                parts.append(d)
-                offsets.append(off)
-                off += 31 + len(d)
-            blob = b"".join(parts)
-            if index is not None:
-                index.add(log_times, np.asarray(offsets, dtype=np.uint64))
+                super().add_message(channel_id, t, d, t, sq)
+            return sum(31 + len(d) for d in payloads)
+        index = self._account(channel_id, min(log_times), max(log_times), n)
+        buf = self._Writer__chunk_builder.record_writer._buffer  # type: ignore[attr-defined]
+        base = buf.tell()
+        parts = []
+        offsets = []
+        off = base
+        pack = _MESSAGE_RECORD.pack
+        for t, sq, d in zip(log_times, sequences, payloads, strict=True):
+            parts.append(pack(Opcode.MESSAGE, 22 + len(d), channel_id, sq, t, t))
+            parts.append(d)
+            offsets.append(off)
+            off += 31 + len(d)
+        blob = b"".join(parts)
+        if index is not None:
+            index.add(log_times, np.asarray(offsets, dtype=np.uint64))
         buf.write(blob)
         return len(blob)
 
 
 class _Pending:
-    """Rows of one channel waiting to be written."""
+    """Rows of one channel waiting to be written, and how the channel's records are made."""
 
-    __slots__ = ("cid", "codec", "seqs", "times", "values")
+    __slots__ = ("cid", "codec", "fixed", "seqs", "times", "values")
 
     def __init__(self, cid: int, codec: RecordCodec) -> None:
         self.cid = cid
         self.codec = codec
+        self.fixed = _FixedRecords(cid, codec) if codec.fixed_layout else None
         self.times: list[int] = []
         self.seqs: list[int] = []
         self.values: list[Sequence[Any]] = []
@@ -281,10 +322,10 @@ class LogWriter:
 
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
         """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
-        t_ns = t_ns + self.epoch_ns
         pending = self._pending.get(spec.topic)
         if pending is None:
             pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
+        t_ns += self.epoch_ns
         pending.times.append(t_ns)
         pending.seqs.append(sequence)
         pending.values.append(values)
@@ -300,54 +341,89 @@ class LogWriter:
         blocks = []
         t_first, t_last, size = None, None, 0
         for pending in self._pending.values():
-            if not pending.times:
+            times = pending.times
+            if not times:
                 continue
-            codec = pending.codec
-            if codec.fixed_layout:
-                payloads = codec.encode_columns(list(zip(*pending.values, strict=True)))
+            rows = pending.values
+            lo, hi = min(times), max(times)
+            t_first = lo if t_first is None or lo < t_first else t_first
+            t_last = hi if t_last is None or hi > t_last else t_last
+            columns = None
+            if pending.fixed is not None:
+                size += len(times) * pending.fixed.size
+                columns = list(zip(*rows, strict=True))
+                blocks.append((pending, times, pending.seqs, columns))
             else:
-                payloads = [codec.encode(v) for v in pending.values]
-            size += sum(len(d) + 31 for d in payloads)
-            lo, hi = min(pending.times), max(pending.times)
-            t_first = lo if t_first is None else min(t_first, lo)
-            t_last = hi if t_last is None else max(t_last, hi)
-            blocks.append((pending.cid, pending.times, pending.seqs, payloads))
-            blocks.extend(self._mirrored(codec.spec, pending.times, pending.values))
+                encode = pending.codec.encode
+                payloads = [encode(v) for v in rows]
+                size += sum(map(len, payloads)) + 31 * len(payloads)
+                blocks.append((pending, times, pending.seqs, payloads))
+            if pending.codec.spec.topic in _MIRRORED_TOPICS:
+                blocks.extend(self._mirrored(pending.codec.spec, times, rows, columns))
             pending.times, pending.seqs, pending.values = [], [], []
         self._pending_start_ns = None
         self._pending_rows = 0
         if not blocks:
             return
         self._room_for(t_first, t_last, size)  # type: ignore[arg-type]
-        for cid, times, seqs, payloads in blocks:
-            self._chunk_bytes += self._writer.add_records(cid, times, seqs, payloads)
+        self._add_blocks(blocks)
+
+    def _add_blocks(self, blocks: list[tuple[Any, list[int], Sequence[int], Sequence[Any]]]) -> None:
+        """Blocks of (pending channel or raw channel id, log times, sequences, columns or payloads)."""
+        writer = self._writer
+        for target, times, seqs, data in blocks:
+            if isinstance(target, int):
+                self._chunk_bytes += writer.add_records(target, times, seqs, data)
+            elif target.fixed is not None:
+                self._chunk_bytes += writer.add_fixed(target.cid, target.fixed, times, seqs, data)
+            else:
+                self._chunk_bytes += writer.add_records(target.cid, times, seqs, data)
             self.messages_written += len(times)
 
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
     ) -> None:
         """Log ``len(t_ns)`` records given as per-field columns (spec order); encoded in bulk."""
-        if not len(t_ns):
+        n = len(t_ns)
+        if not n:
             return
-        cid, codec = self.channel(spec)
+        pending = self._pending.get(spec.topic)
+        if pending is None:
+            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
-        payloads = codec.encode_columns(columns)
-        self._room_for(min(times), max(times), sum(len(d) + 31 for d in payloads))
-        blocks = [(cid, times, [0] * len(times), payloads)]
-        if self._mirror is not None and spec.topic in (EVENT.topic, PLANT_STATE.topic):
-            blocks.extend(self._mirrored(spec, times, list(zip(*columns, strict=True))))
-        for block_cid, block_times, seqs, block_payloads in blocks:
-            self._chunk_bytes += self._writer.add_records(block_cid, block_times, seqs, block_payloads)
-            self.messages_written += len(block_times)
+        seqs = [0] * n
+        blocks: list[tuple[Any, list[int], Sequence[int], Sequence[Any]]]
+        if pending.fixed is not None:
+            size = n * pending.fixed.size
+            blocks = [(pending, times, seqs, columns)]
+        else:
+            payloads = pending.codec.encode_columns(columns)
+            size = sum(map(len, payloads)) + 31 * n
+            blocks = [(pending, times, seqs, payloads)]
+        self._room_for(min(times), max(times), size)
+        if spec.topic in _MIRRORED_TOPICS:
+            blocks.extend(self._mirrored(spec, times, None, columns))
+        self._add_blocks(blocks)
 
     def _mirrored(
-        self, spec: RecordSpec, times: Sequence[int], rows: Sequence[Sequence[Any]]
-    ) -> list[tuple[int, list[int], list[int], list[bytes]]]:
-        """The Foxglove messages of ``rows`` of ``spec`` (events, the pose), as blocks per channel."""
-        if self._mirror is None or spec not in (EVENT, PLANT_STATE):
+        self,
+        spec: RecordSpec,
+        times: Sequence[int],
+        rows: Sequence[Sequence[Any]] | None,
+        columns: Any = None,
+    ) -> list[tuple[Any, list[int], Sequence[int], Sequence[Any]]]:
+        """The Foxglove messages of some rows of ``spec`` (events, the pose; given as rows, or as
+        per-field columns), as blocks per channel."""
+        if self._mirror is None:
             return []
+        if columns is not None and spec.topic == PLANT_STATE.topic:
+            messages = self._mirror.poses(times, columns)
+        else:
+            if rows is None:
+                rows = list(zip(*columns, strict=True))
+            messages = self._mirror.rows(spec.topic, times, rows)
         by_topic: dict[str, tuple[list[int], list[bytes]]] = {}
-        for topic, t, payload in self._mirror.rows(spec.topic, times, rows):
+        for topic, t, payload in messages:
             ts, ps = by_topic.setdefault(topic, ([], []))
             ts.append(t)
             ps.append(payload)

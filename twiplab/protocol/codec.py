@@ -2,8 +2,9 @@
 
 Frame before COBS: ``version u8 | msg_id u8 | seq u8 | payload | crc u32 (little-endian)``, where
 ``crc = CRC-32/ISO-HDLC([CRC_EXTRA(msg_id)] + version..payload)``. On the wire: ``COBS(frame) + b"\\x00"``.
-The stream decoder COBS-decodes each candidate with the ``cobs`` package's C implementation (one call per
-frame instead of a Python loop over its zeros), then checks the CRC-32 against the residue constant.
+Frames are COBS-encoded and decoded with the ``cobs`` package's C implementation (one call per frame
+instead of a Python loop over its zeros); the stream decoder then checks the CRC-32 against the residue
+constant.
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ from typing import NamedTuple
 
 from cobs.cobs import DecodeError
 from cobs.cobs import decode as cobs_decode
+from cobs.cobs import encode as cobs_encode
 
 from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
 from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
 
 _MIN_FRAME_LEN = 3 + 4  # header + CRC: a frame with an empty payload
 CRC32_RESIDUE = 0x2144DF1C  # CRC-32/ISO-HDLC of any message followed by its own CRC (little-endian)
-_CODE = [bytes([n]) for n in range(256)]
 _CRC_STRUCT = struct.Struct("<I")
 _DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
 
@@ -145,9 +146,7 @@ def encode_frame(message: Message, seq: int) -> bytes:
         body = codec.frame_struct.pack(PROTOCOL_VERSION, codec.info.msg_id, seq, *message)
     except struct.error as exc:
         raise ValueError(f"{codec.info.name} (seq {seq}): {exc}") from None
-    raw = body + _CRC_STRUCT.pack(crc32(body, codec.seed))
-    code = _CODE
-    return b"".join([code[len(p) + 1] + p for p in raw.split(b"\x00")]) + b"\x00"
+    return cobs_encode(body + _CRC_STRUCT.pack(crc32(body, codec.seed))) + b"\x00"
 
 
 def decode_frame(wire: bytes) -> Decoded:

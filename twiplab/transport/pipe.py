@@ -25,11 +25,13 @@ class PipeTransport:
         self.peer: PipeTransport | None = None
         self.on_idle: Callable[[], None] | None = None
         self.closed = False
+        self._waiting = 0  # readers blocked in read() (the lockstep device never blocks: no notify)
 
     def _deliver(self, data: bytes) -> None:
         with self._cond:
             self._rx += data
-            self._cond.notify_all()
+            if self._waiting:
+                self._cond.notify_all()
 
     def read(self, timeout: float) -> bytes:
         if not self._rx and self.on_idle is not None:
@@ -39,7 +41,11 @@ class PipeTransport:
                     break
         with self._cond:
             if not self._rx and timeout > 0 and not self.closed:
-                self._cond.wait(timeout)
+                self._waiting += 1
+                try:
+                    self._cond.wait(timeout)
+                finally:
+                    self._waiting -= 1
             data = bytes(self._rx)
             self._rx.clear()
             return data
