@@ -81,6 +81,7 @@ class SerialLink:
         self.tx_seq = 0
         self.last_rx_raw = b""
         self.device_time = device_time
+        self._rejected = (0, 0)  # (bytes discarded, rejected frames) when last counted
 
     def send(self, message: Any) -> bytes:
         frame = encode_frame(message, self.tx_seq)
@@ -99,7 +100,14 @@ class SerialLink:
         return self.decoder.stats.as_dict()
 
     def rejected(self) -> int:
-        return rejected_frames(vars(self.decoder.stats))  # vars(): cheap, this runs every loop
+        # Every rejected frame adds its bytes to bytes_discarded: unchanged, nothing new was rejected (this
+        # runs every loop, on both ends).
+        stats = self.decoder.stats
+        discarded, frames = self._rejected
+        if stats.bytes_discarded != discarded:
+            frames = rejected_frames(vars(stats))
+            self._rejected = (stats.bytes_discarded, frames)
+        return frames
 
     def close(self) -> None:
         self.transport.close()

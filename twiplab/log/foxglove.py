@@ -58,6 +58,7 @@ class FoxgloveMirror:
         self._com_m = 0.09
         self._next_tf_ns: int | None = None
         self._scene_sent = False
+        self._tf_message: Any = None
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         if name != META_EXPERIMENT:
@@ -105,13 +106,16 @@ class FoxgloveMirror:
         return msg.SerializeToString()
 
     def _tf(self, t: int, travel_m: float, pitch_rad: float) -> bytes:
-        msg = self._cls[TF_TOPIC]()
-        axle = msg.transforms.add(parent_frame_id="world", child_frame_id="axle")
+        msg = self._tf_message
+        if msg is None:  # one message, refilled per pose (proto3: the same bytes as a fresh one)
+            msg = self._tf_message = self._cls[TF_TOPIC]()
+            axle = msg.transforms.add(parent_frame_id="world", child_frame_id="axle")
+            axle.rotation.w = 1.0
+            msg.transforms.add(parent_frame_id="axle", child_frame_id="body")
+        axle, body = msg.transforms
         _timestamp(axle.timestamp, t)
         axle.translation.x = travel_m if math.isfinite(travel_m) else 0.0
         axle.translation.z = self._radius_m
-        axle.rotation.w = 1.0
-        body = msg.transforms.add(parent_frame_id="axle", child_frame_id="body")
         _timestamp(body.timestamp, t)
         half = 0.5 * pitch_rad if math.isfinite(pitch_rad) else 0.0
         body.rotation.y, body.rotation.w = math.sin(half), math.cos(half)

@@ -18,6 +18,7 @@ import math
 import struct
 import time
 from collections.abc import Sequence
+from functools import cache
 from pathlib import Path
 from typing import IO, Any
 
@@ -33,7 +34,9 @@ from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.foxglove import FoxgloveMirror
 from twiplab.log.foxglove import schema_data as foxglove_schema
 from twiplab.log.records import EVENT, META_CLOCK, PLANT_STATE
+from twiplab.log.schema import _SCALARS as _PROTO_SCALARS
 from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
+from twiplab.log.schema import _varint as _proto_varint
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
 _MIRRORED_TOPICS = frozenset((EVENT.topic, PLANT_STATE.topic))  # FoxgloveMirror makes Foxglove's of these
@@ -98,6 +101,46 @@ class _FixedRecords:
         for name, column in zip(self.names, columns, strict=True):
             arr[name] = column
         return arr.tobytes()
+
+
+class _VariableRecords:
+    """Payloads of one channel with string or bytes fields, as protobuf's ``SerializeToString`` makes them
+    (proto3: fields in number order, a field holding its default — zero bits, False, empty — left out),
+    without a protobuf message object per row (the 1 kHz raw-bytes records of the daemon)."""
+
+    def __init__(self, spec: RecordSpec) -> None:
+        self._fields: list[tuple[bytes, Any, bytes, str]] = []
+        for number, f in enumerate(spec.fields, start=1):
+            _, code, wire = _PROTO_SCALARS[f.type]
+            tag = _proto_varint((number << 3) | wire)
+            if code is None or code == "?":
+                self._fields.append((tag, None, b"", f.type))
+            else:
+                packer = struct.Struct("<" + code)
+                self._fields.append((tag, packer.pack, bytes(packer.size), f.type))
+
+    def encode(self, values: Sequence[Any]) -> bytes:
+        out: list[bytes] = []
+        for (tag, pack, zero, kind), value in zip(self._fields, values, strict=True):
+            if pack is not None:
+                data = pack(value)
+                if data != zero:
+                    out.append(tag)
+                    out.append(data)
+            elif kind == "bool":
+                if value:
+                    out.append(tag + b"\x01")
+            else:
+                data = value.encode() if type(value) is str else bytes(value)
+                if data:
+                    out.append(tag)
+                    n = len(data)
+                    out.append(_LENGTH[n] if n < 128 else _proto_varint(n))
+                    out.append(data)
+        return b"".join(out)
+
+
+_LENGTH = [bytes([n]) for n in range(128)]
 
 
 class _Writer(Writer):
@@ -202,12 +245,13 @@ class _Writer(Writer):
 class _Pending:
     """Rows of one channel waiting to be written, and how the channel's records are made."""
 
-    __slots__ = ("cid", "codec", "fixed", "seqs", "times", "values")
+    __slots__ = ("cid", "codec", "encode", "fixed", "seqs", "times", "values")
 
     def __init__(self, cid: int, codec: RecordCodec) -> None:
         self.cid = cid
         self.codec = codec
         self.fixed = _FixedRecords(cid, codec) if codec.fixed_layout else None
+        self.encode = None if self.fixed is not None else _VariableRecords(codec.spec).encode
         self.times: list[int] = []
         self.seqs: list[int] = []
         self.values: list[Sequence[Any]] = []
@@ -354,8 +398,7 @@ class LogWriter:
                 columns = list(zip(*rows, strict=True))
                 blocks.append((pending, times, pending.seqs, columns))
             else:
-                encode = pending.codec.encode
-                payloads = [encode(v) for v in rows]
+                payloads = list(map(pending.encode, rows))
                 size += sum(map(len, payloads)) + 31 * len(payloads)
                 blocks.append((pending, times, pending.seqs, payloads))
             if pending.codec.spec.topic in _MIRRORED_TOPICS:
@@ -397,7 +440,7 @@ class LogWriter:
             size = n * pending.fixed.size
             blocks = [(pending, times, seqs, columns)]
         else:
-            payloads = pending.codec.encode_columns(columns)
+            payloads = list(map(pending.encode, zip(*columns, strict=True)))
             size = sum(map(len, payloads)) + 31 * n
             blocks = [(pending, times, seqs, payloads)]
         self._room_for(min(times), max(times), size)
@@ -473,6 +516,13 @@ class LogWriter:
         self.close()
 
 
+@cache
+def _default_settings(experiment_type: type) -> dict[str, Any]:
+    """The resolved settings of a default experiment (parsing its expressions costs milliseconds: once)."""
+    resolved: dict[str, Any] = experiment_type().resolved()
+    return resolved
+
+
 def experiment_metadata(exp: Any) -> dict[str, str]:
     from twiplab.log.inspect import changed_settings
 
@@ -483,7 +533,7 @@ def experiment_metadata(exp: Any) -> dict[str, str]:
         "yaml": exp.text,
         "resolved": json.dumps(resolved, sort_keys=True),
         # what `twiplab log info` shows without importing the configuration: [value, default] per key
-        "changed": json.dumps(changed_settings(resolved, type(exp)().resolved()), sort_keys=True),
+        "changed": json.dumps(changed_settings(resolved, _default_settings(type(exp))), sort_keys=True),
     }
 
 

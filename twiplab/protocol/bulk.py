@@ -24,9 +24,10 @@ import numpy.typing as npt
 from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
 from .codec import CRC32_RESIDUE, Decoded, DecoderStats
 from .crc import CRC32_TABLE
-from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
+from .info import MessageInfo
+from .sequence import DIRECTIONS as _DIRECTIONS
+from .sequence import SequenceTracker
 
-_DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
 _MIN_FRAME_LEN = 3 + 4  # header + CRC
 _NUMPY_TYPES = {
     "u8": "<u1", "u16": "<u2", "u32": "<u4", "i8": "<i1", "i16": "<i2", "i32": "<i4", "f32": "<f4"
@@ -105,30 +106,6 @@ def _crc_ok(rows: npt.NDArray[np.uint8], seed: int) -> npt.NDArray[np.bool_]:
         np.take(_TABLE, index, out=looked_up)
         np.bitwise_xor(register, looked_up, out=register)
     return register == np.uint32(CRC32_RESIDUE ^ 0xFFFFFFFF)
-
-
-def _track_sequences(seqs: list[int], stats: DecoderStats, direction: str) -> None:
-    """The sequence bookkeeping of StreamDecoder (gaps, duplicates, late frames) for one direction."""
-    if len(seqs) < 2:
-        return
-    s = np.asarray(seqs, dtype=np.int64)
-    delta = (s[1:] - s[:-1]) & 0xFF
-    if ((delta >= 1) & (delta < 128)).all():  # the usual case: no duplicate, no late frame
-        gaps = int((delta - 1).sum())
-        stats.sequence_gaps += gaps
-        stats.gaps_by_direction[direction] += gaps
-        return
-    last = seqs[0]
-    for seq in seqs[1:]:
-        d = (seq - last) & 0xFF
-        if d == 0:
-            stats.duplicate_frames += 1
-        elif d < 128:
-            stats.sequence_gaps += d - 1
-            stats.gaps_by_direction[direction] += d - 1
-            last = seq
-        else:
-            stats.late_frames += 1
 
 
 def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -> BulkDecoded:
@@ -231,10 +208,11 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
     sorted_starts = all_starts[order]
     stats.frames_ok = len(order)
     direction_of = {info.name: info.direction for info in MESSAGE_INFOS}
-    for direction in _DIRECTIONS:
+    sequences = SequenceTracker(stats)
+    for direction_index, direction in enumerate(_DIRECTIONS):
         mask = np.array([direction_of[n] == direction for n in names], dtype=bool)
         in_direction = mask[label] if len(names) else np.zeros(0, dtype=bool)
-        _track_sequences(seqs_in_order[in_direction].tolist(), stats, direction)
+        sequences.track_many(direction_index, seqs_in_order[in_direction].tolist())
     return BulkDecoded(
         fields,
         seq,

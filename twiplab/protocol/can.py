@@ -20,10 +20,11 @@ from typing import NamedTuple
 
 from ._generated import MESSAGE_INFOS, Message
 from .codec import Decoded
-from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
+from .info import MessageInfo
+from .sequence import DIRECTIONS as _DIRECTIONS
+from .sequence import SequenceTracker
 
 CAN_DATA_LEN = 8
-_DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
 
 
 class _Part(NamedTuple):
@@ -105,7 +106,8 @@ class CanReassembler:
     def __init__(self) -> None:
         self.stats = CanStats()
         self._assemblies = [_Assembly() for _ in MESSAGE_INFOS]
-        self._last_seq = [-1, -1]
+        self.sequences = SequenceTracker(self.stats)  # per direction
+        self._direction_index = {name: i for i, name in enumerate(_DIRECTIONS)}
 
     def feed(self, arbitration_id: int, data: bytes | bytearray) -> list[Decoded]:
         """One received CAN frame in; the message it completes (if any) out. Never raises on bad input."""
@@ -156,23 +158,6 @@ class CanReassembler:
         chunks, a.chunks = a.chunks, []
         payload = b"".join(c[1:] for c in chunks)
         message: Message = tuple.__new__(part.info.message_class, part.payload_struct.unpack(payload))
-        self._track_sequence(part.info.direction, seq)
+        self.sequences.track(self._direction_index[part.info.direction], seq)
         stats.messages_ok += 1
         return [Decoded(message, seq, b"".join(chunks))]
-
-    def _track_sequence(self, direction: str, seq: int) -> None:
-        d = _DIRECTIONS.index(direction)
-        previous = self._last_seq[d]
-        if previous < 0:
-            self._last_seq[d] = seq
-            return
-        delta = (seq - previous) & 0xFF
-        if delta == 0:
-            self.stats.duplicate_frames += 1
-        elif delta < 128:
-            if delta > 1:
-                self.stats.sequence_gaps += delta - 1
-                self.stats.gaps_by_direction[direction] += delta - 1
-            self._last_seq[d] = seq
-        else:
-            self.stats.late_frames += 1

@@ -20,12 +20,13 @@ from cobs.cobs import decode as cobs_decode
 from cobs.cobs import encode as cobs_encode
 
 from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
-from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
+from .info import MessageInfo
+from .sequence import DIRECTIONS as _DIRECTIONS
+from .sequence import SequenceTracker
 
 _MIN_FRAME_LEN = 3 + 4  # header + CRC: a frame with an empty payload
 CRC32_RESIDUE = 0x2144DF1C  # CRC-32/ISO-HDLC of any message followed by its own CRC (little-endian)
 _CRC_STRUCT = struct.Struct("<I")
-_DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
 
 
 class Decoded(NamedTuple):
@@ -177,36 +178,20 @@ class StreamDecoder:
 
     Never raises on bad input: every rejected frame is counted in :attr:`stats` and skipped, and the
     decoder resynchronises at the next 0x00. Sequence numbers are tracked per direction (the device's
-    frames and the host's frames each carry their own counter).
+    frames and the host's frames each carry their own counter) by
+    :class:`~twiplab.protocol.sequence.SequenceTracker`.
     """
 
     def __init__(self) -> None:
         self.stats = DecoderStats()
         self._pending = b""  # bytes after the last delimiter
         self._overflow = False  # discarding an oversize frame until the next delimiter
-        self._last_seq = [-1, -1]  # per direction index
+        self.sequences = SequenceTracker(self.stats)  # per direction
 
     def _reject(self, counter: str, length: int) -> None:
         stats = self.stats
         setattr(stats, counter, getattr(stats, counter) + 1)
         stats.bytes_discarded += length + 1
-
-    def _track_irregular_sequence(self, direction: int, seq: int) -> None:
-        """Sequence bookkeeping off the fast path: the first frame, gaps, duplicates, late frames."""
-        previous = self._last_seq[direction]
-        if previous < 0:
-            self._last_seq[direction] = seq
-            return
-        delta = (seq - previous) & 0xFF
-        stats = self.stats
-        if delta == 0:
-            stats.duplicate_frames += 1
-        elif delta < 128:
-            stats.sequence_gaps += delta - 1
-            stats.gaps_by_direction[_DIRECTIONS[direction]] += delta - 1
-            self._last_seq[direction] = seq
-        else:
-            stats.late_frames += 1
 
     @property
     def pending_bytes(self) -> int:
@@ -242,7 +227,7 @@ class StreamDecoder:
         out: list[Decoded] = []
         append = out.append
         table = _DECODE_TABLE
-        last_seq = self._last_seq
+        track = self.sequences.track
         max_len = MAX_ENCODED_LEN
         min_len = _MIN_FRAME_LEN
         version = PROTOCOL_VERSION
@@ -276,11 +261,7 @@ class StreamDecoder:
                 self._reject("length_errors", n)
                 continue
             seq = buf[2]
-            previous = last_seq[direction]
-            if (seq - previous) & 0xFF == 1 and previous >= 0:
-                last_seq[direction] = seq
-            else:
-                self._track_irregular_sequence(direction, seq)
+            track(direction, seq)
             append(new(decoded_type, (new(cls, unpack_from(buf, 3)), seq, enc + b"\x00")))
         stats.frames_ok += len(out)
         return out
