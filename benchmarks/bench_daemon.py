@@ -1,22 +1,33 @@
 """Speed of ``twiplab run``: host latency and CPU against ``simdevice`` on a pty, and the lockstep speed.
 
-1. Realtime: ``twiplab simdevice experiments/paper_sil.yaml --pty --clock realtime`` in another process at
-   1 kHz; the daemon (in this process, MCAP logging on) runs for ``--seconds`` (default 60). Prints the
-   host's latency from a Telemetry frame's last byte read to its Command written (p50 / p99 / max), the
-   ticks missed (Telemetry samples lost, and samples whose Command took longer than one period), and the
-   daemon's CPU as a share of one core. Floor: p99 <= 1 ms and no tick missed; aim p99 <= 200 µs;
-   CPU <= 30 %. ``--view save`` repeats it with the live Rerun view on. Peer in the same run: a loop that
-   only reads the clock, whose stalls (and the hypervisor's steal time) are the machine's floor.
-2. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack, in-process) — the real-time factor
-   (target >= 20×).
+1. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack + MCAP, in-process) — the real-time
+   factor (target >= 20×), and the CPU time per tick.
+2. Realtime: ``twiplab simdevice experiments/paper_sil.yaml --pty --clock realtime`` in another process at
+   1 kHz; the daemon (in this process, MCAP logging on) runs for ``--seconds`` (default 60) with the
+   ``run.realtime`` settings of a lab PC (``--rt-priority 80 --rt-cpu 1``, mlockall; each granted or
+   refused, printed). Prints the host's latency from a Telemetry frame's last byte read to its Command
+   written (p50 / p99 / p99.9 / max), the ticks missed (Telemetry samples lost, and samples whose Command
+   took longer than one period), and the daemon's CPU as a share of one core (target <= 15 %).
+   ``--view save`` repeats it with the live Rerun view on. Peers in the same run, each under the same
+   scheduling:
 
-    python benchmarks/bench_daemon.py [--seconds 60] [--view off|save]
+   * CPU: a loop that only reads the pty and writes a (pre-encoded) Command per Telemetry frame, against
+     its own simdevice, for the same time: the I/O floor of any host; the daemon's CPU is printed as a
+     ratio to it.
+   * Tail latency: a loop that only reads the clock — at 1 kHz it spins for the daemon's median latency
+     and records how long that window really took; its tail is this machine's own stalls. The daemon's
+     p99 / p99.9 / max are printed as ratios to the peer's: the loop must not add a tail of its own.
+   * Stalls: a busy loop reading the clock (and the hypervisor's steal time): the machine's floor.
+
+    python benchmarks/bench_daemon.py [--seconds 60] [--view off|save] [--skip-realtime]
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import math
+import select
 import subprocess
 import sys
 import tempfile
@@ -31,6 +42,8 @@ from twiplab.daemon import Daemon
 from twiplab.link import SerialLink
 from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
+from twiplab.protocol import Command, Mode, encode_frame
+from twiplab.realtime import apply as apply_realtime
 from twiplab.session import open_link
 from twiplab.transport import SerialTransport
 
@@ -38,13 +51,20 @@ ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
 
 
-def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> None:
+def _simdevice() -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "twiplab", "simdevice", str(SIL), "--pty", "--clock", "realtime"],
         stdout=subprocess.PIPE,
         text=True,
     )
+    assert proc.stdout is not None
     path = proc.stdout.readline().split(" serving on ")[1].split(" (")[0]
+    return proc, path
+
+
+def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tuple[float, np.ndarray]:
+    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs)."""
+    proc, path = _simdevice()
     try:
         exp = load_experiment(
             SIL,
@@ -88,7 +108,8 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> Non
     )
     print(
         f"  latency (last Telemetry byte read -> Command written): p50 {np.percentile(lat, 50):.0f} µs, "
-        f"p99 {np.percentile(lat, 99):.0f} µs, max {lat.max():.0f} µs over {lat.size} ticks"
+        f"p99 {np.percentile(lat, 99):.0f} µs, p99.9 {np.percentile(lat, 99.9):.0f} µs, "
+        f"max {lat.max():.0f} µs over {lat.size} ticks"
     )
     print(f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period")
     print(f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s)")
@@ -97,8 +118,56 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> Non
         f"  floor p99 <= 1000 µs and no tick missed: "
         f"{'met' if floor_met else 'MISSED'}; "
         f"aim p99 <= 200 µs: {'met' if np.percentile(lat, 99) <= 200 else 'not met'}; "
-        f"CPU <= 30 %: {'met' if cpu / wall <= 0.3 else 'MISSED'}"
+        f"CPU <= 15 %: {'met' if cpu / wall <= 0.15 else 'MISSED'}"
     )
+    return cpu / wall, lat
+
+
+def pty_peer(seconds: float) -> float:
+    """Peer: read the pty, write one pre-encoded DISARMED Command per Telemetry frame (its 0x00
+    delimiter), nothing else; returns its CPU share of one core."""
+    proc, path = _simdevice()
+    frames = 0
+    try:
+        port = SerialTransport(path)
+        command = encode_frame(Command(0, 0, int(Mode.DISARMED), 0), 0)
+        end = time.perf_counter() + seconds
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        while time.perf_counter() < end:
+            data = port.read(0.05)
+            for _ in range(data.count(0)):
+                port.write(command)
+                frames += 1
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        port.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    print(
+        f"peer: a loop that only reads the pty and writes a Command, {seconds:g} s: {frames} frames, "
+        f"CPU {100 * cpu / wall:.1f} % of one core"
+    )
+    return cpu / wall
+
+
+def clock_peer(seconds: float, window_us: float, period_s: float = 1e-3) -> np.ndarray:
+    """Peer of the latency tail: at 1 kHz (waiting in select, as the daemon waits for bytes), spin for
+    ``window_us`` reading the clock and record how long the window really took (µs)."""
+    window = window_us * 1e-6
+    took = []
+    clock = time.perf_counter
+    next_t = clock()
+    end = next_t + seconds
+    while next_t < end:
+        next_t += period_s
+        wait = next_t - clock()
+        if wait > 0:
+            select.select([], [], [], wait)
+        t0 = clock()
+        while clock() - t0 < window:
+            pass
+        took.append(clock() - t0)
+    return np.asarray(took) * 1e6
 
 
 def _steal_ticks() -> int | None:
@@ -134,22 +203,25 @@ def machine_jitter(seconds: float) -> None:
     )
 
 
-def lockstep(workdir: Path) -> None:
+def lockstep(workdir: Path, repeat: int) -> None:
     exp = load_experiment(SIL)
-    best = None
-    for i in range(3):
+    best = best_cpu = math.inf
+    ticks = 0
+    for i in range(repeat):
         link, truth, _ = open_link(exp)
         with LogWriter(workdir / f"ls{i}.mcap") as log:
             d = Daemon(exp, link, [log], truth=truth, out=io.StringIO())
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             d.run()
-            dt = time.perf_counter() - t0
-        best = dt if best is None else min(best, dt)
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        best, best_cpu = min(best, dt), min(best_cpu, dc)
+        ticks = d.telemetry_count
     factor = exp.run.duration_s / best
     print(
         f"lockstep, in-process, paper_sil ({exp.run.duration_s:g} s at {exp.device.telemetry_rate_hz} Hz, "
         f"full stack + MCAP): best {best:.3f} s -> {factor:.1f}× real time "
-        f"(target >= 20×: {'met' if factor >= 20 else 'NOT met'})"
+        f"(target >= 20×: {'met' if factor >= 20 else 'NOT met'}); "
+        f"CPU {best_cpu:.3f} s = {best_cpu / ticks * 1e6:.0f} µs per tick"
     )
 
 
@@ -167,16 +239,44 @@ def main() -> None:
         "of a noisy machine; a larger value keeps measuring through them)",
     )
     ap.add_argument("--jitter-seconds", type=float, default=15.0, help="length of the machine-jitter peer")
+    ap.add_argument("--repeat", type=int, default=3, help="lockstep runs (the best counts)")
+    ap.add_argument("--rt-priority", type=int, default=80, help="run.realtime.priority for the realtime part")
+    ap.add_argument("--rt-cpu", type=int, default=1, help="run.realtime.cpu for the realtime part")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
-        lockstep(Path(d))
-        if not args.skip_realtime:
-            machine_jitter(args.jitter_seconds)
+        lockstep(Path(d), args.repeat)
+        if args.skip_realtime:
+            return
+        machine_jitter(args.jitter_seconds)
+        scheduling = apply_realtime(args.rt_priority, args.rt_cpu, True)
+        try:
+            for grant in scheduling.grants:
+                print(grant.line())
+            peer_cpu = pty_peer(args.seconds)
             steal0 = _steal_ticks()
-            realtime(args.seconds, args.view, Path(d), args.silence_ms)
+            cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms)
             steal1 = _steal_ticks()
             if steal0 is not None and steal1 is not None:
                 print(f"  hypervisor steal during the realtime run: {steal1 - steal0} ticks")
+            print(f"  daemon CPU / peer CPU: {cpu / peer_cpu:.1f}×")
+            window = float(np.percentile(lat, 50))
+            peer = clock_peer(args.seconds, window)
+            print(
+                f"peer: a loop that only reads the clock, spinning {window:.0f} µs at 1 kHz for "
+                f"{args.seconds:g} s: p99 {np.percentile(peer, 99):.0f} µs, "
+                f"p99.9 {np.percentile(peer, 99.9):.0f} µs, max {peer.max():.0f} µs"
+            )
+            ratios = ", ".join(
+                f"{name} {value(lat) / value(peer):.2f}×"
+                for name, value in (
+                    ("p99", lambda a: np.percentile(a, 99)),
+                    ("p99.9", lambda a: np.percentile(a, 99.9)),
+                    ("max", np.max),
+                )
+            )
+            print(f"  daemon latency tail / clock peer's: {ratios}")
+        finally:
+            scheduling.restore()
 
 
 if __name__ == "__main__":

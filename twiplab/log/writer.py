@@ -141,6 +141,7 @@ class _VariableRecords:
 
 
 _LENGTH = [bytes([n]) for n in range(128)]
+_Block = tuple[Any, list[int], Sequence[int], Sequence[Any]]  # (channel, log times, sequences, data)
 
 
 class _Writer(Writer):
@@ -251,10 +252,14 @@ class _Pending:
         self.cid = cid
         self.codec = codec
         self.fixed = _FixedRecords(cid, codec) if codec.fixed_layout else None
-        self.encode = None if self.fixed is not None else _VariableRecords(codec.spec).encode
+        self.encode = _VariableRecords(codec.spec).encode if self.fixed is None else _no_encoder
         self.times: list[int] = []
         self.seqs: list[int] = []
         self.values: list[Sequence[Any]] = []
+
+
+def _no_encoder(values: Sequence[Any]) -> bytes:
+    raise AssertionError("a fixed-layout channel is encoded in bulk (_FixedRecords)")
 
 
 class LogWriter:
@@ -382,7 +387,7 @@ class LogWriter:
 
     def write_pending(self) -> None:
         """Encode the buffered rows and add them to the chunk in progress."""
-        blocks = []
+        blocks: list[_Block] = []
         t_first, t_last, size = None, None, 0
         for pending in self._pending.values():
             times = pending.times
@@ -411,7 +416,7 @@ class LogWriter:
         self._room_for(t_first, t_last, size)  # type: ignore[arg-type]
         self._add_blocks(blocks)
 
-    def _add_blocks(self, blocks: list[tuple[Any, list[int], Sequence[int], Sequence[Any]]]) -> None:
+    def _add_blocks(self, blocks: list[_Block]) -> None:
         """Blocks of (pending channel or raw channel id, log times, sequences, columns or payloads)."""
         writer = self._writer
         for target, times, seqs, data in blocks:
@@ -435,7 +440,7 @@ class LogWriter:
             pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
         seqs = [0] * n
-        blocks: list[tuple[Any, list[int], Sequence[int], Sequence[Any]]]
+        blocks: list[_Block]
         if pending.fixed is not None:
             size = n * pending.fixed.size
             blocks = [(pending, times, seqs, columns)]
@@ -454,7 +459,7 @@ class LogWriter:
         times: Sequence[int],
         rows: Sequence[Sequence[Any]] | None,
         columns: Any = None,
-    ) -> list[tuple[Any, list[int], Sequence[int], Sequence[Any]]]:
+    ) -> list[_Block]:
         """The Foxglove messages of some rows of ``spec`` (events, the pose; given as rows, or as
         per-field columns), as blocks per channel."""
         if self._mirror is None:
@@ -517,7 +522,7 @@ class LogWriter:
 
 
 @cache
-def _default_settings(experiment_type: type) -> dict[str, Any]:
+def _default_settings(experiment_type: Any) -> dict[str, Any]:
     """The resolved settings of a default experiment (parsing its expressions costs milliseconds: once)."""
     resolved: dict[str, Any] = experiment_type().resolved()
     return resolved
@@ -533,7 +538,7 @@ def experiment_metadata(exp: Any) -> dict[str, str]:
         "yaml": exp.text,
         "resolved": json.dumps(resolved, sort_keys=True),
         # what `twiplab log info` shows without importing the configuration: [value, default] per key
-        "changed": json.dumps(changed_settings(resolved, _default_settings(type(exp))), sort_keys=True),
+        "changed": json.dumps(changed_settings(resolved, _default_settings(exp.__class__)), sort_keys=True),
     }
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import select
 
 import serial
 
@@ -34,8 +35,10 @@ def _reason(exc: BaseException) -> str:
 class SerialTransport:
     """A serial port (or pyserial URL) as a :class:`ByteTransport`.
 
-    Reads wait for the first byte with the port's own select-based timeout, then take everything that is
-    already buffered, so one call returns whole bursts without per-byte overhead.
+    Reads wait for the first byte, then take everything that is already buffered, so one call returns
+    whole bursts without per-byte overhead. On a POSIX serial device (a tty, a pty) that is one ``select``
+    and one ``os.read`` on the port's descriptor: pyserial's own read would reconfigure the port (termios)
+    whenever the timeout changes — every loop of the daemon — and read the first byte alone.
     """
 
     def __init__(self, port: str, baudrate: int = 921600, write_timeout: float = 0.1) -> None:
@@ -50,8 +53,12 @@ class SerialTransport:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f"{port}: cannot open: {_reason(exc)}") from None
         self._timeout = 0.0
+        fd = getattr(self._port, "fd", None) if "://" not in port else None
+        self._fd: int | None = fd if isinstance(fd, int) else None
 
     def read(self, timeout: float) -> bytes:
+        if self._fd is not None:
+            return self._read_fd(self._fd, timeout)
         try:
             if timeout != self._timeout:
                 self._port.timeout = max(0.0, timeout)
@@ -63,6 +70,20 @@ class SerialTransport:
             return first + self._port.read(waiting) if waiting else first
         except (serial.SerialException, OSError) as exc:
             raise TransportError(f"{self.name}: read failed: {_reason(exc)}") from None
+
+    def _read_fd(self, fd: int, timeout: float) -> bytes:
+        try:
+            ready, _, _ = select.select([fd], [], [], max(0.0, timeout))
+            if not ready:
+                return b""
+            data = os.read(fd, 65536)
+        except BlockingIOError:  # readable, then taken by no one else: nothing after all
+            return b""
+        except (OSError, ValueError) as exc:  # ValueError: the port was closed (fd -1)
+            raise TransportError(f"{self.name}: read failed: {_reason(exc)}") from None
+        if not data:  # what pyserial says of a port that reports data and has none: it is gone
+            raise TransportError(f"{self.name}: read failed: device disconnected or multiple access on port?")
+        return data
 
     def write(self, data: bytes) -> None:
         try:
