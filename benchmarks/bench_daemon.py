@@ -72,7 +72,7 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
                 "transport.kind=serial",
                 f"transport.serial.port={path}",
                 f"run.duration_s={seconds}",
-                "run.status_rate_hz=0",
+                "run.status_rate_hz=1",  # (printed to a StringIO)
                 f"safety.silence_timeout_ms={silence_ms}",
             ],
         )

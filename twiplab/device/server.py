@@ -69,8 +69,9 @@ class DeviceServer:
                     self.board.advance()
             self.flush()
         rejected = self.link.rejected()
-        self.board.note_rejected_frames(rejected - self._rejected_seen)
-        self._rejected_seen = rejected
+        if rejected != self._rejected_seen:
+            self.board.note_rejected_frames(rejected - self._rejected_seen)
+            self._rejected_seen = rejected
         return advanced
 
     def service(self) -> None:
