@@ -90,11 +90,11 @@ class _FixedRecords:
         template["ch"] = channel_id
         for i, tag in enumerate(codec.tags):
             template[f"_tag{i}"] = np.void(tag)
-        self.template = template
-        self.names = codec.spec.field_names
+        self._constant = template.tobytes()  # one record with the constant parts (numpy copies a dtype
+        self.names = codec.spec.field_names  # with void fields field by field: bytes * n is one memcpy)
 
     def records(self, log_times: Any, sequences: Any, columns: Sequence[Any]) -> bytes:
-        arr = np.repeat(self.template, len(log_times))
+        arr = np.frombuffer(bytearray(self._constant * len(log_times)), dtype=self.dtype)
         arr["seq"] = sequences
         arr["lt"] = log_times
         arr["pt"] = log_times
