@@ -150,3 +150,36 @@ def test_fd_transport_reads_what_the_host_writes():
         host.close()
         master.close()
         os.close(slave)
+
+
+def test_a_port_nobody_reads_fails_the_write_with_one_line():
+    master, path, slave = open_pty()  # nobody ever reads the master side
+    host = SerialTransport(path, 921600, write_timeout=0.05)
+    try:
+        with pytest.raises(TransportError) as err:
+            for _ in range(10_000):  # far more than any pty buffer holds
+                host.write(bytes(4096))
+        assert str(err.value) == f"{path}: write timed out (device not reading?)"
+    finally:
+        host.close()
+        master.close()
+        os.close(slave)
+
+
+def test_a_burst_arrives_whole_and_in_order_over_a_pty():
+    master, path, slave = open_pty()
+    host = SerialLink(SerialTransport(path, 921600))
+    device = SerialLink(master)
+    try:
+        for _ in range(50):
+            device.send(TEL)
+        got = []
+        while len(got) < 50:
+            got += host.receive(1.0)
+        assert [d.message for d in got] == [TEL] * 50
+        assert [d.seq for d in got] == list(range(50))
+        assert host.rx_stats()["sequence_gaps"] == 0
+    finally:
+        host.close()
+        master.close()
+        os.close(slave)

@@ -38,7 +38,8 @@ class SerialTransport:
     Reads wait for the first byte, then take everything that is already buffered, so one call returns
     whole bursts without per-byte overhead. On a POSIX serial device (a tty, a pty) that is one ``select``
     and one ``os.read`` on the port's descriptor: pyserial's own read would reconfigure the port (termios)
-    whenever the timeout changes — every loop of the daemon — and read the first byte alone.
+    whenever the timeout changes — every loop of the daemon — and read the first byte alone. A write is
+    one ``os.write``; only when the port's buffer is full does pyserial wait (``write_timeout``) for room.
     """
 
     def __init__(self, port: str, baudrate: int = 921600, write_timeout: float = 0.1) -> None:
@@ -86,6 +87,16 @@ class SerialTransport:
         return data
 
     def write(self, data: bytes) -> None:
+        if self._fd is not None:  # one os.write; pyserial's write adds a select after every write
+            try:
+                n = os.write(self._fd, data)
+            except BlockingIOError:
+                n = 0
+            except (OSError, ValueError) as exc:
+                raise TransportError(f"{self.name}: write failed: {_reason(exc)}") from None
+            if n == len(data):
+                return
+            data = data[n:]  # the port's buffer is full: pyserial waits up to write_timeout for room
         try:
             self._port.write(data)
         except serial.SerialTimeoutException:
