@@ -796,7 +796,7 @@ class Daemon:
             )
             gc.freeze()
             gc.disable()
-            sys.setswitchinterval(0.0002)  # a sink's thread yields the interpreter lock within 0.2 ms
+            sys.setswitchinterval(0.00005)  # a sink's thread yields the interpreter lock within 50 µs
             self.send(protocol.Command(0, 0, int(Mode.DISARMED), 0))
             now = self.clock()
             last_rx = now

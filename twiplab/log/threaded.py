@@ -7,7 +7,7 @@ and the thread drains the queue every ``interval_s``. Closing drains everything,
 normal end, an error, Ctrl-C or SIGTERM. A write that fails in the thread (a full disk) is not swallowed:
 the next ``write`` or ``metadata`` call raises it in the caller's thread, and ``close`` raises it too.
 (Use ``sys.setswitchinterval`` to bound how long the loop waits for
-the interpreter lock when data arrives; the daemon sets it to 0.2 ms while it runs.)
+the interpreter lock when data arrives; the daemon sets it to 50 µs while it runs.)
 """
 
 from __future__ import annotations
