@@ -131,7 +131,12 @@ class _VariableRecords:
                 if value:
                     out.append(tag + b"\x01")
             else:
-                data = value.encode() if type(value) is str else bytes(value)
+                if type(value) is str:
+                    data = value.encode()
+                elif isinstance(value, bytes | bytearray | memoryview):
+                    data = bytes(value)
+                else:  # (bytes(n) would be n zero bytes)
+                    raise TypeError(f"a {kind} field takes text or bytes, not {type(value).__name__}")
                 if data:
                     out.append(tag)
                     n = len(data)
