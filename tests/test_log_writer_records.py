@@ -68,3 +68,25 @@ def test_columns_and_rows_make_the_same_records():
 
     assert messages(by_rows) == messages(by_columns)
     assert [topic for topic, _, _ in messages(by_rows)].count(PLANT_STATE.topic) == 3
+
+
+def test_an_enum_value_beyond_one_byte_is_logged_as_it_is():
+    """Open proto3 enums: a value the enum does not declare (here 200) still reads back unchanged."""
+    from twiplab.log.records import CONTROLLER_STATE
+    from twiplab.recorder import controller_state_row
+
+    rows = [
+        controller_state_row(0.001 * i, "smc", (0, 0, 0, 0), (0, 0, 0, 0), None, 1.0, 1.0) for i in range(3)
+    ]
+    odd = list(rows[1])
+    odd[CONTROLLER_STATE.field_names.index("controller")] = 200
+    rows[1] = tuple(odd)
+    buf = io.BytesIO()
+    with LogWriter(buf, epoch_ns=0, foxglove=False) as log:
+        for i, row in enumerate(rows):
+            log.write(CONTROLLER_STATE, 1_000_000 * i, row)
+    buf.seek(0)
+    codec = RecordCodec(CONTROLLER_STATE)
+    got = [m.data for _, _, m in make_reader(buf).iter_messages()]
+    assert got == [codec.encode(r) for r in rows]
+    assert [codec.decode(d)["controller"] for d in got] == [1, 200, 1]

@@ -35,7 +35,7 @@ from twiplab.log.foxglove import FoxgloveMirror
 from twiplab.log.foxglove import schema_data as foxglove_schema
 from twiplab.log.records import EVENT, META_CLOCK, PLANT_STATE
 from twiplab.log.schema import _SCALARS as _PROTO_SCALARS
-from twiplab.log.schema import RecordCodec, RecordSpec, schema_bytes
+from twiplab.log.schema import ENUM_MAX, RecordCodec, RecordSpec, schema_bytes
 from twiplab.log.schema import _varint as _proto_varint
 
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
@@ -92,6 +92,18 @@ class _FixedRecords:
             template[f"_tag{i}"] = np.void(tag)
         self._constant = template.tobytes()  # one record with the constant parts (numpy copies a dtype
         self.names = codec.spec.field_names  # with void fields field by field: bytes * n is one memcpy)
+        # enum fields are one varint byte in this layout: values 0..ENUM_MAX (others: the codec's general one)
+        self.enum_at = tuple(i for i, f in enumerate(codec.spec.fields) if f.enum is not None)
+
+    def fits(self, columns: Sequence[Any]) -> bool:
+        """Every enum value of these rows fits the fixed layout (an integer in 0..ENUM_MAX)."""
+        for i in self.enum_at:
+            column = np.asarray(columns[i])
+            if column.dtype.kind not in "iu" or (
+                column.size and (column.min() < 0 or column.max() > ENUM_MAX)
+            ):
+                return False
+        return True
 
     def records(self, log_times: Any, sequences: Any, columns: Sequence[Any]) -> bytes:
         arr = np.frombuffer(bytearray(self._constant * len(log_times)), dtype=self.dtype)
@@ -112,9 +124,11 @@ class _VariableRecords:
         self._fields: list[tuple[bytes, Any, bytes, str]] = []
         for number, f in enumerate(spec.fields, start=1):
             _, code, wire = _PROTO_SCALARS[f.type]
+            if f.enum is not None:  # a varint
+                code, wire = None, 0
             tag = _proto_varint((number << 3) | wire)
             if code is None or code == "?":
-                self._fields.append((tag, None, b"", f.type))
+                self._fields.append((tag, None, b"", "enum" if f.enum is not None else f.type))
             else:
                 packer = struct.Struct("<" + code)
                 self._fields.append((tag, packer.pack, bytes(packer.size), f.type))
@@ -130,6 +144,9 @@ class _VariableRecords:
             elif kind == "bool":
                 if value:
                     out.append(tag + b"\x01")
+            elif kind == "enum":
+                if value:
+                    out.append(tag + _proto_varint(int(value)))
             else:
                 if type(value) is str:
                     data = value.encode()
@@ -197,16 +214,21 @@ class _Writer(Writer):
         return index
 
     def add_fixed(
-        self, channel_id: int, layout: _FixedRecords, log_times: Any, sequences: Any, columns: Sequence[Any]
+        self,
+        channel_id: int,
+        layout: _FixedRecords,
+        codec: RecordCodec,
+        log_times: Any,
+        sequences: Any,
+        columns: Sequence[Any],
     ) -> int:
         """Add ``len(log_times)`` messages of a fixed-layout channel from per-field columns (log times a
         list of ints); returns the bytes added."""
         n = len(log_times)
         if n == 0:
             return 0
-        if not self.fast:
-            codec_rows = np.frombuffer(layout.records(log_times, sequences, columns), dtype=layout.dtype)
-            payloads = [r.tobytes()[31:] for r in codec_rows]
+        if not self.fast or not layout.fits(columns):  # (an enum value beyond one byte: the codec's layout)
+            payloads = codec.encode_columns(columns)
             return self.add_records(channel_id, log_times, sequences, payloads)
         blob = layout.records(log_times, sequences, columns)
         index = self._account(channel_id, min(log_times), max(log_times), n)
@@ -428,7 +450,9 @@ class LogWriter:
             if isinstance(target, int):
                 self._chunk_bytes += writer.add_records(target, times, seqs, data)
             elif target.fixed is not None:
-                self._chunk_bytes += writer.add_fixed(target.cid, target.fixed, times, seqs, data)
+                self._chunk_bytes += writer.add_fixed(
+                    target.cid, target.fixed, target.codec, times, seqs, data
+                )
             else:
                 self._chunk_bytes += writer.add_records(target.cid, times, seqs, data)
             self.messages_written += len(times)
