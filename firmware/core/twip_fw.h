@@ -1,8 +1,9 @@
 /* twip_fw.h - the device side of the TWIP protocol (protocols/README.md) in portable C99.
  *
- * The core is the spec's conformance checklist in code: handshake and protocol hash, DeviceInfo, modes,
- * arming and its refusal rules, latched faults, watchdog, tilt cut-off, low battery, parameters over
- * ParamGet/ParamSet, Heartbeat, Telemetry scheduling and DeviceControl in ONBOARD mode. It talks to the
+ * The core is the spec's conformance checklist in code: handshake and protocol hash, a new session as a
+ * fresh reset, DeviceInfo, modes, arming and its refusal rules, latched faults, watchdog, tilt cut-off, low
+ * battery, parameters over ParamGet/ParamSet (the generated table twip_params[]), Heartbeat, Telemetry
+ * scheduling and DeviceControl in ONBOARD mode. It talks to the
  * hardware only through twip_hal_t. No dynamic memory, no double, no printf.
  *
  * A port calls, from its main loop:
@@ -24,7 +25,6 @@
 #define TWIP_FW_VERSION_PATCH 0u
 #define TWIP_FW_ENCODER_COUNTS_PER_REV 1920u
 #define TWIP_FW_MAG_FULL_SCALE_UT 4900u
-#define TWIP_FW_PARAM_COUNT 8u
 
 /* What the on-board controller (ONBOARD mode) computed for one Telemetry sample. */
 typedef struct {
@@ -54,10 +54,10 @@ typedef struct {
     uint8_t mode;
     uint8_t handshake;
     uint16_t flags;           /* latched and per-sample StatusFlags (ARMED is derived from mode) */
-    float params[TWIP_FW_PARAM_COUNT + 1u];  /* indexed by parameter id 1..8 */
+    float params[TWIP_PARAM_ID_MAX + 1u];  /* current values, indexed by parameter id (twip_params[]) */
     int16_t duty_bp[2];       /* what the PWM applies */
     uint8_t last_command_seq;
-    uint8_t have_command;
+    uint8_t have_command;     /* a Command arrived since reset: a later HostHello is a new session */
     uint32_t last_command_us;
     uint32_t boot_us;         /* time_us() at init */
     uint32_t now_us;          /* device time (since init) of the current step */
