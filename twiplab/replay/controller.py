@@ -9,9 +9,16 @@ from typing import Any
 import numpy as np
 
 from twiplab import protocol as p
-from twiplab.pipeline import ControlPipeline, DeviceClock
+from twiplab.pipeline import ControlPipeline
 from twiplab.replay.compare import Difference, difference
-from twiplab.replay.recording import STATE_NAMES, STATE_UNITS, Recording, experiment_of, gc_paused
+from twiplab.replay.recording import (
+    STATE_NAMES,
+    STATE_UNITS,
+    Recording,
+    experiment_of,
+    gc_paused,
+    telemetry_seconds,
+)
 
 # the quantities controller mode compares (torque only where the log has it and a host controller ran)
 CONTROLLER_QUANTITIES = ("duty_left_bp", "duty_right_bp", "mode", *STATE_NAMES, "torque_Nm")
@@ -59,28 +66,23 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
     assert rec.info is not None
     n = rec.samples
     pipe = ControlPipeline(exp, rec.info)
-    clock = DeviceClock()
     mode = (
         int(p.Mode.DISARMED)
         if not exp.run.arm
         else int(p.Mode.ONBOARD if exp.controller.type == "none" else p.Mode.ARMED)
     )
-    t = np.empty(n)
-    x = np.empty((n, 4))
-    u = np.empty(n)
-    duty = np.empty((n, 2), dtype=np.int64)
-    modes = np.empty(n, dtype=np.int64)
-    step = pipe.step
+    tels = rec.telemetry[:n]
+    t = telemetry_seconds(tels)
+    # the daemon's loop, without its I/O: one pipeline step per recorded Telemetry
+    steps = list(map(pipe.step, t.tolist(), tels))
+    x = np.array([s.x for s in steps], dtype=float).reshape(n, 4)
+    u = np.array([s.u_applied_Nm for s in steps], dtype=float)
+    duty = np.array([s.duty_bp for s in steps], dtype=np.int64).reshape(n, 2)
+    modes = np.full(n, mode, dtype=np.int64)
     # the daemon's upright check: DISARMED Commands for the first samples (logs before it had none)
     arm_after = int(rec.log.metadata.get("twiplab.device", {}).get("arm_after_samples", 0))
-    for k, tel in enumerate(rec.telemetry[:n]):
-        tk = clock.seconds(tel.time_us)
-        s = step(tk, tel)
-        t[k] = tk
-        x[k] = s.x
-        u[k] = s.u_applied_Nm
-        duty[k] = s.duty_bp if k >= arm_after else (0, 0)
-        modes[k] = mode if k >= arm_after else int(p.Mode.DISARMED)
+    duty[:arm_after] = 0
+    modes[:arm_after] = int(p.Mode.DISARMED)
     cmds = rec.commands[:n]
     rec_duty = np.array([(c.duty_left_bp, c.duty_right_bp) for c in cmds], dtype=np.int64).reshape(n, 2)
     rec_mode = np.array([c.mode for c in cmds], dtype=np.int64)

@@ -9,11 +9,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from twiplab import protocol as p
 from twiplab.config import Experiment, experiment_from_log_metadata
 from twiplab.errors import TwiplabError
 from twiplab.link import split_can_raw
 from twiplab.log import Log, read_log
+from twiplab.pipeline import unwrap_time_us
 
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
 STATE_UNITS = ("rad", "rad/s", "rad", "rad/s")
@@ -63,6 +66,7 @@ class Recording:
     rx_stats: dict[str, int] = field(default_factory=dict)
     device_resets: int = 0  # DeviceInfo with handshake NO_HELLO after the handshake
     events: list[tuple[int, int, int]] = field(default_factory=list)  # device Events: (time_us, code, detail)
+    first_hash: int | None = None  # the protocol hash of the first DeviceInfo received
 
     @property
     def samples(self) -> int:
@@ -76,6 +80,13 @@ class Recording:
         if self.log.complete:
             return f"the log is complete; it ends at {end}"
         return f"the log was cut short ({self.log.problem or 'no summary'}); it holds the session up to {end}"
+
+
+def telemetry_seconds(tels: list[p.Telemetry]) -> np.ndarray:
+    """Experiment time [s] of each Telemetry sample: what :class:`~twiplab.pipeline.DeviceClock` gives
+    sample by sample (the device time unwrapped, t = 0 at the first), for all at once."""
+    full = unwrap_time_us(np.fromiter((tel.time_us for tel in tels), dtype=np.int64, count=len(tels)))
+    return (full - full[0]) * 1e-6 if len(full) else np.zeros(0)
 
 
 def experiment_of(log: Log, path: Path, overrides: list[str] | None = None) -> Experiment:
@@ -112,6 +123,57 @@ def _recorded_hash(log: Log) -> int | None:
     return None
 
 
+def _take_session(received: list[p.Message], rec: Recording) -> None:
+    """What the daemon processed of the received messages (in stream order): everything after the first
+    DeviceInfo answering its HostHello with handshake MATCH (see the package docstring)."""
+    after_handshake = False
+    for msg in received:
+        if isinstance(msg, p.DeviceInfo):
+            if rec.first_hash is None:
+                rec.first_hash = msg.protocol_hash
+            if not after_handshake and msg.handshake == p.Handshake.MATCH:
+                after_handshake = True
+                rec.info = msg
+            elif after_handshake and msg.handshake == p.Handshake.NO_HELLO:
+                rec.device_resets += 1
+            continue
+        if not after_handshake:
+            continue
+        if isinstance(msg, p.Telemetry):
+            rec.telemetry.append(msg)
+        elif isinstance(msg, p.Event):
+            rec.events.append((msg.time_us, msg.code, msg.detail))
+
+
+def _take_session_bulk(bulk: Any, rec: Recording) -> None:
+    """:func:`_take_session` on a bulk-decoded stream: by each frame's position in the stream, with one
+    message object per Telemetry taken (the others are few)."""
+    infos = bulk.messages("DeviceInfo")
+    if not infos:
+        return
+    rec.first_hash = infos[0].protocol_hash
+    info_at = bulk.position["DeviceInfo"]
+    match = [i for i, m in enumerate(infos) if m.handshake == p.Handshake.MATCH]
+    if not match:
+        return
+    rec.info = infos[match[0]]
+    start = int(info_at[match[0]])  # stream position of the handshake's answer
+    rec.device_resets = sum(
+        1
+        for m, at in zip(infos, info_at.tolist(), strict=True)
+        if at > start and m.handshake == p.Handshake.NO_HELLO
+    )
+    tel = bulk.fields.get("Telemetry")
+    if tel is not None:
+        after = np.flatnonzero(bulk.position["Telemetry"] > start)
+        new = tuple.__new__
+        rec.telemetry = [new(p.Telemetry, row) for row in tel[after[0] :].tolist()] if len(after) else []
+    events = bulk.messages("Event")
+    for m, at in zip(events, bulk.position.get("Event", np.zeros(0, np.int64)).tolist(), strict=True):
+        if at > start:
+            rec.events.append((m.time_us, m.code, m.detail))
+
+
 def load_recording(path: str | Path, *, need_wire: bool = True) -> Recording:
     """Read a log and re-decode its raw frames. Raises :class:`ReplayError` (one line) if it cannot."""
     with gc_paused():
@@ -144,33 +206,25 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
         )
     link_kind = str(rx["transport"][0])
     rec.link_kind = link_kind
-    received, rec.rx_stats = _decode(link_kind, rx["data"])
-    sent, _ = _decode(link_kind, tx["data"])
-    after_handshake = False
-    for item in received:
-        msg = item.message
-        if isinstance(msg, p.DeviceInfo):
-            if not after_handshake and msg.handshake == p.Handshake.MATCH:
-                after_handshake = True
-                rec.info = msg
-            elif after_handshake and msg.handshake == p.Handshake.NO_HELLO:
-                rec.device_resets += 1
-            continue
-        if not after_handshake:
-            continue
-        if isinstance(msg, p.Telemetry):
-            rec.telemetry.append(msg)
-        elif isinstance(msg, p.Event):
-            rec.events.append((msg.time_us, msg.code, msg.detail))
+    if link_kind == "can":
+        received, rec.rx_stats = _decode(link_kind, rx["data"])
+        sent, _ = _decode(link_kind, tx["data"])
+        _take_session([it.message for it in received], rec)
+        commands = [it.message for it in sent if isinstance(it.message, p.Command)]
+    else:  # serial: the whole recorded stream at once, one numpy array per message
+        from twiplab.protocol.bulk import decode_stream_bulk
+
+        rx_bulk = decode_stream_bulk(rx["data"])
+        rec.rx_stats = rx_bulk.stats.as_dict()
+        _take_session_bulk(rx_bulk, rec)
+        commands = decode_stream_bulk(tx["data"]).messages("Command")
     if rec.info is None:
-        hashes = [it.message.protocol_hash for it in received if isinstance(it.message, p.DeviceInfo)]
-        if hashes and hashes[0] != p.PROTOCOL_HASH:
+        if rec.first_hash is not None and rec.first_hash != p.PROTOCOL_HASH:
             raise ReplayError(
-                f"{path}: the device answered with protocol 0x{hashes[0]:08x}, this twiplab speaks "
+                f"{path}: the device answered with protocol 0x{rec.first_hash:08x}, this twiplab speaks "
                 f"0x{p.PROTOCOL_HASH:08x}: the session never armed"
             )
         raise ReplayError(f"{path}: no handshake answer (DeviceInfo with handshake MATCH) in /link/rx")
-    commands = [it.message for it in sent if isinstance(it.message, p.Command)]
     if commands:
         rec.start_command = commands[0]
         rec.commands = commands[1:]
