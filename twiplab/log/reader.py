@@ -26,9 +26,10 @@ time (log_time minus that epoch), so older logs, whose log_time was experiment t
 from __future__ import annotations
 
 import json
+import mmap
 import struct
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -50,6 +51,7 @@ MAX_CHUNK_BYTES = 1 << 28  # an uncompressed chunk larger than this is refused a
 _MESSAGE_HEAD = 31  # opcode(1) + length(8) + channel(2) + sequence(4) + log_time(8) + publish_time(8)
 _COMPRESSIONS = ("", "zstd", "lz4")
 _TOP_LEVEL = {int(op) for op in Opcode}
+_Data = bytes | mmap.mmap  # a whole file: its bytes, or mapped
 
 
 # =========================================================================================================
@@ -160,7 +162,7 @@ class _Buf:
 
     __slots__ = ("data", "end", "pos")
 
-    def __init__(self, data: bytes | memoryview, pos: int, end: int) -> None:
+    def __init__(self, data: _Data | memoryview, pos: int, end: int) -> None:
         self.data = data
         self.pos = pos
         self.end = end
@@ -209,7 +211,7 @@ class _Buf:
             raise ValueError("record length does not match its fields")
 
 
-def _metadata(data: bytes, s: int, e: int) -> tuple[str, dict[str, str]]:
+def _metadata(data: _Data, s: int, e: int) -> tuple[str, dict[str, str]]:
     b = _Buf(data, s, e)
     name = b.string()
     values = b.strmap()
@@ -217,7 +219,7 @@ def _metadata(data: bytes, s: int, e: int) -> tuple[str, dict[str, str]]:
     return name, values
 
 
-def _schema(data: bytes, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
+def _schema(data: _Data, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
     b = _Buf(data, s, e)
     sid = b.u16()
     name, encoding, body = b.string(), b.string(), b.bytes32()
@@ -225,7 +227,7 @@ def _schema(data: bytes, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
     return sid, (name, encoding, body)
 
 
-def _channel(data: bytes, s: int, e: int) -> tuple[int, int, str, str, dict[str, str]]:
+def _channel(data: _Data, s: int, e: int) -> tuple[int, int, str, str, dict[str, str]]:
     b = _Buf(data, s, e)
     cid, sid = b.u16(), b.u16()
     topic, encoding, meta = b.string(), b.string(), b.strmap()
@@ -244,7 +246,7 @@ class _ChunkHeader:
     data_end: int
 
 
-def _chunk_header(data: bytes, s: int, e: int) -> _ChunkHeader:
+def _chunk_header(data: _Data, s: int, e: int) -> _ChunkHeader:
     b = _Buf(data, s, e)
     t0, t1, usize, crc = b.u64(), b.u64(), b.u64(), b.u32()
     clen = b.u32()
@@ -262,7 +264,7 @@ def _chunk_header(data: bytes, s: int, e: int) -> _ChunkHeader:
     return _ChunkHeader(t0, t1, usize, crc, compression, start, start + rlen)
 
 
-def _decompress(data: bytes, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) -> bytes:
+def _decompress(data: _Data, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) -> bytes:
     raw = data[h.data_start : h.data_end]
     if h.compression == "zstd":
         size = zstandard.frame_content_size(raw)
@@ -287,34 +289,98 @@ def _decompress(data: bytes, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) 
 # =========================================================================================================
 
 
+class _Block:
+    """Back-to-back Message records of one channel, copied out of their chunks: either whole
+    (``records``: one row of ``record size`` bytes per message: opcode, length, channel, sequence, times,
+    payload) or, for a fixed-layout twiplab record, split into per-field ``columns`` with the log times and
+    sequence numbers beside them (arrays with room to grow: the first ``n`` rows hold messages)."""
+
+    def __init__(self, records: np.ndarray | None = None, codec: RecordCodec | None = None) -> None:
+        self.records = records
+        self.columns: dict[str, np.ndarray] | None = None
+        self.log_times = np.zeros(0, dtype="<u8")
+        self.sequences = np.zeros(0, dtype="<u4")
+        self.n = len(records) if records is not None else 0
+        if codec is not None:
+            dtype = codec.numpy_dtype
+            self.columns = {f.name: np.zeros(0, dtype=dtype[f.name]) for f in codec.spec.fields}
+
+    def __len__(self) -> int:
+        return self.n
+
+    def times(self) -> np.ndarray:
+        if self.records is None:
+            return self.log_times[: self.n]
+        return np.ascontiguousarray(self.records[:, 15:23]).view("<u8").reshape(-1)
+
+    def seqs(self) -> np.ndarray:
+        if self.records is None:
+            return self.sequences[: self.n]
+        return np.ascontiguousarray(self.records[:, 11:15]).view("<u4").reshape(-1)
+
+    def column(self, name: str) -> np.ndarray:
+        assert self.columns is not None
+        return self.columns[name][: self.n]
+
+    def append(self, values: np.ndarray, records: np.ndarray) -> None:
+        """Add fixed-layout messages: ``values`` (structured, the record's dtype) of ``records``."""
+        assert self.columns is not None
+        m, end = len(values), self.n + len(values)
+        if end > len(self.log_times):  # grow by 4x: arrays are touched only where written
+            room = max(4 * len(self.log_times), end, _SPLIT_ROWS)
+            self.columns = {k: _grown(v, self.n, room) for k, v in self.columns.items()}
+            self.log_times = _grown(self.log_times, self.n, room)
+            self.sequences = _grown(self.sequences, self.n, room)
+        for name, col in self.columns.items():
+            col[self.n : end] = values[name]
+        self.log_times[self.n : end] = records[:, 15:23].view("<u8").reshape(m)
+        self.sequences[self.n : end] = records[:, 11:15].view("<u4").reshape(m)
+        self.n = end
+
+
+def _grown(a: np.ndarray, n: int, size: int) -> np.ndarray:
+    out = np.empty(size, dtype=a.dtype)
+    out[:n] = a[:n]
+    return out
+
+
 @dataclass
 class _Parts:
-    """Where one channel's messages are: runs of same-size records in decompressed chunks, and single ones."""
+    """Where one channel's messages are, in file order: blocks copied out of chunks, and single records."""
 
-    buffers: list[bytes] = field(default_factory=list)
-    # per buffer: (offset, n, record size) of each run
-    runs: list[list[tuple[int, int, int]]] = field(default_factory=list)
+    blocks: list[_Block] = field(default_factory=list)
     raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (sequence, log_time, payload)
-    order: list[tuple[bool, int]] = field(default_factory=list)  # (True, buffer i) / (False, raw i)
+    order: list[tuple[bool, int]] = field(default_factory=list)  # (True, block i) / (False, raw i)
+    codec: RecordCodec | None = None  # fixed-layout record: split into columns as read, via ``pending``
+    pending: np.ndarray | None = None  # (rows, record size): whole records waiting to be split
+    pending_rows: int = 0
+
+    def count(self) -> int:
+        return len(self.raw) + sum(len(b) for b in self.blocks) + self.pending_rows
 
 
 _HEAD = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2")])  # a Message record's first 11 bytes
+_HEAD_VOID = np.dtype("V11")
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_SPLIT_ROWS = 1 << 14  # records of a fixed-layout channel are split into columns this many at a time
 
 
 def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
     """How many back-to-back Message records of content ``length`` on channel ``cid`` start at ``pos``.
 
     Exact, not a guess: record k starts at pos + k·rs because every record before it has length ``length``,
-    and each one's opcode, length and channel id are checked. Checked in growing windows, so records of
-    varying size (one-record runs) cost O(1) each.
+    and each one's opcode, length and channel id (its first 11 bytes, compared whole) are checked. Checked
+    in growing windows, so records of varying size (one-record runs) cost O(1) each.
     """
     total = (len(buf) - pos) // rs
+    if total <= 1:
+        return 1
+    head = np.ndarray((1,), _HEAD_VOID, buf, pos)[0]  # the first record's head: what every one must match
     done = 1
     window = 128
     while done < total:
         k = min(window, total - done)
-        head = np.ndarray((k,), _HEAD, buf, pos + done * rs, (rs,))
-        ok = (head["op"] == Opcode.MESSAGE) & (head["len"] == length) & (head["ch"] == cid)
+        ok = np.ndarray((k,), _HEAD_VOID, buf, pos + done * rs, (rs,)) == head
         if not ok.all():
             return done + int(np.argmin(ok))
         done += k
@@ -322,10 +388,40 @@ def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
     return done
 
 
+def _fixed_values(codec: RecordCodec, records: np.ndarray) -> np.ndarray | None:
+    """The field values of fixed-layout records (rows of whole Message records) as a structured view of
+    them, or None if any row is not in the codec's layout (its size, or a tag byte, differs)."""
+    dtype = codec.numpy_dtype
+    n, rs = records.shape
+    if rs - _MESSAGE_HEAD != dtype.itemsize:
+        return None
+    tag_at, tag_bytes = _tag_positions(codec)
+    if n and not np.array_equal(records[:, tag_at], np.broadcast_to(tag_bytes, (n, len(tag_bytes)))):
+        return None
+    return np.ndarray((n,), dtype, records, _MESSAGE_HEAD, (rs,))
+
+
+@cache
+def _codec_tags(spec: RecordSpec) -> tuple[np.ndarray, np.ndarray]:
+    codec = RecordCodec(spec)
+    at: list[int] = []
+    pos = _MESSAGE_HEAD
+    for tag, f in zip(codec.tags, spec.fields, strict=True):
+        at.extend(range(pos, pos + len(tag)))
+        pos += len(tag) + codec.numpy_dtype[f.name].itemsize
+    return np.array(at, dtype=np.intp), np.frombuffer(b"".join(codec.tags), dtype=np.uint8)
+
+
+def _tag_positions(codec: RecordCodec) -> tuple[np.ndarray, np.ndarray]:
+    """Where the tag bytes of a fixed-layout record are within a whole Message record, and their values."""
+    return _codec_tags(codec.spec)
+
+
 class _Scan:
     """Everything read from one file; records of a chunk are committed only when the whole chunk is sound."""
 
-    def __init__(self, want: set[str] | None) -> None:
+    def __init__(self, want: set[str] | None, to_columns: bool = False) -> None:
+        self.to_columns = to_columns  # split fixed-layout records into columns as chunks are read
         self.schemas: dict[int, tuple[str, str, bytes]] = {}
         self.channel_records: dict[int, tuple[int, str, str, dict[str, str]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -338,15 +434,17 @@ class _Scan:
         self.problem: str | None = None
         self.library = ""
         self.claimed_messages: int | None = None  # the summary's Statistics.message_count
+        self.skipped = 0  # messages of topics not asked for (not kept)
 
     def messages_read(self) -> int:
-        return sum(len(p.raw) + sum(n for r in p.runs for _, n, _ in r) for p in self.parts.values())
+        return self.skipped + sum(p.count() for p in self.parts.values())
 
-    def message(self, data: bytes, s: int, e: int) -> None:
+    def message(self, data: _Data, s: int, e: int) -> None:
         if e - s < 22:
             raise ValueError("message record too short")
         cid, seq, lt = struct.unpack_from("<HIQ", data, s)
         p = self.parts.setdefault(cid, _Parts())
+        self.flush(p)
         p.order.append((False, len(p.raw)))
         p.raw.append((seq, lt, bytes(data[s + 22 : e])))
 
@@ -386,14 +484,73 @@ class _Scan:
         for cid, ch in channels.items():
             self.channel_records.setdefault(cid, ch)
         for cid, off, n, rs in runs:
-            p = self.parts.setdefault(cid, _Parts())
-            if p.order and p.order[-1][0] and p.buffers[p.order[-1][1]] is inner:
-                p.runs[p.order[-1][1]].append((off, n, rs))
+            known = self.channel_records.get(cid)
+            if self.want is not None and known is not None and known[1] not in self.want:
+                self.skipped += n  # a topic not asked for: counted only
+                continue
+            p = self.parts.get(cid)
+            if p is None:
+                p = self.parts[cid] = _Parts(codec=self._codec(cid))
+            run = np.ndarray((n, rs), np.uint8, inner, off, (rs, 1))
+            if p.codec is not None and rs - _MESSAGE_HEAD == p.codec.numpy_dtype.itemsize:
+                self.pend(p, run)
             else:
-                p.order.append((True, len(p.runs)))
-                p.buffers.append(inner)
-                p.runs.append([(off, n, rs)])
+                self.flush(p)
+                p.order.append((True, len(p.blocks)))
+                p.blocks.append(_Block(records=run.copy()))
         self.chunks += 1
+
+    def _codec(self, cid: int) -> RecordCodec | None:
+        """The fixed-layout record channel ``cid`` holds, when its records are split into columns as read."""
+        if not self.to_columns or cid not in self.channel_records:
+            return None
+        sid, _topic, enc, _ = self.channel_records[cid]
+        sname, senc, sdata = self.schemas.get(sid, ("", "", b""))
+        if enc != "protobuf" or senc != "protobuf":
+            return None
+        spec = _known_spec(sname, sdata)
+        if spec is None:
+            return None
+        codec = _record_codec(spec)
+        return codec if codec.fixed_layout else None
+
+    def pend(self, p: _Parts, run: np.ndarray) -> None:
+        """Copy fixed-layout records into the channel's buffer (one buffer per channel, reused), splitting
+        it into columns whenever it is full."""
+        while len(run):
+            if p.pending is None:
+                p.pending = np.empty((_SPLIT_ROWS, run.shape[1]), dtype=np.uint8)
+            k = min(len(run), _SPLIT_ROWS - p.pending_rows)
+            p.pending[p.pending_rows : p.pending_rows + k] = run[:k]
+            p.pending_rows += k
+            run = run[k:]
+            if p.pending_rows == _SPLIT_ROWS:
+                self.flush(p)
+
+    def flush(self, p: _Parts) -> None:
+        """Split the records waiting on channel ``p`` into columns (kept whole if they are not in the
+        record's layout)."""
+        if not p.pending_rows:
+            return
+        assert p.codec is not None and p.pending is not None
+        records = p.pending[: p.pending_rows]
+        p.pending_rows = 0
+        values = _fixed_values(p.codec, records)
+        if values is None:
+            p.order.append((True, len(p.blocks)))
+            p.blocks.append(_Block(records=records.copy()))
+            return
+        last = p.blocks[p.order[-1][1]] if p.order and p.order[-1][0] else None
+        if last is None or last.columns is None:
+            last = _Block(codec=p.codec)
+            p.order.append((True, len(p.blocks)))
+            p.blocks.append(last)
+        last.append(values, records)
+
+    def finish(self) -> None:
+        for p in self.parts.values():
+            self.flush(p)
+            p.pending = None
 
     def channels(self) -> dict[int, ChannelInfo]:
         out = {}
@@ -403,7 +560,7 @@ class _Scan:
         return out
 
 
-def _plausible(data: bytes, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
+def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     """Whether a sound record starts at ``pos`` (used to find the next record after damage)."""
     n = len(data)
     if pos + 9 > n:
@@ -431,7 +588,7 @@ def _plausible(data: bytes, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     return True
 
 
-def _resync(data: bytes, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
+def _resync(data: _Data, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
     """The offset of the next sound chunk, metadata or DataEnd record after ``start`` (None: none)."""
     find = data.find
     candidates = [find(bytes([op]), start) for op in (Opcode.CHUNK, Opcode.METADATA, Opcode.DATA_END)]
@@ -445,13 +602,49 @@ def _resync(data: bytes, start: int, dctx: zstandard.ZstdDecompressor) -> int | 
         candidates = [find(bytes([data[c]]), c + 1) if c == pos else c for c in candidates]
 
 
-def _scan(data: bytes, want: set[str] | None) -> _Scan:
-    sc = _Scan(want)
+_RELEASE_BYTES = 1 << 25  # a mapped file's pages are given back every 32 MiB the scan passes
+
+
+class _DataCrc:
+    """The CRC-32 of the data section, computed as the scan passes (so a mapped file's pages can be given
+    back behind it)."""
+
+    def __init__(self, data: _Data) -> None:
+        self.data = data
+        self.pos = 0
+        self.crc = 0
+        self.released = 0
+        self.can_release = isinstance(data, mmap.mmap) and hasattr(data, "madvise")
+
+    def to(self, pos: int) -> int:
+        if pos > self.pos:
+            with memoryview(self.data)[self.pos : pos] as view:
+                self.crc = zlib.crc32(view, self.crc)
+            self.pos = pos
+        return self.crc
+
+    def release(self, pos: int) -> None:
+        """Give back the mapped pages before ``pos`` (they are read again from the page cache if needed)."""
+        if not self.can_release or pos - self.released < _RELEASE_BYTES:
+            return
+        self.to(pos)
+        end = pos - pos % mmap.PAGESIZE
+        assert isinstance(self.data, mmap.mmap)
+        self.data.madvise(mmap.MADV_DONTNEED, self.released, end - self.released)
+        self.released = end
+
+
+def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _Scan:
+    """Walk the file. ``to_columns``: split fixed-layout records into columns as each chunk is read (what
+    :func:`read_log` wants: the decompressed chunks are not kept), else keep every record whole."""
+    sc = _Scan(want, to_columns)
     dctx = zstandard.ZstdDecompressor()
+    data_crc = _DataCrc(data)
     n = len(data)
     pos = len(MCAP_MAGIC)
     end_read = pos  # end of the last record read
     while pos < n:
+        data_crc.release(pos)
         bad: str | None = None
         if pos + 9 > n:
             sc.problem = f"file ends inside a record at byte {pos} of {n}"
@@ -488,7 +681,7 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
                     sc.library = b.string()
                 elif op == Opcode.DATA_END:
                     (crc,) = struct.unpack_from("<I", data, s) if length >= 4 else (0,)
-                    if crc and zlib.crc32(memoryview(data)[:pos]) != crc and not sc.damage:
+                    if crc and data_crc.to(pos) != crc and not sc.damage:
                         what = "data section CRC mismatch: altered outside the chunks (metadata?)"
                         sc.damage.append(Damage(0, pos, what))
                     sc.complete = True
@@ -512,14 +705,15 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
     else:
         sc.problem = f"no footer: the file ends at byte {n} without a summary (cut short?)"
     del end_read
+    sc.finish()
     return sc
 
 
-def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
+def _read_summary(data: _Data, start: int, sc: _Scan) -> None:
     """Schemas and channels repeated in the summary section (they name channels of damaged chunks)."""
     n = len(data)
     fpos = n - 8 - 29
-    if fpos < start or not data.endswith(MCAP_MAGIC):
+    if fpos < start or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
         sc.damage.append(Damage(start, n, "footer damaged or missing after the data section"))
         return
     op, length = struct.unpack_from("<BQ", data, fpos)
@@ -562,75 +756,92 @@ def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
 # =========================================================================================================
 
 
-def _strided(buf: bytes, start: int, count: int, stride: int, width: int) -> np.ndarray:
-    """``count`` rows of ``width`` bytes, ``stride`` bytes apart from ``start`` (copied; bounds checked)."""
-    if count and start + (count - 1) * stride + width > len(buf):
-        raise ValueError("rows run past the buffer")
-    return np.ndarray((count, width), np.uint8, buf, start, (stride, 1)).copy()
+@cache
+def _record_codec(spec: RecordSpec) -> RecordCodec:
+    return RecordCodec(spec)
 
 
 def _times(parts: _Parts) -> np.ndarray:
     out: list[np.ndarray] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            out.append(parts.blocks[i].times())
+        else:
             out.append(np.array([parts.raw[i][1]], dtype=np.uint64))
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            out.append(_strided(buf, start + 15, n, rs, 8).view("<u8").reshape(-1))
     return np.concatenate(out) if out else np.zeros(0, dtype=np.uint64)
 
 
 def _sequences(parts: _Parts) -> list[int]:
     out: list[int] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            out.extend(parts.blocks[i].seqs().tolist())
+        else:
             out.append(parts.raw[i][0])
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            out.extend(_strided(buf, start + 11, n, rs, 4).view("<u4").reshape(-1).tolist())
     return out
+
+
+def _block_payloads(block: _Block, codec: RecordCodec | None) -> list[bytes]:
+    """The payload of every message of a block, as it was in the file (re-encoded exactly from the
+    columns of a block that was split: every tag was checked when it was)."""
+    if block.records is not None:
+        rows = np.ascontiguousarray(block.records[:, _MESSAGE_HEAD:])
+    else:
+        assert codec is not None and block.columns is not None
+        values = np.empty(len(block), dtype=codec.numpy_dtype)
+        for i, tag in enumerate(codec.tags):
+            values[f"_tag{i}"] = np.void(tag)
+        for name in block.columns:
+            values[name] = block.column(name)
+        rows = values.view(np.uint8).reshape(len(block), -1)
+    width = rows.shape[1]
+    data = rows.tobytes()
+    return [data[k : k + width] for k in range(0, len(data), width)]
 
 
 def _payloads(parts: _Parts) -> list[bytes]:
     out: list[bytes] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            out.extend(_block_payloads(parts.blocks[i], parts.codec))
+        else:
             out.append(parts.raw[i][2])
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            out.extend(buf[o + _MESSAGE_HEAD : o + rs] for o in range(start, start + n * rs, rs))
     return out
 
 
 def _fixed_columns(codec: RecordCodec, parts: _Parts) -> dict[str, np.ndarray] | None:
-    """The columns of a fixed-layout record, gathered in bulk; None if any message is in another layout."""
+    """The columns of a fixed-layout record, gathered in bulk; None if any message is in another layout.
+
+    Columns split as the file was read are returned as they are (no copy)."""
     dtype = codec.numpy_dtype
-    width = dtype.itemsize
-    rows: list[np.ndarray] = []
+    pieces: list[dict[str, np.ndarray]] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            block = parts.blocks[i]
+            if block.columns is not None:  # split as it was read, with the channel's record
+                if parts.codec is not codec:
+                    return None
+                pieces.append({name: block.column(name) for name in block.columns})
+                continue
+            assert block.records is not None
+            values = _fixed_values(codec, block.records)
+        else:
             payload = parts.raw[i][2]
-            if len(payload) != width:
-                return None
-            rows.append(np.frombuffer(payload, dtype=np.uint8).reshape(1, width))
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            if rs - _MESSAGE_HEAD != width:
-                return None
-            rows.append(_strided(buf, start + _MESSAGE_HEAD, n, rs, width))
-    raw = np.ascontiguousarray(np.concatenate(rows)) if rows else np.zeros((0, width), np.uint8)
-    pos = 0
-    for tag, f in zip(codec.tags, codec.spec.fields, strict=True):
-        expect = np.frombuffer(tag, dtype=np.uint8)
-        if raw.shape[0] and not np.all(raw[:, pos : pos + expect.size] == expect):
+            record = np.zeros((1, _MESSAGE_HEAD + len(payload)), dtype=np.uint8)
+            record[0, _MESSAGE_HEAD:] = np.frombuffer(payload, dtype=np.uint8)
+            values = _fixed_values(codec, record)
+        if values is None:
             return None
-        pos += expect.size + dtype[f.name].itemsize
-    arr = raw.reshape(-1).view(dtype)
-    return {f.name: np.ascontiguousarray(arr[f.name]) for f in codec.spec.fields}
+        pieces.append({f.name: values[f.name] for f in codec.spec.fields})
+    out: dict[str, np.ndarray] = {}
+    for f in codec.spec.fields:  # given up field by field: one column's copy at a time
+        if len(pieces) == 1:
+            out[f.name] = np.ascontiguousarray(pieces[0].pop(f.name))
+        elif pieces:
+            out[f.name] = np.concatenate([piece.pop(f.name) for piece in pieces])
+        else:
+            out[f.name] = np.zeros(0, dtype=dtype[f.name])
+    return out
 
 
 def _column(values: list[Any]) -> np.ndarray:
@@ -742,8 +953,8 @@ def _decode(
         times = raw_times.astype(np.int64) - epoch_ns
         spec = _known_spec(ch.schema_name, ch.schema_data) if ch.schema_encoding == "protobuf" else None
         cols: dict[str, np.ndarray] | None = None
-        if spec is not None and RecordCodec(spec).fixed_layout:
-            cols = _fixed_columns(RecordCodec(spec), parts)
+        if spec is not None and _record_codec(spec).fixed_layout:
+            cols = _fixed_columns(_record_codec(spec), parts)
         if cols is None:
             payloads = _payloads(parts)
             why: str | None = None
@@ -788,9 +999,8 @@ def _epoch(metadata: dict[str, dict[str, str]]) -> int:
 # =========================================================================================================
 
 
-def read_bytes(path: str | Path) -> bytes:
-    """The file's bytes, or one line (LogFormatError) saying why they cannot be read as a log."""
-    p = Path(path)
+def _checked(p: Path, read: Callable[[Any], Any]) -> Any:
+    """``read(file)`` of the opened log, or one line (LogFormatError) saying why it cannot be read."""
     try:
         if not p.exists():
             raise LogFormatError(f"{p}: no such file")
@@ -798,15 +1008,30 @@ def read_bytes(path: str | Path) -> bytes:
             raise LogFormatError(f"{p}: is a directory, expected an .mcap log")
         if not p.is_file():
             raise LogFormatError(f"{p}: not a regular file, expected an .mcap log")
-        data = p.read_bytes()
+        with p.open("rb") as fh:
+            data = read(fh)
     except PermissionError:
         raise LogFormatError(f"{p}: permission denied") from None
     except OSError as exc:
         raise LogFormatError(f"{p}: cannot be read ({exc.strerror or exc})") from None
-    if not data.startswith(MCAP_MAGIC):
-        kind = "empty" if not data else "not an MCAP file (no MCAP magic at the start)"
+    if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+        kind = "empty" if not len(data) else "not an MCAP file (no MCAP magic at the start)"
         raise LogFormatError(f"{p}: {kind}")
     return data
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The file's bytes, or one line (LogFormatError) saying why they cannot be read as a log."""
+    return _checked(Path(path), lambda fh: fh.read())  # type: ignore[no-any-return]
+
+
+def _mapped(fh: Any) -> mmap.mmap | bytes:
+    """The file mapped read-only (its pages are given back as the scan passes them), or its bytes when it
+    cannot be mapped (empty, or a file system without mmap)."""
+    try:
+        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (ValueError, OSError):
+        return fh.read()  # type: ignore[no-any-return]
 
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_messages: bool = True) -> Log:
@@ -815,9 +1040,17 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
     ``need_messages=False`` returns a log without messages (metadata only, say) instead of refusing it.
     """
     p = Path(path)
-    data = read_bytes(p)
+    data = _checked(p, _mapped)
     want = set(topics) if topics is not None else None
-    sc = _scan(data, want)
+    size = len(data)
+    try:
+        sc = _scan(data, want, to_columns=True)
+    finally:
+        if isinstance(data, mmap.mmap):
+            try:
+                data.close()
+            except BufferError:  # a view of it still exists somewhere: the collector closes it
+                pass
     channels = sc.channels()
     epoch = _epoch(sc.metadata)
     decoded, undecodable = _decode(sc, channels, epoch)
@@ -831,7 +1064,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
         undecodable=undecodable,
         damage=sc.damage,
         chunks_read=sc.chunks,
-        file_size=len(data),
+        file_size=size,
         epoch_ns=epoch,
     )
     orphans = sum(len(_times(pt)) for c, pt in sc.parts.items() if c not in channels)

@@ -210,14 +210,14 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
         received, rec.rx_stats = _decode(link_kind, rx["data"])
         sent, _ = _decode(link_kind, tx["data"])
         _take_session([it.message for it in received], rec)
-        commands = [it.message for it in sent if isinstance(it.message, p.Command)]
+        commands: list[p.Command] = [it.message for it in sent if isinstance(it.message, p.Command)]
     else:  # serial: the whole recorded stream at once, one numpy array per message
         from twiplab.protocol.bulk import decode_stream_bulk
 
         rx_bulk = decode_stream_bulk(rx["data"])
         rec.rx_stats = rx_bulk.stats.as_dict()
         _take_session_bulk(rx_bulk, rec)
-        commands = decode_stream_bulk(tx["data"]).messages("Command")
+        commands = decode_stream_bulk(tx["data"]).messages("Command")  # type: ignore[assignment]
     if rec.info is None:
         if rec.first_hash is not None and rec.first_hash != p.PROTOCOL_HASH:
             raise ReplayError(
