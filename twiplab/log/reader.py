@@ -295,15 +295,17 @@ class _Block:
     payload) or, for a fixed-layout twiplab record, split into per-field ``columns`` with the log times and
     sequence numbers beside them (arrays with room to grow: the first ``n`` rows hold messages)."""
 
-    def __init__(self, records: np.ndarray | None = None, codec: RecordCodec | None = None) -> None:
+    def __init__(
+        self, records: np.ndarray | None = None, codec: RecordCodec | None = None, room: int = 0
+    ) -> None:
         self.records = records
         self.columns: dict[str, np.ndarray] | None = None
-        self.log_times = np.zeros(0, dtype="<u8")
-        self.sequences = np.zeros(0, dtype="<u4")
+        self.log_times = np.empty(room, dtype="<u8")
+        self.sequences = np.empty(room, dtype="<u4")
         self.n = len(records) if records is not None else 0
         if codec is not None:
             dtype = codec.numpy_dtype
-            self.columns = {f.name: np.zeros(0, dtype=dtype[f.name]) for f in codec.spec.fields}
+            self.columns = {f.name: np.empty(room, dtype=dtype[f.name]) for f in codec.spec.fields}
 
     def __len__(self) -> int:
         return self.n
@@ -435,6 +437,7 @@ class _Scan:
         self.library = ""
         self.claimed_messages: int | None = None  # the summary's Statistics.message_count
         self.skipped = 0  # messages of topics not asked for (not kept)
+        self.expected: dict[int, int] = {}  # channel -> messages, as the summary claims (room to allocate)
 
     def messages_read(self) -> int:
         return self.skipped + sum(p.count() for p in self.parts.values())
@@ -444,7 +447,7 @@ class _Scan:
             raise ValueError("message record too short")
         cid, seq, lt = struct.unpack_from("<HIQ", data, s)
         p = self.parts.setdefault(cid, _Parts())
-        self.flush(p)
+        self.flush(p, cid)
         p.order.append((False, len(p.raw)))
         p.raw.append((seq, lt, bytes(data[s + 22 : e])))
 
@@ -493,9 +496,9 @@ class _Scan:
                 p = self.parts[cid] = _Parts(codec=self._codec(cid))
             run = np.ndarray((n, rs), np.uint8, inner, off, (rs, 1))
             if p.codec is not None and rs - _MESSAGE_HEAD == p.codec.numpy_dtype.itemsize:
-                self.pend(p, run)
+                self.pend(p, cid, run)
             else:
-                self.flush(p)
+                self.flush(p, cid)
                 p.order.append((True, len(p.blocks)))
                 p.blocks.append(_Block(records=run.copy()))
         self.chunks += 1
@@ -514,7 +517,7 @@ class _Scan:
         codec = _record_codec(spec)
         return codec if codec.fixed_layout else None
 
-    def pend(self, p: _Parts, run: np.ndarray) -> None:
+    def pend(self, p: _Parts, cid: int, run: np.ndarray) -> None:
         """Copy fixed-layout records into the channel's buffer (one buffer per channel, reused), splitting
         it into columns whenever it is full."""
         while len(run):
@@ -525,11 +528,11 @@ class _Scan:
             p.pending_rows += k
             run = run[k:]
             if p.pending_rows == _SPLIT_ROWS:
-                self.flush(p)
+                self.flush(p, cid)
 
-    def flush(self, p: _Parts) -> None:
-        """Split the records waiting on channel ``p`` into columns (kept whole if they are not in the
-        record's layout)."""
+    def flush(self, p: _Parts, cid: int) -> None:
+        """Split the records waiting on channel ``cid`` (``p``) into columns (kept whole if they are not in
+        the record's layout)."""
         if not p.pending_rows:
             return
         assert p.codec is not None and p.pending is not None
@@ -541,15 +544,15 @@ class _Scan:
             p.blocks.append(_Block(records=records.copy()))
             return
         last = p.blocks[p.order[-1][1]] if p.order and p.order[-1][0] else None
-        if last is None or last.columns is None:
-            last = _Block(codec=p.codec)
+        if last is None or last.columns is None:  # room for what the summary says the channel holds
+            last = _Block(codec=p.codec, room=max(self.expected.get(cid, 0) - p.count(), 0))
             p.order.append((True, len(p.blocks)))
             p.blocks.append(last)
         last.append(values, records)
 
     def finish(self) -> None:
-        for p in self.parts.values():
-            self.flush(p)
+        for cid, p in self.parts.items():
+            self.flush(p, cid)
             p.pending = None
 
     def channels(self) -> dict[int, ChannelInfo]:
@@ -634,10 +637,37 @@ class _DataCrc:
         self.released = end
 
 
+def _claimed_counts(data: _Data) -> dict[int, int]:
+    """Messages per channel as the summary's Statistics record claims them ({} if there is none): only a
+    hint of how much room to allocate, read before the scan (whatever the file holds is what counts)."""
+    n = len(data)
+    fpos = n - 8 - 29
+    try:
+        if fpos < len(MCAP_MAGIC) or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
+            return {}
+        op, length, start = struct.unpack_from("<BQQ", data, fpos)
+        pos = start if op == Opcode.FOOTER and length == 20 and 0 < start < fpos else fpos
+        while pos + 9 <= fpos:
+            op, length = struct.unpack_from("<BQ", data, pos)
+            if op == Opcode.STATISTICS:
+                body = pos + 9 + 46  # the map after the counts (42 bytes) and its byte length
+                (size,) = struct.unpack_from("<I", data, body - 4)
+                if body + size > fpos:
+                    return {}
+                pairs = struct.iter_unpack("<HQ", data[body : body + size - size % 10])
+                return {cid: min(count, 1 << 32) for cid, count in pairs}
+            pos += 9 + length
+    except struct.error:
+        pass
+    return {}
+
+
 def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _Scan:
     """Walk the file. ``to_columns``: split fixed-layout records into columns as each chunk is read (what
     :func:`read_log` wants: the decompressed chunks are not kept), else keep every record whole."""
     sc = _Scan(want, to_columns)
+    if to_columns:
+        sc.expected = _claimed_counts(data)
     dctx = zstandard.ZstdDecompressor()
     data_crc = _DataCrc(data)
     n = len(data)

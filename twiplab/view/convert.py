@@ -11,6 +11,9 @@ from twiplab.view.blueprint import Layout, build_blueprint, layout
 from twiplab.view.entities import ROBOT, EntityMapper, Send, apply
 from twiplab.view.stream import Target, open_recording
 
+CHUNK_ROWS = 1 << 17  # rows of one Rerun chunk (one entity) when a whole log is sent
+FLUSH_EVERY_BYTES = 1 << 24  # wait for the recording to write out this much before sending more
+
 
 @dataclass
 class Conversion:
@@ -55,7 +58,9 @@ def send_log(
     blueprint = build_blueprint(lay, active_tab=active_tab, collapse_panels=collapse_panels)
     rec = open_recording(target, blueprint, name)
     try:
-        apply(rec, sends)
+        # a whole log: Rerun gets it in pieces and writes each out before it gets much more, so what it
+        # holds at once stays small next to the log's columns
+        apply(rec, sends, chunk_rows=CHUNK_ROWS, flush_every_bytes=FLUSH_EVERY_BYTES)
         rec.flush()
     finally:
         rec.disconnect()

@@ -241,12 +241,48 @@ class Send:
     static: Any = None
 
 
-def apply(rec: rr.RecordingStream, sends: Iterable[Send]) -> None:
+def apply(
+    rec: rr.RecordingStream,
+    sends: Iterable[Send],
+    *,
+    chunk_rows: int | None = None,
+    flush_every_bytes: int | None = None,
+) -> None:
+    """Send ``sends`` in order.
+
+    For a whole log: ``chunk_rows`` splits each time-indexed batch into one batch per entity of at most
+    that many rows (Rerun's chunks; what it holds at once while encoding one), and ``flush_every_bytes``
+    waits for the recording to write out what was sent whenever that much has been handed over, so Rerun
+    never holds more than about that much of the log in memory.
+    """
+    pending = 0
     for s in sends:
-        if s.batch is not None:
-            rr.send_record_batch(s.batch, recording=rec)
-        else:
+        if s.batch is None:
             rec.log(s.entity, s.static, static=True)
+            continue
+        for batch in _pieces(s.batch, chunk_rows) if chunk_rows else (s.batch,):
+            rr.send_record_batch(batch, recording=rec)
+            pending += batch.nbytes
+            if flush_every_bytes is not None and pending >= flush_every_bytes:
+                rec.flush()
+                pending = 0
+
+
+def _pieces(batch: pa.RecordBatch, rows: int) -> Iterable[pa.RecordBatch]:
+    """``batch`` (a time column, then columns of one or more entities) as one batch per entity, in slices
+    of at most ``rows`` rows (no copy: Arrow slices)."""
+    time_field, time_column = batch.schema.field(0), batch.column(0)
+    by_entity: dict[bytes, list[int]] = {}
+    for i in range(1, batch.num_columns):
+        meta = batch.schema.field(i).metadata or {}
+        by_entity.setdefault(meta.get(b"rerun:entity_path", b""), []).append(i)
+    for columns in by_entity.values():
+        fields = [time_field, *(batch.schema.field(i) for i in columns)]
+        one = pa.RecordBatch.from_arrays(
+            [time_column, *(batch.column(i) for i in columns)], schema=pa.schema(fields)
+        )
+        for start in range(0, max(one.num_rows, 1), rows):
+            yield one.slice(start, rows)
 
 
 def _time_array(t_ns: np.ndarray) -> pa.Array:
