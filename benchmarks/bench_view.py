@@ -1,7 +1,10 @@
 """Speed of the view (prints figures; not a test).
 
 1. ``twiplab view LOG --save OUT.rrd`` of a 10-minute 1 kHz simulation log (made once with
-   ``twiplab sim experiments/paper_sim.yaml --set simulation.duration_s=600``); target < 10 s wall.
+   ``twiplab sim experiments/paper_sim.yaml --set simulation.duration_s=600``); targets <= 5 s wall and
+   <= 400 MB peak RSS. Peer in the same run: ``rerun mcap convert`` of the same log; with ``--before DIR``
+   also the ``twiplab view`` of another source tree (before/after). Each is its own process (wall, CPU,
+   peak RSS from ``os.wait4``), alternated ``--repeat`` times; the best run of each is printed.
 2. Live view at 1 kHz: the rows of a device run (``twiplab run experiments/paper_sil.yaml``: every topic the
    daemon writes, ~9 rows a tick) fed one at a time through ``RerunSink.write``, as the daemon does:
    CPU of the control process per row and per 1 ms tick (the packer thread included, measured with
@@ -13,7 +16,8 @@
    writer thread, view packer thread; the Rerun worker is a process of its own) and the loop latency the
    daemon reports (p50 / p99 / max, Telemetry received to Command sent), view off against view save.
 
-    python benchmarks/bench_view.py [--minutes 10] [--live-seconds 5] [--daemon-seconds 5] [--workdir DIR]
+    python benchmarks/bench_view.py [--minutes 10] [--repeat 2] [--before DIR] [--live-seconds 5]
+        [--daemon-seconds 5] [--workdir DIR] [--skip-file] [--skip-live] [--skip-daemon]
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -39,7 +44,24 @@ def sh(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-def bench_file(workdir: Path, minutes: float) -> None:
+def measured(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> tuple[float, float, float, str]:
+    """(wall s, CPU s (user + system), peak RSS MB, output) of one run of ``cmd`` as its own process."""
+    with tempfile.TemporaryFile("w+") as out:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)  # this process's own rusage, not all children's
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        text = out.read()
+    if proc.returncode:
+        sys.exit(f"{' '.join(cmd)}: exit {proc.returncode}\n{text}")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, text
+
+
+def bench_file(workdir: Path, minutes: float, repeat: int, before: Path | None) -> None:
+    """``twiplab view LOG --save`` against its peer ``rerun mcap convert LOG`` (and the ``--before`` tree's
+    ``twiplab view``), alternated ``repeat`` times in this run; best wall time and peak RSS of each."""
     log = workdir / f"sim_{minutes:g}min.mcap"
     if not log.exists():
         print(f"making {log} ({minutes:g} min at 1 kHz) ...", flush=True)
@@ -47,23 +69,44 @@ def bench_file(workdir: Path, minutes: float) -> None:
                "--set", f"simulation.duration_s={minutes * 60:g}")  # fmt: skip
         if r.returncode:
             sys.exit(r.stderr)
-    out = workdir / "view.rrd"
-    t0 = time.perf_counter()
-    r = sh("view", str(log), "--save", str(out))
-    wall = time.perf_counter() - t0
-    if r.returncode:
-        sys.exit(r.stderr)
-    print(f"$ twiplab view {log.name} --save {out.name}")
-    print("  " + r.stdout.strip().replace("\n", "\n  "))
-    verdict = "OK" if wall < 10 else "TOO SLOW"
-    size_in, size_out = log.stat().st_size / 1e6, out.stat().st_size / 1e6
-    print(
-        f"  wall time {wall:.2f} s for {minutes:g} min of 1 kHz log "
-        f"({size_in:.0f} MB in, {size_out:.0f} MB out): {verdict} (< 10 s)"
-    )
-    v = subprocess.run(["rerun", "rrd", "verify", str(out)], capture_output=True, text=True, check=False)
-    print(f"  rerun rrd verify: exit {v.returncode} {(v.stdout + v.stderr).strip().splitlines()[-1:]}")
-    out.unlink()  # 400 MB: its write-back would disturb the timing of what follows
+    rerun = shutil.which("rerun")
+    view = [sys.executable, "-m", "twiplab", "view", str(log), "--force", "--save"]
+    runs: dict[str, tuple[list[str], dict[str, str] | None]] = {
+        "twiplab view --save": ([*view, str(workdir / "view.rrd")], {**os.environ, "PYTHONPATH": str(ROOT)}),
+    }
+    if before is not None:
+        runs["twiplab view --save (--before tree)"] = (
+            [*view, str(workdir / "before.rrd")],
+            {**os.environ, "PYTHONPATH": str(before)},
+        )
+    if rerun is not None:
+        runs["peer: rerun mcap convert"] = (
+            [rerun, "mcap", "convert", str(log), "-o", str(workdir / "peer.rrd")],
+            None,
+        )
+    results: dict[str, list[tuple[float, float, float]]] = {name: [] for name in runs}
+    for _ in range(repeat):
+        for name, (cmd, env) in runs.items():  # alternated: a change of machine load affects all alike
+            wall, cpu, rss, _ = measured(cmd, workdir, env)
+            results[name].append((wall, cpu, rss))
+            for out in workdir.glob("*.rrd"):
+                out.unlink()  # hundreds of MB: their write-back would disturb the timing of what follows
+    size_in = log.stat().st_size / 1e6
+    print(f"$ twiplab view {log.name} --save view.rrd   ({minutes:g} min of 1 kHz log, {size_in:.0f} MB)")
+    best = {name: min(r, key=lambda x: x[0]) for name, r in results.items()}
+    for name, (wall, cpu, rss) in best.items():
+        print(f"  {name:<38} best of {repeat}: {wall:6.2f} s wall, {cpu:6.2f} s CPU, peak RSS {rss:6.0f} MB")
+    wall, cpu, rss = best["twiplab view --save"]
+    met = {True: "met", False: "NOT met"}
+    print(f"  targets: <= 5 s wall: {met[wall <= 5]}; <= 400 MB peak RSS: {met[rss <= 400]}")
+    peer = best.get("peer: rerun mcap convert")
+    if peer is not None:
+        print(f"  twiplab / rerun mcap convert: wall {wall / peer[0]:.2f}x, CPU {cpu / peer[1]:.2f}x, "
+              f"RSS {rss / peer[2]:.2f}x")  # fmt: skip
+    old = best.get("twiplab view --save (--before tree)")
+    if old is not None:
+        print(f"  before -> after: wall {old[0]:.2f} -> {wall:.2f} s, CPU {old[1]:.2f} -> {cpu:.2f} s, "
+              f"RSS {old[2]:.0f} -> {rss:.0f} MB")  # fmt: skip
 
 
 def device_rows(workdir: Path) -> list[tuple]:
@@ -279,17 +322,21 @@ def main() -> None:
     ap.add_argument("--live-seconds", type=float, default=5.0)
     ap.add_argument("--daemon-seconds", type=float, default=5.0)
     ap.add_argument("--workdir", type=Path, default=None)
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each in the file benchmark (alternated)")
+    ap.add_argument("--before", type=Path, help="another source tree whose `twiplab view` to time too")
     ap.add_argument("--skip-file", action="store_true")
     ap.add_argument("--skip-live", action="store_true")
+    ap.add_argument("--skip-daemon", action="store_true")
     args = ap.parse_args()
     workdir = args.workdir or Path(tempfile.gettempdir()) / "twiplab_bench_view"
     workdir.mkdir(parents=True, exist_ok=True)
     print(f"machine: {os.cpu_count()} CPUs, Python {sys.version.split()[0]}; work dir {workdir}")
     if not args.skip_file:
-        bench_file(workdir, args.minutes)
+        bench_file(workdir, args.minutes, args.repeat, args.before)
     if not args.skip_live:
         bench_live(workdir, args.live_seconds)
-    bench_daemon(workdir, args.daemon_seconds)
+    if not args.skip_daemon:
+        bench_daemon(workdir, args.daemon_seconds)
 
 
 if __name__ == "__main__":

@@ -798,6 +798,8 @@ def _times(parts: _Parts) -> np.ndarray:
             out.append(parts.blocks[i].times())
         else:
             out.append(np.array([parts.raw[i][1]], dtype=np.uint64))
+    if len(out) == 1:
+        return out[0]
     return np.concatenate(out) if out else np.zeros(0, dtype=np.uint64)
 
 
@@ -980,7 +982,8 @@ def _decode(
         if raw_times.size and int(raw_times.max()) >= 1 << 63:
             undecodable[ch.topic] = "log times beyond 2^63 ns (corrupt records)"
             continue
-        times = raw_times.astype(np.int64) - epoch_ns
+        times = raw_times.astype(np.int64)
+        times -= epoch_ns
         spec = _known_spec(ch.schema_name, ch.schema_data) if ch.schema_encoding == "protobuf" else None
         cols: dict[str, np.ndarray] | None = None
         if spec is not None and _record_codec(spec).fixed_layout:

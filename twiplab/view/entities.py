@@ -286,7 +286,8 @@ def _pieces(batch: pa.RecordBatch, rows: int) -> Iterable[pa.RecordBatch]:
 
 
 def _time_array(t_ns: np.ndarray) -> pa.Array:
-    return pa.array(np.asarray(t_ns, dtype=np.int64).astype("timedelta64[ns]"), pa.duration("ns"))
+    t = np.ascontiguousarray(t_ns, dtype=np.int64)
+    return pa.array(t.view("timedelta64[ns]"), pa.duration("ns"))  # the same bits: no copy
 
 
 class _BatchBuilder:
