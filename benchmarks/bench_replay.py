@@ -1,32 +1,31 @@
-"""Speed of ``twiplab replay`` on a 60 s, 1 kHz device log (targets: controller >= 100×, plant >= 20×
-faster than real time).
+"""Speed of ``twiplab replay`` on a 60 s, 1 kHz device log (targets: controller mode including reading the
+log >= 100x real time (aim 300x); plant >= 20x).
 
 The log is made once with ``twiplab run experiments/paper_sil.yaml --set run.duration_s=60`` (the whole
-stack in lockstep; kept in ``--workdir`` between runs). Each phase is timed best-of ``--repeat``:
+stack in lockstep; kept in ``--workdir`` between runs). Each phase is timed best-of ``--repeat``, in a
+process of its own per source tree (this one, and with ``--before DIR`` another, alternated, so a change of
+machine load affects both alike):
 
-* read: ``read_log`` of the whole file plus the re-decoding of every raw frame (``load_recording``);
+* read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame);
 * controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare);
-* plant: ``replay_plant`` free run and re-anchored every 0.1 s (board: motor model, RK4 plant, sensors;
-  then the estimator on the simulated sensors);
-* as the CLI does it: ``twiplab replay LOG`` and ``--mode plant`` in a fresh interpreter (import included).
+* peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
+  (``ControlPipeline.step`` with the device clock, in a plain loop);
+* plant: ``replay_plant`` free run and re-anchored every 0.1 s;
+* as the CLI does it: ``twiplab replay LOG --mode controller|plant`` in a fresh interpreter.
 
-Peer, measured in the same run: the daemon's own loop over the same session (``twiplab run`` lockstep),
-which does the controller mode's work plus the device and the logging.
-
-    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--workdir DIR]
+    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-from twiplab import protocol as p
-from twiplab import replay as r
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
@@ -41,55 +40,109 @@ def best(fn, repeat: int) -> tuple[float, object]:
     return min(times), out
 
 
+def measure(log: Path, repeat: int) -> dict[str, float]:
+    """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
+    from twiplab import replay as r
+    from twiplab.pipeline import ControlPipeline, DeviceClock
+
+    t_read, rec = best(lambda: r.load_recording(log), repeat)
+    n = rec.samples
+    t_ctl, res = best(lambda: r.replay_controller(rec), repeat)
+    assert res.exact, "the benchmark log must replay exactly"
+
+    def controller_alone() -> None:
+        pipe, clock = ControlPipeline(rec.experiment, rec.info), DeviceClock()
+        step, seconds = pipe.step, clock.seconds
+        for tel in rec.telemetry[:n]:
+            step(seconds(tel.time_us), tel)
+
+    with r.gc_paused():
+        t_alone, _ = best(controller_alone, repeat)
+    t_free, _ = best(lambda: r.replay_plant(rec), repeat)
+    t_anc, _ = best(lambda: r.replay_plant(rec, horizon_s=0.1), repeat)
+    return {
+        "samples": n,
+        "duration_s": n / rec.info.telemetry_rate_Hz,
+        "read": t_read,
+        "controller": t_ctl,
+        "controller_alone": t_alone,
+        "plant_free": t_free,
+        "plant_anchored": t_anc,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--before", type=Path, help="another source tree to measure too (before/after)")
     ap.add_argument("--workdir", type=Path)
+    ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # internal: one tree's phases as JSON
     args = ap.parse_args()
+    if args.measure:
+        print(json.dumps(measure(args.measure, args.repeat)))
+        return 0
+    from twiplab import protocol as p
+
     work = args.workdir or Path(tempfile.gettempdir()) / "twiplab-bench-replay"
     work.mkdir(parents=True, exist_ok=True)
     log = work / f"sil_{args.seconds:g}s_{p.PROTOCOL_HASH:08x}.mcap"  # remade when the protocol changes
-    t0 = time.perf_counter()
     if not log.exists():
         cmd = [sys.executable, "-m", "twiplab", "run", str(SIL), "--set", f"run.duration_s={args.seconds}",
                "-o", str(log)]  # fmt: skip
         subprocess.run(cmd, check=True, capture_output=True)
-        made = time.perf_counter() - t0
-        print(f"peer: twiplab run (lockstep, full stack) of the {args.seconds:g} s session: {made:.2f} s "
-              f"-> {args.seconds / made:.1f}x real time")  # fmt: skip
-    size = log.stat().st_size
-    t_read, rec = best(lambda: r.load_recording(log), args.repeat)
-    n = rec.samples
-    dur = n / rec.info.telemetry_rate_Hz
-    print(
-        f"log: {log.name}, {size / 1e6:.1f} MB, {n} samples ({dur:.1f} s at {rec.info.telemetry_rate_Hz} Hz)"
-    )
+    trees = {"after": ROOT, **({"before": args.before.resolve()} if args.before else {})}
 
-    def row(name: str, secs: float, target: float | None = None) -> None:
-        goal = (
-            ""
-            if target is None
-            else f"  (target >= {target:g}x: {'met' if dur / secs >= target else 'NOT met'})"
-        )
-        print(
-            f"  {name:<44} {secs:7.3f} s  {dur / secs:8.1f}x real time  {secs / n * 1e6:6.1f} µs/sample{goal}"
-        )
+    def run(tree: Path, *cmd: str) -> subprocess.CompletedProcess:
+        env = {**os.environ, "PYTHONPATH": str(tree)}  # cwd = the work dir: no tree comes from ''
+        return subprocess.run([sys.executable, *cmd], cwd=work, env=env, check=True, capture_output=True,
+                              text=True)  # fmt: skip
 
-    row("read + re-decode (load_recording)", t_read)
-    t_ctl, res = best(lambda: r.replay_controller(rec), args.repeat)
-    assert res.exact, "the benchmark log must replay exactly"
-    row("controller (replay_controller)", t_ctl)
-    row("controller incl. read", t_ctl + t_read, 100)
-    t_free, _ = best(lambda: r.replay_plant(rec), args.repeat)
-    row("plant, free run (replay_plant)", t_free)
-    t_anc, _ = best(lambda: r.replay_plant(rec, horizon_s=0.1), args.repeat)
-    row("plant, re-anchored every 0.1 s", t_anc)
-    row("plant incl. read", t_anc + t_read, 20)
-    for mode in ("controller", "plant"):
-        cmd = [sys.executable, "-m", "twiplab", "replay", str(log), "--mode", mode, "--json"]
-        t_cli, _ = best(lambda cmd=cmd: subprocess.run(cmd, check=True, capture_output=True), 1)
-        row(f"CLI: twiplab replay --mode {mode} (fresh process)", t_cli)
+    phases: dict[str, dict[str, float]] = {}
+    cli: dict[str, dict[str, float]] = {name: {} for name in trees}
+    for name, tree in reversed(trees.items()) if args.before else trees.items():
+        out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
+        phases[name] = json.loads(out.stdout)
+        for mode in ("controller", "plant"):
+            t_cli, _ = best(lambda t=tree, m=mode: run(t, "-m", "twiplab", "replay", str(log), "--mode", m,
+                                                       "--json"), 1)  # fmt: skip
+            cli[name][mode] = t_cli
+    print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
+    for name, ph in phases.items():
+        n, dur = ph["samples"], ph["duration_s"]
+
+        def row(what: str, secs: float, target: float | None = None, dur: float = dur, n: int = n) -> None:
+            goal = (
+                ""
+                if target is None
+                else f"  (target >= {target:g}x: {'met' if dur / secs >= target else 'NOT met'})"
+            )
+            rate = f"{dur / secs:8.1f}x real time {secs / n * 1e6:6.1f} µs/sample"
+            print(f"  {what:<48} {secs:7.3f} s {rate}{goal}")
+
+        print(f"{name} ({trees[name]}):")
+        row("read + re-decode (load_recording)", ph["read"])
+        row("controller (replay_controller)", ph["controller"])
+        row("controller incl. read", ph["controller"] + ph["read"], 100)
+        row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
+        ratio = (ph["controller"] + ph["read"]) / ph["controller_alone"]
+        print(f"  controller incl. read / the controller alone: {ratio:.2f}")
+        row("plant, free run (replay_plant)", ph["plant_free"])
+        row("plant, re-anchored every 0.1 s", ph["plant_anchored"])
+        row("plant incl. read", ph["plant_anchored"] + ph["read"], 20)
+        for mode, secs in cli[name].items():
+            row(f"CLI: twiplab replay --mode {mode} (fresh process)", secs)
+    if "before" in phases:
+        a, b = phases["after"], phases["before"]
+        for what, key in (
+            ("read", "read"),
+            ("controller", "controller"),
+            ("plant re-anchored", "plant_anchored"),
+        ):
+            print(f"before -> after, {what}: {b[key]:.3f} -> {a[key]:.3f} s ({b[key] / a[key]:.2f}x faster)")
+        ctl_a, ctl_b = a["controller"] + a["read"], b["controller"] + b["read"]
+        dur = a["duration_s"]
+        print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
     return 0
 
 

@@ -44,7 +44,13 @@ from twiplab.errors import LogFormatError
 from twiplab.log.catalog import all_specs
 from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
-from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
+from twiplab.log.schema import (
+    _SCALARS,
+    RecordCodec,
+    RecordSpec,
+    message_class_from_schema,
+    schema_bytes,
+)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 28  # an uncompressed chunk larger than this is refused as damaged (twiplab's ≤ 1 MiB)
@@ -393,7 +399,7 @@ def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
 def _fixed_values(codec: RecordCodec, records: np.ndarray) -> np.ndarray | None:
     """The field values of fixed-layout records (rows of whole Message records) as a structured view of
     them, or None if any row is not in the codec's layout (its size, or a tag byte, differs)."""
-    dtype = codec.numpy_dtype
+    dtype = _record_dtype(codec.spec)
     n, rs = records.shape
     if rs - _MESSAGE_HEAD != dtype.itemsize:
         return None
@@ -410,7 +416,7 @@ def _codec_tags(spec: RecordSpec) -> tuple[np.ndarray, np.ndarray]:
     pos = _MESSAGE_HEAD
     for tag, f in zip(codec.tags, spec.fields, strict=True):
         at.extend(range(pos, pos + len(tag)))
-        pos += len(tag) + codec.numpy_dtype[f.name].itemsize
+        pos += len(tag) + _record_dtype(spec)[f.name].itemsize
     return np.array(at, dtype=np.intp), np.frombuffer(b"".join(codec.tags), dtype=np.uint8)
 
 
@@ -495,7 +501,7 @@ class _Scan:
             if p is None:
                 p = self.parts[cid] = _Parts(codec=self._codec(cid))
             run = np.ndarray((n, rs), np.uint8, inner, off, (rs, 1))
-            if p.codec is not None and rs - _MESSAGE_HEAD == p.codec.numpy_dtype.itemsize:
+            if p.codec is not None and rs - _MESSAGE_HEAD == _record_dtype(p.codec.spec).itemsize:
                 self.pend(p, cid, run)
             else:
                 self.flush(p, cid)
@@ -791,6 +797,12 @@ def _record_codec(spec: RecordSpec) -> RecordCodec:
     return RecordCodec(spec)
 
 
+@cache
+def _record_dtype(spec: RecordSpec) -> np.dtype:
+    """The packed dtype of a fixed-layout record's payload (tags and values)."""
+    return np.dtype(_record_codec(spec).numpy_dtype)
+
+
 def _times(parts: _Parts) -> np.ndarray:
     out: list[np.ndarray] = []
     for vec, i in parts.order:
@@ -827,6 +839,8 @@ def _block_payloads(block: _Block, codec: RecordCodec | None) -> list[bytes]:
             values[name] = block.column(name)
         rows = values.view(np.uint8).reshape(len(block), -1)
     width = rows.shape[1]
+    if not width:  # messages whose fields all hold their defaults: protobuf writes nothing
+        return [b""] * len(block)
     data = rows.tobytes()
     return [data[k : k + width] for k in range(0, len(data), width)]
 
@@ -904,6 +918,93 @@ def _protobuf_columns(
     bad = len(payloads) - len(keep)
     why = f"{bad} of {len(payloads)} messages did not decode" if bad else None
     return {n: _column(v) for n, v in values.items()}, np.asarray(keep, dtype=np.int64), why
+
+
+def _varints(buf: np.ndarray, pos: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The base-128 varint at each ``pos`` (all at once): (values, positions after them); None if one
+    runs past its message's ``end`` or is longer than 10 bytes."""
+    value = np.zeros(len(pos), dtype=np.uint64)
+    at = pos.copy()
+    going = np.arange(len(pos))
+    for shift in range(0, 70, 7):
+        if not len(going):
+            return value, at
+        if np.any(at[going] >= end[going]):
+            return None
+        byte = buf[at[going]].astype(np.uint64)
+        value[going] |= (byte & np.uint64(0x7F)) << np.uint64(shift)
+        at[going] += 1
+        going = going[(byte & np.uint64(0x80)) != 0]
+    return None if len(going) else (value, at)
+
+
+def _known_protobuf_columns(
+    spec: RecordSpec, payloads: list[bytes]
+) -> tuple[dict[str, np.ndarray], np.ndarray, str | None] | None:
+    """What :func:`_protobuf_columns` returns for messages of a twiplab record with variable-length fields
+    (``/link/rx``: bytes), parsed field by field for all messages at once with numpy; None (use the
+    protobuf runtime) unless every message is exactly fields in number order, each at most once, with
+    their declared wire types: what the runtime writes (anything else is left to it)."""
+    m = len(payloads)
+    if not m or len(spec.fields) > 15:  # one-byte tags only
+        return None
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=m)
+    data = b"".join(payloads)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    end = np.cumsum(lengths)
+    pos = end - lengths
+    cols: dict[str, np.ndarray] = {}
+    for number, f in enumerate(spec.fields, start=1):
+        _, code, wire = _SCALARS[f.type]
+        live = np.flatnonzero(pos < end)
+        here = live[buf[pos[live]] == (number << 3) | wire]
+        p = pos[here] + 1
+        if wire in (1, 5):  # fixed 8 or 4 bytes
+            width = 8 if wire == 1 else 4
+            if np.any(p + width > end[here]):
+                return None
+            raw = np.ascontiguousarray(buf[p[:, None] + np.arange(width)])
+            kind = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4"}[code or ""]
+            col = np.zeros(m, dtype=kind)
+            col[here] = raw.view(kind).reshape(-1)
+            pos[here] = p + width
+            if kind == "<f4":
+                col = col.astype(np.float64)  # as Python floats would be
+            elif kind == "<u8":
+                col = col if len(col) and col.max() >= 1 << 63 else col.astype(np.int64)
+            elif kind != "<f8":
+                col = col.astype(np.int64)
+        elif wire == 0:  # bool
+            got = _varints(buf, p, end[here])
+            if got is None:
+                return None
+            col = np.zeros(m, dtype=bool)
+            col[here] = got[0] != 0
+            pos[here] = got[1]
+        else:  # string, bytes: a length, then that many bytes
+            got = _varints(buf, p, end[here])
+            if got is None or np.any(got[1] + got[0].astype(np.int64) > end[here]):
+                return None
+            starts, stops = got[1].tolist(), (got[1] + got[0].astype(np.int64)).tolist()
+            items: list[Any] = [data[a:b] for a, b in zip(starts, stops, strict=True)]
+            if f.type == "string":
+                try:  # the same few texts again and again (e.g. the transport): each decoded once
+                    texts = {raw: raw.decode("utf-8") for raw in set(items)}
+                except UnicodeDecodeError:
+                    return None
+                items = [texts[raw] for raw in items]
+            if len(here) < m:  # absent: the default
+                full: list[Any] = ["" if f.type == "string" else b""] * m
+                for k, item in zip(here.tolist(), items, strict=True):
+                    full[k] = item
+                items = full
+            col = np.empty(m, dtype=object)
+            col[:] = items
+            pos[here] = np.asarray(stops, dtype=np.int64)
+        cols[f.name] = col
+    if not np.array_equal(pos, end):  # a field out of order, repeated or unknown: the runtime decides
+        return None
+    return cols, np.arange(m, dtype=np.int64), None
 
 
 def _flatten(obj: object, prefix: str, out: dict[str, object]) -> None:
@@ -992,8 +1093,9 @@ def _decode(
             payloads = _payloads(parts)
             why: str | None = None
             if ch.message_encoding == "protobuf" and ch.schema_encoding == "protobuf":
+                bulk = _known_protobuf_columns(spec, payloads) if spec is not None else None
                 try:
-                    cols, keep, why = _protobuf_columns(ch, payloads)
+                    cols, keep, why = bulk if bulk is not None else _protobuf_columns(ch, payloads)
                 except Exception as exc:
                     undecodable[ch.topic] = f"schema {ch.schema_name!r} unusable: {str(exc)[:80]}"
                     continue

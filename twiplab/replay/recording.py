@@ -214,10 +214,10 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
     else:  # serial: the whole recorded stream at once, one numpy array per message
         from twiplab.protocol.bulk import decode_stream_bulk
 
-        rx_bulk = decode_stream_bulk(rx["data"])
+        rx_bulk = decode_stream_bulk(b"".join(rx["data"]))
         rec.rx_stats = rx_bulk.stats.as_dict()
         _take_session_bulk(rx_bulk, rec)
-        commands = decode_stream_bulk(tx["data"]).messages("Command")  # type: ignore[assignment]
+        commands = decode_stream_bulk(b"".join(tx["data"])).messages("Command")  # type: ignore[assignment]
     if rec.info is None:
         if rec.first_hash is not None and rec.first_hash != p.PROTOCOL_HASH:
             raise ReplayError(
