@@ -10,9 +10,9 @@ import numpy as np
 
 from twiplab import protocol as p
 from twiplab.config import FaultConfig
-from twiplab.pipeline import ControlPipeline, DeviceClock, sensor_scales
+from twiplab.pipeline import ControlPipeline, sensor_scales
 from twiplab.replay.compare import Difference, difference
-from twiplab.replay.recording import STATE_NAMES, Recording, ReplayError, gc_paused
+from twiplab.replay.recording import STATE_NAMES, Recording, ReplayError, gc_paused, telemetry_seconds
 
 # Plant mode: |simulated − recorded| beyond these counts as diverged (override with thresholds=...).
 DEFAULT_THRESHOLDS: dict[str, float] = {
@@ -65,22 +65,9 @@ class PlantReplay:
 
 def _sensor_columns(tels: list[p.Telemetry], info: p.DeviceInfo) -> dict[str, np.ndarray]:
     sc = sensor_scales(info)
-    a = np.array(
-        [
-            (
-                t.encoder_left,
-                t.encoder_right,
-                t.gyro_x,
-                t.gyro_y,
-                t.gyro_z,
-                t.accel_x,
-                t.accel_y,
-                t.accel_z,
-            )
-            for t in tels
-        ],
-        dtype=float,
-    ).reshape(len(tels), 8)
+    names = ("encoder_left", "encoder_right", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
+    columns = [p.Telemetry._fields.index(name) for name in names]
+    a = np.array(tels, dtype=float).reshape(len(tels), len(p.Telemetry._fields))[:, columns]
     return {
         "encoder_left_rad": a[:, 0] * sc.rad_per_count,
         "encoder_right_rad": a[:, 1] * sc.rad_per_count,
@@ -159,29 +146,31 @@ def _replay_plant(
         board.handle(rec.start_command, 0)
     board.take_outbox()
     period = 1.0 / rec.info.telemetry_rate_Hz
-    clock = DeviceClock()
-    t_rec = np.array([clock.seconds(tel.time_us) for tel in rec.telemetry[:n]])
+    t_rec = telemetry_seconds(rec.telemetry[:n])
     index = np.rint(t_rec / period).astype(np.int64)  # the period each recorded sample belongs to
     total = int(index[-1]) + 1
     anchor_every = None if not horizon_s else max(1, round(horizon_s / period))
-    anchors = anchor_states(est, t_rec) if anchor_every is not None else est
+    anchors = (anchor_states(est, t_rec) if anchor_every is not None else est).tolist()
     truth = rec.log.topics.get("/sim/truth")
     sim_tel: list[p.Telemetry] = []
-    sim_x = np.empty((n, 4))
+    sim_x: list[list[float]] = []
     sim_events: list[tuple[float, int]] = []
+    at = index.tolist() + [total]  # (a sentinel past the last period)
+    commands = rec.commands
+    handle, advance, take_outbox = board.handle, board.advance, board.take_outbox
     k = 0  # next recorded sample
     cmd_k = 0  # next recorded Command to apply
     for j in range(total):
-        while cmd_k < n and index[cmd_k] < j:
-            board.handle(rec.commands[cmd_k], 0)
+        while cmd_k < n and at[cmd_k] < j:
+            handle(commands[cmd_k], 0)
             cmd_k += 1
-        if anchor_every is not None and j > 0 and j % anchor_every == 0 and k < n and index[k] == j:
+        if anchor_every is not None and j > 0 and j % anchor_every == 0 and k < n and at[k] == j:
             board.x = [float(v) for v in anchors[k - 1]] if k > 0 else list(board.x)
-        board.advance()
-        for msg in board.take_outbox():
-            if isinstance(msg, p.Telemetry) and k < n and index[k] == j:
+        advance()
+        for msg in take_outbox():
+            if type(msg) is p.Telemetry and at[k] == j:
                 sim_tel.append(msg)
-                sim_x[k] = board.x
+                sim_x.append(list(board.x))
                 k += 1
             elif isinstance(msg, p.Event):
                 sim_events.append((j * period, msg.code))
@@ -190,18 +179,17 @@ def _replay_plant(
     # the simulated board's sensors through the same estimator the host ran
     est_exp = replace(exp, controller=replace(exp.controller, type="none"))
     pipe = ControlPipeline(est_exp, rec.info)
-    sim_clock = DeviceClock()
-    sim_est = np.array([pipe.step(sim_clock.seconds(tel.time_us), tel).x for tel in sim_tel[:n]]).reshape(
-        n, 4
-    )
+    sim_t = telemetry_seconds(sim_tel[:n]).tolist()
+    sim_est = np.array([s.x for s in map(pipe.step, sim_t, sim_tel[:n])], dtype=float).reshape(n, 4)
     simulated = _sensor_columns(sim_tel[:n], rec.info)
     recorded = _sensor_columns(rec.telemetry[:n], rec.info)
     for i, name in enumerate(STATE_NAMES):
         simulated[name] = sim_est[:, i]
         recorded[name] = est[:n, i]
     if truth is not None and len(truth) >= n:
+        true_x = np.array(sim_x[:n], dtype=float).reshape(n, 4)
         for i, name in enumerate(STATE_NAMES):
-            simulated[f"truth_{name}"] = sim_x[:n, i]
+            simulated[f"truth_{name}"] = true_x[:, i]
             recorded[f"truth_{name}"] = truth[name][:n]
     diffs = [
         difference(name, _unit(name), simulated[name], recorded[name], t, limits.get(name, math.inf))
