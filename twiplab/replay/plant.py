@@ -155,7 +155,7 @@ def _replay_plant(
     sim_tel: list[p.Telemetry] = []
     sim_x: list[list[float]] = []
     sim_events: list[tuple[float, int]] = []
-    at = index.tolist() + [total]  # (a sentinel past the last period)
+    at = [*index.tolist(), total]  # (a sentinel past the last period)
     commands = rec.commands
     handle, advance, take_outbox = board.handle, board.advance, board.take_outbox
     k = 0  # next recorded sample
