@@ -67,8 +67,6 @@ def _port(text: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from twiplab.log import read_log, what_is_wrong
     from twiplab.report import time_window
-    from twiplab.view.convert import send_log
-    from twiplab.view.stream import resolve, rrd_beside, start_web_server
 
     if args.save:
         out = output_path(args.save, force=args.force, inputs=[args.log])
@@ -78,6 +76,9 @@ def run(args: argparse.Namespace) -> int:
     log = read_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
     log = time_window(log, start, end)
+    from twiplab.view.convert import send_log  # (Rerun's import after the log's columns: less memory at once)
+    from twiplab.view.stream import resolve, rrd_beside, start_web_server
+
     # Where the view goes (address, ports, URL, files) comes from this command line and safe defaults only:
     # the settings recorded in the log (its experiment's view.*) never decide it, so a log cannot make
     # this command listen on all interfaces or stream the data elsewhere.
@@ -97,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if target.mode == "serve":
         start_web_server(target, sys.stderr)
     with working(f"sending {args.log}"):
-        conv = send_log(log, target, robot_rate_hz=args.robot_rate)
+        conv = send_log(log, target, robot_rate_hz=args.robot_rate, drop_sent_columns=True)
     for note in conv.notes:
         print(f"note: {note}", file=sys.stderr)
     tabs = ", ".join(t.title for t in conv.layout.tabs)

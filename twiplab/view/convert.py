@@ -12,7 +12,7 @@ from twiplab.view.entities import ROBOT, EntityMapper, Send, apply
 from twiplab.view.stream import Target, open_recording
 
 CHUNK_ROWS = 1 << 17  # rows of one Rerun chunk (one entity) when a whole log is sent
-FLUSH_EVERY_BYTES = 1 << 24  # wait for the recording to write out this much before sending more
+FLUSH_EVERY_BYTES = 1 << 22  # wait for the recording to write out this much before sending more
 
 
 @dataclass
@@ -28,15 +28,22 @@ class Conversion:
 
 def log_sends(log: Log, robot_rate_hz: float = 50.0) -> tuple[EntityMapper, list[Send], int]:
     """Everything to send for ``log`` (metadata first, then each topic's columns), and the mapper used."""
+    mapper, groups, rows = _grouped_sends(log, robot_rate_hz)
+    return mapper, [s for _, sends in groups for s in sends], rows
+
+
+def _grouped_sends(log: Log, robot_rate_hz: float) -> tuple[EntityMapper, list[tuple[str, list[Send]]], int]:
+    """The sends of ``log`` per topic ("" for the metadata). Its columns are not copied: the Arrow arrays
+    are views of them."""
     mapper = EntityMapper(robot_rate_hz=robot_rate_hz)
-    sends: list[Send] = []
+    groups: list[tuple[str, list[Send]]] = [("", [])]
     for name, values in log.metadata.items():
-        sends.extend(mapper.metadata(name, values))
+        groups[0][1].extend(mapper.metadata(name, values))
     rows = 0
     for topic, data in log.topics.items():
-        sends.extend(mapper.records(topic, data.log_time_ns, data.columns))
+        groups.append((topic, mapper.records(topic, data.log_time_ns, data.columns)))
         rows += len(data)
-    return mapper, sends, rows
+    return mapper, groups, rows
 
 
 def send_log(
@@ -46,11 +53,15 @@ def send_log(
     *,
     active_tab: str | None = None,
     collapse_panels: bool = False,
+    drop_sent_columns: bool = False,
 ) -> Conversion:
     """Send ``log`` to ``target`` (a file, a viewer) with the blueprint for what it holds (opened on
-    ``active_tab``; ``collapse_panels`` hides the viewer's side panels, for screenshots)."""
+    ``active_tab``; ``collapse_panels`` hides the viewer's side panels, for screenshots).
+
+    ``drop_sent_columns``: for a caller done with ``log``: each topic's columns are dropped from it once
+    they are sent, so memory holds the log only once, shrinking as it goes."""
     t0 = time.perf_counter()
-    mapper, sends, rows = log_sends(log, robot_rate_hz)
+    mapper, groups, rows = _grouped_sends(log, robot_rate_hz)
     lay = layout(mapper.entities, mapper.ranges)
     name = mapper.context.recording_name
     if name == "twiplab log":
@@ -60,7 +71,13 @@ def send_log(
     try:
         # a whole log: Rerun gets it in pieces and writes each out before it gets much more, so what it
         # holds at once stays small next to the log's columns
-        apply(rec, sends, chunk_rows=CHUNK_ROWS, flush_every_bytes=FLUSH_EVERY_BYTES)
+        while groups:
+            topic, sends = groups.pop(0)
+            apply(rec, sends, chunk_rows=CHUNK_ROWS, flush_every_bytes=FLUSH_EVERY_BYTES)
+            del sends
+            if drop_sent_columns and topic:
+                rec.flush()  # Rerun is done with the arrays (views of the columns)
+                log.topics[topic].columns = {}
         rec.flush()
     finally:
         rec.disconnect()
