@@ -938,18 +938,38 @@ def _varints(buf: np.ndarray, pos: np.ndarray, end: np.ndarray) -> tuple[np.ndar
     return None if len(going) else (value, at)
 
 
+def _joined_payloads(parts: _Parts) -> tuple[bytes, np.ndarray]:
+    """Every payload of a channel, back to back, and the length of each (no object per message where
+    they are rows of a block)."""
+    pieces: list[bytes] = []
+    lengths: list[np.ndarray] = []
+    for vec, i in parts.order:
+        block = parts.blocks[i] if vec else None
+        if block is not None and block.records is not None:
+            pieces.append(np.ascontiguousarray(block.records[:, _MESSAGE_HEAD:]).tobytes())
+            lengths.append(np.full(len(block), block.records.shape[1] - _MESSAGE_HEAD, dtype=np.int64))
+            continue
+        some = _block_payloads(block, parts.codec) if block is not None else [parts.raw[i][2]]
+        pieces.extend(some)
+        lengths.append(np.fromiter(map(len, some), dtype=np.int64, count=len(some)))
+    return b"".join(pieces), np.concatenate(lengths) if lengths else np.zeros(0, dtype=np.int64)
+
+
+def _split_payloads(data: bytes, lengths: np.ndarray) -> list[bytes]:
+    ends = np.cumsum(lengths).tolist()
+    return [data[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+
+
 def _known_protobuf_columns(
-    spec: RecordSpec, payloads: list[bytes]
+    spec: RecordSpec, data: bytes, lengths: np.ndarray
 ) -> tuple[dict[str, np.ndarray], np.ndarray, str | None] | None:
     """What :func:`_protobuf_columns` returns for messages of a twiplab record with variable-length fields
     (``/link/rx``: bytes), parsed field by field for all messages at once with numpy; None (use the
     protobuf runtime) unless every message is exactly fields in number order, each at most once, with
     their declared wire types: what the runtime writes (anything else is left to it)."""
-    m = len(payloads)
+    m = len(lengths)
     if not m or len(spec.fields) > 15:  # one-byte tags only
         return None
-    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=m)
-    data = b"".join(payloads)
     buf = np.frombuffer(data, dtype=np.uint8)
     end = np.cumsum(lengths)
     pos = end - lengths
@@ -1090,10 +1110,16 @@ def _decode(
         if spec is not None and _record_codec(spec).fixed_layout:
             cols = _fixed_columns(_record_codec(spec), parts)
         if cols is None:
-            payloads = _payloads(parts)
             why: str | None = None
+            bulk = None
+            if spec is not None and ch.message_encoding == "protobuf":  # twiplab's, variable fields
+                data, lengths = _joined_payloads(parts)
+                bulk = _known_protobuf_columns(spec, data, lengths)
+                payloads = _split_payloads(data, lengths) if bulk is None else []
+                del data
+            else:
+                payloads = _payloads(parts)
             if ch.message_encoding == "protobuf" and ch.schema_encoding == "protobuf":
-                bulk = _known_protobuf_columns(spec, payloads) if spec is not None else None
                 try:
                     cols, keep, why = bulk if bulk is not None else _protobuf_columns(ch, payloads)
                 except Exception as exc:
