@@ -31,12 +31,19 @@ ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
 
 
-def best(fn, repeat: int) -> tuple[float, object]:
-    times, out = [], None
+CPU: dict[str, float] = {}  # phase -> best CPU time of this process [s] (the machine may be shared)
+
+
+def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
+    """Best wall time of ``repeat`` runs (and, under ``phase``, the best CPU time in :data:`CPU`)."""
+    times, cpus, out = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    if phase:
+        CPU[phase] = min(cpus)
     return min(times), out
 
 
@@ -45,9 +52,9 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
     from twiplab import replay as r
     from twiplab.pipeline import ControlPipeline, DeviceClock
 
-    t_read, rec = best(lambda: r.load_recording(log), repeat)
+    t_read, rec = best(lambda: r.load_recording(log), repeat, "read")
     n = rec.samples
-    t_ctl, res = best(lambda: r.replay_controller(rec), repeat)
+    t_ctl, res = best(lambda: r.replay_controller(rec), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
 
     def controller_alone() -> None:
@@ -57,9 +64,9 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
             step(seconds(tel.time_us), tel)
 
     with r.gc_paused():
-        t_alone, _ = best(controller_alone, repeat)
-    t_free, _ = best(lambda: r.replay_plant(rec), repeat)
-    t_anc, _ = best(lambda: r.replay_plant(rec, horizon_s=0.1), repeat)
+        t_alone, _ = best(controller_alone, repeat, "controller_alone")
+    t_free, _ = best(lambda: r.replay_plant(rec), repeat, "plant_free")
+    t_anc, _ = best(lambda: r.replay_plant(rec, horizon_s=0.1), repeat, "plant_anchored")
     return {
         "samples": n,
         "duration_s": n / rec.info.telemetry_rate_Hz,
@@ -68,6 +75,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
         "controller_alone": t_alone,
         "plant_free": t_free,
         "plant_anchored": t_anc,
+        "cpu": CPU,
     }
 
 
@@ -130,6 +138,11 @@ def main() -> int:
         row("plant, free run (replay_plant)", ph["plant_free"])
         row("plant, re-anchored every 0.1 s", ph["plant_anchored"])
         row("plant incl. read", ph["plant_anchored"] + ph["read"], 20)
+        cpu = ph["cpu"]
+        print(f"  CPU time of the same phases (best of {args.repeat}; less affected by a busy machine):")
+        row("  controller incl. read (CPU)", cpu["controller"] + cpu["read"], 100)
+        row("  peer: the controller alone (CPU)", cpu["controller_alone"])
+        row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read"], 20)
         for mode, secs in cli[name].items():
             row(f"CLI: twiplab replay --mode {mode} (fresh process)", secs)
     if "before" in phases:
@@ -143,6 +156,12 @@ def main() -> int:
         ctl_a, ctl_b = a["controller"] + a["read"], b["controller"] + b["read"]
         dur = a["duration_s"]
         print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
+        ca, cb = a["cpu"], b["cpu"]
+        for what, keys in (("read", ("read",)), ("controller incl. read", ("controller", "read"))):
+            before, after = sum(cb[k] for k in keys), sum(ca[k] for k in keys)
+            print(
+                f"before -> after, CPU of {what}: {before:.3f} -> {after:.3f} s ({before / after:.2f}x less)"
+            )
     return 0
 
 
