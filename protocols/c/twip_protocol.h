@@ -25,6 +25,8 @@
 #define TWIP_CAN_MAX_PARTS 7u
 #define TWIP_CAN_BUFFER_LEN 172u
 #define TWIP_PARAM_ALL 0xFFFFu
+#define TWIP_PARAM_COUNT 8u
+#define TWIP_PARAM_ID_MAX 8u /* the largest parameter id */
 
 #include "twip_runtime.h" /* status codes, CRC, COBS, frames, receiver, CAN */
 
@@ -44,7 +46,7 @@ extern "C" {
 #define TWIP_STATUS_FLAGS_TILT_CUTOFF 0x0004u /* latched: |pitch| exceeded tilt_limit_rad, motors cut */
 #define TWIP_STATUS_FLAGS_LOW_BATTERY 0x0008u /* latched: battery below low_battery_cutoff_V for 1 s */
 #define TWIP_STATUS_FLAGS_ESTOP 0x0010u /* latched: ESTOP commanded */
-#define TWIP_STATUS_FLAGS_HANDSHAKE_OK 0x0020u /* a HostHello with this device's protocol hash was received since reset */
+#define TWIP_STATUS_FLAGS_HANDSHAKE_OK 0x0020u /* the latest HostHello since reset carried this device's protocol hash */
 #define TWIP_STATUS_FLAGS_DUTY_SATURATED 0x0040u /* a commanded duty was clipped to duty_limit_pct in this sample */
 #define TWIP_STATUS_FLAGS_IMU_FAULT 0x0080u /* IMU read failed or returned stale data in this sample */
 #define TWIP_STATUS_FLAGS_ENCODER_FAULT 0x0100u /* encoder counter fault (impossible step) in this sample */
@@ -86,7 +88,8 @@ extern "C" {
 #define TWIP_PARAM_STATUS_READ_ONLY 3u /* set refused, parameter is read-only; value = current value */
 #define TWIP_PARAM_STATUS_REJECTED_WHILE_ARMED 4u /* set refused while armed; value = current value */
 
-/* Parameters: id, default, range. Values travel as f32. */
+/* Parameters: id, default, range (the whole table, writability included: twip_params[]).
+ * Values travel as f32. */
 #define TWIP_PARAM_WATCHDOG_TIMEOUT_MS 1u /* device disarms when no valid Command arrived for this long while armed [ms], writable disarmed */
 #define TWIP_PARAM_WATCHDOG_TIMEOUT_MS_DEFAULT 100.0f
 #define TWIP_PARAM_WATCHDOG_TIMEOUT_MS_MIN 10.0f
