@@ -26,9 +26,10 @@ time (log_time minus that epoch), so older logs, whose log_time was experiment t
 from __future__ import annotations
 
 import json
+import mmap
 import struct
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -43,13 +44,20 @@ from twiplab.errors import LogFormatError
 from twiplab.log.catalog import decodable_specs
 from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
 from twiplab.log.records import META_CLOCK, META_EXPERIMENT, META_SUMMARY
-from twiplab.log.schema import RecordCodec, RecordSpec, message_class_from_schema, schema_bytes
+from twiplab.log.schema import (
+    _SCALARS,
+    RecordCodec,
+    RecordSpec,
+    message_class_from_schema,
+    schema_bytes,
+)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 28  # an uncompressed chunk larger than this is refused as damaged (twiplab's ≤ 1 MiB)
 _MESSAGE_HEAD = 31  # opcode(1) + length(8) + channel(2) + sequence(4) + log_time(8) + publish_time(8)
 _COMPRESSIONS = ("", "zstd", "lz4")
 _TOP_LEVEL = {int(op) for op in Opcode}
+_Data = bytes | mmap.mmap  # a whole file: its bytes, or mapped
 
 
 # =========================================================================================================
@@ -160,7 +168,7 @@ class _Buf:
 
     __slots__ = ("data", "end", "pos")
 
-    def __init__(self, data: bytes | memoryview, pos: int, end: int) -> None:
+    def __init__(self, data: _Data | memoryview, pos: int, end: int) -> None:
         self.data = data
         self.pos = pos
         self.end = end
@@ -209,7 +217,7 @@ class _Buf:
             raise ValueError("record length does not match its fields")
 
 
-def _metadata(data: bytes, s: int, e: int) -> tuple[str, dict[str, str]]:
+def _metadata(data: _Data, s: int, e: int) -> tuple[str, dict[str, str]]:
     b = _Buf(data, s, e)
     name = b.string()
     values = b.strmap()
@@ -217,7 +225,7 @@ def _metadata(data: bytes, s: int, e: int) -> tuple[str, dict[str, str]]:
     return name, values
 
 
-def _schema(data: bytes, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
+def _schema(data: _Data, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
     b = _Buf(data, s, e)
     sid = b.u16()
     name, encoding, body = b.string(), b.string(), b.bytes32()
@@ -225,7 +233,7 @@ def _schema(data: bytes, s: int, e: int) -> tuple[int, tuple[str, str, bytes]]:
     return sid, (name, encoding, body)
 
 
-def _channel(data: bytes, s: int, e: int) -> tuple[int, int, str, str, dict[str, str]]:
+def _channel(data: _Data, s: int, e: int) -> tuple[int, int, str, str, dict[str, str]]:
     b = _Buf(data, s, e)
     cid, sid = b.u16(), b.u16()
     topic, encoding, meta = b.string(), b.string(), b.strmap()
@@ -244,7 +252,7 @@ class _ChunkHeader:
     data_end: int
 
 
-def _chunk_header(data: bytes, s: int, e: int) -> _ChunkHeader:
+def _chunk_header(data: _Data, s: int, e: int) -> _ChunkHeader:
     b = _Buf(data, s, e)
     t0, t1, usize, crc = b.u64(), b.u64(), b.u64(), b.u32()
     clen = b.u32()
@@ -262,7 +270,7 @@ def _chunk_header(data: bytes, s: int, e: int) -> _ChunkHeader:
     return _ChunkHeader(t0, t1, usize, crc, compression, start, start + rlen)
 
 
-def _decompress(data: bytes, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) -> bytes:
+def _decompress(data: _Data, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) -> bytes:
     raw = data[h.data_start : h.data_end]
     if h.compression == "zstd":
         size = zstandard.frame_content_size(raw)
@@ -287,34 +295,100 @@ def _decompress(data: bytes, h: _ChunkHeader, dctx: zstandard.ZstdDecompressor) 
 # =========================================================================================================
 
 
+class _Block:
+    """Back-to-back Message records of one channel, copied out of their chunks: either whole
+    (``records``: one row of ``record size`` bytes per message: opcode, length, channel, sequence, times,
+    payload) or, for a fixed-layout twiplab record, split into per-field ``columns`` with the log times and
+    sequence numbers beside them (arrays with room to grow: the first ``n`` rows hold messages)."""
+
+    def __init__(
+        self, records: np.ndarray | None = None, codec: RecordCodec | None = None, room: int = 0
+    ) -> None:
+        self.records = records
+        self.columns: dict[str, np.ndarray] | None = None
+        self.log_times = np.empty(room, dtype="<u8")
+        self.sequences = np.empty(room, dtype="<u4")
+        self.n = len(records) if records is not None else 0
+        if codec is not None:
+            dtype = codec.numpy_dtype
+            self.columns = {f.name: np.empty(room, dtype=dtype[f.name]) for f in codec.spec.fields}
+
+    def __len__(self) -> int:
+        return self.n
+
+    def times(self) -> np.ndarray:
+        if self.records is None:
+            return self.log_times[: self.n]
+        return np.ascontiguousarray(self.records[:, 15:23]).view("<u8").reshape(-1)
+
+    def seqs(self) -> np.ndarray:
+        if self.records is None:
+            return self.sequences[: self.n]
+        return np.ascontiguousarray(self.records[:, 11:15]).view("<u4").reshape(-1)
+
+    def column(self, name: str) -> np.ndarray:
+        assert self.columns is not None
+        return self.columns[name][: self.n]
+
+    def append(self, values: np.ndarray, records: np.ndarray) -> None:
+        """Add fixed-layout messages: ``values`` (structured, the record's dtype) of ``records``."""
+        assert self.columns is not None
+        m, end = len(values), self.n + len(values)
+        if end > len(self.log_times):  # grow by 4x: arrays are touched only where written
+            room = max(4 * len(self.log_times), end, _SPLIT_ROWS)
+            self.columns = {k: _grown(v, self.n, room) for k, v in self.columns.items()}
+            self.log_times = _grown(self.log_times, self.n, room)
+            self.sequences = _grown(self.sequences, self.n, room)
+        for name, col in self.columns.items():
+            col[self.n : end] = values[name]
+        self.log_times[self.n : end] = records[:, 15:23].view("<u8").reshape(m)
+        self.sequences[self.n : end] = records[:, 11:15].view("<u4").reshape(m)
+        self.n = end
+
+
+def _grown(a: np.ndarray, n: int, size: int) -> np.ndarray:
+    out = np.empty(size, dtype=a.dtype)
+    out[:n] = a[:n]
+    return out
+
+
 @dataclass
 class _Parts:
-    """Where one channel's messages are: runs of same-size records in decompressed chunks, and single ones."""
+    """Where one channel's messages are, in file order: blocks copied out of chunks, and single records."""
 
-    buffers: list[bytes] = field(default_factory=list)
-    # per buffer: (offset, n, record size) of each run
-    runs: list[list[tuple[int, int, int]]] = field(default_factory=list)
+    blocks: list[_Block] = field(default_factory=list)
     raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (sequence, log_time, payload)
-    order: list[tuple[bool, int]] = field(default_factory=list)  # (True, buffer i) / (False, raw i)
+    order: list[tuple[bool, int]] = field(default_factory=list)  # (True, block i) / (False, raw i)
+    codec: RecordCodec | None = None  # fixed-layout record: split into columns as read, via ``pending``
+    pending: np.ndarray | None = None  # (rows, record size): whole records waiting to be split
+    pending_rows: int = 0
+
+    def count(self) -> int:
+        return len(self.raw) + sum(len(b) for b in self.blocks) + self.pending_rows
 
 
 _HEAD = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2")])  # a Message record's first 11 bytes
+_HEAD_VOID = np.dtype("V11")
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_SPLIT_ROWS = 1 << 14  # records of a fixed-layout channel are split into columns this many at a time
 
 
 def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
     """How many back-to-back Message records of content ``length`` on channel ``cid`` start at ``pos``.
 
     Exact, not a guess: record k starts at pos + k·rs because every record before it has length ``length``,
-    and each one's opcode, length and channel id are checked. Checked in growing windows, so records of
-    varying size (one-record runs) cost O(1) each.
+    and each one's opcode, length and channel id (its first 11 bytes, compared whole) are checked. Checked
+    in growing windows, so records of varying size (one-record runs) cost O(1) each.
     """
     total = (len(buf) - pos) // rs
+    if total <= 1:
+        return 1
+    head = np.ndarray((1,), _HEAD_VOID, buf, pos)[0]  # the first record's head: what every one must match
     done = 1
     window = 128
     while done < total:
         k = min(window, total - done)
-        head = np.ndarray((k,), _HEAD, buf, pos + done * rs, (rs,))
-        ok = (head["op"] == Opcode.MESSAGE) & (head["len"] == length) & (head["ch"] == cid)
+        ok = np.ndarray((k,), _HEAD_VOID, buf, pos + done * rs, (rs,)) == head
         if not ok.all():
             return done + int(np.argmin(ok))
         done += k
@@ -322,10 +396,40 @@ def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
     return done
 
 
+def _fixed_values(codec: RecordCodec, records: np.ndarray) -> np.ndarray | None:
+    """The field values of fixed-layout records (rows of whole Message records) as a structured view of
+    them, or None if any row is not in the codec's layout (its size, or a tag byte, differs)."""
+    dtype = _record_dtype(codec.spec)
+    n, rs = records.shape
+    if rs - _MESSAGE_HEAD != dtype.itemsize:
+        return None
+    tag_at, tag_bytes = _tag_positions(codec)
+    if n and not np.array_equal(records[:, tag_at], np.broadcast_to(tag_bytes, (n, len(tag_bytes)))):
+        return None
+    return np.ndarray((n,), dtype, records, _MESSAGE_HEAD, (rs,))
+
+
+@cache
+def _codec_tags(spec: RecordSpec) -> tuple[np.ndarray, np.ndarray]:
+    codec = RecordCodec(spec)
+    at: list[int] = []
+    pos = _MESSAGE_HEAD
+    for tag, f in zip(codec.tags, spec.fields, strict=True):
+        at.extend(range(pos, pos + len(tag)))
+        pos += len(tag) + _record_dtype(spec)[f.name].itemsize
+    return np.array(at, dtype=np.intp), np.frombuffer(b"".join(codec.tags), dtype=np.uint8)
+
+
+def _tag_positions(codec: RecordCodec) -> tuple[np.ndarray, np.ndarray]:
+    """Where the tag bytes of a fixed-layout record are within a whole Message record, and their values."""
+    return _codec_tags(codec.spec)
+
+
 class _Scan:
     """Everything read from one file; records of a chunk are committed only when the whole chunk is sound."""
 
-    def __init__(self, want: set[str] | None) -> None:
+    def __init__(self, want: set[str] | None, to_columns: bool = False) -> None:
+        self.to_columns = to_columns  # split fixed-layout records into columns as chunks are read
         self.schemas: dict[int, tuple[str, str, bytes]] = {}
         self.channel_records: dict[int, tuple[int, str, str, dict[str, str]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -338,15 +442,18 @@ class _Scan:
         self.problem: str | None = None
         self.library = ""
         self.claimed_messages: int | None = None  # the summary's Statistics.message_count
+        self.skipped = 0  # messages of topics not asked for (not kept)
+        self.expected: dict[int, int] = {}  # channel -> messages, as the summary claims (room to allocate)
 
     def messages_read(self) -> int:
-        return sum(len(p.raw) + sum(n for r in p.runs for _, n, _ in r) for p in self.parts.values())
+        return self.skipped + sum(p.count() for p in self.parts.values())
 
-    def message(self, data: bytes, s: int, e: int) -> None:
+    def message(self, data: _Data, s: int, e: int) -> None:
         if e - s < 22:
             raise ValueError("message record too short")
         cid, seq, lt = struct.unpack_from("<HIQ", data, s)
         p = self.parts.setdefault(cid, _Parts())
+        self.flush(p, cid)
         p.order.append((False, len(p.raw)))
         p.raw.append((seq, lt, bytes(data[s + 22 : e])))
 
@@ -386,14 +493,73 @@ class _Scan:
         for cid, ch in channels.items():
             self.channel_records.setdefault(cid, ch)
         for cid, off, n, rs in runs:
-            p = self.parts.setdefault(cid, _Parts())
-            if p.order and p.order[-1][0] and p.buffers[p.order[-1][1]] is inner:
-                p.runs[p.order[-1][1]].append((off, n, rs))
+            known = self.channel_records.get(cid)
+            if self.want is not None and known is not None and known[1] not in self.want:
+                self.skipped += n  # a topic not asked for: counted only
+                continue
+            p = self.parts.get(cid)
+            if p is None:
+                p = self.parts[cid] = _Parts(codec=self._codec(cid))
+            run = np.ndarray((n, rs), np.uint8, inner, off, (rs, 1))
+            if p.codec is not None and rs - _MESSAGE_HEAD == _record_dtype(p.codec.spec).itemsize:
+                self.pend(p, cid, run)
             else:
-                p.order.append((True, len(p.runs)))
-                p.buffers.append(inner)
-                p.runs.append([(off, n, rs)])
+                self.flush(p, cid)
+                p.order.append((True, len(p.blocks)))
+                p.blocks.append(_Block(records=run.copy()))
         self.chunks += 1
+
+    def _codec(self, cid: int) -> RecordCodec | None:
+        """The fixed-layout record channel ``cid`` holds, when its records are split into columns as read."""
+        if not self.to_columns or cid not in self.channel_records:
+            return None
+        sid, _topic, enc, _ = self.channel_records[cid]
+        sname, senc, sdata = self.schemas.get(sid, ("", "", b""))
+        if enc != "protobuf" or senc != "protobuf":
+            return None
+        spec = _known_spec(sname, sdata)
+        if spec is None:
+            return None
+        codec = _record_codec(spec)
+        return codec if codec.fixed_layout else None
+
+    def pend(self, p: _Parts, cid: int, run: np.ndarray) -> None:
+        """Copy fixed-layout records into the channel's buffer (one buffer per channel, reused), splitting
+        it into columns whenever it is full."""
+        while len(run):
+            if p.pending is None:
+                p.pending = np.empty((_SPLIT_ROWS, run.shape[1]), dtype=np.uint8)
+            k = min(len(run), _SPLIT_ROWS - p.pending_rows)
+            p.pending[p.pending_rows : p.pending_rows + k] = run[:k]
+            p.pending_rows += k
+            run = run[k:]
+            if p.pending_rows == _SPLIT_ROWS:
+                self.flush(p, cid)
+
+    def flush(self, p: _Parts, cid: int) -> None:
+        """Split the records waiting on channel ``cid`` (``p``) into columns (kept whole if they are not in
+        the record's layout)."""
+        if not p.pending_rows:
+            return
+        assert p.codec is not None and p.pending is not None
+        records = p.pending[: p.pending_rows]
+        p.pending_rows = 0
+        values = _fixed_values(p.codec, records)
+        if values is None:
+            p.order.append((True, len(p.blocks)))
+            p.blocks.append(_Block(records=records.copy()))
+            return
+        last = p.blocks[p.order[-1][1]] if p.order and p.order[-1][0] else None
+        if last is None or last.columns is None:  # room for what the summary says the channel holds
+            last = _Block(codec=p.codec, room=max(self.expected.get(cid, 0) - p.count(), 0))
+            p.order.append((True, len(p.blocks)))
+            p.blocks.append(last)
+        last.append(values, records)
+
+    def finish(self) -> None:
+        for cid, p in self.parts.items():
+            self.flush(p, cid)
+            p.pending = None
 
     def channels(self) -> dict[int, ChannelInfo]:
         out = {}
@@ -403,7 +569,7 @@ class _Scan:
         return out
 
 
-def _plausible(data: bytes, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
+def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     """Whether a sound record starts at ``pos`` (used to find the next record after damage)."""
     n = len(data)
     if pos + 9 > n:
@@ -431,7 +597,7 @@ def _plausible(data: bytes, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     return True
 
 
-def _resync(data: bytes, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
+def _resync(data: _Data, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
     """The offset of the next sound chunk, metadata or DataEnd record after ``start`` (None: none)."""
     find = data.find
     candidates = [find(bytes([op]), start) for op in (Opcode.CHUNK, Opcode.METADATA, Opcode.DATA_END)]
@@ -445,14 +611,77 @@ def _resync(data: bytes, start: int, dctx: zstandard.ZstdDecompressor) -> int | 
         candidates = [find(bytes([data[c]]), c + 1) if c == pos else c for c in candidates]
 
 
-def _scan(data: bytes, want: set[str] | None) -> _Scan:
-    sc = _Scan(want)
+_RELEASE_BYTES = 1 << 25  # a mapped file's pages are given back every 32 MiB the scan passes
+
+
+class _DataCrc:
+    """The CRC-32 of the data section, computed as the scan passes (so a mapped file's pages can be given
+    back behind it)."""
+
+    def __init__(self, data: _Data) -> None:
+        self.data = data
+        self.pos = 0
+        self.crc = 0
+        self.released = 0
+        self.can_release = isinstance(data, mmap.mmap) and hasattr(data, "madvise")
+
+    def to(self, pos: int) -> int:
+        if pos > self.pos:
+            with memoryview(self.data)[self.pos : pos] as view:
+                self.crc = zlib.crc32(view, self.crc)
+            self.pos = pos
+        return self.crc
+
+    def release(self, pos: int) -> None:
+        """Give back the mapped pages before ``pos`` (they are read again from the page cache if needed)."""
+        if not self.can_release or pos - self.released < _RELEASE_BYTES:
+            return
+        self.to(pos)
+        end = pos - pos % mmap.PAGESIZE
+        assert isinstance(self.data, mmap.mmap)
+        self.data.madvise(mmap.MADV_DONTNEED, self.released, end - self.released)
+        self.released = end
+
+
+def _claimed_counts(data: _Data) -> dict[int, int]:
+    """Messages per channel as the summary's Statistics record claims them ({} if there is none): only a
+    hint of how much room to allocate, read before the scan (whatever the file holds is what counts)."""
+    n = len(data)
+    fpos = n - 8 - 29
+    try:
+        if fpos < len(MCAP_MAGIC) or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
+            return {}
+        op, length, start = struct.unpack_from("<BQQ", data, fpos)
+        pos = start if op == Opcode.FOOTER and length == 20 and 0 < start < fpos else fpos
+        while pos + 9 <= fpos:
+            op, length = struct.unpack_from("<BQ", data, pos)
+            if op == Opcode.STATISTICS:
+                body = pos + 9 + 46  # the map after the counts (42 bytes) and its byte length
+                (size,) = struct.unpack_from("<I", data, body - 4)
+                if body + size > fpos:
+                    return {}
+                pairs = struct.iter_unpack("<HQ", data[body : body + size - size % 10])
+                return {cid: min(count, 1 << 32) for cid, count in pairs}
+            pos += 9 + length
+    except struct.error:
+        pass
+    return {}
+
+
+def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _Scan:
+    """Walk the file. ``to_columns``: split fixed-layout records into columns as each chunk is read (what
+    :func:`read_log` wants: the decompressed chunks are not kept), else keep every record whole."""
+    sc = _Scan(want, to_columns)
+    if to_columns:
+        sc.expected = _claimed_counts(data)
     dctx = zstandard.ZstdDecompressor()
+    data_crc = _DataCrc(data)
     n = len(data)
     pos = len(MCAP_MAGIC)
     end_read = pos  # end of the last record read
     last = pos - 1  # start of the last record read (a damaged length may have carried the scan past records)
     while pos < n:
+        data_crc.release(pos)
         bad: str | None = None
         if pos + 9 > n:
             sc.problem = f"file ends inside a record at byte {pos} of {n}"
@@ -489,7 +718,7 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
                     sc.library = b.string()
                 elif op == Opcode.DATA_END:
                     (crc,) = struct.unpack_from("<I", data, s) if length >= 4 else (0,)
-                    if crc and zlib.crc32(memoryview(data)[:pos]) != crc and not sc.damage:
+                    if crc and data_crc.to(pos) != crc and not sc.damage:
                         what = "data section CRC mismatch: altered outside the chunks (metadata?)"
                         sc.damage.append(Damage(0, pos, what))
                     sc.complete = True
@@ -520,14 +749,15 @@ def _scan(data: bytes, want: set[str] | None) -> _Scan:
     else:
         sc.problem = f"no footer: the file ends at byte {n} without a summary (cut short?)"
     del end_read
+    sc.finish()
     return sc
 
 
-def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
+def _read_summary(data: _Data, start: int, sc: _Scan) -> None:
     """Schemas and channels repeated in the summary section (they name channels of damaged chunks)."""
     n = len(data)
     fpos = n - 8 - 29
-    if fpos < start or not data.endswith(MCAP_MAGIC):
+    if fpos < start or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
         sc.damage.append(Damage(start, n, "footer damaged or missing after the data section"))
         return
     op, length = struct.unpack_from("<BQ", data, fpos)
@@ -570,75 +800,102 @@ def _read_summary(data: bytes, start: int, sc: _Scan) -> None:
 # =========================================================================================================
 
 
-def _strided(buf: bytes, start: int, count: int, stride: int, width: int) -> np.ndarray:
-    """``count`` rows of ``width`` bytes, ``stride`` bytes apart from ``start`` (copied; bounds checked)."""
-    if count and start + (count - 1) * stride + width > len(buf):
-        raise ValueError("rows run past the buffer")
-    return np.ndarray((count, width), np.uint8, buf, start, (stride, 1)).copy()
+@cache
+def _record_codec(spec: RecordSpec) -> RecordCodec:
+    return RecordCodec(spec)
+
+
+@cache
+def _record_dtype(spec: RecordSpec) -> np.dtype:
+    """The packed dtype of a fixed-layout record's payload (tags and values)."""
+    return np.dtype(_record_codec(spec).numpy_dtype)
 
 
 def _times(parts: _Parts) -> np.ndarray:
     out: list[np.ndarray] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            out.append(parts.blocks[i].times())
+        else:
             out.append(np.array([parts.raw[i][1]], dtype=np.uint64))
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            out.append(_strided(buf, start + 15, n, rs, 8).view("<u8").reshape(-1))
+    if len(out) == 1:
+        return out[0]
     return np.concatenate(out) if out else np.zeros(0, dtype=np.uint64)
 
 
 def _sequences(parts: _Parts) -> list[int]:
     out: list[int] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            out.extend(parts.blocks[i].seqs().tolist())
+        else:
             out.append(parts.raw[i][0])
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            out.extend(_strided(buf, start + 11, n, rs, 4).view("<u4").reshape(-1).tolist())
     return out
+
+
+def _block_payloads(block: _Block, codec: RecordCodec | None) -> list[bytes]:
+    """The payload of every message of a block, as it was in the file (re-encoded exactly from the
+    columns of a block that was split: every tag was checked when it was)."""
+    if block.records is not None:
+        rows = np.ascontiguousarray(block.records[:, _MESSAGE_HEAD:])
+    else:
+        assert codec is not None and block.columns is not None
+        values = np.empty(len(block), dtype=codec.numpy_dtype)
+        for i, tag in enumerate(codec.tags):
+            values[f"_tag{i}"] = np.void(tag)
+        for name in block.columns:
+            values[name] = block.column(name)
+        rows = values.view(np.uint8).reshape(len(block), -1)
+    width = rows.shape[1]
+    if not width:  # messages whose fields all hold their defaults: protobuf writes nothing
+        return [b""] * len(block)
+    data = rows.tobytes()
+    return [data[k : k + width] for k in range(0, len(data), width)]
 
 
 def _payloads(parts: _Parts) -> list[bytes]:
     out: list[bytes] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            out.extend(_block_payloads(parts.blocks[i], parts.codec))
+        else:
             out.append(parts.raw[i][2])
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            out.extend(buf[o + _MESSAGE_HEAD : o + rs] for o in range(start, start + n * rs, rs))
     return out
 
 
 def _fixed_columns(codec: RecordCodec, parts: _Parts) -> dict[str, np.ndarray] | None:
-    """The columns of a fixed-layout record, gathered in bulk; None if any message is in another layout."""
+    """The columns of a fixed-layout record, gathered in bulk; None if any message is in another layout.
+
+    Columns split as the file was read are returned as they are (no copy)."""
     dtype = codec.numpy_dtype
-    width = dtype.itemsize
-    rows: list[np.ndarray] = []
+    pieces: list[dict[str, np.ndarray]] = []
     for vec, i in parts.order:
-        if not vec:
+        if vec:
+            block = parts.blocks[i]
+            if block.columns is not None:  # split as it was read, with the channel's record
+                if parts.codec is not codec:
+                    return None
+                pieces.append({name: block.column(name) for name in block.columns})
+                continue
+            assert block.records is not None
+            values = _fixed_values(codec, block.records)
+        else:
             payload = parts.raw[i][2]
-            if len(payload) != width:
-                return None
-            rows.append(np.frombuffer(payload, dtype=np.uint8).reshape(1, width))
-            continue
-        buf = parts.buffers[i]
-        for start, n, rs in parts.runs[i]:
-            if rs - _MESSAGE_HEAD != width:
-                return None
-            rows.append(_strided(buf, start + _MESSAGE_HEAD, n, rs, width))
-    raw = np.ascontiguousarray(np.concatenate(rows)) if rows else np.zeros((0, width), np.uint8)
-    pos = 0
-    for tag, f in zip(codec.tags, codec.spec.fields, strict=True):
-        expect = np.frombuffer(tag, dtype=np.uint8)
-        if raw.shape[0] and not np.all(raw[:, pos : pos + expect.size] == expect):
+            record = np.zeros((1, _MESSAGE_HEAD + len(payload)), dtype=np.uint8)
+            record[0, _MESSAGE_HEAD:] = np.frombuffer(payload, dtype=np.uint8)
+            values = _fixed_values(codec, record)
+        if values is None:
             return None
-        pos += expect.size + dtype[f.name].itemsize
-    arr = raw.reshape(-1).view(dtype)
-    return {f.name: np.ascontiguousarray(arr[f.name]) for f in codec.spec.fields}
+        pieces.append({f.name: values[f.name] for f in codec.spec.fields})
+    out: dict[str, np.ndarray] = {}
+    for f in codec.spec.fields:  # given up field by field: one column's copy at a time
+        if len(pieces) == 1:
+            out[f.name] = np.ascontiguousarray(pieces[0].pop(f.name))
+        elif pieces:
+            out[f.name] = np.concatenate([piece.pop(f.name) for piece in pieces])
+        else:
+            out[f.name] = np.zeros(0, dtype=dtype[f.name])
+    return out
 
 
 def _column(values: list[Any]) -> np.ndarray:
@@ -669,6 +926,113 @@ def _protobuf_columns(
     bad = len(payloads) - len(keep)
     why = f"{bad} of {len(payloads)} messages did not decode" if bad else None
     return {n: _column(v) for n, v in values.items()}, np.asarray(keep, dtype=np.int64), why
+
+
+def _varints(buf: np.ndarray, pos: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The base-128 varint at each ``pos`` (all at once): (values, positions after them); None if one
+    runs past its message's ``end`` or is longer than 10 bytes."""
+    value = np.zeros(len(pos), dtype=np.uint64)
+    at = pos.copy()
+    going = np.arange(len(pos))
+    for shift in range(0, 70, 7):
+        if not len(going):
+            return value, at
+        if np.any(at[going] >= end[going]):
+            return None
+        byte = buf[at[going]].astype(np.uint64)
+        value[going] |= (byte & np.uint64(0x7F)) << np.uint64(shift)
+        at[going] += 1
+        going = going[(byte & np.uint64(0x80)) != 0]
+    return None if len(going) else (value, at)
+
+
+def _joined_payloads(parts: _Parts) -> tuple[bytes, np.ndarray]:
+    """Every payload of a channel, back to back, and the length of each (no object per message where
+    they are rows of a block)."""
+    pieces: list[bytes] = []
+    lengths: list[np.ndarray] = []
+    for vec, i in parts.order:
+        block = parts.blocks[i] if vec else None
+        if block is not None and block.records is not None:
+            pieces.append(np.ascontiguousarray(block.records[:, _MESSAGE_HEAD:]).tobytes())
+            lengths.append(np.full(len(block), block.records.shape[1] - _MESSAGE_HEAD, dtype=np.int64))
+            continue
+        some = _block_payloads(block, parts.codec) if block is not None else [parts.raw[i][2]]
+        pieces.extend(some)
+        lengths.append(np.fromiter(map(len, some), dtype=np.int64, count=len(some)))
+    return b"".join(pieces), np.concatenate(lengths) if lengths else np.zeros(0, dtype=np.int64)
+
+
+def _split_payloads(data: bytes, lengths: np.ndarray) -> list[bytes]:
+    ends = np.cumsum(lengths).tolist()
+    return [data[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+
+
+def _known_protobuf_columns(
+    spec: RecordSpec, data: bytes, lengths: np.ndarray
+) -> tuple[dict[str, np.ndarray], np.ndarray, str | None] | None:
+    """What :func:`_protobuf_columns` returns for messages of a twiplab record with variable-length fields
+    (``/link/rx``: bytes), parsed field by field for all messages at once with numpy; None (use the
+    protobuf runtime) unless every message is exactly fields in number order, each at most once, with
+    their declared wire types: what the runtime writes (anything else is left to it)."""
+    m = len(lengths)
+    if not m or len(spec.fields) > 15:  # one-byte tags only
+        return None
+    buf = np.frombuffer(data, dtype=np.uint8)
+    end = np.cumsum(lengths)
+    pos = end - lengths
+    cols: dict[str, np.ndarray] = {}
+    for number, f in enumerate(spec.fields, start=1):
+        _, code, wire = _SCALARS[f.type]
+        live = np.flatnonzero(pos < end)
+        here = live[buf[pos[live]] == (number << 3) | wire]
+        p = pos[here] + 1
+        if wire in (1, 5):  # fixed 8 or 4 bytes
+            width = 8 if wire == 1 else 4
+            if np.any(p + width > end[here]):
+                return None
+            raw = np.ascontiguousarray(buf[p[:, None] + np.arange(width)])
+            kind = {"d": "<f8", "f": "<f4", "q": "<i8", "Q": "<u8", "i": "<i4", "I": "<u4"}[code or ""]
+            col = np.zeros(m, dtype=kind)
+            col[here] = raw.view(kind).reshape(-1)
+            pos[here] = p + width
+            if kind == "<f4":
+                col = col.astype(np.float64)  # as Python floats would be
+            elif kind == "<u8":
+                col = col if len(col) and col.max() >= 1 << 63 else col.astype(np.int64)
+            elif kind != "<f8":
+                col = col.astype(np.int64)
+        elif wire == 0:  # bool
+            got = _varints(buf, p, end[here])
+            if got is None:
+                return None
+            col = np.zeros(m, dtype=bool)
+            col[here] = got[0] != 0
+            pos[here] = got[1]
+        else:  # string, bytes: a length, then that many bytes
+            got = _varints(buf, p, end[here])
+            if got is None or np.any(got[1] + got[0].astype(np.int64) > end[here]):
+                return None
+            starts, stops = got[1].tolist(), (got[1] + got[0].astype(np.int64)).tolist()
+            items: list[Any] = [data[a:b] for a, b in zip(starts, stops, strict=True)]
+            if f.type == "string":
+                try:  # the same few texts again and again (e.g. the transport): each decoded once
+                    texts = {raw: raw.decode("utf-8") for raw in set(items)}
+                except UnicodeDecodeError:
+                    return None
+                items = [texts[raw] for raw in items]
+            if len(here) < m:  # absent: the default
+                full: list[Any] = ["" if f.type == "string" else b""] * m
+                for k, item in zip(here.tolist(), items, strict=True):
+                    full[k] = item
+                items = full
+            col = np.empty(m, dtype=object)
+            col[:] = items
+            pos[here] = np.asarray(stops, dtype=np.int64)
+        cols[f.name] = col
+    if not np.array_equal(pos, end):  # a field out of order, repeated or unknown: the runtime decides
+        return None
+    return cols, np.arange(m, dtype=np.int64), None
 
 
 def _flatten(obj: object, prefix: str, out: dict[str, object]) -> None:
@@ -747,17 +1111,25 @@ def _decode(
         if raw_times.size and int(raw_times.max()) >= 1 << 63:
             undecodable[ch.topic] = "log times beyond 2^63 ns (corrupt records)"
             continue
-        times = raw_times.astype(np.int64) - epoch_ns
+        times = raw_times.astype(np.int64)
+        times -= epoch_ns
         spec = _known_spec(ch.schema_name, ch.schema_data) if ch.schema_encoding == "protobuf" else None
         cols: dict[str, np.ndarray] | None = None
-        if spec is not None and RecordCodec(spec).fixed_layout:
-            cols = _fixed_columns(RecordCodec(spec), parts)
+        if spec is not None and _record_codec(spec).fixed_layout:
+            cols = _fixed_columns(_record_codec(spec), parts)
         if cols is None:
-            payloads = _payloads(parts)
             why: str | None = None
+            bulk = None
+            if spec is not None and ch.message_encoding == "protobuf":  # twiplab's, variable fields
+                data, lengths = _joined_payloads(parts)
+                bulk = _known_protobuf_columns(spec, data, lengths)
+                payloads = _split_payloads(data, lengths) if bulk is None else []
+                del data
+            else:
+                payloads = _payloads(parts)
             if ch.message_encoding == "protobuf" and ch.schema_encoding == "protobuf":
                 try:
-                    cols, keep, why = _protobuf_columns(ch, payloads)
+                    cols, keep, why = bulk if bulk is not None else _protobuf_columns(ch, payloads)
                 except Exception as exc:
                     undecodable[ch.topic] = f"schema {ch.schema_name!r} unusable: {str(exc)[:80]}"
                     continue
@@ -796,9 +1168,8 @@ def _epoch(metadata: dict[str, dict[str, str]]) -> int:
 # =========================================================================================================
 
 
-def read_bytes(path: str | Path) -> bytes:
-    """The file's bytes, or one line (LogFormatError) saying why they cannot be read as a log."""
-    p = Path(path)
+def _checked(p: Path, read: Callable[[Any], Any]) -> Any:
+    """``read(file)`` of the opened log, or one line (LogFormatError) saying why it cannot be read."""
     try:
         if not p.exists():
             raise LogFormatError(f"{p}: no such file")
@@ -806,15 +1177,30 @@ def read_bytes(path: str | Path) -> bytes:
             raise LogFormatError(f"{p}: is a directory, expected an .mcap log")
         if not p.is_file():
             raise LogFormatError(f"{p}: not a regular file, expected an .mcap log")
-        data = p.read_bytes()
+        with p.open("rb") as fh:
+            data = read(fh)
     except PermissionError:
         raise LogFormatError(f"{p}: permission denied") from None
     except OSError as exc:
         raise LogFormatError(f"{p}: cannot be read ({exc.strerror or exc})") from None
-    if not data.startswith(MCAP_MAGIC):
-        kind = "empty" if not data else "not an MCAP file (no MCAP magic at the start)"
+    if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+        kind = "empty" if not len(data) else "not an MCAP file (no MCAP magic at the start)"
         raise LogFormatError(f"{p}: {kind}")
     return data
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The file's bytes, or one line (LogFormatError) saying why they cannot be read as a log."""
+    return _checked(Path(path), lambda fh: fh.read())  # type: ignore[no-any-return]
+
+
+def _mapped(fh: Any) -> mmap.mmap | bytes:
+    """The file mapped read-only (its pages are given back as the scan passes them), or its bytes when it
+    cannot be mapped (empty, or a file system without mmap)."""
+    try:
+        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (ValueError, OSError):
+        return fh.read()  # type: ignore[no-any-return]
 
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_messages: bool = True) -> Log:
@@ -823,9 +1209,17 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
     ``need_messages=False`` returns a log without messages (metadata only, say) instead of refusing it.
     """
     p = Path(path)
-    data = read_bytes(p)
+    data = _checked(p, _mapped)
     want = set(topics) if topics is not None else None
-    sc = _scan(data, want)
+    size = len(data)
+    try:
+        sc = _scan(data, want, to_columns=True)
+    finally:
+        if isinstance(data, mmap.mmap):
+            try:
+                data.close()
+            except BufferError:  # a view of it still exists somewhere: the collector closes it
+                pass
     channels = sc.channels()
     epoch = _epoch(sc.metadata)
     decoded, undecodable = _decode(sc, channels, epoch)
@@ -839,7 +1233,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
         undecodable=undecodable,
         damage=sc.damage,
         chunks_read=sc.chunks,
-        file_size=len(data),
+        file_size=size,
         epoch_ns=epoch,
     )
     orphans = sum(len(_times(pt)) for c, pt in sc.parts.items() if c not in channels)
