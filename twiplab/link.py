@@ -34,6 +34,7 @@ REJECTED_FRAME_COUNTERS = (
     "length_errors",
     "torn_samples",
 )
+_ZEROS = (0,) * len(REJECTED_FRAME_COUNTERS)
 
 
 def rejected_frames(stats: Mapping[str, Any]) -> int:
@@ -43,7 +44,7 @@ def rejected_frames(stats: Mapping[str, Any]) -> int:
     number of maximum-length frames that would fit in the bytes thrown away, so a 4 kB burst of noise
     weighs like the ~50 frames it displaced, not like one.
     """
-    frames = sum(stats.get(name, 0) for name in REJECTED_FRAME_COUNTERS)
+    frames = sum(map(stats.get, REJECTED_FRAME_COUNTERS, _ZEROS))  # (this runs every loop: no generator)
     return max(frames, stats.get("bytes_discarded", 0) // (MAX_ENCODED_LEN + 1))
 
 
@@ -80,6 +81,7 @@ class SerialLink:
         self.tx_seq = 0
         self.last_rx_raw = b""
         self.device_time = device_time
+        self._rejected = (0, 0)  # (bytes discarded, rejected frames) when last counted
 
     def send(self, message: Any) -> bytes:
         frame = encode_frame(message, self.tx_seq)
@@ -98,7 +100,14 @@ class SerialLink:
         return self.decoder.stats.as_dict()
 
     def rejected(self) -> int:
-        return rejected_frames(vars(self.decoder.stats))  # vars(): cheap, this runs every loop
+        # Every rejected frame adds its bytes to bytes_discarded: unchanged, nothing new was rejected (this
+        # runs every loop, on both ends).
+        stats = self.decoder.stats
+        discarded, frames = self._rejected
+        if stats.bytes_discarded != discarded:
+            frames = rejected_frames(vars(stats))
+            self._rejected = (stats.bytes_discarded, frames)
+        return frames
 
     def close(self) -> None:
         self.transport.close()

@@ -31,6 +31,8 @@ TOPICS = {
     SCENE_TOPIC: "foxglove.SceneUpdate",
 }
 TF_PERIOD_NS = 20_000_000
+_TRAVEL = PLANT_STATE.field_names.index("wheel_travel_m")
+_PITCH = PLANT_STATE.field_names.index("pitch_rad")
 _LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
 
@@ -56,6 +58,7 @@ class FoxgloveMirror:
         self._com_m = 0.09
         self._next_tf_ns: int | None = None
         self._scene_sent = False
+        self._tf_message: Any = None
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         if name != META_EXPERIMENT:
@@ -76,15 +79,23 @@ class FoxgloveMirror:
             for t, (_, severity, code, text) in zip(log_times, rows, strict=True):
                 yield LOG_TOPIC, t, self._log(t, str(severity), str(code), str(text))
         elif topic == PLANT_STATE.topic:
-            travel = PLANT_STATE.field_names.index("wheel_travel_m")
-            pitch = PLANT_STATE.field_names.index("pitch_rad")
-            for t, row in zip(log_times, rows, strict=True):
-                if not self._scene_sent:
-                    self._scene_sent = True
-                    yield SCENE_TOPIC, t, self._scene(t)
-                if self._next_tf_ns is None or t >= self._next_tf_ns:
-                    self._next_tf_ns = t + TF_PERIOD_NS
-                    yield TF_TOPIC, t, self._tf(t, float(row[travel]), float(row[pitch]))
+            columns = list(zip(*rows, strict=True)) if rows else [()] * len(PLANT_STATE.fields)
+            yield from self.poses(log_times, columns)
+
+    def poses(self, log_times: Sequence[int], columns: Sequence[Any]) -> Iterator[tuple[str, int, bytes]]:
+        """The scene (once) and the pose (at most every TF_PERIOD_NS) of PlantState rows given as
+        per-field columns."""
+        travel = columns[_TRAVEL]
+        pitch = columns[_PITCH]
+        next_tf = self._next_tf_ns
+        for i, t in enumerate(log_times):
+            if next_tf is not None and t < next_tf:
+                continue
+            if not self._scene_sent:
+                self._scene_sent = True
+                yield SCENE_TOPIC, t, self._scene(t)
+            next_tf = self._next_tf_ns = t + TF_PERIOD_NS
+            yield TF_TOPIC, t, self._tf(t, float(travel[i]), float(pitch[i]))
 
     def _log(self, t: int, severity: str, code: str, text: str) -> bytes:
         msg = self._cls[LOG_TOPIC]()
@@ -95,13 +106,16 @@ class FoxgloveMirror:
         return msg.SerializeToString()
 
     def _tf(self, t: int, travel_m: float, pitch_rad: float) -> bytes:
-        msg = self._cls[TF_TOPIC]()
-        axle = msg.transforms.add(parent_frame_id="world", child_frame_id="axle")
+        msg = self._tf_message
+        if msg is None:  # one message, refilled per pose (proto3: the same bytes as a fresh one)
+            msg = self._tf_message = self._cls[TF_TOPIC]()
+            axle = msg.transforms.add(parent_frame_id="world", child_frame_id="axle")
+            axle.rotation.w = 1.0
+            msg.transforms.add(parent_frame_id="axle", child_frame_id="body")
+        axle, body = msg.transforms
         _timestamp(axle.timestamp, t)
         axle.translation.x = travel_m if math.isfinite(travel_m) else 0.0
         axle.translation.z = self._radius_m
-        axle.rotation.w = 1.0
-        body = msg.transforms.add(parent_frame_id="axle", child_frame_id="body")
         _timestamp(body.timestamp, t)
         half = 0.5 * pitch_rad if math.isfinite(pitch_rad) else 0.0
         body.rotation.y, body.rotation.w = math.sin(half), math.cos(half)

@@ -2,8 +2,9 @@
 
 Frame before COBS: ``version u8 | msg_id u8 | seq u8 | payload | crc u32 (little-endian)``, where
 ``crc = CRC-32/ISO-HDLC([CRC_EXTRA(msg_id)] + version..payload)``. On the wire: ``COBS(frame) + b"\\x00"``.
-The stream decoder COBS-decodes each candidate with the ``cobs`` package's C implementation (one call per
-frame instead of a Python loop over its zeros), then checks the CRC-32 against the residue constant.
+Frames are COBS-encoded and decoded with the ``cobs`` package's C implementation (one call per frame
+instead of a Python loop over its zeros); the stream decoder then checks the CRC-32 against the residue
+constant.
 """
 
 from __future__ import annotations
@@ -16,15 +17,16 @@ from typing import NamedTuple
 
 from cobs.cobs import DecodeError
 from cobs.cobs import decode as cobs_decode
+from cobs.cobs import encode as cobs_encode
 
 from ._generated import MAX_ENCODED_LEN, MESSAGE_INFOS, PROTOCOL_VERSION, Message
-from .info import DEVICE_TO_HOST, HOST_TO_DEVICE, MessageInfo
+from .info import MessageInfo
+from .sequence import DIRECTIONS as _DIRECTIONS
+from .sequence import SequenceTracker
 
 _MIN_FRAME_LEN = 3 + 4  # header + CRC: a frame with an empty payload
 CRC32_RESIDUE = 0x2144DF1C  # CRC-32/ISO-HDLC of any message followed by its own CRC (little-endian)
-_CODE = [bytes([n]) for n in range(256)]
 _CRC_STRUCT = struct.Struct("<I")
-_DIRECTIONS = (DEVICE_TO_HOST, HOST_TO_DEVICE)
 
 
 class Decoded(NamedTuple):
@@ -145,9 +147,7 @@ def encode_frame(message: Message, seq: int) -> bytes:
         body = codec.frame_struct.pack(PROTOCOL_VERSION, codec.info.msg_id, seq, *message)
     except struct.error as exc:
         raise ValueError(f"{codec.info.name} (seq {seq}): {exc}") from None
-    raw = body + _CRC_STRUCT.pack(crc32(body, codec.seed))
-    code = _CODE
-    return b"".join([code[len(p) + 1] + p for p in raw.split(b"\x00")]) + b"\x00"
+    return cobs_encode(body + _CRC_STRUCT.pack(crc32(body, codec.seed))) + b"\x00"
 
 
 def decode_frame(wire: bytes) -> Decoded:
@@ -178,36 +178,20 @@ class StreamDecoder:
 
     Never raises on bad input: every rejected frame is counted in :attr:`stats` and skipped, and the
     decoder resynchronises at the next 0x00. Sequence numbers are tracked per direction (the device's
-    frames and the host's frames each carry their own counter).
+    frames and the host's frames each carry their own counter) by
+    :class:`~twiplab.protocol.sequence.SequenceTracker`.
     """
 
     def __init__(self) -> None:
         self.stats = DecoderStats()
         self._pending = b""  # bytes after the last delimiter
         self._overflow = False  # discarding an oversize frame until the next delimiter
-        self._last_seq = [-1, -1]  # per direction index
+        self.sequences = SequenceTracker(self.stats)  # per direction
 
     def _reject(self, counter: str, length: int) -> None:
         stats = self.stats
         setattr(stats, counter, getattr(stats, counter) + 1)
         stats.bytes_discarded += length + 1
-
-    def _track_irregular_sequence(self, direction: int, seq: int) -> None:
-        """Sequence bookkeeping off the fast path: the first frame, gaps, duplicates, late frames."""
-        previous = self._last_seq[direction]
-        if previous < 0:
-            self._last_seq[direction] = seq
-            return
-        delta = (seq - previous) & 0xFF
-        stats = self.stats
-        if delta == 0:
-            stats.duplicate_frames += 1
-        elif delta < 128:
-            stats.sequence_gaps += delta - 1
-            stats.gaps_by_direction[_DIRECTIONS[direction]] += delta - 1
-            self._last_seq[direction] = seq
-        else:
-            stats.late_frames += 1
 
     @property
     def pending_bytes(self) -> int:
@@ -243,7 +227,7 @@ class StreamDecoder:
         out: list[Decoded] = []
         append = out.append
         table = _DECODE_TABLE
-        last_seq = self._last_seq
+        track = self.sequences.track
         max_len = MAX_ENCODED_LEN
         min_len = _MIN_FRAME_LEN
         version = PROTOCOL_VERSION
@@ -277,11 +261,7 @@ class StreamDecoder:
                 self._reject("length_errors", n)
                 continue
             seq = buf[2]
-            previous = last_seq[direction]
-            if (seq - previous) & 0xFF == 1 and previous >= 0:
-                last_seq[direction] = seq
-            else:
-                self._track_irregular_sequence(direction, seq)
+            track(direction, seq)
             append(new(decoded_type, (new(cls, unpack_from(buf, 3)), seq, enc + b"\x00")))
         stats.frames_ok += len(out)
         return out
