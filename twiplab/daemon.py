@@ -903,7 +903,7 @@ class Daemon:
         return outcome
 
     def _device_metadata(self) -> dict[str, str]:
-        names = {info.id: f"{info.name}_{info.unit}" if info.unit else info.name for info in protocol.PARAMS}
+        names = {info.id: info.name for info in protocol.PARAMS}  # the names carry their unit
         return {
             "parameters": json.dumps(
                 {names.get(k, str(k)): v for k, v in sorted(self.device_params.items())}
@@ -957,6 +957,7 @@ class Daemon:
                 np.asarray(self.exp.reference.x_d),
                 sigma_threshold=a.sigma_threshold,
                 settle_fraction=a.settle_fraction,
+                balanced_pitch_rad=a.balanced_pitch_rad,
             )
         lat = self.latencies_us
         stats = self.link.rx_stats()

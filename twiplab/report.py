@@ -86,6 +86,7 @@ class Run:
     duty_right: np.ndarray
     sigma_threshold: float = 0.05
     settle_fraction: float = 0.02
+    balanced_pitch_rad: float = 0.05
     boundary_layer: float | None = None  # φ, when the switching is sat or tanh
     frames_lost: int | None = None
     notes: list[str] = field(default_factory=list)
@@ -214,6 +215,7 @@ def run_from_log(log: Log) -> Run:
         duty_right=duty_right,
         sigma_threshold=float(analysis.get("sigma_threshold", 0.05)),
         settle_fraction=float(analysis.get("settle_fraction", 0.02)),
+        balanced_pitch_rad=float(analysis.get("balanced_pitch_rad", 0.05)),
         boundary_layer=boundary_layer,
         frames_lost=frames_lost,
         notes=notes,
@@ -228,15 +230,18 @@ def metrics(r: Run) -> dict[str, Any]:
     ok = np.isfinite(r.u)
     if ok.any():
         m = summarise(r.t[ok], r.x[ok], r.u[ok], r.sigma[ok], r.x_d,
-                      sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction)  # fmt: skip
+                      sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction,
+                      balanced_pitch_rad=r.balanced_pitch_rad)  # fmt: skip
     else:
         m = summarise(r.t, r.x, np.zeros(r.t.size), r.sigma, r.x_d,
-                      sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction)  # fmt: skip
+                      sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction,
+                      balanced_pitch_rad=r.balanced_pitch_rad)  # fmt: skip
         for k in ("peak_abs_u_Nm", "rms_u_Nm", "u_sign_changes_per_s", "rms_delta_u_Nm"):
             m[k] = math.nan
     # The settling time and peak |θ| use every state sample, with or without u.
     full = summarise(r.t, r.x, np.zeros(r.t.size), r.sigma, r.x_d,
-                     sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction)  # fmt: skip
+                     sigma_threshold=r.sigma_threshold, settle_fraction=r.settle_fraction,
+                      balanced_pitch_rad=r.balanced_pitch_rad)  # fmt: skip
     for k in ("duration_s", "samples", "settling_time_s", "peak_abs_pitch_rad", "ultimate_bound_error_norm",
               "reaching_time_s", "final_state_norm"):  # fmt: skip
         m[k] = full[k]
