@@ -274,3 +274,26 @@ def test_a_new_session_starts_with_the_stored_parameters_not_the_previous_hosts(
     assert [m for m in b.take_outbox() if isinstance(m, p.ParamValue)] == [
         p.ParamValue(p.Param.WATCHDOG_TIMEOUT_MS, 100.0, p.ParamStatus.OK)
     ]
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_parameter_set_to_a_non_finite_value_is_refused_and_keeps_its_value(bad):
+    """A NaN tilt limit would switch the cut-off off: each parameter refuses NaN and ±inf, as in C."""
+    b = _board()
+    for info in p.PARAMS:
+        b.handle(p.ParamGet(info.id), 1)
+        (before,) = [m for m in b.take_outbox() if isinstance(m, p.ParamValue)]
+        b.handle(p.ParamSet(info.id, bad), 2)
+        (reply,) = [m for m in b.take_outbox() if isinstance(m, p.ParamValue)]
+        if info.writable == "never":
+            assert reply.status == p.ParamStatus.READ_ONLY, info.name
+        else:
+            assert reply.status == p.ParamStatus.OUT_OF_RANGE, info.name
+        assert reply.value == before.value and b.params[info.id] == before.value, info.name
+
+
+def test_an_integer_parameter_refuses_a_fraction():
+    b = _board()
+    b.handle(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 100.5), 1)
+    (reply,) = [m for m in b.take_outbox() if isinstance(m, p.ParamValue)]
+    assert reply.status == p.ParamStatus.OUT_OF_RANGE and reply.value == 100.0

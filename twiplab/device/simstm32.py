@@ -266,22 +266,17 @@ class SimulatedStm32:
         self._boot(p.ResetCause.SOFTWARE)
 
     def _set_param(self, pid: int, value: float) -> p.ParamValue:
-        info = next((i for i in p.PARAMS if i.id == pid), None)
+        """ParamSet by the definition's rule (the one the C firmware's generated table applies): a value
+        outside the domain, NaN included, is OUT_OF_RANGE and leaves the parameter as it was."""
+        info = p.PARAM_BY_ID.get(pid)
         if info is None:
             return p.ParamValue(pid, 0.0, p.ParamStatus.UNKNOWN_PARAM)
         current = self.params[pid]
         if info.writable == "never":
             return p.ParamValue(pid, current, p.ParamStatus.READ_ONLY)
-        if info.writable == "disarmed" and self.armed:
+        if not info.writable_now(self.armed):
             return p.ParamValue(pid, current, p.ParamStatus.REJECTED_WHILE_ARMED)
-        bad_range = (info.minimum is not None and value < info.minimum) or (
-            info.maximum is not None and value > info.maximum
-        )
-        if (
-            bad_range
-            or (info.allowed and value not in info.allowed)
-            or (info.integer and value != int(value))
-        ):
+        if not info.accepts(value):
             return p.ParamValue(pid, current, p.ParamStatus.OUT_OF_RANGE)
         self.params[pid] = float(value)
         self._event(p.EventCode.PARAM_CHANGED, pid)
