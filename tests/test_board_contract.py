@@ -83,17 +83,38 @@ def test_an_frd_mounted_imu_balances_with_its_axes_and_is_refused_without(tmp_pa
 
 
 def test_a_board_that_refuses_to_arm_is_never_reported_armed(tmp_path):
-    """A board whose battery is below its cut-off latches LOW_BATTERY and refuses every arming."""
+    """A board tilted beyond its own cut-off refuses every arming (ARM_REFUSED, detail TILT_CUTOFF)."""
     out = tmp_path / "refusing.mcap"
-    done = run_cli("run", str(SIL), "-o", str(out), "--set", "device.sim.battery_voltage_V=9.0")
+    done = run_cli(
+        "run", str(SIL), "-o", str(out), "--set", "plant.x0=[0.02,0,0.9,0]",
+        "--set", "device.tilt_cutoff_rad=0.7", "--set", "safety.tilt_limit_rad=1.4",
+    )  # fmt: skip
     assert done.returncode != 0
     line = done.stderr.strip().splitlines()[-1]
-    assert "did not arm within safety.arm_timeout_ms = 200" in line and "LOW_BATTERY" in line
+    assert "did not arm within safety.arm_timeout_ms = 200" in line and "TILT_CUTOFF" in line
     log = read_log(out)
     assert not log.topic("/twip/actuator")["armed"].any()
     events = log.topic("/twip/event")
     assert "device_arm_refused" in events["code"].tolist()
     assert log.summary["stop_reason"] == "arm_refused"
+
+
+def test_a_low_battery_disarms_after_one_second_armed_and_stops_the_run(tmp_path):
+    """Spec §14 item 10: below low_battery_cutoff_V continuously for 1 s while armed, the board disarms and
+    latches LOW_BATTERY; the host stops with the board's reason and a non-zero exit."""
+    out = tmp_path / "low.mcap"
+    done = run_cli("run", str(SIL), "-o", str(out), "--set", "device.sim.battery_voltage_V=9.0")
+    assert done.returncode != 0
+    assert "LOW_BATTERY" in done.stderr.strip().splitlines()[-1]
+    log = read_log(out)
+    act = log.topic("/twip/actuator")
+    armed_t = act["t_s"][act["armed"]]
+    assert armed_t.size and 0.99 <= armed_t[-1] - armed_t[0] <= 1.01  # armed for the 1 s hold, then not
+    events = log.topic("/twip/event")
+    codes = events["code"].tolist()
+    trip = [t for t, c in zip(events["t_s"].tolist(), codes, strict=True) if c == "device_low_battery"]
+    assert trip and trip[0] == pytest.approx(armed_t[0] + 1.0, abs=0.01)
+    assert log.summary["stop_reason"] == "device_low_battery"
 
 
 def test_device_parameters_are_written_read_back_and_a_refused_one_refuses_arming(tmp_path):

@@ -62,6 +62,7 @@ _HANDSHAKE_OK = int(p.StatusFlags.HANDSHAKE_OK)
 _DUTY_SATURATED = int(p.StatusFlags.DUTY_SATURATED)
 _RX_ERRORS = int(p.StatusFlags.RX_ERRORS)
 _LOW_BATTERY = int(p.StatusFlags.LOW_BATTERY)
+LOW_BATTERY_HOLD_S = 1.0  # armed below low_battery_cutoff_V this long: disarm (spec §14 item 10)
 _LATCHED = _WATCHDOG | _TILT | _ESTOP
 _MODE_ARMED = int(p.Mode.ARMED)
 _MODE_ONBOARD = int(p.Mode.ONBOARD)
@@ -151,6 +152,7 @@ class SimulatedStm32:
         self.pitch_rad = 0.0  # the board's own estimate (update_pitch); valid after the first IMU sample
         self.pitch_valid = False
         self._pitch_t = -math.inf
+        self._low_battery_since_t: float | None = None  # armed, below the battery cut-off since (device s)
         self.commanded = False  # a Command arrived since reset (a host has been here)
         self.reset_cause = cause
         self._pending.clear()
@@ -303,9 +305,6 @@ class SimulatedStm32:
                 return
             if not self.armed:
                 forbidding = self.flags & _LATCHED
-                if self.battery_low:  # latched while the battery is below the cut-off
-                    self.flags |= _LOW_BATTERY
-                    forbidding |= _LOW_BATTERY
                 if self.handshake != p.Handshake.MATCH:
                     forbidding |= _HANDSHAKE_OK
                 if not self.pitch_valid or not abs(self.pitch_rad) <= self.params[p.Param.TILT_LIMIT_RAD]:
@@ -361,12 +360,25 @@ class SimulatedStm32:
         self.pitch_rad = pitch if pitch == pitch else accel_pitch
 
     def _tilt_cutoff(self, tel: p.Telemetry) -> p.Telemetry:
-        """The period's IMU sample updates the pitch estimate; armed beyond the cut-off, the board disarms
-        before the sample goes out (the Telemetry reports it, as the firmware's does)."""
+        """The period's IMU sample updates the pitch estimate; armed beyond the cut-off, or armed with the
+        battery below its cut-off for 1 s (spec §14 item 10), the board disarms before the sample goes out
+        (the Telemetry reports it, as the firmware's does)."""
         self.update_pitch((tel.gyro_x, tel.gyro_y, tel.gyro_z), (tel.accel_x, tel.accel_y, tel.accel_z))
-        if not self.armed or abs(self.pitch_rad) <= self.params[_P_TILT_LIMIT]:
+        if not self.armed:
+            self._low_battery_since_t = None
             return tel
-        self._disarm(_TILT, p.EventCode.TILT_LIMIT, round(self.pitch_rad * 1e3))
+        if not abs(self.pitch_rad) <= self.params[_P_TILT_LIMIT]:  # a NaN counts as tilted
+            self._disarm(_TILT, p.EventCode.TILT_LIMIT, round(self.pitch_rad * 1e3))
+        elif self.battery_low:
+            if self._low_battery_since_t is None:
+                self._low_battery_since_t = self.t
+            if self.t - self._low_battery_since_t < LOW_BATTERY_HOLD_S - 1e-9:
+                return tel
+            self._disarm(_LOW_BATTERY, p.EventCode.LOW_BATTERY, tel.battery_voltage_mV)
+        else:
+            self._low_battery_since_t = None
+            return tel
+        self._low_battery_since_t = None
         return tel._replace(
             status_flags=int(self.flags),
             device_mode=int(self.mode),
