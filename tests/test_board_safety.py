@@ -19,6 +19,7 @@ from tests.conftest import EXPERIMENTS, run_cli
 from tests.firmware_support import Board
 from twiplab import protocol as p
 from twiplab.config import load_experiment
+from twiplab.device.server import build_board
 from twiplab.device.simstm32 import PITCH_FILTER_TIME_S, SimulatedStm32
 from twiplab.log import read_log
 
@@ -297,3 +298,21 @@ def test_an_integer_parameter_refuses_a_fraction():
     b.handle(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 100.5), 1)
     (reply,) = [m for m in b.take_outbox() if isinstance(m, p.ParamValue)]
     assert reply.status == p.ParamStatus.OUT_OF_RANGE and reply.value == 100.0
+
+
+def test_onboard_duties_are_clipped_to_the_duty_limit_and_flagged():
+    """Spec §14 item 11: the on-board controller's duty is clipped to duty_limit_pct, like a Command's, and
+    the sample that reports the clipped duty carries DUTY_SATURATED."""
+    b = build_board(load_experiment(SIL, ["controller.type=none", "plant.x0=[0, 0, 0.3, 0]"]))
+    b.handle(p.HostHello(p.PROTOCOL_HASH), 0)
+    b.handle(p.ParamSet(p.Param.DUTY_LIMIT_PCT, 10.0), 1)
+    _step(b, p.Mode.DISARMED, 2)  # the board's first IMU sample: its pitch estimate exists
+    b.take_outbox()
+    saturated = 0
+    for k in range(3, 40):
+        tel, _ = _step(b, p.Mode.ONBOARD, k)
+        assert abs(tel.applied_duty_left_bp) <= 1000 and abs(tel.applied_duty_right_bp) <= 1000
+        if tel.device_mode == p.Mode.ONBOARD and abs(tel.applied_duty_left_bp) == 1000:
+            assert tel.status_flags & int(p.StatusFlags.DUTY_SATURATED)
+            saturated += 1
+    assert saturated > 10  # tilted 0.3 rad, the SMC asks for more than 10 % duty

@@ -117,6 +117,7 @@ class SimulatedStm32:
         self.params = self._stored_params()
         self.device_id = zlib.crc32(f"twiplab-simdevice-{dev.seed}".encode())
         self.onboard: Callable[[float, p.Telemetry], tuple[float, float]] | None = None
+        self.onboard_saturated = False  # set by the on-board controller when it clipped its duty
         self._boot(p.ResetCause.POWER_ON)
 
     # -- state --------------------------------------------------------------------------------------------
@@ -470,6 +471,9 @@ class SimulatedStm32:
             sigma, u = self.onboard(self.t - self.boot_t, tel)
             self.outbox.append(p.DeviceControl(self.telemetry_seq & 0xFF, sigma, u))
         self.flags &= ~(_DUTY_SATURATED | _RX_ERRORS)
+        if self.onboard_saturated:  # the on-board controller's duty was clipped: the next sample says so
+            self.flags |= _DUTY_SATURATED
+            self.onboard_saturated = False
         hb_period = 1.0 / params[_P_HEARTBEAT_RATE]
         if self.t - self.last_heartbeat_t >= hb_period - 1e-9:
             self.last_heartbeat_t = self.t
@@ -553,6 +557,10 @@ def onboard_controller(
         out = ctrl.step(t, *x)
         rel = x[1] - x[3]
         d = duty_for_torque(out.u / 2, rel, board.motor).duty
+        limit = board.params[p.Param.DUTY_LIMIT_PCT] / 100.0  # clipped as Command duties (spec §14.11)
+        if abs(d) > limit:
+            d = math.copysign(limit, d)
+            board.onboard_saturated = True
         board.duty = (d, d)
         return float(out.sigma), float(out.u)
 
