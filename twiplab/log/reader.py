@@ -611,6 +611,10 @@ def _resync(data: _Data, start: int, dctx: zstandard.ZstdDecompressor) -> int | 
         candidates = [find(bytes([data[c]]), c + 1) if c == pos else c for c in candidates]
 
 
+# Records whose fields account for their whole length (a flipped length bit makes them unreadable).
+_LENGTH_CONFIRMED = frozenset(
+    {Opcode.CHUNK, Opcode.METADATA, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.HEADER, Opcode.MESSAGE_INDEX}
+)
 _RELEASE_BYTES = 1 << 25  # a mapped file's pages are given back every 32 MiB the scan passes
 
 
@@ -679,7 +683,12 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _S
     n = len(data)
     pos = len(MCAP_MAGIC)
     end_read = pos  # end of the last record read
-    last = pos - 1  # start of the last record read (a damaged length may have carried the scan past records)
+    # Where to look back from when a record is unreadable (a damaged length may have carried the scan past
+    # sound records): the start of the first record read since the last one whose fields account for its
+    # whole length (_LENGTH_CONFIRMED). A record the scan only steps over (a message outside a chunk, an
+    # attachment...) may be where a damaged length landed, and its own length then means nothing.
+    last = pos - 1
+    confirmed = True  # whether the last record read had its length confirmed
     while pos < n:
         data_crc.release(pos)
         bad: str | None = None
@@ -715,9 +724,19 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _S
                 elif op == Opcode.HEADER:
                     b = _Buf(data, s, e)
                     b.string()
-                    sc.library = b.string()
+                    library = b.string()
+                    b.done()
+                    sc.library = library
+                elif op == Opcode.MESSAGE_INDEX:
+                    b = _Buf(data, s, e)
+                    b.u16()
+                    entries = b.u32()
+                    if entries % 16 or length != 6 + entries:
+                        raise ValueError("message index length does not match its entries")
                 elif op == Opcode.DATA_END:
-                    (crc,) = struct.unpack_from("<I", data, s) if length >= 4 else (0,)
+                    if length != 4:  # its one field (a damaged length here would end the scan early)
+                        raise ValueError(f"a DataEnd record of {length} bytes (4 expected)")
+                    (crc,) = struct.unpack_from("<I", data, s)
                     if crc and data_crc.to(pos) != crc and not sc.damage:
                         what = "data section CRC mismatch: altered outside the chunks (metadata?)"
                         sc.damage.append(Damage(0, pos, what))
@@ -728,13 +747,16 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _S
             except (ValueError, UnicodeDecodeError) as exc:
                 bad = f"damaged record: {exc}"
         if bad is None:
-            last, pos = pos, e
-            end_read = e
+            if confirmed or op in _LENGTH_CONFIRMED:
+                last = pos
+            confirmed = op in _LENGTH_CONFIRMED
+            pos = end_read = e
             continue
         nxt = _resync(data, last + 1, dctx)  # from the last record read: its length may be the damage
         if nxt is not None and nxt < pos:  # it was: read on from the first sound record it covered
             sc.damage.append(Damage(last, nxt, f"record length damaged (then {bad} at byte {pos})"))
             last = pos = nxt
+            confirmed = True
             continue
         if nxt == pos:
             nxt = _resync(data, pos + 1, dctx)
