@@ -316,3 +316,14 @@ def test_onboard_duties_are_clipped_to_the_duty_limit_and_flagged():
             assert tel.status_flags & int(p.StatusFlags.DUTY_SATURATED)
             saturated += 1
     assert saturated > 10  # tilted 0.3 rad, the SMC asks for more than 10 % duty
+
+
+def test_an_injected_reset_restores_the_stored_parameters():
+    """A firmware restart (device.sim.faults.reset_at_s) forgets what the host set, as a power cycle does."""
+    b = _board("device.sim.faults.reset_at_s=0.01")
+    b.handle(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 250.0), 1)
+    assert b.params[p.Param.WATCHDOG_TIMEOUT_MS] == 250.0
+    for k in range(2, 20):
+        b.handle(p.Command(0, 0, int(p.Mode.DISARMED), k), k)
+        b.advance()
+    assert b.resets == 1 and b.params[p.Param.WATCHDOG_TIMEOUT_MS] == 100.0  # device.watchdog_ms

@@ -135,6 +135,7 @@ class SimulatedStm32:
         return params
 
     def _boot(self, cause: int) -> None:
+        self.params = self._stored_params()  # any reset: what a host set does not outlive it (spec §14)
         self.boot_t = self.t
         self.mode = p.Mode.DISARMED
         self.duty = (0.0, 0.0)  # fractions −1..1
@@ -264,7 +265,6 @@ class SimulatedStm32:
         """A new host after the previous one left: the firmware restarts, the robot is set up at x0."""
         self.x = [float(v) for v in self.exp.plant.x0]
         self.held = self.exp.device.sim.hold_until_armed
-        self.params = self._stored_params()  # what the previous host set does not outlive its session
         self.resets += 1
         self._boot(p.ResetCause.SOFTWARE)
 
