@@ -464,17 +464,22 @@ def _decompress(compression: str, raw: bytes | memoryview, size: int) -> bytes:
     raise ValueError(f"unsupported chunk compression {compression!r}")
 
 
+def _chunk_fields(rec: bytes) -> tuple[int, int, str, int, int]:
+    """A Chunk record's (uncompressed size, CRC, compression, start and length of its records) from
+    ``rec``, the record with its opcode and length: opcode(1) length(8) start(8) end(8) uncompressed
+    size(8) crc(4) compression(str) records(u64 + bytes)."""
+    usize, crc, n = struct.unpack_from("<QII", rec, 25)
+    compression = rec[41 : 41 + n].decode("utf-8", "replace")
+    (rlen,) = struct.unpack_from("<Q", rec, 41 + n)
+    return usize, crc, compression, 49 + n, rlen
+
+
 def chunk_data(f: IO[bytes], chunk: Chunk) -> bytes:
     """The decompressed records of a chunk."""
     f.seek(chunk.offset)
     rec = f.read(chunk.length)
-    # opcode(1) length(8) start(8) end(8) uncompressed size(8) crc(4) compression(str) records(u64 + bytes)
-    pos = 9 + 8 + 8 + 8 + 4
-    (n,) = struct.unpack_from("<I", rec, pos)
-    compression = rec[pos + 4 : pos + 4 + n].decode()
-    pos += 4 + n
-    (rlen,) = struct.unpack_from("<Q", rec, pos)
-    return _decompress(compression, rec[pos + 8 : pos + 8 + rlen], chunk.uncompressed_size)
+    _usize, _crc, compression, start, rlen = _chunk_fields(rec)
+    return _decompress(compression, rec[start : start + rlen], chunk.uncompressed_size)
 
 
 def _chunk_records(fd: int, chunk: Chunk) -> bytes:
@@ -483,13 +488,10 @@ def _chunk_records(fd: int, chunk: Chunk) -> bytes:
     rec = os.pread(fd, chunk.length, chunk.offset)
     if len(rec) < 41 or rec[0] != _OP_CHUNK:
         raise ValueError("no chunk record where the chunk index points")
-    (usize, crc, n) = struct.unpack_from("<QII", rec, 25)
-    compression = rec[41 : 41 + n].decode("utf-8", "replace")
-    q = 41 + n
-    (rlen,) = struct.unpack_from("<Q", rec, q)
-    if q + 8 + rlen > len(rec) or usize != chunk.uncompressed_size:
+    usize, crc, compression, start, rlen = _chunk_fields(rec)
+    if start + rlen > len(rec) or usize != chunk.uncompressed_size:
         raise ValueError("chunk record inconsistent with its index")
-    with memoryview(rec)[q + 8 : q + 8 + rlen] as raw:
+    with memoryview(rec)[start : start + rlen] as raw:
         try:
             data = _decompress(compression, raw, usize)
         except Exception as exc:  # zstd / lz4 errors of a damaged frame
@@ -953,13 +955,8 @@ def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
         indexed = bool(index)
         need = not indexed or any(c not in channels or c in interesting for c in index)
         if need:
-            hdr = 9 + 16
-            (usize,) = struct.unpack_from("<Q", rec, hdr)
-            (n,) = struct.unpack_from("<I", rec, hdr + 12)
-            comp = rec[hdr + 16 : hdr + 16 + n].decode()
-            rp = hdr + 16 + n
-            (rlen,) = struct.unpack_from("<Q", rec, rp)
-            walk(_decompress(comp, rec[rp + 8 : rp + 8 + rlen], usize), False, indexed)
+            usize, _crc, comp, start, rlen = _chunk_fields(rec)
+            walk(_decompress(comp, rec[start : start + rlen], usize), False, indexed)
         for cid, times in index.items():
             c = counts.setdefault(cid, [0, times[0], times[0]])
             c[0] += len(times)
@@ -986,11 +983,7 @@ def _from_scan(p: Path, f: IO[bytes], size: int, s: Summary | None) -> LogInfo:
             elif op == _OP_CHUNK:
                 settle()
                 rec = head + f.read(length)
-                hdr = 9 + 16
-                (usize,) = struct.unpack_from("<Q", rec, hdr)
-                (n,) = struct.unpack_from("<I", rec, hdr + 12)
-                comp = rec[hdr + 16 : hdr + 16 + n].decode()
-                (rlen,) = struct.unpack_from("<Q", rec, hdr + 16 + n)
+                usize, _crc, comp, _start, rlen = _chunk_fields(rec)
                 info.chunks += 1
                 info.compression[comp or "none"] = info.compression.get(comp or "none", 0) + 1
                 info.compressed_bytes += rlen
@@ -1423,13 +1416,8 @@ class TopicReader:
                 return
             try:
                 if op == _OP_CHUNK:
-                    hdr = 9 + 16
-                    (usize,) = struct.unpack_from("<Q", rec, hdr)
-                    (n,) = struct.unpack_from("<I", rec, hdr + 12)
-                    comp = rec[hdr + 16 : hdr + 16 + n].decode()
-                    rp = hdr + 16 + n
-                    (rlen,) = struct.unpack_from("<Q", rec, rp)
-                    data = _decompress(comp, rec[rp + 8 : rp + 8 + rlen], usize)
+                    usize, _crc, comp, start, rlen = _chunk_fields(rec)
+                    data = _decompress(comp, rec[start : start + rlen], usize)
                     msgs = []
                     ip = 0
                     while ip + 9 <= len(data):
