@@ -591,10 +591,7 @@ class Daemon:
             )
         arming = self._arm and not checking
         mode = self._mode_int if arming else _DISARMED
-        if arming:
-            bp_l, bp_r = round(step.duty_left * 1e4), round(step.duty_right * 1e4)  # Step.duty_bp
-        else:
-            bp_l = bp_r = 0
+        bp_l, bp_r = step.duty_bp if arming else (0, 0)
         cmd = protocol.Command(bp_l, bp_r, mode, seq & 0xFF)
         link = self.link
         cmd_seq = link.tx_seq
