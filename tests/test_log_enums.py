@@ -192,23 +192,23 @@ def test_log_cat_names_a_damaged_chunk_and_prints_the_others(tmp_path):
     data = good.read_bytes()
     with open(good, "rb") as f:
         summary = make_reader(f).get_summary()
-    second = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[1]
+    state_id = next(c.id for c in summary.channels.values() if c.topic == "/twip/state")
+    holding = [c for c in summary.chunk_indexes if state_id in c.message_index_offsets]
+    second = sorted(holding, key=lambda c: c.chunk_start_offset)[1]  # the topic's second chunk
     bad = tmp_path / "bad.mcap"
     b = bytearray(data)
     b[second.chunk_start_offset + second.chunk_length - 200] ^= 0x10
     bad.write_bytes(b)
     r = run_cli("log", "cat", str(bad), "/twip/state", "--fields", "pitch_rad", "--format", "csv")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert f"chunk 2 (bytes {second.chunk_start_offset}-" in r.stderr
+    assert f"(bytes {second.chunk_start_offset}-{second.chunk_start_offset + second.chunk_length})" in r.stderr
     with open(good, "rb") as f:
         in_second = sum(
             1
             for _s, ch, m in make_reader(f).iter_messages(topics=["/twip/state"])
             if second.message_start_time <= m.log_time <= second.message_end_time
         )
-    want = summary.statistics.channel_message_counts[
-        next(c.id for c in summary.channels.values() if c.topic == "/twip/state")
-    ]
+    want = summary.statistics.channel_message_counts[state_id]
     assert len(r.stdout.splitlines()) - 1 == want - in_second and in_second > 0
 
 

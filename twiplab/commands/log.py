@@ -141,7 +141,7 @@ def _text_columns(block: Any, fields: list[str], namers: dict[str, Any]) -> list
         values = v.tolist() if hasattr(v, "tolist") else list(v)
         namer = namers.get(name)
         if namer is not None:
-            cols.append([namer(x) if isinstance(x, int) else str(x) for x in values])
+            cols.append(list(map(str, _named(v, namer))))
         elif values and isinstance(values[0], bool):
             cols.append(["true" if x else "false" for x in values])
         elif values and isinstance(values[0], float):
@@ -153,16 +153,36 @@ def _text_columns(block: Any, fields: list[str], namers: dict[str, Any]) -> list
     return cols
 
 
+def _import_arrow_csv() -> None:
+    import pyarrow.csv  # noqa: F401
+
+
+def _named(v: Any, namer: Any) -> list[Any]:
+    """An enum column by name: each distinct value named once (a value that is not an integer as it is)."""
+    import numpy as np
+
+    a = np.asarray(v)
+    if a.dtype.kind in "iu" and a.ndim == 1:
+        distinct, inverse = np.unique(a, return_inverse=True)
+        names = np.array([namer(x) for x in distinct.tolist()] or [""], dtype=object)
+        return names[inverse].tolist()  # type: ignore[no-any-return]
+    return [namer(x) if isinstance(x, int) else x for x in (v.tolist() if hasattr(v, "tolist") else v)]
+
+
 class _CsvOut:
     """CSV rows written in batches by Arrow's CSV writer (floats in shortest round-trip form, booleans as
-    true/false, strings quoted where needed): several times faster than formatting each value in Python."""
+    true/false, strings quoted where needed): several times faster than formatting each value in Python.
+    A batch is formatted and written on a worker thread (Arrow releases the interpreter lock) while the
+    next one is read and decoded; one batch at a time, so memory stays bounded and the order kept."""
 
-    BATCH_ROWS = 1 << 17
+    BATCH_ROWS = 1 << 16
 
     def __init__(self, out: TextIO) -> None:
         self.out = out
         self.parts: list[dict[str, Any]] = []
         self.rows = 0
+        self._pool: Any = None
+        self._pending: Any = None
 
     def add(self, block: Any, fields: list[str], namers: dict[str, Any]) -> None:
         cols: dict[str, Any] = {"t_s": block.t_s}
@@ -170,39 +190,59 @@ class _CsvOut:
             v = block.columns[name]
             namer = namers.get(name)
             if namer is not None:
-                v = [
-                    namer(x) if isinstance(x, int) else x for x in (v.tolist() if hasattr(v, "tolist") else v)
-                ]
+                v = _named(v, namer)
             elif isinstance(v, list) and v and isinstance(v[0], bytes):
                 v = [x.hex() for x in v]
             cols[name] = v
         self.parts.append(cols)
         self.rows += len(block)
         if self.rows >= self.BATCH_ROWS:
-            self.flush()
+            self.flush(wait=False)
 
-    def flush(self) -> None:
-        if not self.parts:
-            return
-        import pyarrow as pa
+    def flush(self, wait: bool = True) -> None:
+        """Hand the rows so far to the writing thread (and with ``wait``, wait until all is written)."""
+        if self.parts:
+            import pyarrow as pa
+
+            names = list(self.parts[0])
+            tables = [pa.table({n: pa.array(p[n]) for n in names}) for p in self.parts]
+            table = pa.concat_tables(tables, promote_options="permissive") if len(tables) > 1 else tables[0]
+            self.parts, self.rows = [], 0
+            self._wait()
+            buf = getattr(self.out, "buffer", None)
+            if buf is None:  # a text stream without bytes underneath (tests): here, in order
+                self._write(table, None)
+            else:
+                if self._pool is None:
+                    from concurrent.futures import ThreadPoolExecutor
+
+                    self.out.flush()
+                    self._pool = ThreadPoolExecutor(1, thread_name_prefix="twiplab-csv")
+                self._pending = self._pool.submit(self._write, table, buf)
+        if wait:
+            self._wait()
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+                self._pool = None
+
+    def _wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()  # raises here what the writing thread met (a closed pipe)
+
+    def _write(self, table: Any, buf: Any) -> None:
         import pyarrow.csv as pacsv
 
-        names = list(self.parts[0])
-        tables = [pa.table({n: pa.array(p[n]) for n in names}) for p in self.parts]
-        table = pa.concat_tables(tables, promote_options="permissive") if len(tables) > 1 else tables[0]
-        _CSV_OPTIONS = pacsv.WriteOptions(include_header=False, quoting_style="needed")
-        self.out.flush()
-        buf = getattr(self.out, "buffer", None)
+        options = pacsv.WriteOptions(include_header=False, quoting_style="needed")
         if buf is not None:
-            pacsv.write_csv(table, buf, write_options=_CSV_OPTIONS)
+            pacsv.write_csv(table, buf, write_options=options)
             buf.flush()
-        else:  # a text stream without bytes underneath (tests)
+        else:
             import io
 
             b = io.BytesIO()
-            pacsv.write_csv(table, b, write_options=_CSV_OPTIONS)
+            pacsv.write_csv(table, b, write_options=options)
             self.out.write(b.getvalue().decode())
-        self.parts, self.rows = [], 0
 
 
 def _json_value(x: Any, namer: Any) -> Any:
@@ -224,6 +264,10 @@ def cat(args: argparse.Namespace, out: TextIO) -> int:
     fields = [f.strip() for f in args.fields.split(",") if f.strip()] if args.fields else None
     rows = 0
     seen = 0
+    if args.format == "csv":  # Arrow's import (a tenth of a second) overlaps the reading of the summary
+        import threading
+
+        threading.Thread(target=_import_arrow_csv, name="twiplab-import", daemon=True).start()
     with TopicReader(args.log, args.topic) as reader:
         fields = reader.check_fields(fields)
         namers = {} if args.raw_enums else reader.enum_names

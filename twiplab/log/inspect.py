@@ -290,7 +290,7 @@ class Channel:
     schema_data: bytes
 
 
-@dataclass
+@dataclass(slots=True)
 class Chunk:
     start_ns: int
     end_ns: int
@@ -382,6 +382,27 @@ def read_summary(f: IO[bytes]) -> Summary | None:
         return None
 
 
+def _chunk_index(
+    data: bytes, s0: int, length: int, layouts: dict[tuple[int, int], struct.Struct]
+) -> Chunk | None:
+    """A Chunk Index record parsed in one ``struct`` call (a layout per count of channels and length of
+    the compression's name: a log with a chunk per channel has thousands of them); None if its lengths do
+    not add up (the field-by-field parser then says what is wrong)."""
+    (mlen,) = struct.unpack_from("<I", data, s0 + 32)
+    if mlen % 10 or 64 + mlen > length:
+        return None
+    (clen,) = struct.unpack_from("<I", data, s0 + 44 + mlen)
+    if 64 + mlen + clen != length:
+        return None
+    layout = layouts.get((mlen, clen))
+    if layout is None:
+        layout = layouts[mlen, clen] = struct.Struct(f"<4QI{'HQ' * (mlen // 10)}QI{clen}s2Q")
+    v = layout.unpack_from(data, s0)
+    k = 5 + mlen // 5
+    offsets = {v[5]: v[6]} if k == 7 else dict(zip(v[5:k:2], v[6:k:2], strict=True))
+    return Chunk(v[0], v[1], v[2], v[3], offsets, v[k], v[k + 2].decode(), v[k + 3], v[k + 4])
+
+
 def _parse_summary(f: IO[bytes], data: bytes, profile: str, library: str) -> Summary:
     schemas: dict[int, tuple[str, str, bytes]] = {}
     raw_channels: list[tuple[int, int, str, str]] = []
@@ -390,6 +411,7 @@ def _parse_summary(f: IO[bytes], data: bytes, profile: str, library: str) -> Sum
     message_count = start_ns = end_ns = 0
     meta_at: list[tuple[int, int]] = []
     attachments: list[tuple[str, str, int]] = []
+    layouts: dict[tuple[int, int], struct.Struct] = {}
     unpack = struct.unpack_from
     pos, end = 0, len(data)
     while pos + 9 <= end:
@@ -399,6 +421,10 @@ def _parse_summary(f: IO[bytes], data: bytes, profile: str, library: str) -> Sum
         if pos > end:
             raise ValueError("summary record runs past the summary")
         if op == 0x08:  # Chunk Index
+            chunk = _chunk_index(data, s0, length, layouts)
+            if chunk is not None:
+                chunks.append(chunk)
+                continue
             t0, t1, off, clen, mlen = unpack("<QQQQI", data, s0)
             q = s0 + 36
             offsets = dict(struct.iter_unpack("<HQ", data[q : q + mlen]))
@@ -1237,14 +1263,15 @@ def metadata_epoch_ns(metadata: dict[str, dict[str, str]]) -> int | None:
     return None
 
 
-def experiment_offset_ns(f: IO[bytes]) -> int:
+def experiment_offset_ns(f: IO[bytes], summary: Summary | None = None) -> int:
     """``log_time − t`` in ns, t the experiment time: log_time of t = 0.
 
     From the ``twiplab.run`` metadata when it states the epoch, else from the first message of a record
     with a ``t_s`` field (twiplab's records), else 0 when log times are small (experiment time), else the
-    first log time."""
-    f.seek(0)
-    summary = read_summary(f)
+    first log time. ``summary``: the file's, when the caller has read it already."""
+    if summary is None:
+        f.seek(0)
+        summary = read_summary(f)
     if summary is None:
         raise LogFormatError(f"{getattr(f, 'name', 'log')}: no summary; run `twiplab log recover` first")
     epoch = metadata_epoch_ns(summary.metadata)
@@ -1365,7 +1392,7 @@ class TopicReader:
         self._tags = self.type.tags()
         self.offset_ns = 0
         if self.summary is not None:
-            self.offset_ns = experiment_offset_ns(self._f)
+            self.offset_ns = experiment_offset_ns(self._f, self.summary)
 
     def close(self) -> None:
         self._f.close()
@@ -1557,11 +1584,12 @@ class TopicReader:
                 runs.append(u8[o : o + (b - a) * rs].reshape(b - a, rs))
             recs = runs[0] if len(runs) == 1 else np.concatenate(runs)
         cols, expect = self._layout_check(rs)
-        if not (recs[:, cols] == expect).all():
-            raise ValueError("layout")
+        for c, e in zip(cols.tolist(), expect.tolist(), strict=True):  # strided views: no copy
+            if not (recs[:, c] == e).all():
+                raise ValueError("layout")
         if len(self.channel_ids) == 1:
-            cid = np.frombuffer(struct.pack("<H", self.channel_ids[0]), dtype=np.uint8)
-            if not (recs[:, 9:11] == cid).all():
+            lo, hi = struct.pack("<H", self.channel_ids[0])
+            if not ((recs[:, 9] == lo).all() and (recs[:, 10] == hi).all()):
                 raise ValueError("channel")
         full = np.dtype({"names": dt.names, "formats": [dt.fields[k][0] for k in dt.names],
                          "offsets": [31 + dt.fields[k][1] for k in dt.names], "itemsize": rs})  # fmt: skip

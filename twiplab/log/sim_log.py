@@ -89,7 +89,7 @@ def emit_sim_result(result: SimResult, exp: Experiment, sinks: Sequence[Sink]) -
         ),
     ]
     # Interleave topics in blocks of at most half a second, so the file is in time order chunk by chunk.
-    block = max(1, int(round(0.25 * exp.controller.rate_hz)))
+    block = max(1, int(round(0.2 * exp.controller.rate_hz)))
     for sink in sinks:
         sink.metadata(META_EXPERIMENT, experiment_metadata(exp))
         sink.metadata(META_RUN, run_metadata("sim", controller=result.controller_kind))

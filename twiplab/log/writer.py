@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
@@ -183,12 +184,82 @@ class _Writer(Writer):
         super().__init__(*args, **kwargs)
         self._fast = all(
             hasattr(self, a)
-            for a in ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__index_types")
+            for a in (
+                "_Writer__statistics",
+                "_Writer__chunk_builder",
+                "_Writer__index_types",
+                "_Writer__finalize_chunk",
+                "_Writer__channels",
+                "_Writer__schemas",
+            )
         )
+        # One chunk in progress per group of channels (here: per channel), so a reader of one topic
+        # decompresses only that topic's chunks; the library's own builder is the current group's.
+        self._builders: dict[int, ChunkBuilder] = {}
+        self._group: int | None = None
 
     @property
     def fast(self) -> bool:
         return self._fast and self._Writer__chunk_builder is not None  # type: ignore[attr-defined]
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """A schema, written (see :meth:`register_channel`) into the chunk of each group that uses it."""
+        if not self._fast:
+            return super().register_schema(name, encoding, data)  # type: ignore[no-any-return]
+        builder = self._Writer__chunk_builder  # type: ignore[has-type]
+        self._Writer__chunk_builder = scratch = ChunkBuilder()  # (the library writes it there: dropped)
+        try:
+            return super().register_schema(name, encoding, data)  # type: ignore[no-any-return]
+        finally:
+            self._Writer__chunk_builder = builder
+            scratch.reset()
+
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None
+    ) -> int:
+        """A channel of its own group: its Schema and Channel records open the group's chunk in progress
+        (inside a chunk, so its CRC covers them, and before any message of the channel), as the library
+        puts them in the chunk in progress."""
+        if not self._fast:
+            return super().register_channel(topic, message_encoding, schema_id, metadata or {})  # type: ignore[no-any-return]
+        cid = len(self._Writer__channels) + 1  # type: ignore[attr-defined]  # the id the library gives
+        self.group(cid)
+        schema = self._Writer__schemas.get(schema_id)  # type: ignore[attr-defined]
+        if schema is not None:
+            schema.write(self._Writer__chunk_builder.record_writer)
+        got = super().register_channel(topic, message_encoding, schema_id, metadata or {})
+        assert got == cid
+        return got  # type: ignore[no-any-return]
+
+    def group(self, group: int) -> None:
+        """Make ``group``'s chunk in progress the one messages are added to."""
+        if not self._fast or group == self._group:
+            return
+        builder = self._builders.get(group)
+        if builder is None:
+            builder = self._builders[group] = ChunkBuilder()
+        self._Writer__chunk_builder = builder
+        self._group = group
+
+    def close_group(self, group: int) -> None:
+        """Write ``group``'s chunk in progress (with its message indexes) to the file (none if empty)."""
+        if not self._fast:
+            super().flush()
+            return
+        self.group(group)
+        self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+    def close_groups(self) -> None:
+        """Write every group's chunk in progress, in group order, and flush the file."""
+        for group in sorted(self._builders):
+            self.close_group(group)
+        super().flush()
+
+    def finish(self) -> None:
+        if self._fast:
+            for group in sorted(self._builders):
+                self.close_group(group)
+        super().finish()
 
     def _account(self, channel_id: int, t_min: int, t_max: int, n: int) -> _PackedIndex | None:
         """The library's statistics and chunk bookkeeping for ``n`` messages; the chunk's index of the
@@ -340,8 +411,8 @@ class LogWriter:
         self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
         if not 0 <= self.epoch_ns < 1 << 62:
             raise ValueError(f"epoch_ns out of range: {epoch_ns}")
-        self._chunk_start_ns: int | None = None
-        self._chunk_bytes = 0
+        self._chunk_start_ns: int | None = None  # the first log time of the rows in open chunks
+        self._chunk_bytes: dict[int, int] = {}  # bytes in each channel's chunk in progress
         self._channels: dict[str, tuple[int, RecordCodec]] = {}
         self._pending: dict[str, _Pending] = {}
         self._pending_start_ns: int | None = None
@@ -383,13 +454,12 @@ class LogWriter:
 
     # -- messages ------------------------------------------------------------------------------------------
 
-    def _room_for(self, t_first: int, t_last: int, size: int) -> None:
-        """Close the chunk in progress if a block spanning t_first..t_last would make it too long or large."""
+    def _room_for(self, t_first: int, t_last: int) -> None:
+        """Close every group's chunk in progress if a block spanning t_first..t_last would make the rows
+        not yet on the file span too long."""
         start = self._chunk_start_ns
         if start is not None and (
-            t_last - start >= self._max_chunk_ns
-            or start - t_first >= self._max_chunk_ns
-            or self._chunk_bytes + size >= self._max_chunk_bytes
+            t_last - start >= self._max_chunk_ns or start - t_first >= self._max_chunk_ns
         ):
             self.flush_chunk()
             start = None
@@ -415,7 +485,7 @@ class LogWriter:
     def write_pending(self) -> None:
         """Encode the buffered rows and add them to the chunk in progress."""
         blocks: list[_Block] = []
-        t_first, t_last, size = None, None, 0
+        t_first, t_last = None, None
         for pending in self._pending.values():
             times = pending.times
             if not times:
@@ -426,13 +496,10 @@ class LogWriter:
             t_last = hi if t_last is None or hi > t_last else t_last
             columns = None
             if pending.fixed is not None:
-                size += len(times) * pending.fixed.size
                 columns = list(zip(*rows, strict=True))
                 blocks.append((pending, times, pending.seqs, columns))
             else:
-                payloads = list(map(pending.encode, rows))
-                size += sum(map(len, payloads)) + 31 * len(payloads)
-                blocks.append((pending, times, pending.seqs, payloads))
+                blocks.append((pending, times, pending.seqs, list(map(pending.encode, rows))))
             if pending.codec.spec.topic in _MIRRORED_TOPICS:
                 blocks.extend(self._mirrored(pending.codec.spec, times, rows, columns))
             pending.times, pending.seqs, pending.values = [], [], []
@@ -440,21 +507,29 @@ class LogWriter:
         self._pending_rows = 0
         if not blocks:
             return
-        self._room_for(t_first, t_last, size)  # type: ignore[arg-type]
+        self._room_for(t_first, t_last)  # type: ignore[arg-type]
         self._add_blocks(blocks)
 
     def _add_blocks(self, blocks: list[_Block]) -> None:
-        """Blocks of (pending channel or raw channel id, log times, sequences, columns or payloads)."""
+        """Blocks of (pending channel or raw channel id, log times, sequences, columns or payloads), each
+        added to its channel's chunk in progress (closed first when the block would make it too large)."""
         writer = self._writer
+        sizes = self._chunk_bytes
         for target, times, seqs, data in blocks:
-            if isinstance(target, int):
-                self._chunk_bytes += writer.add_records(target, times, seqs, data)
-            elif target.fixed is not None:
-                self._chunk_bytes += writer.add_fixed(
-                    target.cid, target.fixed, target.codec, times, seqs, data
-                )
+            cid = target if isinstance(target, int) else target.cid
+            fixed = None if isinstance(target, int) else target.fixed
+            size = len(times) * fixed.size if fixed is not None else sum(map(len, data)) + 31 * len(data)
+            held = sizes.get(cid, 0)
+            if held and held + size >= self._max_chunk_bytes:
+                writer.close_group(cid)
+                held = 0
+            writer.group(cid)
+            if fixed is not None:
+                assert not isinstance(target, int)
+                held += writer.add_fixed(cid, fixed, target.codec, times, seqs, data)
             else:
-                self._chunk_bytes += writer.add_records(target.cid, times, seqs, data)
+                held += writer.add_records(cid, times, seqs, data)
+            sizes[cid] = held
             self.messages_written += len(times)
 
     def write_columns(
@@ -471,13 +546,10 @@ class LogWriter:
         seqs = [0] * n
         blocks: list[_Block]
         if pending.fixed is not None:
-            size = n * pending.fixed.size
             blocks = [(pending, times, seqs, columns)]
         else:
-            payloads = list(map(pending.encode, zip(*columns, strict=True)))
-            size = sum(map(len, payloads)) + 31 * n
-            blocks = [(pending, times, seqs, payloads)]
-        self._room_for(min(times), max(times), size)
+            blocks = [(pending, times, seqs, list(map(pending.encode, zip(*columns, strict=True))))]
+        self._room_for(min(times), max(times))
         if spec.topic in _MIRRORED_TOPICS:
             blocks.extend(self._mirrored(spec, times, None, columns))
         self._add_blocks(blocks)
@@ -523,11 +595,11 @@ class LogWriter:
         self._file.flush()
 
     def flush_chunk(self) -> None:
-        """Close the chunk in progress and push it to the file."""
+        """Close every group's chunk in progress and push them to the file."""
         if self._chunk_start_ns is not None:
-            self._writer.flush()
+            self._writer.close_groups()
         self._chunk_start_ns = None
-        self._chunk_bytes = 0
+        self._chunk_bytes.clear()
 
     def flush(self) -> None:
         """Write every buffered row, close the chunk and push everything to the file."""
