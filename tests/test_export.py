@@ -132,16 +132,25 @@ def test_a_topic_pattern_matching_nothing_is_one_line_naming_the_topics(device_l
 
 
 def expected_state_table(log) -> dict[str, np.ndarray]:
+    """A row per state sample; u and σ of the control record of the same log time, NaN where the log
+    holds none (a cut file: each topic has its own chunks, so their last complete ones may end apart)."""
     state, ctrl = log.topic("/twip/state"), log.topic("/twip/control")
-    assert np.array_equal(state.log_time_ns, ctrl.log_time_ns)
+    by_time = dict(
+        zip(
+            ctrl.log_time_ns.tolist(), zip(ctrl["u_applied_Nm"].tolist(), ctrl["sigma"].tolist()), strict=True
+        )
+    )
+    u_sigma = [by_time.get(t, (np.nan, np.nan)) for t in state.log_time_ns.tolist()]
+    if log.complete:
+        assert np.array_equal(state.log_time_ns, ctrl.log_time_ns)
     return {
         "t": state.log_time_ns * 1e-9,
         "psi": state["wheel_angle_rad"],
         "psi_dot": state["wheel_rate_rad_s"],
         "theta": state["pitch_rad"],
         "theta_dot": state["pitch_rate_rad_s"],
-        "u": ctrl["u_applied_Nm"],
-        "sigma": ctrl["sigma"],
+        "u": np.array([u for u, _ in u_sigma]),
+        "sigma": np.array([s for _, s in u_sigma]),
     }
 
 

@@ -201,7 +201,9 @@ def test_log_cat_names_a_damaged_chunk_and_prints_the_others(tmp_path):
     bad.write_bytes(b)
     r = run_cli("log", "cat", str(bad), "/twip/state", "--fields", "pitch_rad", "--format", "csv")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert f"(bytes {second.chunk_start_offset}-{second.chunk_start_offset + second.chunk_length})" in r.stderr
+    assert (
+        f"(bytes {second.chunk_start_offset}-{second.chunk_start_offset + second.chunk_length})" in r.stderr
+    )
     with open(good, "rb") as f:
         in_second = sum(
             1

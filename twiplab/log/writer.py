@@ -1,7 +1,8 @@
 """Writing twiplab's MCAP logs: the ``mcap`` library's writer, with bulk appending of records.
 
-Chunks (zstd) are closed by the writer itself so that no row waits longer than ``flush_interval_s`` of log
-time before it is in a closed chunk on the file: a crash (even SIGKILL) loses at most that much. Every chunk
+Chunks (zstd) hold one channel each, so reading one topic decompresses only its chunks. They are closed by
+the writer itself so that no row waits longer than ``flush_interval_s`` of log time before it is in a
+closed chunk on the file: a crash (even SIGKILL) loses at most that much. Every chunk
 is followed by its message indexes and carries its CRC, as the library's own writer does, so any MCAP reader
 (the ``mcap`` library's ``make_reader``, ``rerun mcap info --recover``, ``twiplab log recover``) reads every
 complete chunk of a file cut short; the data section and summary carry CRCs too.
@@ -164,7 +165,7 @@ class _VariableRecords:
 
 
 _LENGTH = [bytes([n]) for n in range(128)]
-_Block = tuple[Any, list[int], Sequence[int], Sequence[Any]]  # (channel, log times, sequences, data)
+_Block = tuple[Any, Sequence[int], Sequence[int], Sequence[Any]]  # (channel, log times, sequences, data)
 
 
 class _Writer(Writer):
@@ -231,15 +232,17 @@ class _Writer(Writer):
         assert got == cid
         return got  # type: ignore[no-any-return]
 
-    def group(self, group: int) -> None:
-        """Make ``group``'s chunk in progress the one messages are added to."""
-        if not self._fast or group == self._group:
-            return
-        builder = self._builders.get(group)
-        if builder is None:
-            builder = self._builders[group] = ChunkBuilder()
-        self._Writer__chunk_builder = builder
-        self._group = group
+    def group(self, group: int) -> int:
+        """Make ``group``'s chunk in progress the one messages are added to; the bytes it holds."""
+        if not self._fast:
+            return 0
+        if group != self._group:
+            builder = self._builders.get(group)
+            if builder is None:
+                builder = self._builders[group] = ChunkBuilder()
+            self._Writer__chunk_builder = builder
+            self._group = group
+        return self._Writer__chunk_builder.count  # type: ignore[no-any-return]
 
     def close_group(self, group: int) -> None:
         """Write ``group``'s chunk in progress (with its message indexes) to the file (none if empty)."""
@@ -264,7 +267,7 @@ class _Writer(Writer):
     def _account(self, channel_id: int, t_min: int, t_max: int, n: int) -> _PackedIndex | None:
         """The library's statistics and chunk bookkeeping for ``n`` messages; the chunk's index of the
         channel (None without message indexes)."""
-        builder = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        builder: Any = self._Writer__chunk_builder
         stats = self._Writer__statistics  # type: ignore[attr-defined]
         if stats.message_count == 0 or t_min < stats.message_start_time:
             stats.message_start_time = t_min
@@ -344,16 +347,14 @@ class _Writer(Writer):
 class _Pending:
     """Rows of one channel waiting to be written, and how the channel's records are made."""
 
-    __slots__ = ("cid", "codec", "encode", "fixed", "seqs", "times", "values")
+    __slots__ = ("cid", "codec", "encode", "fixed", "rows")
 
     def __init__(self, cid: int, codec: RecordCodec) -> None:
         self.cid = cid
         self.codec = codec
         self.fixed = _FixedRecords(cid, codec) if codec.fixed_layout else None
         self.encode = _VariableRecords(codec.spec).encode if self.fixed is None else _no_encoder
-        self.times: list[int] = []
-        self.seqs: list[int] = []
-        self.values: list[Sequence[Any]] = []
+        self.rows: list[tuple[int, int, Sequence[Any]]] = []  # (log time, sequence, values); cleared in place
 
 
 def _no_encoder(values: Sequence[Any]) -> bytes:
@@ -364,10 +365,14 @@ class LogWriter:
     """An MCAP log of typed twiplab records.
 
     ``write`` only appends the row to a per-channel buffer (a few hundred nanoseconds, cheap enough for a
-    1 kHz loop); every ``block_s`` of log time the buffered rows are encoded in bulk and added to the chunk
-    in progress. A chunk is closed (and flushed to the file with its message indexes) before it would hold
-    rows spanning ``flush_interval_s − block_s`` or ``max_chunk_bytes``: the rows not yet on the file (the
-    open chunk and the pending block) never span more than ``flush_interval_s`` of log time.
+    1 kHz loop); every ``block_s`` of log time the buffered rows are encoded in bulk and added to their
+    channel's chunk in progress. Each channel has chunks of its own (a reader of one topic decompresses
+    only its chunks; the chunk index names the one channel each chunk holds). A channel's chunk is closed
+    (and written with its message index) before it would exceed ``max_chunk_bytes``, and every channel's
+    chunk in progress is closed and written before the rows in open chunks would span
+    ``flush_interval_s − block_s``: the rows not yet on the file (the open chunks and the pending block)
+    never span more than ``flush_interval_s`` of log time, for any topic, and the memory held is at most
+    ``max_chunk_bytes`` a channel.
     """
 
     def __init__(
@@ -412,11 +417,10 @@ class LogWriter:
         if not 0 <= self.epoch_ns < 1 << 62:
             raise ValueError(f"epoch_ns out of range: {epoch_ns}")
         self._chunk_start_ns: int | None = None  # the first log time of the rows in open chunks
-        self._chunk_bytes: dict[int, int] = {}  # bytes in each channel's chunk in progress
         self._channels: dict[str, tuple[int, RecordCodec]] = {}
         self._pending: dict[str, _Pending] = {}
+        self._rows: dict[str, list[tuple[int, int, Sequence[Any]]]] = {}  # topic -> its _Pending.rows
         self._pending_start_ns: int | None = None
-        self._pending_rows = 0
         self._schemas: dict[str, int] = {}
         self.messages_written = 0
         self.closed = False
@@ -468,43 +472,46 @@ class LogWriter:
 
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
         """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
-        pending = self._pending.get(spec.topic)
-        if pending is None:
-            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
+        try:  # (the 1 kHz loop's path: one dict look-up, one append)
+            rows = self._rows[spec.topic]
+        except KeyError:
+            rows = self._pending_of(spec).rows
         t_ns += self.epoch_ns
-        pending.times.append(t_ns)
-        pending.seqs.append(sequence)
-        pending.values.append(values)
-        self._pending_rows += 1
+        rows.append((t_ns, sequence, values))
         start = self._pending_start_ns
         if start is None:
             self._pending_start_ns = t_ns
-        elif t_ns - start >= self._block_ns or self._pending_rows >= 20000:
+        elif t_ns - start >= self._block_ns or len(rows) >= 20000:
             self.write_pending()
+
+    def _pending_of(self, spec: RecordSpec) -> _Pending:
+        pending = self._pending.get(spec.topic)
+        if pending is None:
+            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
+            self._rows[spec.topic] = pending.rows
+        return pending
 
     def write_pending(self) -> None:
         """Encode the buffered rows and add them to the chunk in progress."""
         blocks: list[_Block] = []
         t_first, t_last = None, None
         for pending in self._pending.values():
-            times = pending.times
-            if not times:
+            if not pending.rows:
                 continue
-            rows = pending.values
+            times, seqs, rows = zip(*pending.rows, strict=True)
+            pending.rows.clear()
             lo, hi = min(times), max(times)
             t_first = lo if t_first is None or lo < t_first else t_first
             t_last = hi if t_last is None or hi > t_last else t_last
             columns = None
             if pending.fixed is not None:
                 columns = list(zip(*rows, strict=True))
-                blocks.append((pending, times, pending.seqs, columns))
+                blocks.append((pending, times, seqs, columns))
             else:
-                blocks.append((pending, times, pending.seqs, list(map(pending.encode, rows))))
+                blocks.append((pending, times, seqs, list(map(pending.encode, rows))))
             if pending.codec.spec.topic in _MIRRORED_TOPICS:
                 blocks.extend(self._mirrored(pending.codec.spec, times, rows, columns))
-            pending.times, pending.seqs, pending.values = [], [], []
         self._pending_start_ns = None
-        self._pending_rows = 0
         if not blocks:
             return
         self._room_for(t_first, t_last)  # type: ignore[arg-type]
@@ -514,22 +521,18 @@ class LogWriter:
         """Blocks of (pending channel or raw channel id, log times, sequences, columns or payloads), each
         added to its channel's chunk in progress (closed first when the block would make it too large)."""
         writer = self._writer
-        sizes = self._chunk_bytes
         for target, times, seqs, data in blocks:
             cid = target if isinstance(target, int) else target.cid
             fixed = None if isinstance(target, int) else target.fixed
             size = len(times) * fixed.size if fixed is not None else sum(map(len, data)) + 31 * len(data)
-            held = sizes.get(cid, 0)
-            if held and held + size >= self._max_chunk_bytes:
+            held = writer.group(cid)
+            if held and held + size > self._max_chunk_bytes:
                 writer.close_group(cid)
-                held = 0
-            writer.group(cid)
             if fixed is not None:
                 assert not isinstance(target, int)
-                held += writer.add_fixed(cid, fixed, target.codec, times, seqs, data)
+                writer.add_fixed(cid, fixed, target.codec, times, seqs, data)
             else:
-                held += writer.add_records(cid, times, seqs, data)
-            sizes[cid] = held
+                writer.add_records(cid, times, seqs, data)
             self.messages_written += len(times)
 
     def write_columns(
@@ -539,9 +542,7 @@ class LogWriter:
         n = len(t_ns)
         if not n:
             return
-        pending = self._pending.get(spec.topic)
-        if pending is None:
-            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
+        pending = self._pending_of(spec)
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
         seqs = [0] * n
         blocks: list[_Block]
@@ -599,7 +600,6 @@ class LogWriter:
         if self._chunk_start_ns is not None:
             self._writer.close_groups()
         self._chunk_start_ns = None
-        self._chunk_bytes.clear()
 
     def flush(self) -> None:
         """Write every buffered row, close the chunk and push everything to the file."""
