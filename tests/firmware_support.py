@@ -55,7 +55,8 @@ class Board:
         self.path = port
         self.link = SerialLink(SerialTransport(self.path))
         self.received: list[Any] = []
-        self._pending: list[Any] = []
+        self._pending: list[tuple[Any, int]] = []  # (message, frame sequence number)
+        self.telemetry_seq: int | None = None  # sequence number of the last Telemetry received
         self.drain()
 
     def drain(self) -> None:
@@ -77,8 +78,8 @@ class Board:
         self.send(p.HostHello(protocol_hash))
         return self.wait(lambda m: isinstance(m, p.DeviceInfo) and m.handshake != p.Handshake.NO_HELLO)
 
-    def command(self, mode: int, left: int = 0, right: int = 0) -> None:
-        self.send(p.Command(left, right, int(mode), 0))
+    def command(self, mode: int, left: int = 0, right: int = 0, telemetry_seq_echo: int = 0) -> None:
+        self.send(p.Command(left, right, int(mode), telemetry_seq_echo))
 
     def wait(
         self, pred: Callable[[Any], bool], timeout_s: float = 5.0, feed: Callable[[], None] | None = None
@@ -87,13 +88,15 @@ class Board:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             while self._pending:
-                msg = self._pending.pop(0)
+                msg, seq = self._pending.pop(0)
                 self.received.append(msg)
+                if isinstance(msg, p.Telemetry):
+                    self.telemetry_seq = seq
                 if pred(msg):
                     return msg
             if feed is not None:
                 feed()
-            self._pending.extend(item.message for item in self.link.receive(0.01))
+            self._pending.extend((item.message, item.seq) for item in self.link.receive(0.01))
         raise AssertionError(f"no matching message within {timeout_s} s; last: {self.received[-5:]}")
 
     def close(self) -> None:

@@ -79,6 +79,8 @@ def test_tilt_cutoff_on_the_boards_own_pitch_estimate_disarms_a_falling_robot(ex
     try:
         board = Board.attach(rig.port)
         board.hello()
+        board.command(p.Mode.DISARMED)  # as a host starts: the first sample before arming
+        board.wait(lambda m: isinstance(m, p.Telemetry))
         board.command(p.Mode.ARMED)  # zero torque: released at 0.4363 rad, the robot falls
         board.wait(lambda m: isinstance(m, p.Event) and m.code == p.EventCode.ARMED)
         cut = board.wait(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import signal
+import subprocess
 
 import pytest
 
@@ -28,6 +29,13 @@ def board(exe):
 
 def is_event(code):
     return lambda m: isinstance(m, p.Event) and m.code == code
+
+
+def start_clock(board: Board) -> None:
+    """Start as a host does (spec section 15): a DISARMED Command, which starts a lockstep clock, and the
+    first sample (arming before it is refused: the board has no pitch estimate yet)."""
+    board.command(p.Mode.DISARMED)
+    board.wait(lambda m: isinstance(m, p.Telemetry))
 
 
 def test_boot_announces_itself_and_answers_every_hello(board):
@@ -133,6 +141,7 @@ def watchdog_case(board: Board) -> None:
     board.hello()
     board.send(p.ParamSet(p.Param.WATCHDOG_TIMEOUT_MS, 40.0))
     board.wait(lambda m: isinstance(m, p.ParamValue))
+    start_clock(board)
     board.command(p.Mode.ARMED, 1000, 1000)
     board.wait(is_event(p.EventCode.ARMED))
     trip = board.wait(is_event(p.EventCode.WATCHDOG_TRIP))  # the host says nothing more
@@ -164,6 +173,7 @@ def test_arming_is_refused_while_the_board_is_tilted_beyond_the_limit(exe):
 def test_arm_refused_is_repeated_at_most_every_100_ms_and_at_once_when_its_reason_changes(exe):
     b = Board(exe, "--clock", "lockstep")  # device time: one 2 ms period per Command
     try:
+        start_clock(b)
         for _ in range(150):  # 300 ms of a host asking to arm without a handshake
             b.command(p.Mode.ARMED)
             b.wait(lambda m: isinstance(m, p.Telemetry))
@@ -182,9 +192,12 @@ def test_arm_refused_is_repeated_at_most_every_100_ms_and_at_once_when_its_reaso
 
 
 def test_a_mismatching_hello_while_armed_disarms_at_once(exe):
-    board = Board(exe, "--clock", "lockstep")  # (no watchdog trip while this test thinks)
+    board = Board(
+        exe, "--clock", "lockstep", "--lockstep-silence-ms", "1000"
+    )  # (no watchdog trip while it thinks)
     try:
         board.hello()
+        start_clock(board)
         board.command(p.Mode.ARMED, 1000, 1000)
         board.wait(is_event(p.EventCode.ARMED))
         assert board.hello(p.PROTOCOL_HASH ^ 1).handshake == p.Handshake.MISMATCH
@@ -229,6 +242,7 @@ def test_low_battery_for_one_second_disarms(exe):
     b = Board(exe, "--battery-mV", "9000", "--clock", "lockstep")
     try:
         b.hello()
+        start_clock(b)
         b.command(p.Mode.ARMED)
         b.wait(is_event(p.EventCode.ARMED))
         low = b.wait(is_event(p.EventCode.LOW_BATTERY), timeout_s=30, feed=lambda: b.command(p.Mode.ARMED))
@@ -295,3 +309,54 @@ def test_heartbeat_reports_mode_counters_and_round_trip(board):
     board.wait(lambda m: isinstance(m, p.Telemetry))
     hb = board.wait(lambda m: isinstance(m, p.Heartbeat) and m.device_mode == p.Mode.ARMED, feed=echo)
     assert hb.status_flags & F.ARMED and hb.rx_frames_ok >= 2 and hb.rx_frames_rejected == 0
+
+
+def no_telemetry_within(board: Board, window_s: float) -> bool:
+    """Nothing the board sends in ``window_s`` is Telemetry (its clock did not advance). The window only
+    bounds how long a wrong board is given to show itself: a right one never sends Telemetry here."""
+    try:
+        board.wait(lambda m: isinstance(m, p.Telemetry), timeout_s=window_s)
+    except AssertionError:
+        return True
+    return False
+
+
+def test_lockstep_clock_starts_with_the_first_command_and_advances_on_answers_only(exe):
+    # spec section 14, item 12 (a silence wait of a minute here, so only Commands move the clock)
+    b = Board(exe, "--clock", "lockstep", "--lockstep-silence-ms", "60000")
+    try:
+        b.hello()
+        assert no_telemetry_within(b, 0.3)  # the host's first Command starts the clock
+        b.command(p.Mode.DISARMED)
+        first = b.wait(lambda m: isinstance(m, p.Telemetry))
+        b.command(p.Mode.DISARMED, telemetry_seq_echo=b.telemetry_seq)  # answers it: one period
+        second = b.wait(lambda m: isinstance(m, p.Telemetry))
+        assert second.time_us - first.time_us == 2000  # 500 Hz
+        b.command(p.Mode.DISARMED, telemetry_seq_echo=(b.telemetry_seq - 1) & 0xFF)  # a late answer
+        assert no_telemetry_within(b, 0.3)  # applied, but the device does not run ahead of the host
+        b.command(p.Mode.DISARMED, telemetry_seq_echo=b.telemetry_seq)
+        third = b.wait(lambda m: isinstance(m, p.Telemetry))
+        assert third.time_us - second.time_us == 2000
+    finally:
+        b.close()
+
+
+def test_lockstep_clock_advances_without_an_answer_so_a_lost_frame_costs_one_period(exe):
+    b = Board(exe, "--clock", "lockstep")  # the spec's 5 ms wait
+    try:
+        b.command(p.Mode.DISARMED)
+        times = [b.wait(lambda m: isinstance(m, p.Telemetry)).time_us for _ in range(10)]  # no more Commands
+        assert [t2 - t1 for t1, t2 in itertools.pairwise(times)] == [2000] * 9
+    finally:
+        b.close()
+
+
+def test_lockstep_silence_wait_is_checked(exe):
+    r = subprocess.run(
+        [str(exe), "--clock", "lockstep", "--lockstep-silence-ms", "nan"],
+        capture_output=True,
+        text=True,
+        timeout=10,
+    )
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == "twip_posix: --lockstep-silence-ms nan: expected a number of ms in [1, 60000]"

@@ -177,6 +177,10 @@ static void handle_command(twip_fw_t *fw, const twip_command_t *cmd, uint8_t seq
     fw->last_command_us = now;
     fw->have_command = 1u;
     fw->commands_received++;
+    if (fw->awaiting_answer == 0u || (fw->awaiting_answer == 1u && cmd->telemetry_seq_echo == fw->awaiting_seq)) {
+        fw->answers_received++; /* it answers the latest Telemetry (a late answer to an older one does not) */
+        fw->awaiting_answer = 2u;
+    }
     fw->last_command_seq = seq;
     fw->now_us = now;
     if (cmd->mode == TWIP_MODE_DISARMED) {
@@ -274,15 +278,17 @@ static void handle_param_get(twip_fw_t *fw, uint16_t id)
 
 /* A HostHello while disarmed after a Command since reset: a new host session. The firmware restarts as
  * after a reset (reset cause SOFTWARE: DeviceInfo NO_HELLO and Event RESET go out first), except for
- * what is not the session's: the count of Commands received keeps running (a lockstep port's clock must
+ * what is not the session's: the counts of Commands received and answering keep running (a lockstep port's clock must
  * not see it go back), and the pitch estimate is kept (the robot did not move; arming needs it). */
 static void new_session(twip_fw_t *fw)
 {
     uint32_t commands = fw->commands_received;
+    uint32_t answers = fw->answers_received;
     float pitch_rad = fw->pitch_rad;
     uint8_t pitch_valid = fw->pitch_valid;
     twip_fw_init(fw, fw->hal, fw->hal_ctx, TWIP_RESET_CAUSE_SOFTWARE, fw->device_id);
     fw->commands_received = commands;
+    fw->answers_received = answers;
     fw->pitch_rad = pitch_rad;
     fw->pitch_valid = pitch_valid;
 }
@@ -509,6 +515,8 @@ void twip_fw_step(twip_fw_t *fw)
     send_wire(fw, out, twip_telemetry_encode(&tel, tel_seq, out, sizeof out));
     fw->telemetry_sent_us[tel_seq] = fw->now_us;
     fw->telemetry_sent_valid[tel_seq] = 1u;
+    fw->awaiting_answer = 1u;
+    fw->awaiting_seq = tel_seq;
 
     if (fw->mode == TWIP_MODE_ONBOARD && fw->onboard.step != NULL) {
         twip_onboard_output_t o;

@@ -75,7 +75,12 @@ typedef struct {
     uint16_t rx_ok;
     uint16_t rx_rejected;
     uint32_t steps;
-    uint32_t commands_received; /* valid Commands since reset (a lockstep port advances on them) */
+    uint32_t commands_received; /* valid Commands since reset (the first starts a lockstep port's clock) */
+    uint32_t answers_received;  /* Commands answering the latest Telemetry since reset (a lockstep port
+                                 * advances one period on each) */
+    uint8_t awaiting_answer;    /* 0: no Telemetry sent yet (any Command answers), 1: the latest Telemetry
+                                 * (awaiting_seq) is unanswered, 2: it has been answered */
+    uint8_t awaiting_seq;
     uint8_t refused_sent;       /* ARM_REFUSED sent since the last arming */
     uint16_t refused_detail;    /* ... with this detail */
     uint32_t refused_us;        /* ... at this device time */

@@ -10,21 +10,28 @@ void twip_loop_init(twip_loop_t *loop, int lockstep, uint32_t silence_us, uint32
     loop->virtual_us = 0u;
     loop->next_step_us = now_us;
     loop->wait_started_us = now_us;
-    loop->commands_at_step = 0u;
+    loop->answers_at_step = 0u;
+    loop->started = 0u;
 }
 
 void twip_loop_restart(twip_loop_t *loop, const twip_fw_t *fw)
 {
-    loop->commands_at_step = fw->commands_received;
+    loop->answers_at_step = fw->answers_received;
 }
 
 int twip_loop_due(twip_loop_t *loop, const twip_fw_t *fw, uint32_t now_us)
 {
     uint32_t period = twip_fw_period_us(fw);
     if (loop->lockstep) {
-        if (fw->commands_received != loop->commands_at_step ||
-            now_us - loop->wait_started_us >= loop->silence_us) {
-            loop->commands_at_step = fw->commands_received;
+        if (!loop->started) {
+            if (fw->commands_received == 0u) {
+                return 0; /* the host's first Command starts the clock */
+            }
+            loop->started = 1u;
+            loop->wait_started_us = now_us;
+        }
+        if (fw->answers_received != loop->answers_at_step || now_us - loop->wait_started_us >= loop->silence_us) {
+            loop->answers_at_step = fw->answers_received;
             loop->wait_started_us = now_us;
             loop->virtual_us += period;
             return 1;

@@ -3,10 +3,13 @@
  * without --hil, a bench stand-in: a board lying still at --bench-pitch-rad with the wheels blocked.
  *
  *   twip_posix [--clock realtime|lockstep] [--hil HOST:PORT] [--bench-pitch-rad X] [--battery-mV N]
- *              [--device-id N] [--duration S]
+ *              [--device-id N] [--duration S] [--lockstep-silence-ms MS]
  *
- * Clocks: realtime = CLOCK_MONOTONIC; lockstep = device time advances one control period per Command
- * received (or per 50 ms of wall time without one), so a run does not depend on the machine's speed.
+ * Clocks: realtime = CLOCK_MONOTONIC; lockstep (spec section 14, item 12) = device time starts with the
+ * host's first Command and advances one control period per Command answering the latest Telemetry, or
+ * after --lockstep-silence-ms of wall time without one (default 5 ms, the spec's; a test that pauses
+ * between Commands, or a host in a debugger, may ask for longer), so a run does not depend on the
+ * machine's speed.
  * Signals: SIGHUP resets the firmware (reset cause SOFTWARE, like the NRST button); SIGTERM/SIGINT turn
  * the motors off and exit 0. */
 #define _XOPEN_SOURCE 700
@@ -235,7 +238,8 @@ static int open_pty(char *path, size_t cap, int *slave_fd)
 static void usage(void)
 {
     fprintf(stderr, "usage: twip_posix [--clock realtime|lockstep] [--hil HOST:PORT] [--bench-pitch-rad X]\n"
-                    "                  [--battery-mV N] [--device-id N] [--duration S]\n");
+                    "                  [--battery-mV N] [--device-id N] [--duration S]\n"
+                    "                  [--lockstep-silence-ms MS]\n");
 }
 
 int main(int argc, char **argv)
@@ -252,6 +256,7 @@ int main(int argc, char **argv)
     const char *hil_addr = NULL;
     uint32_t device_id = 0x7F17A000u;
     double duration_s = -1.0;
+    uint32_t silence_us = TWIP_LOOP_LOCKSTEP_SILENCE_US;
     uint64_t start_us;
 
     memset(&ctx, 0, sizeof ctx);
@@ -277,6 +282,14 @@ int main(int argc, char **argv)
             device_id = (uint32_t)strtoul(v, NULL, 0);
         } else if (strcmp(a, "--duration") == 0 && v != NULL) {
             duration_s = strtod(v, NULL);
+        } else if (strcmp(a, "--lockstep-silence-ms") == 0 && v != NULL) {
+            char *end = NULL;
+            double ms = strtod(v, &end);
+            if (end == v || *end != '\0' || !(ms >= 1.0 && ms <= 60000.0)) {
+                fprintf(stderr, "twip_posix: --lockstep-silence-ms %s: expected a number of ms in [1, 60000]\n", v);
+                return 2;
+            }
+            silence_us = (uint32_t)(ms * 1000.0);
         } else {
             usage();
             return 2;
@@ -314,7 +327,7 @@ int main(int argc, char **argv)
     hal.pwm_write = hal_pwm_write;
     ctx.fw = &fw;
     start_us = monotonic_us();
-    twip_loop_init(&ctx.loop, lockstep, 50000u, (uint32_t)start_us);
+    twip_loop_init(&ctx.loop, lockstep, silence_us, (uint32_t)start_us);
     twip_onboard_attach(&fw, &onboard_state);
     twip_fw_init(&fw, &hal, &ctx, TWIP_RESET_CAUSE_POWER_ON, device_id);
     printf("twip-firmware: serving on %s (%s)\n", path, lockstep ? "lockstep" : "realtime");

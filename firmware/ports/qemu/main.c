@@ -1,9 +1,9 @@
 /* The firmware core on QEMU's netduinoplus2 (STM32F405, Cortex-M4F, FPU on), processor in the loop:
  * USART1 = host link (the wire protocol), USART2 = HIL link to `twiplab simdevice --hil` (sensors in,
  * PWM out, one control period per exchange). Time: SysTick at the 168 MHz core clock. The control loop
- * runs in lockstep (one period per Command, or per LOCKSTEP_SILENCE_US of silence), so a run does not
- * depend on how fast the emulator runs. Register level (ports/stm32f4), no vendor libraries; the core
- * sleeps (WFI) whenever it waits, so the emulator's I/O thread is never starved. */
+ * runs in lockstep (one period per Command answering the latest Telemetry, or per LOCKSTEP_SILENCE_US of
+ * silence), so a run does not depend on how fast the emulator runs. Register level (ports/stm32f4), no
+ * vendor libraries; the core sleeps (WFI) whenever it waits, so the emulator's I/O thread is never starved. */
 #include <stdint.h>
 
 #include "bsp.h"
@@ -13,8 +13,10 @@
 #include "twip_loop.h"
 #include "twip_onboard.h"
 
-/* lockstep: a period advances without a Command after this long (QEMU's USART model moves about one byte
- * per millisecond here, so a Command and a HIL answer take tens of milliseconds of emulated time) */
+/* lockstep: a period advances without an answering Command after this long, in emulated time. Longer than
+ * the spec's 5 ms (section 14, item 12) because QEMU's USART model moves about one byte per emulated
+ * millisecond here: a Command and a HIL answer take tens of milliseconds of emulated time, so 5 ms would
+ * lose every period. */
 #define LOCKSTEP_SILENCE_US 200000u
 #define DEVICE_ID 0x51E40500u /* QEMU has no unique-id registers: a fixed id for the emulated board */
 #define USART2_BRR 0x5Bu /* ignored by QEMU */
