@@ -396,3 +396,30 @@ def test_a_lost_workers_chunk_is_recomputed(tmp_path):
     rows = _rows(tmp_path / "dask")
     assert [r["run"] for r in rows] == list(range(len(sweep.points)))  # every row exactly once
     assert rows == _rows(tmp_path / "local")
+
+
+def test_a_run_whose_disturbance_is_undefined_stops_alone_and_the_others_are_unchanged(tmp_path):
+    # τ_B = sqrt(v + 0.4 - |θ| - t/10): undefined from the start for v = 0 (|θ(0)| = 0.4363), fine for 1, 2
+    axes = (
+        "axes:\n  - key: simulation.duration_s\n    values: [1.0]\n  - key: disturbance.tau_B\n"
+        '    values: [{}]\n    template: "0.05*sqrt({{value}} + 0.4 - abs(x3) - 0.1*t)*sin(2*pi*t)"\n'
+    )
+    outs = []
+    for name, values in (("both", "0.0, 1.0, 2.0"), ("good", "1.0, 2.0")):
+        spec = _sweep_file(tmp_path, axes.format(values), f"{name}.yaml")
+        done = run_cli("sweep", str(spec), "-o", str(tmp_path / name), "--workers", "1", "--logs", "3")
+        assert done.returncode == 0, done.stderr
+        outs.append((done, _rows(tmp_path / name)))
+    (done, rows), (_, alone) = outs
+    assert "1 run stopped early where an expression was undefined" in done.stdout
+    first = rows[0]["stopped_by"]
+    assert first.startswith("disturbance.tau_B: ") and first.endswith("gave nan at t = 0 s"), first
+    assert not rows[0]["balanced"] and not rows[0]["fell"]
+    assert [r["stopped_by"] for r in rows[1:]] == ["", ""]
+    outcome = [k for k in rows[0] if k not in ("run", "draw")]
+    for r, a in zip(rows[1:], alone, strict=True):  # the stopped run changed nothing of the others
+        assert {k: r[k] for k in outcome} == {k: a[k] for k in outcome}
+    assert len(list((tmp_path / "both" / "logs").glob("*.mcap"))) == 2  # no log of the stopped run
+    report = run_cli("sweep", "report", str(tmp_path / "both"))
+    assert report.returncode == 0, report.stderr
+    assert "1 run stopped early" in (tmp_path / "both" / "summary.md").read_text()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class TwiplabError(Exception):
     """Base of all errors the CLI reports as one line with exit code 2."""
@@ -34,10 +36,11 @@ class ExpressionError(TwiplabError):
     """An experiment expression (β, γ, τ_B, τ_W) gave NaN, ±inf or a math error during a run: the key,
     the time and what happened. A run that meets one stops cleanly (disarmed, log finalised)."""
 
-    def __init__(self, key: str, t: float, problem: str) -> None:
+    def __init__(self, key: str, t: float, problem: str, runs: Any = None) -> None:
         self.key = key
         self.t = t
         self.problem = problem
+        self.runs = runs  # evaluated on arrays of runs: a boolean mask of the runs whose value was not finite
         super().__init__(f"{key or 'expression'}: {problem} at t = {t:.6g} s")
 
 

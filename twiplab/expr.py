@@ -351,9 +351,11 @@ def _compile_array(text: str, key: str) -> Callable[..., Any]:
         with np.errstate(all="ignore"):
             value = raw(t, x1, x2, x3, x4)
         if not np.isfinite(value).all():  # as the float path: NaN or ±inf is an error, never a value
-            first = np.flatnonzero(~np.isfinite(np.broadcast_to(value, np.shape(x3) or (1,))))[0]
+            bad = ~np.isfinite(np.broadcast_to(value, np.shape(x3) or (1,)))
+            first = np.flatnonzero(bad)[0]
             when = float(np.broadcast_to(t, np.shape(x3) or (1,))[first])
-            raise ExpressionError(key, when, f"{shown} gave {np.ravel(value)[first % np.size(value)]}")
+            problem = f"{shown} gave {np.ravel(value)[first % np.size(value)]}"
+            raise ExpressionError(key, when, problem, runs=bad)
         return value
 
     return fn

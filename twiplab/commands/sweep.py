@@ -78,6 +78,11 @@ def run(args: argparse.Namespace) -> int:
     where = f"Dask ({args.cluster})" if args.cluster else "local processes"
     print(f"{sweep.spec.name or sweep.source}: {table.num_rows} runs on {where} in {elapsed:.1f} s; "
           f"{balanced} balanced, {table.num_rows - balanced} not")  # fmt: skip
+    stopped = [v for v in table.column("stopped_by").to_pylist() if v]
+    if stopped:
+        runs = f"{len(stopped)} run{'s' * (len(stopped) != 1)}"
+        print(f"{runs} stopped early where an expression was undefined (column stopped_by; they count "
+              f"as not balanced), the first: {stopped[0]}")  # fmt: skip
     print(f"results: {results}")
     if args.logs:
         for path in write_logs(sweep, out, choose_logged_runs(table, args.logs, sweep.spec.seed)):

@@ -9,7 +9,9 @@ parameters, initial state, gains, torque limit, boundary layer, ...) may differ 
 
 Outcome figures are accumulated while the loop runs (memory does not grow with the duration), with the
 definitions of :mod:`twiplab.analysis`; a run whose |θ| exceeds π/2 has fallen and is dropped from the
-arrays, so it stops costing time.
+arrays, so it stops costing time. A run whose bound or disturbance expression gives NaN or ±inf (where
+``twiplab sim`` of that run would stop with the expression's error) stops there too, with that error in
+its ``stopped_by`` column; the other runs go on.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 from twiplab.analysis import FALLEN_PITCH_RAD, is_balanced
 from twiplab.config import Experiment
 from twiplab.control import Controller, LqrController, NoController, PidController, SlidingModeController
+from twiplab.errors import ExpressionError
 from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, TwipParameters
 
@@ -109,6 +112,7 @@ class BatchResult:
     outcomes: dict[str, np.ndarray]
     t: np.ndarray | None = None  # (N,) controller instants
     x: np.ndarray | None = None  # (runs, N, 4), NaN after a run fell
+    stopped_by: list[str] | None = None  # per run: the expression error that stopped it early, or ""
 
 
 def simulate_batch(runs: Sequence[Run], *, record: bool = False) -> BatchResult:
@@ -123,11 +127,14 @@ def simulate_batch(runs: Sequence[Run], *, record: bool = False) -> BatchResult:
         groups.setdefault(group_key(r.plant, r.controller), []).append(i)
     t_rec: np.ndarray | None = None
     x_rec: np.ndarray | None = None
+    stopped_by = [""] * n_runs
     for members in groups.values():
         res = _simulate_group([runs[i] for i in members], record)
         idx = np.array(members)
         for name in OUTCOME_COLUMNS:
             outcomes[name][idx] = res.outcomes[name]
+        for i, why in zip(members, res.stopped_by or (), strict=False):
+            stopped_by[i] = why
         if record and res.x is not None:
             if x_rec is None or t_rec is None or len(res.t) > len(t_rec):  # type: ignore[arg-type]
                 t_rec = res.t
@@ -136,7 +143,7 @@ def simulate_batch(runs: Sequence[Run], *, record: bool = False) -> BatchResult:
                     grown[:, : x_rec.shape[1]] = x_rec
                 x_rec = grown
             x_rec[idx, : res.x.shape[1]] = res.x
-    return BatchResult(outcomes, t_rec, x_rec)
+    return BatchResult(outcomes, t_rec, x_rec, stopped_by)
 
 
 def _coefficients(params: Sequence[TwipParameters]) -> Coefficients:
@@ -221,12 +228,49 @@ def _simulate_group(runs: Sequence[Run], record: bool) -> BatchResult:
     active = np.arange(m_all)  # the runs still in the arrays (indices into runs)
     m = m_all
     fell_at = np.full(m_all, np.nan)
+    stopped_at = np.full(m_all, np.nan)  # a run's expression gave NaN/±inf here (t of the sample)
+    stopped_by = [""] * m_all
     results = {name: np.zeros(m_all) for name in _Figures.RESULTS}
     acc = _Figures(m_all, band)
     xs = np.full((m_all, n, 4), np.nan) if record else None
+
+    def keep_only(keep: np.ndarray) -> None:
+        """Drop every run but ``keep`` (indices into the arrays) from the arrays."""
+        nonlocal active, ctrl, x1, x2, x3, x4, lim, neg_lim, m, coefficients, f
+        active = active[keep]
+        acc.keep(keep)
+        ctrl = _take(ctrl, keep, m)
+        x1, x2, x3, x4, lim, neg_lim = x1[keep], x2[keep], x3[keep], x4[keep], lim[keep], neg_lim[keep]
+        m = len(active)
+        coefficients = _keep_coefficients(coefficients, keep)
+        f = plant_derivative(coefficients, tau_B, tau_W, arrays=True)
+
+    def stop(e: ExpressionError, t: float) -> np.ndarray:
+        """The runs ``e`` names stop at sample time ``t`` (their figures so far kept); returns what stays.
+        An error that names no runs (not an array evaluation) is not a run's own: it is raised."""
+        bad = e.runs
+        if bad is None or np.shape(bad) != (m,) or not bad.any():
+            raise e
+        stopped_at[active[bad]] = t
+        for i in active[bad]:
+            stopped_by[i] = str(e)
+        acc.store(results, active[bad], bad)
+        keep = np.flatnonzero(~bad)
+        keep_only(keep)
+        return keep
+
     for k in range(n):
         t = k * dt
-        out = ctrl.step(t, x1, x2, x3, x4)
+        while True:  # a run whose bound expression is undefined here stops; the step is redone without it
+            try:
+                out = ctrl.step(t, x1, x2, x3, x4)
+                break
+            except ExpressionError as err:
+                stop(err, t)
+                if not m:
+                    break
+        if not m:
+            break
         u_cmd = out[0] if np.ndim(out[0]) else np.full(m, float(out[0]))  # (none: a plain 0)
         # the outcome figures of sample k, in place
         if xs is not None:
@@ -252,46 +296,52 @@ def _simulate_group(runs: Sequence[Run], record: bool) -> BatchResult:
         if t >= window_start:
             e = np.sqrt((x1 - x_d[0]) ** 2 + (x2 - x_d[1]) ** 2 + (x3 - x_d[2]) ** 2 + (x4 - x_d[3]) ** 2)
             np.maximum(acc.ubound, e, out=acc.ubound)
-        ts = t
-        for _ in range(sub):
-            x1, x2, x3, x4 = rk4_step(f, ts, h, x1, x2, x3, x4, u)
-            ts += h
+        while True:  # a run whose disturbance is undefined here stops; the others' step is redone
+            try:
+                ts = t
+                y1, y2, y3, y4 = x1, x2, x3, x4
+                for _ in range(sub):
+                    y1, y2, y3, y4 = rk4_step(f, ts, h, y1, y2, y3, y4, u)
+                    ts += h
+                break
+            except ExpressionError as err:
+                u = u[stop(err, t)] if np.ndim(u) else u
+                if not m:
+                    break
+        if not m:
+            break
+        x1, x2, x3, x4 = y1, y2, y3, y4
         up = np.less_equal(np.abs(x3, out=acc.scratch), FALLEN_PITCH_RAD, out=acc.flag)
         if not up.all():  # NaN (diverged) counts as fallen
             down = ~up
             fell_at[active[down]] = t
             acc.store(results, active[down], down)
-            keep = np.flatnonzero(up)
-            active = active[keep]
-            acc.keep(keep)
-            if not keep.size:
+            keep_only(np.flatnonzero(up))
+            if not m:
                 break
-            ctrl = _take(ctrl, keep, m)
-            x1, x2, x3, x4, lim, neg_lim = x1[keep], x2[keep], x3[keep], x4[keep], lim[keep], neg_lim[keep]
-            m = len(active)
-            coefficients = _keep_coefficients(coefficients, keep)
-            f = plant_derivative(coefficients, tau_B, tau_W, arrays=True)
     acc.store(results, active, slice(None))
     balanced_pitch_rad = np.array([r.plant.analysis.balanced_pitch_rad for r in runs])
     final_pitch = np.full(m_all, np.nan)
     final_pitch[active] = x3
     fell = ~np.isnan(fell_at)
+    stopped = ~np.isnan(stopped_at)
     samples = np.where(fell, np.rint(np.nan_to_num(fell_at) / dt) + 1, n)
+    samples = np.where(stopped, np.rint(np.nan_to_num(stopped_at) / dt) + 1, samples)
     duration = np.maximum((samples - 1) * dt, dt)
     last_outside = results["last_outside"]
     settle = np.where(last_outside < 0, 0.0, (last_outside + 1) * dt)
     settle = np.where(last_outside + 1 >= n, np.nan, settle)
     outcomes = {
-        "balanced": ~fell & is_balanced(results["peak_theta"], final_pitch, balanced_pitch_rad),
+        "balanced": ~fell & ~stopped & is_balanced(results["peak_theta"], final_pitch, balanced_pitch_rad),
         "fell": fell,
         "fell_at_s": fell_at,
         "reaching_time_s": results["reach"],
-        "settling_time_s": np.where(fell, np.nan, settle),
+        "settling_time_s": np.where(fell | stopped, np.nan, settle),
         "peak_abs_pitch_rad": results["peak_theta"],
         "peak_abs_u_Nm": results["peak_u"],
-        "ultimate_bound_error_norm": np.where(fell, np.nan, results["ubound"]),
+        "ultimate_bound_error_norm": np.where(fell | stopped, np.nan, results["ubound"]),
         "u_sign_changes_per_s": results["changes"] / duration,
         "saturation_fraction": results["saturated"] / samples,
         "final_pitch_rad": final_pitch,
     }
-    return BatchResult(outcomes, np.arange(n) * dt if record else None, xs)
+    return BatchResult(outcomes, np.arange(n) * dt if record else None, xs, stopped_by)

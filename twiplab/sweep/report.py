@@ -52,6 +52,16 @@ def _label(v: Any) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
+def _stopped_note(stopped_by: list[Any]) -> list[str]:
+    """A line on the runs an undefined expression stopped early (they count as not balanced)."""
+    stopped = [v for v in stopped_by if v]
+    if not stopped:
+        return []
+    runs = f"{len(stopped)} run{'s' * (len(stopped) != 1)}"
+    return [f"{runs} stopped early where an expression was undefined (column `stopped_by`; counted as "
+            f"not balanced), the first: {stopped[0]}", ""]  # fmt: skip
+
+
 def _balanced_pitch_rad(meta: dict[str, Any]) -> float:
     """The base experiment's analysis.balanced_pitch_rad (a sweep of an older version: its own key)."""
     base = meta.get("base_experiment", {}).get("analysis", {}).get("balanced_pitch_rad")
@@ -92,6 +102,7 @@ def write_sweep_report(out: Path, *, x_axis: str | None = None, y_axis: str | No
     summary = [f"# Sweep {meta.get('sweep', {}).get('name') or meta.get('source', out)}", "",
                f"{len(balanced)} runs; balanced: |θ| never beyond π/2 and |θ(end)| below "
                f"{_balanced_pitch_rad(meta):g} rad (analysis.balanced_pitch_rad).", "",
+               *_stopped_note(cols.get("stopped_by", [])),
                f"| controller | runs | balanced | critical {x_axis} (first not balanced) per {y_axis} |",
                "|---|---|---|---|"]  # fmt: skip
     critical_lines = []

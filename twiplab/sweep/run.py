@@ -73,6 +73,7 @@ def compute_chunk(sweep: ResolvedSweep, start: int, stop: int) -> dict[str, list
     rows["draw"] = [sweep.draws[i] for i in indices]
     for name in OUTCOME_COLUMNS:
         rows[name] = res.outcomes[name].tolist()
+    rows["stopped_by"] = list(res.stopped_by or [""] * len(indices))  # an expression undefined for that run
     return rows
 
 
@@ -264,6 +265,8 @@ def combine(sweep: ResolvedSweep, out: Path) -> Path:
     try:
         for f in files:
             table = pq.read_table(f)
+            if "stopped_by" not in table.column_names:  # a chunk of an older version: no run stopped early
+                table = table.append_column("stopped_by", pa.array([""] * table.num_rows, pa.string()))
             if writer is None:
                 schema = table.schema.with_metadata(meta)
                 writer = pq.ParquetWriter(tmp, schema)
@@ -287,8 +290,12 @@ def read_results(out: str | Path) -> tuple[pa.Table, dict[str, Any]]:
 
 def choose_logged_runs(table: pa.Table, n: int, seed: int = 0) -> list[int]:
     """Which runs get a full log: the balanced run closest to falling (largest peak |θ|), the earliest
-    fall, then random runs."""
+    fall, then random runs; never a run an undefined expression stopped (``twiplab sim`` of it stops too)."""
     runs = np.asarray(table.column("run"))
+    if "stopped_by" in table.column_names:
+        ran = np.array([not v for v in table.column("stopped_by").to_pylist()], dtype=bool)
+        table = table.filter(ran)
+        runs = runs[ran]
     balanced = np.asarray(table.column("balanced"))
     peak = np.asarray(table.column("peak_abs_pitch_rad"))
     fell_at = np.asarray(table.column("fell_at_s"), dtype=float)
