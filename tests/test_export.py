@@ -135,11 +135,8 @@ def expected_state_table(log) -> dict[str, np.ndarray]:
     """A row per state sample; u and σ of the control record of the same log time, NaN where the log
     holds none (a cut file: each topic has its own chunks, so their last complete ones may end apart)."""
     state, ctrl = log.topic("/twip/state"), log.topic("/twip/control")
-    by_time = dict(
-        zip(
-            ctrl.log_time_ns.tolist(), zip(ctrl["u_applied_Nm"].tolist(), ctrl["sigma"].tolist()), strict=True
-        )
-    )
+    u_sigma_of = zip(ctrl["u_applied_Nm"].tolist(), ctrl["sigma"].tolist(), strict=True)
+    by_time = dict(zip(ctrl.log_time_ns.tolist(), u_sigma_of, strict=True))
     u_sigma = [by_time.get(t, (np.nan, np.nan)) for t in state.log_time_ns.tolist()]
     if log.complete:
         assert np.array_equal(state.log_time_ns, ctrl.log_time_ns)

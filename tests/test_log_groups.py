@@ -35,8 +35,8 @@ def _ok(r: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("groups")
     sim, run = d / "sim.mcap", d / "run.mcap"
-    _ok(run_cli("sim", str(EXPERIMENTS / "paper_sim.yaml"), "--set", "simulation.duration_s=3", "-o", str(sim),
-                "--view", "off"))  # fmt: skip
+    _ok(run_cli("sim", str(EXPERIMENTS / "paper_sim.yaml"), "--set", "simulation.duration_s=3",
+                "-o", str(sim), "--view", "off"))  # fmt: skip
     _ok(run_cli("run", str(EXPERIMENTS / "paper_sil.yaml"), "--set", "run.duration_s=1", "-o", str(run),
                 "--view", "off"))  # fmt: skip
     return {"sim": sim, "run": run}

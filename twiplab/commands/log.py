@@ -245,6 +245,27 @@ class _CsvOut:
             self.out.write(b.getvalue().decode())
 
 
+def _json_column(v: Any, namer: Any) -> list[str]:
+    """A column's values as JSON text (floats in shortest round-trip form, NaN and infinities as null,
+    bytes as hex, enums by name): what ``json.dumps`` gives for each, made a column at a time."""
+    import numpy as np
+
+    if namer is not None:
+        text: dict[Any, str] = {}
+        return [text.get(x) or text.setdefault(x, json.dumps(_json_value(x, None))) for x in _named(v, namer)]
+    if isinstance(v, np.ndarray) and v.ndim == 1:
+        if v.dtype.kind == "f":
+            out = list(map(float.__repr__, v.astype(np.float64).tolist()))
+            for i in np.flatnonzero(~np.isfinite(v)).tolist():
+                out[i] = "null"
+            return out
+        if v.dtype.kind in "iu":
+            return list(map(int.__repr__, v.tolist()))
+        if v.dtype.kind == "b":
+            return ["true" if x else "false" for x in v.tolist()]
+    return [json.dumps(_json_value(x, None)) for x in (v.tolist() if hasattr(v, "tolist") else v)]
+
+
 def _json_value(x: Any, namer: Any) -> Any:
     if namer is not None and isinstance(x, int) and not isinstance(x, bool):
         return namer(x)
@@ -272,6 +293,10 @@ def cat(args: argparse.Namespace, out: TextIO) -> int:
         fields = reader.check_fields(fields)
         namers = {} if args.raw_enums else reader.enum_names
         header = ["t_s", *fields]
+        # one row: a format applied to each row's values, made column by column (what json.dumps of a
+        # dict of them and an f"{s:>14}" per cell give)
+        json_row = "{" + ", ".join(json.dumps(h).replace("%", "%%") + ": %s" for h in header) + "}\n"
+        table_row = "  ".join(["%14s"] * len(header)) + "\n"
         csv_out = _CsvOut(out)
         if args.format == "csv":
             out.write(",".join(header) + "\n")
@@ -292,28 +317,15 @@ def cat(args: argparse.Namespace, out: TextIO) -> int:
                     for k, v in block.columns.items()
                 }
             if args.format == "jsonl":
-                cols = [block.t_s.tolist()] + [
-                    v.tolist() if hasattr(v, "tolist") else list(v) for v in block.columns.values()
+                cols = [_json_column(block.t_s, None)] + [
+                    _json_column(block.columns[f], namers.get(f)) for f in fields
                 ]
-                fn = [None] + [namers.get(f) for f in fields]
-                out.write(
-                    "".join(
-                        json.dumps(
-                            {
-                                h: _json_value(x, fn[j])
-                                for j, (h, x) in enumerate(zip(header, row, strict=True))
-                            }
-                        )
-                        + "\n"
-                        for row in zip(*cols, strict=True)
-                    )
-                )
+                out.write("".join(map(json_row.__mod__, zip(*cols, strict=True))))
             elif args.format == "csv":
                 csv_out.add(block, fields, namers)
             else:
-                cols_s = _text_columns(block, fields, namers)
                 out.write(
-                    "\n".join("  ".join(f"{s:>14}" for s in row) for row in zip(*cols_s, strict=True)) + "\n"
+                    "".join(map(table_row.__mod__, zip(*_text_columns(block, fields, namers), strict=True)))
                 )
             rows += len(block)
         csv_out.flush()
