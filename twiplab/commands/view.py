@@ -64,6 +64,23 @@ def _port(text: str) -> int:
     return v
 
 
+def without_huge_pages() -> None:
+    """Stop numpy asking for transparent huge pages for large arrays (``madvise(MADV_HUGEPAGE)``, its
+    default on Linux) in this process.
+
+    This command writes each page of the log's columns once and exits; with the kernel's THP ``defrag``
+    setting ``madvise`` (the common default) every huge page is compacted and zeroed synchronously on first
+    touch, which cost a 10-minute log's read 0.7-1.3 s of system time here, against 0.1 s with ordinary
+    pages. (numpy reads ``NUMPY_MADVISE_HUGEPAGE`` only at import: this is its setting at run time.)
+    """
+    import numpy as np
+
+    setter = getattr(getattr(np, "_core", None), "multiarray", None)
+    set_madvise = getattr(setter, "_set_madvise_hugepage", None)
+    if set_madvise is not None:
+        set_madvise(False)
+
+
 def run(args: argparse.Namespace) -> int:
     from twiplab.log import read_log, what_is_wrong
     from twiplab.report import time_window
@@ -73,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
     start, end = getattr(args, "start", None), getattr(args, "end", None)
     if start is not None and end is not None and end <= start:
         raise TwiplabError(f"--start {start:g} s, --end {end:g} s: the end must come after the start")
+    without_huge_pages()
     log = read_log(args.log)  # nothing to show: one line, exit 2, nothing written
     problem = what_is_wrong(log)
     log = time_window(log, start, end)

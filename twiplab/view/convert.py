@@ -11,8 +11,11 @@ from twiplab.view.blueprint import Layout, build_blueprint, layout
 from twiplab.view.entities import ROBOT, EntityMapper, Send, apply
 from twiplab.view.stream import Target, open_recording
 
-CHUNK_ROWS = 1 << 17  # rows of one Rerun chunk (one entity) when a whole log is sent
-FLUSH_EVERY_BYTES = 1 << 22  # wait for the recording to write out this much before sending more
+# Rows of one Rerun chunk (one entity) when a whole log is sent: 32768 rows keep each of a chunk's
+# buffers (values, times, row ids) at or below 512 KiB, which Rerun's allocator reuses; chunks of 131072
+# rows cost the SDK 4-6x the system time (fresh pages for every chunk), for the same file.
+CHUNK_ROWS = 1 << 15
+FLUSH_EVERY_BYTES = 1 << 24  # wait for the recording to write out this much before sending more
 
 
 @dataclass
