@@ -221,6 +221,72 @@ def test_view_save_series_hold_every_sample_of_the_log(runs):
         np.testing.assert_array_equal(v, np.asarray(data[field], dtype=float))
 
 
+def _scalar_chunks(path: Path) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """Entity → [(time in ns, value)] of each temporal chunk of Scalars in ``path``."""
+    out: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names:
+            continue
+        values = batch.column("Scalars:scalars")
+        assert (np.diff(values.offsets.to_numpy()) == 1).all()  # one value a row
+        t = batch.column("time").cast(pa.int64()).to_numpy()
+        out.setdefault(chunk.entity_path, []).append((t, values.flatten().to_numpy()))
+    return out
+
+
+def test_view_save_of_a_log_longer_than_a_chunk_holds_every_sample_of_every_field(tmp_path):
+    """40 s at 1 kHz: every series is sent to Rerun in several chunks of at most CHUNK_ROWS rows (what the
+    SDK holds at once per entity); read back, each field's samples are the log's, at the log's times (a
+    stretch of constant value keeps its ends: the value at every log time is still the log's)."""
+    from twiplab.view.convert import CHUNK_ROWS
+
+    log_path, saved = tmp_path / "long.mcap", tmp_path / "long.rrd"
+    seconds = 40.0
+    assert seconds * 1000 > CHUNK_ROWS  # the test is about more than one chunk per series
+    r = run_cli("sim", str(SIM), "-o", str(log_path), "--set", f"simulation.duration_s={seconds:g}")
+    assert r.returncode == 0, r.stderr
+    v = run_cli("view", str(log_path), "--save", str(saved))
+    assert v.returncode == 0 and v.stderr == "", v.stderr
+    chunks = _scalar_chunks(saved)
+    log = read_log(log_path)
+    fields = numeric_fields(log)
+    assert fields <= set(chunks)
+    for path in sorted(fields):
+        topic, name = path.rsplit("/", 1)
+        data = log.topic(topic)
+        want = np.asarray(data[name], dtype=float)
+        assert all(len(t) <= CHUNK_ROWS for t, _ in chunks[path]), path
+        t = np.concatenate([t for t, _ in chunks[path]])
+        got = np.concatenate([v for _, v in chunks[path]])
+        order = np.argsort(t, kind="stable")
+        t, got = t[order], got[order]
+        assert np.all(np.diff(t) > 0), path  # no sample twice
+        assert np.isin(t, data.log_time_ns).all(), path  # only the log's times
+        if len(t) == len(data):
+            assert len(chunks[path]) > 1, path  # a dense series came in several chunks
+        at = np.searchsorted(t, data.log_time_ns, side="right") - 1  # the value shown at each log time
+        assert at[0] == 0, path
+        np.testing.assert_array_equal(got[at], want, err_msg=path)
+    dense = [p for p in fields if sum(len(t) for t, _ in chunks[p]) == len(log.topic(p.rsplit("/", 1)[0]))]
+    assert "/twip/state/pitch_rad" in dense and "/twip/control/sigma" in dense
+
+
+def test_the_view_command_turns_off_numpys_huge_pages_for_its_process():
+    from numpy._core.multiarray import _set_madvise_hugepage
+
+    from twiplab.commands.view import without_huge_pages
+
+    before = _set_madvise_hugepage(True)
+    try:
+        without_huge_pages()
+        assert _set_madvise_hugepage(True) is False  # it was off
+    finally:
+        _set_madvise_hugepage(before)
+
+
 def test_the_3d_robot_moves_with_psi_and_theta_and_its_colour_follows_the_sign_of_sigma(runs):
     saved, log = runs["sim"]["saved"], read_log(runs["sim"]["log"])
     state, ctrl = log.topic("/twip/state"), log.topic("/twip/control")
