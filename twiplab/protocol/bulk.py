@@ -15,7 +15,7 @@ bytes, with the same counters (the tests prove it on random and damaged streams)
 from __future__ import annotations
 
 from binascii import crc32
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,11 +34,28 @@ _NUMPY_TYPES = {
 }  # fmt: skip
 _TABLE = np.array(CRC32_TABLE, dtype=np.uint32)
 _INFO_BY_ID: dict[int, MessageInfo] = {info.msg_id: info for info in MESSAGE_INFOS}
+_INFO_BY_NAME: dict[str, MessageInfo] = {info.name: info for info in MESSAGE_INFOS}
 
 
 def message_dtype(info: MessageInfo) -> np.dtype:
     """The packed little-endian structured dtype of a message's payload, one field per wire field."""
     return np.dtype([(f.name, _NUMPY_TYPES[f.type]) for f in info.fields])
+
+
+def message_array(name: str, messages: Sequence[Message] = ()) -> np.ndarray:
+    """Messages ``name`` (message objects holding raw values) as an array of :func:`message_dtype`."""
+    dtype = message_dtype(_INFO_BY_NAME[name])
+    return np.array([tuple(m) for m in messages], dtype=dtype) if len(messages) else np.zeros(0, dtype)
+
+
+def as_messages(cls: type[Message], array: np.ndarray) -> list[Message]:
+    """The rows of a :func:`message_dtype` array as message objects of class ``cls`` (raw values, as
+    Python ints and floats), in order: built column by column (a structured array's own ``tolist`` is
+    several times slower)."""
+    names = array.dtype.names or ()
+    if not names:
+        return [cls._make(()) for _ in range(len(array))]
+    return list(map(cls._make, zip(*[array[name].tolist() for name in names], strict=True)))
 
 
 @dataclass
@@ -70,12 +87,10 @@ class BulkDecoded:
 
     def messages(self, name: str) -> list[Message]:
         """The accepted frames of message ``name`` as message objects (raw values), in stream order."""
-        cls = next(info.message_class for info in MESSAGE_INFOS if info.name == name)
         array = self.fields.get(name)
         if array is None:
             return []
-        new = tuple.__new__
-        return [new(cls, row) for row in array.tolist()]
+        return as_messages(_INFO_BY_NAME[name].message_class, array)
 
     def decoded(self) -> list[Decoded]:
         """What ``StreamDecoder().feed(data)`` returns: every accepted frame, in stream order."""
@@ -158,7 +173,8 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
     fields: dict[str, np.ndarray] = {}
     seq: dict[str, np.ndarray] = {}
     accepted: dict[str, np.ndarray] = {}  # message name -> start offsets of its accepted frames
-    for msg_id in np.unique(ids[known[ids]]).tolist():
+    # the ids present, in increasing order (np.unique would import numpy.ma: start-up time of every CLI)
+    for msg_id in np.flatnonzero(np.bincount(ids[known[ids]], minlength=256)).tolist():
         info = _INFO_BY_ID[msg_id]
         seed = crc32(bytes([info.crc_extra]))
         mine = ids == msg_id

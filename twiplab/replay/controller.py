@@ -4,12 +4,14 @@ recorded Commands (a log of the same version with the same settings differs by e
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any
 
 import numpy as np
 
 from twiplab import protocol as p
-from twiplab.pipeline import ControlPipeline
+from twiplab.pipeline import ControlPipeline, Step
+from twiplab.protocol.bulk import as_messages
 from twiplab.replay.compare import Difference, difference
 from twiplab.replay.recording import (
     STATE_NAMES,
@@ -71,21 +73,19 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
         if not exp.run.arm
         else int(p.Mode.ONBOARD if exp.controller.type == "none" else p.Mode.ARMED)
     )
-    tels = rec.telemetry[:n]
-    t = telemetry_seconds(tels)
+    tel = rec.telemetry_array[:n]
+    t = telemetry_seconds(tel)
     # the daemon's loop, without its I/O: one pipeline step per recorded Telemetry
-    steps = list(map(pipe.step, t.tolist(), tels))
-    x = np.array([s.x for s in steps], dtype=float).reshape(n, 4)
-    u = np.array([s.u_applied_Nm for s in steps], dtype=float)
-    duty = np.array([s.duty_bp for s in steps], dtype=np.int64).reshape(n, 2)
+    steps = list(map(pipe.step, t.tolist(), as_messages(p.Telemetry, tel)))
+    x, u, duty = _step_columns(steps)
     modes = np.full(n, mode, dtype=np.int64)
     # the daemon's upright check: DISARMED Commands for the first samples (logs before it had none)
     arm_after = int(rec.log.metadata.get("twiplab.device", {}).get("arm_after_samples", 0))
     duty[:arm_after] = 0
     modes[:arm_after] = int(p.Mode.DISARMED)
-    cmds = rec.commands[:n]
-    rec_duty = np.array([(c.duty_left_bp, c.duty_right_bp) for c in cmds], dtype=np.int64).reshape(n, 2)
-    rec_mode = np.array([c.mode for c in cmds], dtype=np.int64)
+    cmds = rec.command_array[:n]
+    rec_duty = np.column_stack([cmds["duty_left_bp"], cmds["duty_right_bp"]]).astype(np.int64).reshape(n, 2)
+    rec_mode = cmds["mode"].astype(np.int64)
     st = rec.log.topic("/twip/state")
     diffs = [
         difference("duty_left_bp", "bp", duty[:, 0], rec_duty[:, 0], t),
@@ -98,3 +98,16 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
     if exp.controller.type != "none" and act is not None and len(act) >= n:
         diffs.append(difference("torque_Nm", "N·m", u, act["torque_total_Nm"][:n], t))
     return ControllerReplay(rec, n, t, diffs, duty, rec_duty)
+
+
+def _step_columns(steps: list[Step]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x (n, 4), u_applied_Nm (n,), the Command's duty fields (n, 2), int64) of the pipeline's steps."""
+    n = len(steps)
+    if not n:
+        return np.zeros((0, 4)), np.zeros(0), np.zeros((0, 2), dtype=np.int64)
+    xs, _, _, u, *_ = zip(*steps, strict=True)
+    x = np.fromiter(chain.from_iterable(xs), dtype=float, count=4 * n).reshape(n, 4)
+    duty_bp = Step.duty_bp.fget
+    assert duty_bp is not None
+    duty = np.fromiter(chain.from_iterable(map(duty_bp, steps)), dtype=np.int64, count=2 * n).reshape(n, 2)
+    return x, np.array(u, dtype=float), duty

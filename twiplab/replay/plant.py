@@ -146,7 +146,7 @@ def _replay_plant(
         board.handle(rec.start_command, 0)
     board.take_outbox()
     period = 1.0 / rec.info.telemetry_rate_Hz
-    t_rec = telemetry_seconds(rec.telemetry[:n])
+    t_rec = telemetry_seconds(rec.telemetry_array[:n])
     index = np.rint(t_rec / period).astype(np.int64)  # the period each recorded sample belongs to
     total = int(index[-1]) + 1
     anchor_every = None if not horizon_s else max(1, round(horizon_s / period))
@@ -197,9 +197,9 @@ def _replay_plant(
     ]
     notes: list[str] = []
     # where the recorded board did not apply what it was sent (watchdog, tilt cut-off, lost Commands)
-    applied = np.array([tel.applied_duty_left_bp for tel in rec.telemetry[1:n]], dtype=np.int64)
-    sent = np.array([c.duty_left_bp for c in rec.commands[: n - 1]], dtype=np.int64)
-    armed = np.array([c.mode == p.Mode.ARMED for c in rec.commands[: n - 1]], dtype=bool)
+    applied = rec.telemetry_array["applied_duty_left_bp"][1:n].astype(np.int64)
+    sent = rec.command_array["duty_left_bp"][: n - 1].astype(np.int64)
+    armed = rec.command_array["mode"][: n - 1] == int(p.Mode.ARMED)
     if armed.any():
         limit = board.params[p.Param.DUTY_LIMIT_PCT] * 100.0
         mismatch = np.flatnonzero(armed & (applied != np.clip(sent, -limit, limit)))

@@ -6,6 +6,7 @@ import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -14,9 +15,9 @@ import numpy as np
 from twiplab import protocol as p
 from twiplab.config import Experiment, experiment_from_log_metadata
 from twiplab.errors import TwiplabError
-from twiplab.link import split_can_raw
 from twiplab.log import Log, read_log
 from twiplab.pipeline import unwrap_time_us
+from twiplab.protocol.bulk import as_messages, decode_stream_bulk, message_array
 
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
 STATE_UNITS = ("rad", "rad/s", "rad", "rad/s")
@@ -52,7 +53,11 @@ class ReplayError(TwiplabError):
 
 @dataclass
 class Recording:
-    """What a device log says happened on the wire, re-decoded from its raw bytes."""
+    """What a device log says happened on the wire, re-decoded from its raw bytes.
+
+    The processed Telemetry and the Commands answering them are held as arrays of their raw field values
+    (:func:`~twiplab.protocol.bulk.message_array`: one structured array per message, no object per frame);
+    :attr:`telemetry` and :attr:`commands` give them as message objects when a caller wants those."""
 
     path: Path
     log: Log
@@ -60,18 +65,30 @@ class Recording:
     kind: str  # "device" (twiplab run) or "sim" (twiplab sim)
     link_kind: str = ""  # "serial" or "can"
     info: p.DeviceInfo | None = None  # the handshake's answer
-    telemetry: list[p.Telemetry] = field(default_factory=list)  # processed by the daemon, in order
-    commands: list[p.Command] = field(default_factory=list)  # the answers, one per processed Telemetry
+    # processed by the daemon, in order (raw field values, one row per Telemetry)
+    telemetry_array: np.ndarray = field(default_factory=lambda: message_array("Telemetry"))
+    # the answers, one per processed Telemetry (raw field values, one row per Command)
+    command_array: np.ndarray = field(default_factory=lambda: message_array("Command"))
     start_command: p.Command | None = None
     rx_stats: dict[str, int] = field(default_factory=dict)
     device_resets: int = 0  # DeviceInfo with handshake NO_HELLO after the handshake
     events: list[tuple[int, int, int]] = field(default_factory=list)  # device Events: (time_us, code, detail)
     first_hash: int | None = None  # the protocol hash of the first DeviceInfo received
 
+    @cached_property
+    def telemetry(self) -> list[p.Telemetry]:
+        """The processed Telemetry as message objects (made on first use)."""
+        return as_messages(p.Telemetry, self.telemetry_array)  # type: ignore[return-value]
+
+    @cached_property
+    def commands(self) -> list[p.Command]:
+        """The Commands answering them as message objects (made on first use)."""
+        return as_messages(p.Command, self.command_array)  # type: ignore[return-value]
+
     @property
     def samples(self) -> int:
         """Samples the session holds: Telemetry answered by a Command and logged as a state row."""
-        return min(len(self.telemetry), len(self.commands), len(self.log.topic("/twip/state")))
+        return min(len(self.telemetry_array), len(self.command_array), len(self.log.topic("/twip/state")))
 
     @property
     def end_note(self) -> str:
@@ -82,10 +99,15 @@ class Recording:
         return f"the log was cut short ({self.log.problem or 'no summary'}); it holds the session up to {end}"
 
 
-def telemetry_seconds(tels: list[p.Telemetry]) -> np.ndarray:
-    """Experiment time [s] of each Telemetry sample: what :class:`~twiplab.pipeline.DeviceClock` gives
-    sample by sample (the device time unwrapped, t = 0 at the first), for all at once."""
-    full = unwrap_time_us(np.fromiter((tel.time_us for tel in tels), dtype=np.int64, count=len(tels)))
+def telemetry_seconds(tels: list[p.Telemetry] | np.ndarray) -> np.ndarray:
+    """Experiment time [s] of each Telemetry sample (message objects, or a Telemetry array): what
+    :class:`~twiplab.pipeline.DeviceClock` gives sample by sample (the device time unwrapped, t = 0 at the
+    first), for all at once."""
+    if isinstance(tels, np.ndarray):
+        raw = tels["time_us"]
+    else:
+        raw = np.fromiter((tel.time_us for tel in tels), dtype=np.int64, count=len(tels))
+    full = unwrap_time_us(raw)
     return (full - full[0]) * 1e-6 if len(full) else np.zeros(0)
 
 
@@ -99,6 +121,8 @@ def experiment_of(log: Log, path: Path, overrides: list[str] | None = None) -> E
 def _decode(kind: str, chunks: Any) -> tuple[list[p.Decoded], dict[str, int]]:
     items: list[p.Decoded] = []
     if kind == "can":
+        from twiplab.link import split_can_raw  # here: the link layer imports every transport (python-can)
+
         reasm = p.can.CanReassembler()
         for data in chunks:
             for can_id, frame in split_can_raw(bytes(data)):
@@ -127,6 +151,7 @@ def _take_session(received: list[p.Message], rec: Recording) -> None:
     """What the daemon processed of the received messages (in stream order): everything after the first
     DeviceInfo answering its HostHello with handshake MATCH (see the package docstring)."""
     after_handshake = False
+    telemetry: list[p.Telemetry] = []
     for msg in received:
         if isinstance(msg, p.DeviceInfo):
             if rec.first_hash is None:
@@ -140,14 +165,15 @@ def _take_session(received: list[p.Message], rec: Recording) -> None:
         if not after_handshake:
             continue
         if isinstance(msg, p.Telemetry):
-            rec.telemetry.append(msg)
+            telemetry.append(msg)
         elif isinstance(msg, p.Event):
             rec.events.append((msg.time_us, msg.code, msg.detail))
+    rec.telemetry_array = message_array("Telemetry", telemetry)
 
 
 def _take_session_bulk(bulk: Any, rec: Recording) -> None:
-    """:func:`_take_session` on a bulk-decoded stream: by each frame's position in the stream, with one
-    message object per Telemetry taken (the others are few)."""
+    """:func:`_take_session` on a bulk-decoded stream: by each frame's position in the stream (the
+    Telemetry stay an array; the other messages are few)."""
     infos = bulk.messages("DeviceInfo")
     if not infos:
         return
@@ -166,8 +192,7 @@ def _take_session_bulk(bulk: Any, rec: Recording) -> None:
     tel = bulk.fields.get("Telemetry")
     if tel is not None:
         after = np.flatnonzero(bulk.position["Telemetry"] > start)
-        new = tuple.__new__
-        rec.telemetry = [new(p.Telemetry, row) for row in tel[after[0] :].tolist()] if len(after) else []
+        rec.telemetry_array = tel[after[0] :] if len(after) else tel[:0]
     events = bulk.messages("Event")
     for m, at in zip(events, bulk.position.get("Event", np.zeros(0, np.int64)).tolist(), strict=True):
         if at > start:
@@ -210,14 +235,12 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
         received, rec.rx_stats = _decode(link_kind, rx["data"])
         sent, _ = _decode(link_kind, tx["data"])
         _take_session([it.message for it in received], rec)
-        commands: list[p.Command] = [it.message for it in sent if isinstance(it.message, p.Command)]
+        commands = message_array("Command", [it.message for it in sent if isinstance(it.message, p.Command)])
     else:  # serial: the whole recorded stream at once, one numpy array per message
-        from twiplab.protocol.bulk import decode_stream_bulk
-
         rx_bulk = decode_stream_bulk(b"".join(rx["data"]))
         rec.rx_stats = rx_bulk.stats.as_dict()
         _take_session_bulk(rx_bulk, rec)
-        commands = decode_stream_bulk(b"".join(tx["data"])).messages("Command")  # type: ignore[assignment]
+        commands = decode_stream_bulk(b"".join(tx["data"])).fields.get("Command", message_array("Command"))
     if rec.info is None:
         if rec.first_hash is not None and rec.first_hash != p.PROTOCOL_HASH:
             raise ReplayError(
@@ -225,9 +248,9 @@ def _load_recording(path: Path, need_wire: bool) -> Recording:
                 f"0x{p.PROTOCOL_HASH:08x}: the session never armed"
             )
         raise ReplayError(f"{path}: no handshake answer (DeviceInfo with handshake MATCH) in /link/rx")
-    if commands:
-        rec.start_command = commands[0]
-        rec.commands = commands[1:]
+    if len(commands):
+        rec.start_command = as_messages(p.Command, commands[:1])[0]  # type: ignore[assignment]
+        rec.command_array = commands[1:]
     return rec
 
 
