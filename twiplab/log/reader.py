@@ -396,6 +396,50 @@ def _run_length(buf: bytes, pos: int, rs: int, length: int, cid: int) -> int:
     return done
 
 
+_ChannelRecord = tuple[int, str, str, dict[str, str]]  # (schema id, topic, message encoding, metadata)
+# a chunk's records: runs of Message records (channel id, offset, count, record size); Schema and Channel
+# records by id
+_SchemaRecord = tuple[str, str, bytes]  # (name, encoding, data)
+_ChunkRecords = tuple[list[tuple[int, int, int, int]], dict[int, _SchemaRecord], dict[int, _ChannelRecord]]
+
+
+def _walk_chunk(inner: bytes) -> _ChunkRecords:
+    """The records of a decompressed chunk: the runs of Message records (channel id, offset, count, record
+    size), and the Schema and Channel records (a later one of the same id replaces an earlier one). Raises
+    ValueError if a record is malformed."""
+    size = len(inner)
+    pos = 0
+    unpack = struct.unpack_from
+    runs: list[tuple[int, int, int, int]] = []
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    channels: dict[int, _ChannelRecord] = {}
+    while pos < size:
+        if pos + 9 > size:
+            raise ValueError("a record inside the chunk is cut")
+        op, length = unpack("<BQ", inner, pos)
+        rs = 9 + length
+        if pos + rs > size:
+            raise ValueError("a record inside the chunk runs past it")
+        if op == Opcode.MESSAGE:
+            if length < 22:
+                raise ValueError("message record too short")
+            (cid,) = unpack("<H", inner, pos + 9)
+            m = _run_length(inner, pos, rs, length, cid)
+            runs.append((cid, pos, m, rs))
+            pos += m * rs
+            continue
+        if op == Opcode.SCHEMA:
+            sid, schema = _schema(inner, pos + 9, pos + rs)
+            schemas[sid] = schema
+        elif op == Opcode.CHANNEL:
+            cid, sid, topic, enc, meta = _channel(inner, pos + 9, pos + rs)
+            channels[cid] = (sid, topic, enc, meta)
+        elif op not in _TOP_LEVEL:
+            raise ValueError(f"unknown record opcode 0x{op:02x} inside the chunk")
+        pos += rs
+    return runs, schemas, channels
+
+
 def _fixed_values(codec: RecordCodec, records: np.ndarray) -> np.ndarray | None:
     """The field values of fixed-layout records (rows of whole Message records) as a structured view of
     them, or None if any row is not in the codec's layout (its size, or a tag byte, differs)."""
@@ -428,8 +472,15 @@ def _tag_positions(codec: RecordCodec) -> tuple[np.ndarray, np.ndarray]:
 class _Scan:
     """Everything read from one file; records of a chunk are committed only when the whole chunk is sound."""
 
-    def __init__(self, want: set[str] | None, to_columns: bool = False) -> None:
+    def __init__(self, want: set[str] | None, to_columns: bool = False, defer: bool = False) -> None:
         self.to_columns = to_columns  # split fixed-layout records into columns as chunks are read
+        # chunks holding only channels not asked for, not decompressed (see :meth:`deferred_sound`):
+        # (chunk header, messages per channel as its message indexes list them)
+        self.defer = defer and want is not None
+        self.deferred: list[tuple[_ChunkHeader, dict[int, int]]] = []
+        self.doubt = False  # something a deferred chunk might have defined was missing when needed
+        self.data_sound = False  # the data section's CRC is present and matches
+        self.summary_added = False  # the summary names a schema or channel the data section did not
         self.schemas: dict[int, tuple[str, str, bytes]] = {}
         self.channel_records: dict[int, tuple[int, str, str, dict[str, str]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -452,6 +503,8 @@ class _Scan:
         if e - s < 22:
             raise ValueError("message record too short")
         cid, seq, lt = struct.unpack_from("<HIQ", data, s)
+        if self.deferred and cid not in self.channel_records:
+            self.doubt = True
         p = self.parts.setdefault(cid, _Parts())
         self.flush(p, cid)
         p.order.append((False, len(p.raw)))
@@ -459,41 +512,14 @@ class _Scan:
 
     def chunk(self, inner: bytes) -> None:
         """Walk one decompressed chunk (raises ValueError if any record is malformed: nothing committed)."""
-        size = len(inner)
-        pos = 0
-        unpack = struct.unpack_from
-        runs: list[tuple[int, int, int, int]] = []  # (cid, offset, n, record size)
-        schemas: dict[int, tuple[str, str, bytes]] = {}
-        channels: dict[int, tuple[int, str, str, dict[str, str]]] = {}
-        while pos < size:
-            if pos + 9 > size:
-                raise ValueError("a record inside the chunk is cut")
-            op, length = unpack("<BQ", inner, pos)
-            rs = 9 + length
-            if pos + rs > size:
-                raise ValueError("a record inside the chunk runs past it")
-            if op == Opcode.MESSAGE:
-                if length < 22:
-                    raise ValueError("message record too short")
-                (cid,) = unpack("<H", inner, pos + 9)
-                m = _run_length(inner, pos, rs, length, cid)
-                runs.append((cid, pos, m, rs))
-                pos += m * rs
-                continue
-            if op == Opcode.SCHEMA:
-                sid, schema = _schema(inner, pos + 9, pos + rs)
-                schemas[sid] = schema
-            elif op == Opcode.CHANNEL:
-                cid, sid, topic, enc, meta = _channel(inner, pos + 9, pos + rs)
-                channels[cid] = (sid, topic, enc, meta)
-            elif op not in _TOP_LEVEL:
-                raise ValueError(f"unknown record opcode 0x{op:02x} inside the chunk")
-            pos += rs
+        runs, schemas, channels = _walk_chunk(inner)
         self.schemas.update(schemas)
         for cid, ch in channels.items():
             self.channel_records.setdefault(cid, ch)
         for cid, off, n, rs in runs:
             known = self.channel_records.get(cid)
+            if known is None and self.deferred:
+                self.doubt = True
             if self.want is not None and known is not None and known[1] not in self.want:
                 self.skipped += n  # a topic not asked for: counted only
                 continue
@@ -508,6 +534,35 @@ class _Scan:
                 p.order.append((True, len(p.blocks)))
                 p.blocks.append(_Block(records=run.copy()))
         self.chunks += 1
+
+    def deferrable(self, index: dict[int, int]) -> bool:
+        """Whether a chunk can be left compressed: its message indexes name only known channels, none of a
+        topic asked for (counted from the index; checked at the end, :meth:`deferred_sound`)."""
+        if not self.defer or not index:
+            return False
+        want, known = self.want, self.channel_records
+        assert want is not None
+        return all(cid in known and known[cid][1] not in want for cid in index)
+
+    def deferred_sound(self, data: _Data, dctx: zstandard.ZstdDecompressor) -> bool:
+        """Whether the chunks left compressed hold what their indexes say and nothing else a reader keeps
+        (no Schema or Channel record, no damage): then the scan is what reading every chunk gives. Taken as
+        proven when the file is complete, its data section's CRC matches, nothing was damaged or missing
+        and the summary names no schema or channel the data section did not (MCAP identifies a schema and
+        a channel by its id: a chunk cannot redefine one); else each is decompressed and checked."""
+        if self.complete and self.data_sound and not (self.damage or self.doubt or self.summary_added):
+            return True
+        for h, listed in self.deferred:
+            try:
+                runs, schemas, channels = _walk_chunk(_decompress(data, h, dctx))
+            except (ValueError, zstandard.ZstdError, RuntimeError, MemoryError):
+                return False
+            held: dict[int, int] = {}
+            for cid, _, n, _ in runs:
+                held[cid] = held.get(cid, 0) + n
+            if schemas or channels or held != {cid: n for cid, n in listed.items() if n}:
+                return False
+        return True
 
     def _codec(self, cid: int) -> RecordCodec | None:
         """The fixed-layout record channel ``cid`` holds, when its records are split into columns as read."""
@@ -597,6 +652,21 @@ def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     return True
 
 
+def _message_indexes(data: _Data, pos: int) -> dict[int, int]:
+    """Messages per channel as the MessageIndex records that follow a chunk (from ``pos``) list them, read
+    up to the first record that is not a sound MessageIndex: only a claim (see :meth:`_Scan.deferrable`)."""
+    n = len(data)
+    out: dict[int, int] = {}
+    unpack = struct.unpack_from
+    while pos + 15 <= n:
+        op, length, cid, size = unpack("<BQHI", data, pos)
+        if op != Opcode.MESSAGE_INDEX or size % 16 or length != 6 + size or pos + 9 + length > n:
+            break
+        out[cid] = out.get(cid, 0) + size // 16
+        pos += 9 + length
+    return out
+
+
 def _resync(data: _Data, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
     """The offset of the next sound chunk, metadata or DataEnd record after ``start`` (None: none)."""
     find = data.find
@@ -672,10 +742,15 @@ def _claimed_counts(data: _Data) -> dict[int, int]:
     return {}
 
 
-def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _Scan:
+def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False, defer: bool = True) -> _Scan:
     """Walk the file. ``to_columns``: split fixed-layout records into columns as each chunk is read (what
-    :func:`read_log` wants: the decompressed chunks are not kept), else keep every record whole."""
-    sc = _Scan(want, to_columns)
+    :func:`read_log` wants: the decompressed chunks are not kept), else keep every record whole.
+
+    ``defer``: a chunk whose message indexes name only channels not in ``want`` is not decompressed (a
+    log that puts topics into chunks of their own is read at the cost of the topics asked for); if the
+    file does not prove that such chunks hold nothing else (:meth:`_Scan.deferred_sound`), it is read
+    again with every chunk decompressed, so the result is the same either way."""
+    sc = _Scan(want, to_columns, defer)
     if to_columns:
         sc.expected = _claimed_counts(data)
     dctx = zstandard.ZstdDecompressor()
@@ -706,10 +781,16 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _S
                 if op == Opcode.CHUNK:
                     h = _chunk_header(data, s, e)
                     sc.seen += 1
-                    try:
-                        sc.chunk(_decompress(data, h, dctx))
-                    except (ValueError, zstandard.ZstdError, RuntimeError, MemoryError) as exc:
-                        sc.damage.append(Damage(pos, e, f"chunk {sc.seen} damaged, skipped: {exc}"))
+                    index = _message_indexes(data, e)
+                    if sc.deferrable(index):
+                        sc.deferred.append((h, index))
+                        sc.skipped += sum(index.values())
+                        sc.chunks += 1
+                    else:
+                        try:
+                            sc.chunk(_decompress(data, h, dctx))
+                        except (ValueError, zstandard.ZstdError, RuntimeError, MemoryError) as exc:
+                            sc.damage.append(Damage(pos, e, f"chunk {sc.seen} damaged, skipped: {exc}"))
                 elif op == Opcode.MESSAGE:
                     sc.message(data, s, e)
                 elif op == Opcode.METADATA:
@@ -737,6 +818,7 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _S
                     if length != 4:  # its one field (a damaged length here would end the scan early)
                         raise ValueError(f"a DataEnd record of {length} bytes (4 expected)")
                     (crc,) = struct.unpack_from("<I", data, s)
+                    sc.data_sound = bool(crc) and data_crc.to(pos) == crc
                     if crc and data_crc.to(pos) != crc and not sc.damage:
                         what = "data section CRC mismatch: altered outside the chunks (metadata?)"
                         sc.damage.append(Damage(0, pos, what))
@@ -771,6 +853,8 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False) -> _S
     else:
         sc.problem = f"no footer: the file ends at byte {n} without a summary (cut short?)"
     del end_read
+    if sc.deferred and not sc.deferred_sound(data, dctx):
+        return _scan(data, want, to_columns=to_columns, defer=False)
     sc.finish()
     return sc
 
@@ -802,9 +886,11 @@ def _read_summary(data: _Data, start: int, sc: _Scan) -> None:
         try:
             if op == Opcode.SCHEMA:
                 sid, schema = _schema(data, s, e)
+                sc.summary_added |= sid not in sc.schemas
                 sc.schemas.setdefault(sid, schema)
             elif op == Opcode.CHANNEL:
                 cid, sid, topic, enc, meta = _channel(data, s, e)
+                sc.summary_added |= cid not in sc.channel_records
                 sc.channel_records.setdefault(cid, (sid, topic, enc, meta))
             elif op == Opcode.STATISTICS and length >= 8:
                 (sc.claimed_messages,) = struct.unpack_from("<Q", data, s)
@@ -1035,10 +1121,21 @@ def _known_protobuf_columns(
             got = _varints(buf, p, end[here])
             if got is None or np.any(got[1] + got[0].astype(np.int64) > end[here]):
                 return None
-            starts, stops = got[1].tolist(), (got[1] + got[0].astype(np.int64)).tolist()
-            items: list[Any] = [data[a:b] for a, b in zip(starts, stops, strict=True)]
-            if f.type == "string":
-                try:  # the same few texts again and again (e.g. the transport): each decoded once
+            sizes = got[0].astype(np.int64)
+            stop_at = got[1] + sizes
+            items: list[Any] | None = None
+            if f.type == "string" and len(here) and _all_equal(buf, got[1], sizes):
+                # one text in every message (e.g. the transport): decoded once
+                try:
+                    text = data[int(got[1][0]) : int(stop_at[0])].decode("utf-8")
+                except UnicodeDecodeError:
+                    return None
+                items = [text] * len(here)
+            if items is None:
+                starts, stops = got[1].tolist(), stop_at.tolist()
+                items = [data[a:b] for a, b in zip(starts, stops, strict=True)]
+            if f.type == "string" and (not len(items) or not isinstance(items[0], str)):
+                try:  # the same few texts again and again: each decoded once
                     texts = {raw: raw.decode("utf-8") for raw in set(items)}
                 except UnicodeDecodeError:
                     return None
@@ -1050,11 +1147,20 @@ def _known_protobuf_columns(
                 items = full
             col = np.empty(m, dtype=object)
             col[:] = items
-            pos[here] = np.asarray(stops, dtype=np.int64)
+            pos[here] = stop_at
         cols[f.name] = col
     if not np.array_equal(pos, end):  # a field out of order, repeated or unknown: the runtime decides
         return None
     return cols, np.arange(m, dtype=np.int64), None
+
+
+def _all_equal(buf: np.ndarray, starts: np.ndarray, sizes: np.ndarray) -> bool:
+    """Whether the byte strings at ``starts`` (of ``sizes``) in ``buf`` are all the same (short) string."""
+    size = int(sizes[0])
+    if size > 64 or np.any(sizes != size):
+        return False
+    rows = buf[starts.astype(np.int64)[:, None] + np.arange(size)]
+    return bool(np.all(rows == rows[:1]))
 
 
 def _flatten(obj: object, prefix: str, out: dict[str, object]) -> None:
