@@ -105,9 +105,9 @@ def _step_columns(steps: list[Step]) -> tuple[np.ndarray, np.ndarray, np.ndarray
     n = len(steps)
     if not n:
         return np.zeros((0, 4)), np.zeros(0), np.zeros((0, 2), dtype=np.int64)
-    xs, _, _, u, *_ = zip(*steps, strict=True)
+    xs, _, _, u_applied, *_ = zip(*steps, strict=True)
     x = np.fromiter(chain.from_iterable(xs), dtype=float, count=4 * n).reshape(n, 4)
-    duty_bp = Step.duty_bp.fget
+    duty_bp = Step.duty_bp.fget  # the Command's duty fields by the daemon's own rule
     assert duty_bp is not None
     duty = np.fromiter(chain.from_iterable(map(duty_bp, steps)), dtype=np.int64, count=2 * n).reshape(n, 2)
-    return x, np.array(u, dtype=float), duty
+    return x, np.array(u_applied, dtype=float), duty
