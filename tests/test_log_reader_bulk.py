@@ -88,3 +88,16 @@ def test_fixed_layout_records_across_many_chunks_read_back_as_written(tmp_path):
     assert len(log.topic("/link/rx")) == n // 1000
     only = read_log(path, ["/link/rx"])  # a topic asked for: the others are not kept, nothing is damaged
     assert set(only.topics) == {"/link/rx"} and only.what_is_wrong() is None and only.complete
+
+
+def test_a_text_field_read_in_bulk_holds_each_message_s_own_text(tmp_path):
+    """One text in every message, none (protobuf leaves an empty text out), or texts of one length that
+    differ: each message reads back with its own."""
+    for texts in (["serial"] * 300, [""] * 300, ["can", "abc", "can", "cañ"] * 75, ["x"] * 299 + ["y"]):
+        path = tmp_path / "texts.mcap"
+        with LogWriter(path, epoch_ns=0) as w:
+            for k, text in enumerate(texts):
+                w.write(LINK_RX, k * 1_000_000, (k * 1e-3, k, text, bytes([k % 256])))
+        td = read_log(path).topic("/link/rx")
+        assert td["transport"].tolist() == texts
+        assert td["data"].tolist() == [bytes([k % 256]) for k in range(len(texts))]

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from tests.test_protocol_fuzz import _frame, sent_frames
 from twiplab import protocol
 from twiplab.protocol import StreamDecoder, Telemetry, encode_frame
-from twiplab.protocol.bulk import decode_stream_bulk, message_dtype
+from twiplab.protocol.bulk import as_messages, decode_stream_bulk, message_array, message_dtype
 
 ROOT = Path(__file__).resolve().parents[1]
 VECTORS = json.loads((ROOT / "protocols/vectors/vectors.json").read_text())
@@ -101,3 +101,22 @@ def test_the_arrays_hold_the_raw_values_in_stream_order() -> None:
 def test_an_empty_stream_and_one_without_delimiter() -> None:
     for data in (b"", b"\x00\x00", b"\x05\x01\x02", bytes(range(1, 200))):
         _same_as_the_stream_decoder(data)
+
+
+@FAST
+@given(sent_frames)
+def test_arrays_of_raw_values_give_back_the_message_objects(
+    frames: list[tuple[protocol.Message, int]],
+) -> None:
+    """What replay keeps instead of message objects: per message, an array of the raw values
+    (``message_array``), and the objects again from it (``as_messages``), equal in value and type."""
+    stream = b"".join(encode_frame(m, s) for m, s in frames)
+    bulk = decode_stream_bulk(stream)
+    for info in protocol.MESSAGE_INFOS:
+        sent = [m for m, _ in frames if type(m) is info.message_class]
+        array = message_array(info.name, sent)
+        assert array.dtype == message_dtype(info) and len(array) == len(sent)
+        again = as_messages(info.message_class, array)
+        assert again == sent
+        assert [type(v) for m in again for v in m] == [type(v) for m in sent for v in m]
+        assert as_messages(info.message_class, bulk.fields.get(info.name, array[:0])) == sent
