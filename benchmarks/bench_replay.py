@@ -11,7 +11,9 @@ machine load affects both alike):
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
-* as the CLI does it: ``twiplab replay LOG --mode controller|plant`` in a fresh interpreter.
+* as the CLI does it: ``twiplab replay LOG --mode controller|plant`` in a fresh interpreter, as a user's
+  install runs it: with its compiled bytecode cached (here in ``--workdir``, whatever
+  ``PYTHONDONTWRITEBYTECODE`` says; one warm-up run first), best of ``--repeat``.
 
     python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR]
 """
@@ -101,8 +103,11 @@ def main() -> int:
         subprocess.run(cmd, check=True, capture_output=True)
     trees = {"after": ROOT, **({"before": args.before.resolve()} if args.before else {})}
 
-    def run(tree: Path, *cmd: str) -> subprocess.CompletedProcess:
+    def run(tree: Path, *cmd: str, cached: bool = False) -> subprocess.CompletedProcess:
         env = {**os.environ, "PYTHONPATH": str(tree)}  # cwd = the work dir: no tree comes from ''
+        if cached:  # bytecode compiled once, kept outside the source trees
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
         return subprocess.run([sys.executable, *cmd], cwd=work, env=env, check=True, capture_output=True,
                               text=True)  # fmt: skip
 
@@ -112,8 +117,9 @@ def main() -> int:
         out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
-            t_cli, _ = best(lambda t=tree, m=mode: run(t, "-m", "twiplab", "replay", str(log), "--mode", m,
-                                                       "--json"), 1)  # fmt: skip
+            cmd = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
+            run(tree, *cmd, cached=True)  # warm-up: the bytecode cache
+            t_cli, _ = best(lambda t=tree, c=cmd: run(t, *c, cached=True), args.repeat)
             cli[name][mode] = t_cli
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
     for name, ph in phases.items():
@@ -156,6 +162,10 @@ def main() -> int:
         ctl_a, ctl_b = a["controller"] + a["read"], b["controller"] + b["read"]
         dur = a["duration_s"]
         print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
+        for mode in ("controller", "plant"):
+            before, after = cli["before"][mode], cli["after"][mode]
+            gain = f"{before:.3f} -> {after:.3f} s ({before / after:.2f}x faster)"
+            print(f"before -> after, CLI --mode {mode}: {gain}")
         ca, cb = a["cpu"], b["cpu"]
         for what, keys in (("read", ("read",)), ("controller incl. read", ("controller", "read"))):
             before, after = sum(cb[k] for k in keys), sum(ca[k] for k in keys)
