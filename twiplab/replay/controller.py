@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from itertools import chain
-from typing import Any
+from operator import attrgetter
+from typing import Any, cast
 
 import numpy as np
 
@@ -76,7 +77,8 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
     tel = rec.telemetry_array[:n]
     t = telemetry_seconds(tel)
     # the daemon's loop, without its I/O: one pipeline step per recorded Telemetry
-    steps = list(map(pipe.step, t.tolist(), as_messages(p.Telemetry, tel)))
+    tels = cast(list[p.Telemetry], as_messages(p.Telemetry, tel))
+    steps = list(map(pipe.step, t.tolist(), tels))
     x, u, duty = _step_columns(steps)
     modes = np.full(n, mode, dtype=np.int64)
     # the daemon's upright check: DISARMED Commands for the first samples (logs before it had none)
@@ -107,7 +109,6 @@ def _step_columns(steps: list[Step]) -> tuple[np.ndarray, np.ndarray, np.ndarray
         return np.zeros((0, 4)), np.zeros(0), np.zeros((0, 2), dtype=np.int64)
     xs, _, _, u_applied, *_ = zip(*steps, strict=True)
     x = np.fromiter(chain.from_iterable(xs), dtype=float, count=4 * n).reshape(n, 4)
-    duty_bp = Step.duty_bp.fget  # the Command's duty fields by the daemon's own rule
-    assert duty_bp is not None
-    duty = np.fromiter(chain.from_iterable(map(duty_bp, steps)), dtype=np.int64, count=2 * n).reshape(n, 2)
+    duty_bp = map(attrgetter("duty_bp"), steps)  # the Command's duty fields by the daemon's own rule
+    duty = np.fromiter(chain.from_iterable(duty_bp), dtype=np.int64, count=2 * n).reshape(n, 2)
     return x, np.array(u_applied, dtype=float), duty
