@@ -6,7 +6,8 @@ stack in lockstep; kept in ``--workdir`` between runs). Each phase is timed best
 process of its own per source tree (this one, and with ``--before DIR`` another, alternated, so a change of
 machine load affects both alike):
 
-* read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame);
+* read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame),
+  of what controller mode reads (``need_truth=False`` where the tree has it) and of what plant mode reads;
 * controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare);
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
@@ -51,12 +52,20 @@ def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
 
 def measure(log: Path, repeat: int) -> dict[str, float]:
     """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
+    import inspect
+
     from twiplab import replay as r
     from twiplab.pipeline import ControlPipeline, DeviceClock
 
-    t_read, rec = best(lambda: r.load_recording(log), repeat, "read")
+    # what the CLI's controller mode reads (trees before need_truth read the same for both modes)
+    controller_only = "need_truth" in inspect.signature(r.load_recording).parameters
+    kw = {"need_truth": False} if controller_only else {}
+    t_read, rec_ctl = best(lambda: r.load_recording(log, **kw), repeat, "read")
+    t_read_plant, rec = best(lambda: r.load_recording(log), repeat, "read_plant") if controller_only else (
+        t_read, rec_ctl)  # fmt: skip
+    CPU.setdefault("read_plant", CPU["read"])
     n = rec.samples
-    t_ctl, res = best(lambda: r.replay_controller(rec), repeat, "controller")
+    t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
 
     def controller_alone() -> None:
@@ -73,6 +82,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
         "samples": n,
         "duration_s": n / rec.info.telemetry_rate_Hz,
         "read": t_read,
+        "read_plant": t_read_plant,
         "controller": t_ctl,
         "controller_alone": t_alone,
         "plant_free": t_free,
@@ -135,7 +145,8 @@ def main() -> int:
             print(f"  {what:<48} {secs:7.3f} s {rate}{goal}")
 
         print(f"{name} ({trees[name]}):")
-        row("read + re-decode (load_recording)", ph["read"])
+        row("read + re-decode (load_recording, controller)", ph["read"])
+        row("read + re-decode (load_recording, plant)", ph["read_plant"])
         row("controller (replay_controller)", ph["controller"])
         row("controller incl. read", ph["controller"] + ph["read"], 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
@@ -143,12 +154,12 @@ def main() -> int:
         print(f"  controller incl. read / the controller alone: {ratio:.2f}")
         row("plant, free run (replay_plant)", ph["plant_free"])
         row("plant, re-anchored every 0.1 s", ph["plant_anchored"])
-        row("plant incl. read", ph["plant_anchored"] + ph["read"], 20)
+        row("plant incl. read", ph["plant_anchored"] + ph["read_plant"], 20)
         cpu = ph["cpu"]
         print(f"  CPU time of the same phases (best of {args.repeat}; less affected by a busy machine):")
         row("  controller incl. read (CPU)", cpu["controller"] + cpu["read"], 100)
         row("  peer: the controller alone (CPU)", cpu["controller_alone"])
-        row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read"], 20)
+        row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read_plant"], 20)
         for mode, secs in cli[name].items():
             row(f"CLI: twiplab replay --mode {mode} (fresh process)", secs)
     if "before" in phases:

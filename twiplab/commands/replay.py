@@ -194,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
         else:
             _print_closed_loop(res)
         return 0
-    rec = r.load_recording(args.log)
+    rec = r.load_recording(args.log, need_truth=args.mode == "plant")
     if args.mode == "controller":
         res = r.replay_controller(rec, args.overrides)
         if args.json:

@@ -29,9 +29,9 @@ _WIRE_TOPICS = (
     "/twip/state",
     "/twip/actuator",
     "/twip/event",
-    "/sim/truth",
     "/wire/host_hello",
 )
+_TRUTH_TOPIC = "/sim/truth"  # the simulated plant's true state: plant mode compares with it
 
 
 @contextmanager
@@ -199,18 +199,22 @@ def _take_session_bulk(bulk: Any, rec: Recording) -> None:
             rec.events.append((m.time_us, m.code, m.detail))
 
 
-def load_recording(path: str | Path, *, need_wire: bool = True) -> Recording:
-    """Read a log and re-decode its raw frames. Raises :class:`ReplayError` (one line) if it cannot."""
+def load_recording(path: str | Path, *, need_wire: bool = True, need_truth: bool = True) -> Recording:
+    """Read a log and re-decode its raw frames. Raises :class:`ReplayError` (one line) if it cannot.
+
+    Only the topics replay uses are read (``need_wire=False``: every topic, no re-decoding);
+    ``need_truth=False``: not the simulated plant's true state either (controller mode does not use it)."""
     with gc_paused():
-        return _load_recording(Path(path), need_wire)
+        return _load_recording(Path(path), need_wire, need_truth)
 
 
-def _load_recording(path: Path, need_wire: bool) -> Recording:
+def _load_recording(path: Path, need_wire: bool, need_truth: bool = True) -> Recording:
     if not path.exists():
         raise ReplayError(f"{path}: no such file")
     if path.is_dir():
         raise ReplayError(f"{path}: is a directory, expected an MCAP log")
-    log = read_log(path, _WIRE_TOPICS if need_wire else None, need_messages=False)
+    topics = (*_WIRE_TOPICS, *((_TRUTH_TOPIC,) if need_truth else ())) if need_wire else None
+    log = read_log(path, topics, need_messages=False)
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
     exp = experiment_of(log, path)
     rec = Recording(path=path, log=log, experiment=exp, kind=kind)
