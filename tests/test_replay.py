@@ -55,6 +55,22 @@ def test_faulted_recordings_hold_their_faults():
     assert int(p.EventCode.WATCHDOG_TRIP) in codes
 
 
+def test_controller_mode_reads_only_what_it_uses_and_replays_the_same():
+    """Without the simulated plant's truth (controller mode does not compare with it): the same replay,
+    the same processed Telemetry and Commands as the message objects the stream decoder gives."""
+    full = r.load_recording(NOMINAL)
+    rec = r.load_recording(NOMINAL, need_truth=False)
+    assert "/sim/truth" in full.log.topics and "/sim/truth" not in rec.log.topics
+    assert r.replay_controller(rec).to_json() == r.replay_controller(full).to_json()
+    assert r.replay_controller(rec).exact
+    received = p.StreamDecoder().feed(b"".join(full.log.topic("/link/rx")["data"]))
+    tels = [d.message for d in received if isinstance(d.message, p.Telemetry)]
+    assert rec.telemetry == tels[len(tels) - len(rec.telemetry) :] and len(rec.telemetry) >= rec.samples
+    sent = p.StreamDecoder().feed(b"".join(full.log.topic("/link/tx")["data"]))
+    cmds = [d.message for d in sent if isinstance(d.message, p.Command)]
+    assert [rec.start_command, *rec.commands] == cmds
+
+
 def test_a_changed_controller_is_caught_at_the_first_sample_it_changes():
     rec = r.load_recording(NOMINAL)
     res = r.replay_controller(rec, ["controller.rho=3.0"])
