@@ -150,19 +150,18 @@ def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -
     start, end = starts[candidate], ends[candidate]
 
     # COBS: every code byte after the first stands for a zero; follow all chains at once.
+    # (the code position, the frame's end and which candidate, for the chains still going)
     frames = wire.copy()
-    position = start.copy()
-    active = np.arange(len(candidate))
     valid = np.ones(len(candidate), dtype=bool)
-    while len(active):
-        here = position[active]
+    here, stop, which = start, end, np.arange(len(candidate))
+    while len(here):
         nxt = here + wire[here]
-        stop = end[active]
-        valid[active[nxt > stop]] = False
+        over = nxt > stop
+        if over.any():
+            valid[which[over]] = False
         going = nxt < stop
-        frames[nxt[going]] = 0
-        active = active[going]
-        position[active] = nxt[going]
+        here, stop, which = nxt[going], stop[going], which[going]
+        frames[here] = 0
     reject("framing_errors", lengths[candidate[~valid]])
     start, end = start[valid], end[valid]
     ids = frames[start + 2]
