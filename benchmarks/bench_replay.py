@@ -123,14 +123,25 @@ def main() -> int:
 
     phases: dict[str, dict[str, float]] = {}
     cli: dict[str, dict[str, float]] = {name: {} for name in trees}
+    cli_cpu: dict[str, dict[str, float]] = {name: {} for name in trees}  # the child's user + system time
+
+    def child_cpu() -> float:
+        t = os.times()
+        return t.children_user + t.children_system
+
     for name, tree in reversed(trees.items()) if args.before else trees.items():
         out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
             cmd = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
             run(tree, *cmd, cached=True)  # warm-up: the bytecode cache
-            t_cli, _ = best(lambda t=tree, c=cmd: run(t, *c, cached=True), args.repeat)
-            cli[name][mode] = t_cli
+            times, cpus = [], []
+            for _ in range(args.repeat):
+                t0, c0 = time.perf_counter(), child_cpu()
+                run(tree, *cmd, cached=True)
+                times.append(time.perf_counter() - t0)
+                cpus.append(child_cpu() - c0)
+            cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
     for name, ph in phases.items():
         n, dur = ph["samples"], ph["duration_s"]
@@ -162,6 +173,7 @@ def main() -> int:
         row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read_plant"], 20)
         for mode, secs in cli[name].items():
             row(f"CLI: twiplab replay --mode {mode} (fresh process)", secs)
+            row(f"  CLI --mode {mode}: its CPU time", cli_cpu[name][mode])
     if "before" in phases:
         a, b = phases["after"], phases["before"]
         for what, key in (
@@ -177,6 +189,8 @@ def main() -> int:
             before, after = cli["before"][mode], cli["after"][mode]
             gain = f"{before:.3f} -> {after:.3f} s ({before / after:.2f}x faster)"
             print(f"before -> after, CLI --mode {mode}: {gain}")
+            before, after = cli_cpu["before"][mode], cli_cpu["after"][mode]
+            print(f"before -> after, CPU of CLI --mode {mode}: {before:.3f} -> {after:.3f} s")
         ca, cb = a["cpu"], b["cpu"]
         for what, keys in (("read", ("read",)), ("controller incl. read", ("controller", "read"))):
             before, after = sum(cb[k] for k in keys), sum(ca[k] for k in keys)
