@@ -234,8 +234,12 @@ class _CsvOut:
         import pyarrow.csv as pacsv
 
         options = pacsv.WriteOptions(include_header=False, quoting_style="needed")
-        if buf is not None:
-            pacsv.write_csv(table, buf, write_options=options)
+        if buf is not None:  # formatted into Arrow's own buffer (no interpreter lock), written in one call
+            import pyarrow as pa
+
+            sink = pa.BufferOutputStream()
+            pacsv.write_csv(table, sink, write_options=options)
+            buf.write(memoryview(sink.getvalue()))
             buf.flush()
         else:
             import io
