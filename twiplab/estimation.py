@@ -86,6 +86,7 @@ Quaternion = tuple[float, float, float, float]
 Vector3 = tuple[float, float, float]
 State = tuple[float, float, float, float]
 
+_GAIN_CACHE_SIZE = 64  # step lengths whose observer gains are kept (a lost frame is another dt)
 _SMALL_ANGLE = 1e-4  # below this half-rotation (rad) sin(a)/a, cos(a) use their Taylor series
 
 
@@ -235,14 +236,34 @@ class MahonyFilter:
         An all-zero accelerometer (or magnetometer) reading contributes no correction. ``dt <= 0`` leaves
         the state unchanged.
         """
+        gx, gy, gz = gyro_rad_s
+        ax, ay, az = accel
+        if mag is None:
+            return self.update_components(gx, gy, gz, ax, ay, az, 0.0, 0.0, 0.0, dt)
+        mx, my, mz = mag
+        return self.update_components(gx, gy, gz, ax, ay, az, mx, my, mz, dt)
+
+    def update_components(
+        self,
+        gx: float,
+        gy: float,
+        gz: float,
+        ax: float,
+        ay: float,
+        az: float,
+        mx: float,
+        my: float,
+        mz: float,
+        dt: float,
+    ) -> Quaternion:
+        """:meth:`update` with each vector as its three components (the 1 kHz path: no tuples); no
+        magnetometer is an all-zero one."""
         if not self._initialised:
-            self.initialise(accel, mag)
+            self.initialise((ax, ay, az), (mx, my, mz))
             return self._q
         if not dt > 0.0:
             return self._q
         q0, q1, q2, q3 = self._q
-        gx, gy, gz = gyro_rad_s
-        ax, ay, az = accel
         # world up axis in body coordinates: third row of R(q)
         vx = 2.0 * (q1 * q3 - q0 * q2)
         vy = 2.0 * (q0 * q1 + q2 * q3)
@@ -258,8 +279,7 @@ class MahonyFilter:
             ez = ax * vy - ay * vx
         else:
             ex = ey = ez = 0.0
-        if mag is not None and self.use_magnetometer:
-            mx, my, mz = mag
+        if self.use_magnetometer:
             norm2 = mx * mx + my * my + mz * mz
             if norm2 > 0.0:
                 inv = 1.0 / math.sqrt(norm2)
@@ -301,11 +321,13 @@ class MahonyFilter:
             self._bx = bx
             self._by = by
             self._bz = bz
+        else:
+            bx, by, bz = self._bx, self._by, self._bz
         kp = self.kp
         half_dt = 0.5 * dt
-        hx = (gx - self._bx + kp * ex) * half_dt
-        hy = (gy - self._by + kp * ey) * half_dt
-        hz = (gz - self._bz + kp * ez) * half_dt
+        hx = (gx - bx + kp * ex) * half_dt
+        hy = (gy - by + kp * ey) * half_dt
+        hz = (gz - bz + kp * ez) * half_dt
         angle2 = hx * hx + hy * hy + hz * hz
         if angle2 < _SMALL_ANGLE * _SMALL_ANGLE:
             c = 1.0 - 0.5 * angle2
@@ -340,6 +362,7 @@ class AngleTrackingObserver:
         "_angle",
         "_beta_over_dt",
         "_dt",
+        "_gains_by_dt",
         "_initialised",
         "_rate",
         "bandwidth_hz",
@@ -361,6 +384,8 @@ class AngleTrackingObserver:
         self._dt = math.nan
         self._alpha = 0.0
         self._beta_over_dt = 0.0
+        # (α, β/dt) per step length seen: a device clock in µs gives a handful of distinct float dt
+        self._gains_by_dt: dict[float, tuple[float, float]] = {}
 
     @property
     def natural_frequency_rad_s(self) -> float:
@@ -419,9 +444,14 @@ class AngleTrackingObserver:
         if not dt_s > 0.0:
             return self._angle, self._rate
         if dt_s != self._dt:
-            alpha, beta = self.gains(dt_s)
-            self._alpha = alpha
-            self._beta_over_dt = beta / dt_s
+            cached = self._gains_by_dt.get(dt_s)
+            if cached is None:
+                alpha, beta = self.gains(dt_s)
+                cached = (alpha, beta / dt_s)
+                if len(self._gains_by_dt) >= _GAIN_CACHE_SIZE:
+                    self._gains_by_dt.clear()
+                self._gains_by_dt[dt_s] = cached
+            self._alpha, self._beta_over_dt = cached
             self._dt = dt_s
         predicted = self._angle + self._rate * dt_s
         residual = measured_angle_rad - predicted
@@ -461,7 +491,9 @@ class StateEstimator:
         "_enc_left_raw",
         "_enc_right",
         "_enc_right_raw",
-        "_gyro_prev",
+        "_gyro_prev_x",
+        "_gyro_prev_y",
+        "_gyro_prev_z",
         "_gyro_scale",
         "_imu_height",
         "_mag_scale",
@@ -532,7 +564,7 @@ class StateEstimator:
         self._enc_right_raw = 0
         self._enc_left = 0
         self._enc_right = 0
-        self._gyro_prev: Vector3 = (0.0, 0.0, 0.0)
+        self._gyro_prev_x = self._gyro_prev_y = self._gyro_prev_z = 0.0  # rad/s, the previous sample
         self._state: State = (0.0, 0.0, 0.0, 0.0)
         self._wheel_rate_lp = 0.0
         self._pitch_rate_lp = 0.0
@@ -588,22 +620,36 @@ class StateEstimator:
         mag_counts: Sequence[int] | None = None,
     ) -> State:
         """One sample of raw counts at device time ``t_s`` (s) → ``(Ψ_W, Ψ̇_W, θ_p, θ̇_p)``."""
+        if mag_counts is None:
+            return self.update_counts(t_s, enc_left, enc_right, (*gyro_counts, *accel_counts, 0, 0, 0))
+        return self.update_counts(t_s, enc_left, enc_right, (*gyro_counts, *accel_counts, *mag_counts))
+
+    def update_counts(self, t_s: float, enc_left: int, enc_right: int, imu_counts: Sequence[int]) -> State:
+        """:meth:`update` with the IMU's nine counts in one sequence — gyro x, y, z, accelerometer x, y, z,
+        magnetometer x, y, z (as a Telemetry orders them) — the 1 kHz path, no tuple per vector; no
+        magnetometer is an all-zero reading (it corrects nothing)."""
+        gyro_x, gyro_y, gyro_z, accel_x, accel_y, accel_z, mag_x, mag_y, mag_z = imu_counts
         gs = self._gyro_scale
-        gyro = (gyro_counts[0] * gs, gyro_counts[1] * gs, gyro_counts[2] * gs)
+        gx = gyro_x * gs
+        gy = gyro_y * gs
+        gz = gyro_z * gs
         a_s = self._accel_scale
-        accel = (accel_counts[0] * a_s, accel_counts[1] * a_s, accel_counts[2] * a_s)
-        mag: Vector3 | None
-        if mag_counts is not None and self._use_mag:
+        ax = accel_x * a_s
+        ay = accel_y * a_s
+        az = accel_z * a_s
+        if self._use_mag:
             ms = self._mag_scale
-            mag = (mag_counts[0] * ms, mag_counts[1] * ms, mag_counts[2] * ms)
+            mx = mag_x * ms
+            my = mag_y * ms
+            mz = mag_z * ms
         else:
-            mag = None
+            mx = my = mz = 0.0
         attitude = self.attitude
         wheel = self.wheel
         t_prev = self._t_prev
         if t_prev is None or t_s - t_prev > self.reset_after_gap_s:
             # first sample, or a long outage: start over from this sample
-            if accel[0] == 0.0 and accel[1] == 0.0 and accel[2] == 0.0:
+            if ax == 0.0 and ay == 0.0 and az == 0.0:
                 self.rejected_samples += 1  # no gravity reference to start from (sensor fault)
                 return self._state
             if t_prev is not None:
@@ -614,9 +660,9 @@ class StateEstimator:
             self._enc_left = wrap_i32(enc_left) - self.encoder_offset_left_counts
             self._enc_right = wrap_i32(enc_right) - self.encoder_offset_right_counts
             attitude.reset(None, attitude.gyro_bias)
-            attitude.initialise(accel, mag)
+            attitude.initialise((ax, ay, az), (mx, my, mz))
             wheel.reset()
-            self._pitch_rate_lp = self._wheel_rate_lp = gyro[1] - attitude._by
+            self._pitch_rate_lp = self._wheel_rate_lp = gy - attitude._by
             encoder_angle, encoder_rate = wheel.update(
                 (self._enc_left + self._enc_right) * self._rad_per_half_count, 0.0
             )
@@ -638,7 +684,7 @@ class StateEstimator:
             encoder_angle, encoder_rate = wheel.update((left + right) * self._rad_per_half_count, dt)
             if self._accel_filter_s > 0.0:
                 # remove the IMU point's kinematic acceleration (sensors.py) from the gravity reference
-                pitch_rate_now = gyro[1] - attitude._by
+                pitch_rate_now = gy - attitude._by
                 k = dt / (self._accel_filter_s + dt)
                 d_wheel = k * (encoder_rate + pitch_rate_now - self._wheel_rate_lp)
                 d_pitch = k * (pitch_rate_now - self._pitch_rate_lp)
@@ -646,29 +692,32 @@ class StateEstimator:
                 self._pitch_rate_lp += d_pitch
                 linear = self._wheel_radius * d_wheel / dt
                 pitch_prev = self._state[2]
-                c = math.cos(pitch_prev)
-                s = math.sin(pitch_prev)
                 h = self._imu_height
-                accel = (
-                    accel[0] - c * linear - h * d_pitch / dt,
-                    accel[1],
-                    accel[2] - s * linear + h * pitch_rate_now * pitch_rate_now,
-                )
-            g_prev = self._gyro_prev
-            attitude.update(
-                (0.5 * (g_prev[0] + gyro[0]), 0.5 * (g_prev[1] + gyro[1]), 0.5 * (g_prev[2] + gyro[2])),
-                accel,
+                ax = ax - math.cos(pitch_prev) * linear - h * d_pitch / dt
+                az = az - math.sin(pitch_prev) * linear + h * pitch_rate_now * pitch_rate_now
+            # the gyro integrated with the trapezoidal rule: the mean of the previous and this sample
+            attitude.update_components(
+                0.5 * (self._gyro_prev_x + gx),
+                0.5 * (self._gyro_prev_y + gy),
+                0.5 * (self._gyro_prev_z + gz),
+                ax,
+                ay,
+                az,
+                mx,
+                my,
+                mz,
                 dt,
-                mag,
             )
         self._t_prev = t_s
-        self._gyro_prev = gyro
+        self._gyro_prev_x = gx
+        self._gyro_prev_y = gy
+        self._gyro_prev_z = gz
         self.samples += 1
         # pitch = quaternion_pitch(q), inlined
         q0, q1, q2, q3 = attitude._q
         r21 = 2.0 * (q2 * q3 + q0 * q1)
         r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
         pitch = math.atan2(2.0 * (q0 * q2 - q1 * q3), math.sqrt(r21 * r21 + r22 * r22))
-        pitch_rate = gyro[1] - attitude._by
+        pitch_rate = gy - attitude._by
         self._state = state = (encoder_angle + pitch, encoder_rate + pitch_rate, pitch, pitch_rate)
         return state

@@ -16,7 +16,7 @@ from twiplab.config import Experiment
 from twiplab.control import ControlOutput
 from twiplab.control.factory import make_controller
 from twiplab.estimation import StateEstimator
-from twiplab.motor import duty_for_torque
+from twiplab.motor import DCMotorParams
 from twiplab.sensors import Counts3, ImuMounting, SensorScales
 
 _U32_HALF = 1 << 31
@@ -56,6 +56,31 @@ def saturate_torque(u_Nm: float, limit_Nm: float | None) -> tuple[float, bool]:
     if limit_Nm is not None and (u_Nm > limit_Nm or u_Nm < -limit_Nm):
         return (limit_Nm if u_Nm > 0 else -limit_Nm), True
     return u_Nm, False
+
+
+class DutyLaw:
+    """:func:`~twiplab.motor.duty_for_torque` for one motor's parameters, its derived figures (stall torque,
+    back-EMF damping) computed once instead of per sample: the same floats, the same clipping, the same
+    answer bit for bit (tests/test_pipeline.py compares the two). ``law(torque_Nm, relative_speed_rad_s)``
+    is ``(duty, saturated)``."""
+
+    __slots__ = ("_damping", "_max_duty", "_stall")
+
+    def __init__(self, params: DCMotorParams) -> None:
+        self._damping = params.back_emf_damping_Nm_s_per_rad
+        self._stall = params.stall_torque_Nm
+        self._max_duty = params.max_duty
+
+    def __call__(self, torque_Nm: float, relative_speed_rad_s: float) -> tuple[float, bool]:
+        duty = (torque_Nm + self._damping * relative_speed_rad_s) / self._stall
+        max_duty = self._max_duty
+        if duty > max_duty:
+            return max_duty, True
+        if duty < -max_duty:
+            return -max_duty, True
+        if duty != duty:  # NaN
+            return 0.0, True
+        return duty, False
 
 
 class Step(NamedTuple):
@@ -141,6 +166,20 @@ def arm_after_samples(telemetry_rate_hz: float) -> int:
     return max(1, round(ARM_CHECK_WINDOW_S * telemetry_rate_hz))
 
 
+# Where the counts sit in a Telemetry (gyro, accel, mag: nine consecutive fields), for the 1 kHz path.
+_TELEMETRY_FIELDS = p.Telemetry._fields
+_ENCODER_LEFT = _TELEMETRY_FIELDS.index("encoder_left")
+_ENCODER_RIGHT = _TELEMETRY_FIELDS.index("encoder_right")
+_IMU = _TELEMETRY_FIELDS.index("gyro_x")
+_IMU_END = _IMU + 9
+assert _TELEMETRY_FIELDS[_IMU:_IMU_END] == (
+    *("gyro_x", "gyro_y", "gyro_z"),
+    *("accel_x", "accel_y", "accel_z"),
+    *("mag_x", "mag_y", "mag_z"),
+)
+_new_tuple = tuple.__new__  # a NamedTuple from its values without its Python-level __new__
+
+
 class ControlPipeline:
     """``telemetry_rate_hz``: the rate the board runs at (read back after configuring it; default: the
     DeviceInfo's)."""
@@ -152,21 +191,34 @@ class ControlPipeline:
         self.kind = exp.controller.type
         self.controller = make_controller(controller_experiment(exp, rate)) if self.kind != "none" else None
         self.motor = exp.motor_params()
+        self.duty_for_torque = DutyLaw(self.motor)
         self.torque_limit = exp.plant.torque_limit_Nm
         self.wheel_start = exp.plant.x0[0]
         self.wheel_offset: float | None = None
+        # the 1 kHz path's bound methods, looked up once
+        self._identity_frame = self.frame.identity
+        self._update_counts = self.estimator.update_counts
+        self._control = self.controller.step if self.controller is not None else None
 
     def step(self, t: float, tel: p.Telemetry) -> Step:
-        x1, x2, x3, x4 = self.estimator.update(t, *self.frame.counts(tel))
-        if self.wheel_offset is None:
+        if self._identity_frame:  # the counts as they are: straight from the Telemetry's fields
+            imu = tel[_IMU:_IMU_END]
+            x1, x2, x3, x4 = self._update_counts(t, tel[_ENCODER_LEFT], tel[_ENCODER_RIGHT], imu)
+        else:
+            enc_l, enc_r, gyro, accel, mag = self.frame.counts(tel)
+            x1, x2, x3, x4 = self._update_counts(t, enc_l, enc_r, (*gyro, *accel, *mag))
+        offset = self.wheel_offset
+        if offset is None:
             # Encoders count from the device's reset: the wheel angle is measured from the start of the run,
             # where it is plant.x0[0] (the paper's x1(0)).
-            self.wheel_offset = self.wheel_start - x1
-        x1 += self.wheel_offset
+            offset = self.wheel_offset = self.wheel_start - x1
+        x1 += offset
         x = (x1, x2, x3, x4)
-        if self.controller is None:
-            return Step(x, None, 0.0, 0.0, 0.0, 0.0, False)
-        control = self.controller.step(t, x1, x2, x3, x4)
-        u_applied, limited = saturate_torque(control.u, self.torque_limit)
-        d = duty_for_torque(0.5 * u_applied, x2 - x4, self.motor)
-        return Step(x, control, control.u, u_applied, d.duty, d.duty, d.saturated or limited)
+        control_step = self._control
+        if control_step is None:
+            return _new_tuple(Step, (x, None, 0.0, 0.0, 0.0, 0.0, False))
+        control = control_step(t, x1, x2, x3, x4)
+        u = control[0]  # ControlOutput.u
+        u_applied, limited = saturate_torque(u, self.torque_limit)
+        duty, saturated = self.duty_for_torque(0.5 * u_applied, x2 - x4)
+        return _new_tuple(Step, (x, control, u, u_applied, duty, duty, saturated or limited))

@@ -13,6 +13,8 @@ from twiplab.control.base import ControlOutput
 from twiplab.design import SmcDesign
 from twiplab.expr import Expression, array_function
 
+_new_tuple = tuple.__new__  # a ControlOutput without its Python-level __new__
+
 SWITCHING_FUNCTIONS = ("sign", "sat", "tanh")
 
 
@@ -57,6 +59,8 @@ class SlidingModeController:
         self._switch: Callable[[Any], Any] = _scalar_switch(switching, self.phi)
         self._beta_fn: Callable[..., Any] = beta.fn
         self._gamma_fn: Callable[..., Any] = gamma.fn
+        self._gains: tuple[Any, ...] = ()
+        self._pack_gains()
 
     def reset(self) -> None:
         pass
@@ -75,18 +79,35 @@ class SlidingModeController:
 
     def step(self, t: Any, x1: Any, x2: Any, x3: Any, x4: Any) -> ControlOutput:
         """Eq. (28) at one sample; on floats, or on arrays of runs for a controller from :meth:`batch`."""
-        xd = self.x_d
-        e1, e2, e3, e4 = x1 - xd[0], x2 - xd[1], x3 - xd[2], x4 - xd[3]
+        xd0, xd1, xd2, xd3 = self.x_d
+        d1, d2, d3, theta, abs_b2, factor, offset, rho, scale, k2, k3, k4 = self._gains
+        e1, e2, e3, e4 = x1 - xd0, x2 - xd1, x3 - xd2, x4 - xd3
         # eq. (12): ω = T_r e
-        w1, w2, w3, w4 = e1, e2 + self._theta * e4, e3, e4
-        sigma = self._d1 * w1 + self._d2 * w2 + self._d3 * w3 + w4  # eq. (18)
+        w1, w2, w3, w4 = e1, e2 + theta * e4, e3, e4
+        sigma = d1 * w1 + d2 * w2 + d3 * w3 + w4  # eq. (18)
         beta = self._beta_fn(t, x1, x2, x3, x4)
         gamma = self._gamma_fn(t, x1, x2, x3, x4)
-        gain = self._abs_b2 * beta + self._factor * (gamma + self._unmatched_offset) + self.rho
-        scale = self._scale
-        u_eq = scale * (self._k2 * w2 + self._k3 * w3 + self._k4 * w4)
+        gain = abs_b2 * beta + factor * (gamma + offset) + rho
+        u_eq = scale * (k2 * w2 + k3 * w3 + k4 * w4)
         u_sw = scale * gain * self._switch(sigma)
-        return ControlOutput(u_eq + u_sw, sigma, w1, w2, w3, w4, beta, gamma, gain, u_eq, u_sw)
+        return _new_tuple(ControlOutput, (u_eq + u_sw, sigma, w1, w2, w3, w4, beta, gamma, gain, u_eq, u_sw))
+
+    def _pack_gains(self) -> None:
+        """The numbers :meth:`step` reads, in one tuple (one load per sample, not twelve)."""
+        self._gains = (
+            self._d1,
+            self._d2,
+            self._d3,
+            self._theta,
+            self._abs_b2,
+            self._factor,
+            self._unmatched_offset,
+            self.rho,
+            self._scale,
+            self._k2,
+            self._k3,
+            self._k4,
+        )
 
     @classmethod
     def batch(cls, controllers: Sequence[SlidingModeController]) -> SlidingModeController:
@@ -102,6 +123,7 @@ class SlidingModeController:
         out._switch = out.switch_array
         out._beta_fn = array_function(first.beta)
         out._gamma_fn = array_function(first.gamma)
+        out._pack_gains()
         return out
 
 
