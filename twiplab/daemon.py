@@ -79,6 +79,7 @@ META_DEVICE = "twiplab.device"  # the board's parameters as read back, and the h
 
 _ARMED_FLAG = int(StatusFlags.ARMED)  # plain ints on the 1 kHz path (IntFlag arithmetic is slow)
 _DISARMED = int(Mode.DISARMED)
+_new_tuple = tuple.__new__  # a Command from its values without NamedTuple's Python-level __new__
 
 # Latched device faults that end a run (and forbid arming).
 _LATCHED_FLAGS = (
@@ -275,6 +276,12 @@ class Daemon:
         self._wheel_radius_m = exp.plant.params.R
         self._telemetry_spec = WIRE_SPECS[protocol.Telemetry]
         self._command_spec = WIRE_SPECS[protocol.Command]
+        self._seconds = self.device_clock.seconds
+        self._tilt_limit_rad = exp.safety.tilt_limit_rad
+        self._t_column = self._rows["t"]
+        self._x_column = self._rows["x"]
+        self._u_column = self._rows["u"]
+        self._sigma_column = self._rows["sigma"]
 
     # -- sinks ------------------------------------------------------------------------------------------
 
@@ -315,7 +322,8 @@ class Daemon:
 
     def _log_rx(self, raw: bytes, wall_ns: int) -> None:
         if raw:
-            self._write(LINK_RX, (self.t, wall_ns, self.link.kind, raw))
+            t = self.t
+            self._write_rows(max(0, round(t * 1e9)), ((LINK_RX, (t, wall_ns, self.link.kind, raw), 0),))
 
     def _log_wire(self, msg: Any, seq: int = 0) -> None:
         """A decoded wire message; the frame's sequence number goes in the MCAP message's ``sequence``."""
@@ -534,36 +542,41 @@ class Daemon:
 
     def _on_telemetry(self, tel: protocol.Telemetry, seq: int, t_rx: float) -> None:
         prev_t = self.t
-        first = self.telemetry_count == 0
-        t = self.t = self.device_clock.seconds(tel.time_us)
-        t_ns = max(0, round(t * 1e9))
         index = self.telemetry_count
-        self.telemetry_count += 1
-        if not first:
+        t = self.t = self._seconds(tel.time_us)
+        t_ns = max(0, round(t * 1e9))
+        self.telemetry_count = index + 1
+        if index:
             missing = round((t - prev_t) * self.telemetry_rate_hz) - 1
             if missing > 0:
                 self.missing_samples += missing
         radius = self._wheel_radius_m
-        received: list[tuple[RecordSpec, Sequence[Any], int]] = [(self._telemetry_spec, tel, seq)]
         if self.truth is not None:
-            received.append((SIM_TRUTH, plant_state_row(t, self.truth(), radius, False), 0))
-        self._write_rows(t_ns, received)
+            self._write_rows(
+                t_ns,
+                (
+                    (self._telemetry_spec, tel, seq),
+                    (SIM_TRUTH, plant_state_row(t, self.truth(), radius, False), 0),
+                ),
+            )
+        else:
+            self._write_rows(t_ns, ((self._telemetry_spec, tel, seq),))
         pipeline = self.pipeline
         assert pipeline is not None
         # armed means the board says so
         board_mode = tel.device_mode
         was_armed = self.armed
-        self.armed = board_mode == self.mode and bool(tel.status_flags & _ARMED_FLAG)
-        if was_armed and not self.armed:
-            latched = tel.status_flags & _LATCHED_FLAGS
-            mode_name = Mode(board_mode).name if board_mode in Mode._value2member_map_ else str(board_mode)
-            raise _Stop(
-                "device_safety",
-                f"the device left {self.mode.name} (now {mode_name}, flags {_flag_names(latched)})",
-            )
-        if not was_armed and self.armed:
+        armed = self.armed = board_mode == self._mode_int and bool(tel.status_flags & _ARMED_FLAG)
+        if was_armed != armed:
+            if was_armed:
+                latched = tel.status_flags & _LATCHED_FLAGS
+                mode_name = Mode(board_mode).name if board_mode in Mode._value2member_map_ else str(board_mode)
+                raise _Stop(
+                    "device_safety",
+                    f"the device left {self.mode.name} (now {mode_name}, flags {_flag_names(latched)})",
+                )
             self.event("info", "armed", f"the device reports {self.mode.name}", echo=False)
-        if self.arm_requested_t is not None and not self.armed:
+        if not armed and self.arm_requested_t is not None:
             waited = t - self.arm_requested_t
             if waited * 1e3 > self.exp.safety.arm_timeout_ms:
                 reason = f"flags {_flag_names(tel.status_flags & ~StatusFlags.ARMED)}"
@@ -583,22 +596,26 @@ class Daemon:
             sensor = (tel.accel_x, tel.accel_y, tel.accel_z)
             _enc_l, _enc_r, gyro_b, accel_b, _mag = pipeline.frame.counts(tel)
             self._upright.append((accel_b, gyro_b, x[2], sensor))
-        if control is not None and not math.isfinite(step.u_commanded_Nm):
+        u_commanded = step.u_commanded_Nm
+        if control is not None and not math.isfinite(u_commanded):
             raise _Stop(
                 "controller_output",
-                f"the controller's torque is {step.u_commanded_Nm} at t = {t:.3f} s "
+                f"the controller's torque is {u_commanded} at t = {t:.3f} s "
                 "(an expression or the state is not finite)",
             )
         arming = self._arm and not checking
-        mode = self._mode_int if arming else _DISARMED
-        bp_l, bp_r = step.duty_bp if arming else (0, 0)
-        cmd = protocol.Command(bp_l, bp_r, mode, seq & 0xFF)
+        seq_echo = seq & 0xFF
+        if arming:
+            bp_l, bp_r = step.duty_bp
+            cmd = _new_tuple(protocol.Command, (bp_l, bp_r, self._mode_int, seq_echo))
+        else:
+            cmd = _new_tuple(protocol.Command, (0, 0, _DISARMED, seq_echo))
         link = self.link
         cmd_seq = link.tx_seq
         raw = link.send(cmd)
         latency = (self.clock() - t_rx) * 1e6
         self.commands_sent += 1
-        self._last_cmd_seq = seq & 0xFF
+        self._last_cmd_seq = seq_echo
         if arming and self.arm_requested_t is None:
             self.arm_requested_t = t
             self.event("info", "arming", f"commanding {self.mode.name}", echo=False)
@@ -606,63 +623,53 @@ class Daemon:
         self._window_latencies.append(latency)
         self._window_ticks += 1
         # log (after the Command is on the wire: the latency covers only what the loop must do)
-        est = pipeline.estimator
-        q = est.quaternion
-        b = est.gyro_bias
-        sent: list[tuple[RecordSpec, Sequence[Any], int]] = [
-            (LINK_TX, (t, time.monotonic_ns(), link.kind, raw), 0),
-            (self._command_spec, cmd, cmd_seq),
-            (PLANT_STATE, plant_state_row(t, x, radius, True), 0),
-            (
-                ESTIMATOR_STATE,
-                (
-                    t,
-                    q[0],
-                    q[1],
-                    q[2],
-                    q[3],
-                    b[0],
-                    b[1],
-                    b[2],
-                    est.encoder_angle,
-                    est.encoder_rate,
-                    est.last_dt_s,
-                ),
-                0,
-            ),
-        ]
-        rows = self._rows
+        tx_row = (t, time.monotonic_ns(), link.kind, raw)
+        estimated = plant_state_row(t, x, radius, True)
+        estimator = (t, *pipeline.estimator.internals())
         if control is not None:
             u_applied = step.u_applied_Nm
-            sent.append(
+            self._write_rows(
+                t_ns,
                 (
-                    CONTROLLER_STATE,
-                    controller_state_row(
-                        t, self.controller_kind, x, self._x_d, control, step.u_commanded_Nm, u_applied
+                    (LINK_TX, tx_row, 0),
+                    (self._command_spec, cmd, cmd_seq),
+                    (PLANT_STATE, estimated, 0),
+                    (ESTIMATOR_STATE, estimator, 0),
+                    (
+                        CONTROLLER_STATE,
+                        controller_state_row(
+                            t, self.controller_kind, x, self._x_d, control, u_commanded, u_applied
+                        ),
+                        0,
                     ),
-                    0,
-                )
+                    (
+                        ACTUATOR,
+                        actuator_row(t, u_applied, step.duty_left, step.duty_right, step.saturated, armed),
+                        0,
+                    ),
+                ),
             )
-            sent.append(
-                (
-                    ACTUATOR,
-                    actuator_row(t, u_applied, step.duty_left, step.duty_right, step.saturated, self.armed),
-                    0,
-                )
-            )
-            self._write_rows(t_ns, sent)
-            self.last_sigma = control.sigma
+            sigma = control.sigma
+            self.last_sigma = sigma
             self.last_u_Nm = u_applied
-            rows["sigma"].append(control.sigma)
-            rows["u"].append(u_applied)
+            self._sigma_column.append(sigma)
+            self._u_column.append(u_applied)
         else:
-            self._write_rows(t_ns, sent)
+            self._write_rows(
+                t_ns,
+                (
+                    (LINK_TX, tx_row, 0),
+                    (self._command_spec, cmd, cmd_seq),
+                    (PLANT_STATE, estimated, 0),
+                    (ESTIMATOR_STATE, estimator, 0),
+                ),
+            )
             # ONBOARD: what the board did (its σ and u arrive in DeviceControl, its duties in Telemetry)
             self._last_duty = (tel.applied_duty_left_bp * 1e-4, tel.applied_duty_right_bp * 1e-4)
-            rows["sigma"].append(math.nan)
-            rows["u"].append(0.0 if not self.armed else math.nan)
-        rows["t"].append(t)
-        rows["x"].append(x)
+            self._sigma_column.append(math.nan)
+            self._u_column.append(0.0 if not armed else math.nan)
+        self._t_column.append(t)
+        self._x_column.append(x)
         if checking and index == self.arm_after - 1:
             try:
                 self._check_upright()
@@ -671,11 +678,10 @@ class Daemon:
                     raise
                 # a log-only run (run.arm: false) is how the signs are checked: say it, keep logging
                 self.event("warning", refused.reason, refused.message.replace("refusing to arm: ", ""))
-        if abs(x[2]) > self.exp.safety.tilt_limit_rad and self.armed:
+        if armed and abs(x[2]) > self._tilt_limit_rad:
             raise _Stop(
                 "tilt_limit",
-                f"|θ| = {abs(x[2]):.3f} rad beyond safety.tilt_limit_rad = "
-                f"{self.exp.safety.tilt_limit_rad:g}: disarmed",
+                f"|θ| = {abs(x[2]):.3f} rad beyond safety.tilt_limit_rad = {self._tilt_limit_rad:g}: disarmed",
             )
 
     def _on_device_control(self, msg: protocol.DeviceControl) -> None:
@@ -696,18 +702,21 @@ class Daemon:
 
     def _check_rejected(self, now: float) -> None:
         rejected = self.link.rejected()
+        times = self._rejected_times
         new = rejected - self._rejected_seen
         if new > 0:
             self._rejected_seen = rejected
-            self._rejected_times.extend([now] * new)
+            times.extend([now] * new)
+        elif not times:  # nothing rejected within the window (the rule needs at least one frame)
+            return
         window = self.exp.safety.crc_burst_window_ms * 1e-3
-        while self._rejected_times and now - self._rejected_times[0] > window:
-            self._rejected_times.popleft()
-        if len(self._rejected_times) >= self.exp.safety.crc_burst_count:
+        while times and now - times[0] > window:
+            times.popleft()
+        if len(times) >= self.exp.safety.crc_burst_count:
             stats = self.link.rx_stats()
             raise _Stop(
                 "crc_burst",
-                f"{len(self._rejected_times)} rejected frames within "
+                f"{len(times)} rejected frames within "
                 f"{self.exp.safety.crc_burst_window_ms:g} ms on {self.link.name} "
                 f"({stats.get('bytes_discarded', 0)} bytes discarded): disarmed",
             )
@@ -800,22 +809,30 @@ class Daemon:
             last_heard = self.silence_clock()
             self._window_start_wall = now
             self._last_status_wall = now
+            # the loop's own lookups, once
+            link = self.link
+            receive = link.receive
+            clock = self.clock
+            silence_clock = self.silence_clock
+            on_telemetry = self._on_telemetry
+            duration_s = exp.run.duration_s
+            telemetry_type = protocol.Telemetry
             while True:
                 if self._pending_items:  # read during the handshake (and logged as raw bytes there)
                     items, self._pending_items = self._pending_items, []
-                    t_rx = self.clock()
+                    t_rx = clock()
                 else:
-                    items = self.link.receive(max(0.0, min(silence - (self.clock() - last_rx), 0.05)))
-                    t_rx = self.clock()
-                    self._log_rx(self.link.last_rx_raw, time.monotonic_ns())  # first: nothing is lost
+                    items = receive(max(0.0, min(silence - (clock() - last_rx), 0.05)))
+                    t_rx = clock()
+                    self._log_rx(link.last_rx_raw, time.monotonic_ns())  # first: nothing is lost
                 for item in items:
                     msg = item.message
-                    if isinstance(msg, protocol.Telemetry):
+                    if type(msg) is telemetry_type:
                         last_rx = t_rx
-                        last_heard = self.silence_clock()
-                        self._on_telemetry(msg, item.seq, t_rx)
-                        if self.t >= exp.run.duration_s:
-                            raise _Stop("end", f"{exp.run.duration_s:g} s done", 0)
+                        last_heard = silence_clock()
+                        on_telemetry(msg, item.seq, t_rx)
+                        if self.t >= duration_s:
+                            raise _Stop("end", f"{duration_s:g} s done", 0)
                         continue
                     self._log_wire(msg, item.seq)
                     if isinstance(msg, protocol.DeviceControl):
@@ -827,7 +844,7 @@ class Daemon:
                     elif isinstance(msg, protocol.Heartbeat) and msg.round_trip_us != 0xFFFF:
                         self.round_trip_us = float(msg.round_trip_us)
                 self._check_rejected(self.t)  # device time: the same in lockstep as on hardware
-                quiet = self.silence_clock() - last_heard
+                quiet = silence_clock() - last_heard
                 if quiet > silence:
                     raise _Stop(
                         "telemetry_silence",

@@ -608,6 +608,21 @@ class StateEstimator:
         """(left, right) counter values unwrapped across int32 wrap-around, offsets removed."""
         return (self._enc_left, self._enc_right)
 
+    def internals(self) -> tuple[float, ...]:
+        """What the log's estimator record holds, in its order: the quaternion (w, x, y, z), the gyro bias
+        (x, y, z), the encoder angle and rate, the last dt (one call per sample instead of five)."""
+        attitude = self.attitude
+        wheel = self.wheel
+        return (
+            *attitude._q,
+            attitude._bx,
+            attitude._by,
+            attitude._bz,
+            wheel._angle,
+            wheel._rate,
+            self.last_dt_s,
+        )
+
     # --- the 1 kHz path -------------------------------------------------------------------------------
 
     def update(

@@ -40,20 +40,21 @@ _FLOAT_TYPES = frozenset({"f64", "f32"})
 
 class RowLayout:
     """The fields of ``spec`` a builder gives, in the builder's order; :meth:`row` puts them in schema
-    order, with NaN for every float field not given.
+    order, with NaN for every float field not given. A name None is a value the builder gives that the
+    record does not take (so a whole tuple, e.g. a :class:`ControlOutput`, can be passed as it is).
 
     An unknown name, or a non-float field not given, is a programming error: KeyError naming it, raised
     when the layout is made (at import for the builders below), not per row.
     """
 
-    def __init__(self, spec: RecordSpec, names: Sequence[str]) -> None:
+    def __init__(self, spec: RecordSpec, names: Sequence[str | None]) -> None:
         known = spec.field_names
-        unknown = [n for n in names if n not in known]
+        unknown = [n for n in names if n is not None and n not in known]
         if unknown:
             raise KeyError(f"{spec.name} has no field {unknown[0]!r}")
         self.spec = spec
         self.names = tuple(names)
-        given = {name: i for i, name in enumerate(self.names)}
+        given = {name: i for i, name in enumerate(self.names) if name is not None}
         missing = len(self.names)  # the index of the NaN appended to the values
         order = []
         for f in spec.fields:
@@ -64,10 +65,17 @@ class RowLayout:
             else:
                 raise KeyError(f"{spec.name}.{f.name} is required")
         self._order = itemgetter(*order)
+        # the 1 kHz path: values already in schema order are the row; without a NaN to add, no padding
+        self._as_given = order == list(range(len(self.names)))
+        self._padded = missing in order
 
     def row(self, values: Sequence[Any]) -> tuple[Any, ...]:
         """``values`` (one per name, the layout's order) in schema order."""
-        return self._order((*values, math.nan))
+        if self._as_given:
+            return tuple(values)
+        if self._padded:
+            return self._order((*values, math.nan))  # type: ignore[no-any-return]
+        return self._order(values)  # type: ignore[no-any-return]
 
 
 def row(spec: RecordSpec, values: Mapping[str, Any]) -> tuple[Any, ...]:
@@ -94,12 +102,10 @@ def plant_state_row(t_s: Any, x: Sequence[Any], wheel_radius_m: float, is_estima
 
 
 _CONTROLLER_BASE = ("t_s", "controller", "e1_rad", "e2_rad_s", "e3_rad", "e4_rad_s", "u_Nm", "u_applied_Nm")
-# the logged attributes of a ControlOutput, picked from it in one call, and their fields
-_CONTROL_ATTRIBUTES = tuple(a for a in ControlOutput._fields if a in CONTROL_OUTPUT_FIELDS.values())
-_CONTROL_PICK = itemgetter(*(ControlOutput._fields.index(a) for a in _CONTROL_ATTRIBUTES))
 _CONTROL_FIELD_OF = {attr: field for field, attr in CONTROL_OUTPUT_FIELDS.items()}
+# the base values, then a whole ControlOutput (its total torque u is u_Nm already: not taken twice)
 _CONTROLLER_WITH_OUTPUT = RowLayout(
-    CONTROLLER_STATE, _CONTROLLER_BASE + tuple(_CONTROL_FIELD_OF[a] for a in _CONTROL_ATTRIBUTES)
+    CONTROLLER_STATE, _CONTROLLER_BASE + tuple(_CONTROL_FIELD_OF.get(a) for a in ControlOutput._fields)
 )
 _CONTROLLER_BARE = RowLayout(CONTROLLER_STATE, _CONTROLLER_BASE)
 
@@ -132,7 +138,7 @@ def controller_state_row(
     )
     if not extra:
         if isinstance(control, ControlOutput):
-            return _CONTROLLER_WITH_OUTPUT.row((*base, *_CONTROL_PICK(control)))
+            return _CONTROLLER_WITH_OUTPUT.row((*base, *control))
         if control is None:
             return _CONTROLLER_BARE.row(base)
     values: dict[str, Any] = dict(zip(_CONTROLLER_BASE, base, strict=True))
