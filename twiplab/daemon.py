@@ -570,7 +570,8 @@ class Daemon:
         if was_armed != armed:
             if was_armed:
                 latched = tel.status_flags & _LATCHED_FLAGS
-                mode_name = Mode(board_mode).name if board_mode in Mode._value2member_map_ else str(board_mode)
+                known = board_mode in Mode._value2member_map_
+                mode_name = Mode(board_mode).name if known else str(board_mode)
                 raise _Stop(
                     "device_safety",
                     f"the device left {self.mode.name} (now {mode_name}, flags {_flag_names(latched)})",
@@ -681,7 +682,8 @@ class Daemon:
         if armed and abs(x[2]) > self._tilt_limit_rad:
             raise _Stop(
                 "tilt_limit",
-                f"|θ| = {abs(x[2]):.3f} rad beyond safety.tilt_limit_rad = {self._tilt_limit_rad:g}: disarmed",
+                f"|θ| = {abs(x[2]):.3f} rad beyond safety.tilt_limit_rad = "
+                f"{self._tilt_limit_rad:g}: disarmed",
             )
 
     def _on_device_control(self, msg: protocol.DeviceControl) -> None:
