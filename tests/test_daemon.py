@@ -155,6 +155,22 @@ def test_device_reset_mid_run_is_detected_and_logged(tmp_path):
     assert int(infos["reset_cause"][-1]) == p.ResetCause.SOFTWARE
 
 
+@pytest.mark.parametrize(
+    "fault", ["device.sim.faults.reset_at_s=0.537", "device.sim.faults.silent_after_s=0.5"]
+)
+def test_a_safety_stop_keeps_every_sample_record_the_loop_held(tmp_path, fault):
+    """The host's per-sample records are written in blocks; a stop between blocks still logs all of them,
+    one per Telemetry sample, up to the last one received."""
+    outcome, log, daemon = run_sil(tmp_path, "run.duration_s=3.0", fault)
+    assert outcome.reason in ("device_reset", "telemetry_silence"), outcome.message
+    telemetry = log.topic("/wire/telemetry")
+    assert len(telemetry) == daemon.telemetry_count > 400
+    for topic in ("/twip/state", "/estimator/state", "/twip/control", "/twip/actuator", "/sim/truth"):
+        records = log.topic(topic)
+        assert np.array_equal(records.log_time_ns, telemetry.log_time_ns), topic
+        assert records["t_s"][-1] == daemon.t
+
+
 def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):
     exp = load_experiment(SIL, [f"device.sim.protocol_hash={p.PROTOCOL_HASH ^ 0x55}"])
     link, truth, _ = open_link(exp)
