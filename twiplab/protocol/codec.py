@@ -123,6 +123,13 @@ _DECODE_TABLE: list[tuple[type, Callable[..., tuple], int, int, int] | None] = [
 ]
 
 
+# Per message class, what encode_frame needs: the frame packer, the message id, the CRC seed.
+_ENCODE_TABLE: dict[type, tuple[Callable[..., bytes], int, int]] = {
+    cls: (c.frame_struct.pack, c.info.msg_id, c.seed) for cls, c in _BY_CLASS.items()
+}
+_pack_crc = _CRC_STRUCT.pack
+
+
 def message_info(message_type: type | Message) -> MessageInfo:
     """The :class:`MessageInfo` of a message class or instance."""
     cls = message_type if isinstance(message_type, type) else type(message_type)
@@ -140,14 +147,14 @@ def encode_frame(message: Message, seq: int) -> bytes:
     Raises ``ValueError`` when a raw value does not fit its wire type or ``seq`` is out of range.
     """
     try:
-        codec = _BY_CLASS[type(message)]
+        pack, msg_id, seed = _ENCODE_TABLE[type(message)]
     except KeyError:
         raise TypeError(f"not a protocol message: {type(message).__name__}") from None
     try:
-        body = codec.frame_struct.pack(PROTOCOL_VERSION, codec.info.msg_id, seq, *message)
+        body = pack(PROTOCOL_VERSION, msg_id, seq, *message)
     except struct.error as exc:
-        raise ValueError(f"{codec.info.name} (seq {seq}): {exc}") from None
-    return cobs_encode(body + _CRC_STRUCT.pack(crc32(body, codec.seed))) + b"\x00"
+        raise ValueError(f"{_BY_CLASS[type(message)].info.name} (seq {seq}): {exc}") from None
+    return cobs_encode(body + _pack_crc(crc32(body, seed))) + b"\x00"
 
 
 def decode_frame(wire: bytes) -> Decoded:
@@ -227,7 +234,8 @@ class StreamDecoder:
         out: list[Decoded] = []
         append = out.append
         table = _DECODE_TABLE
-        track = self.sequences.track
+        sequences = self.sequences
+        last_seq = sequences.last
         max_len = MAX_ENCODED_LEN
         min_len = _MIN_FRAME_LEN
         version = PROTOCOL_VERSION
@@ -261,7 +269,10 @@ class StreamDecoder:
                 self._reject("length_errors", n)
                 continue
             seq = buf[2]
-            track(direction, seq)
+            if ((seq - last_seq[direction]) & 0xFF) == 1 and last_seq[direction] >= 0:
+                last_seq[direction] = seq  # in order (SequenceTracker.track's usual case, inline)
+            else:
+                sequences.track(direction, seq)
             append(new(decoded_type, (new(cls, unpack_from(buf, 3)), seq, enc + b"\x00")))
         stats.frames_ok += len(out)
         return out
