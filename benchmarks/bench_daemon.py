@@ -1,7 +1,8 @@
 """Speed of ``twiplab run``: host latency and CPU against ``simdevice`` on a pty, and the lockstep speed.
 
 1. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack + MCAP, in-process) — the real-time
-   factor (target >= 20×), and the CPU time per tick.
+   factor (target >= 20×), and the CPU time per tick. Then the controller alone: ``ControlPipeline.step``
+   on that log's Telemetry, µs per sample (the floor of ``replay --mode controller``; target <= 6 µs).
 2. Realtime: ``twiplab simdevice experiments/paper_sil.yaml --pty --clock realtime`` in another process at
    1 kHz; the daemon (in this process, MCAP logging on) runs for ``--seconds`` (default 60) with the
    ``run.realtime`` settings of a lab PC (``--rt-priority 80 --rt-cpu 1``, mlockall; each granted or
@@ -44,7 +45,7 @@ from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
 from twiplab.protocol import Command, Mode, encode_frame
 from twiplab.realtime import apply as apply_realtime
-from twiplab.session import open_link
+from twiplab.session import open_link, write_run_header
 from twiplab.transport import SerialTransport
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,6 +211,7 @@ def lockstep(workdir: Path, repeat: int) -> None:
     for i in range(repeat):
         link, truth, _ = open_link(exp)
         with LogWriter(workdir / f"ls{i}.mcap") as log:
+            write_run_header(log, exp, link)  # as twiplab run does (the replay of the log needs it)
             d = Daemon(exp, link, [log], truth=truth, out=io.StringIO())
             t0, c0 = time.perf_counter(), time.process_time()
             d.run()
@@ -222,6 +224,49 @@ def lockstep(workdir: Path, repeat: int) -> None:
         f"full stack + MCAP): best {best:.3f} s -> {factor:.1f}× real time "
         f"(target >= 20×: {'met' if factor >= 20 else 'NOT met'}); "
         f"CPU {best_cpu:.3f} s = {best_cpu / ticks * 1e6:.0f} µs per tick"
+    )
+
+
+def controller_alone(log: Path, repeat: int) -> None:
+    """The host's computation per sample without I/O — ``ControlPipeline.step`` (estimator, SMC, inverse
+    motor model) on the Telemetry of a lockstep log, best of ``repeat`` — beside its peer, the same loop
+    over the same samples doing nothing."""
+    import gc
+
+    from twiplab.pipeline import ControlPipeline, DeviceClock
+    from twiplab.replay import load_recording
+
+    rec = load_recording(log)
+    telemetry = rec.telemetry[: rec.samples]
+    clock = DeviceClock()
+    samples = [(clock.seconds(tel.time_us), tel) for tel in telemetry]
+
+    def steps() -> None:
+        step = ControlPipeline(rec.experiment, rec.info).step
+        for t, tel in samples:
+            step(t, tel)
+
+    def empty() -> None:
+        for _t, _tel in samples:
+            pass
+
+    def best(fn: object) -> float:
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn()  # type: ignore[operator]
+            times.append(time.perf_counter() - t0)
+        return min(times) / len(samples) * 1e6
+
+    gc.disable()
+    try:
+        step_us, empty_us = best(steps), best(empty)
+    finally:
+        gc.enable()
+    print(
+        f"controller alone (ControlPipeline.step on {len(samples)} recorded samples): {step_us:.2f} µs per "
+        f"sample = {1e3 / step_us:.0f}× real time at 1 kHz (target <= 6 µs: "
+        f"{'met' if step_us <= 6 else 'not met'}); peer, the empty loop: {empty_us:.3f} µs"
     )
 
 
@@ -245,6 +290,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         lockstep(Path(d), args.repeat)
+        controller_alone(Path(d) / "ls0.mcap", 5 * args.repeat)
         if args.skip_realtime:
             return
         machine_jitter(args.jitter_seconds)
