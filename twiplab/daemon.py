@@ -65,7 +65,7 @@ from twiplab.log.sink import Sink
 from twiplab.log.wire_records import log_record_specs
 from twiplab.pipeline import ControlPipeline, DeviceClock, arm_after_samples
 from twiplab.protocol.handshake import HELLO_INTERVAL_S, hash_mismatch_message, host_hello
-from twiplab.recorder import ColumnBuffer, actuator_row, controller_state_row, plant_state_row
+from twiplab.recorder import actuator_row, controller_state_row, plant_state_row
 from twiplab.sensors import STANDARD_GRAVITY_M_S2
 
 Mode = protocol.Mode
@@ -277,23 +277,6 @@ class Daemon:
         self._telemetry_spec = WIRE_SPECS[protocol.Telemetry]
         self._command_spec = WIRE_SPECS[protocol.Command]
         self._seconds = self.device_clock.seconds
-        # The host's own records of each sample, buffered and written as columns every block_s of device
-        # time (and on every way out): within what the log may lose anyway (log.flush_interval_s / 5,
-        # the writer's own block).
-        self._block_s = min(0.1, exp.log.flush_interval_s / 5)
-        self._block_start_t = 0.0
-        self._truth_rows = ColumnBuffer(SIM_TRUTH)
-        self._plant_rows = ColumnBuffer(PLANT_STATE)
-        self._estimator_rows = ColumnBuffer(ESTIMATOR_STATE)
-        self._controller_rows = ColumnBuffer(CONTROLLER_STATE)
-        self._actuator_rows = ColumnBuffer(ACTUATOR)
-        self._column_buffers = (
-            self._truth_rows,
-            self._plant_rows,
-            self._estimator_rows,
-            self._controller_rows,
-            self._actuator_rows,
-        )
         self._tilt_limit_rad = exp.safety.tilt_limit_rad
         self._t_column = self._rows["t"]
         self._x_column = self._rows["x"]
@@ -324,25 +307,6 @@ class Daemon:
                     write(spec, t_ns, values, sequence)
             except OSError as exc:
                 self._sink_failed(s, exc)
-
-    def _write_buffered(self) -> None:
-        """The buffered rows of the host's per-sample records, as columns, to every sink."""
-        self._block_start_t = self.t
-        failure: SinkError | None = None
-        for buffer in self._column_buffers:
-            if not buffer.rows:
-                continue
-            t_ns, columns = buffer.take()
-            for s in list(self.sinks):  # a sink that fails does not keep the others from their rows
-                try:
-                    s.write_columns(buffer.spec, t_ns, columns)
-                except OSError as exc:
-                    try:
-                        self._sink_failed(s, exc)
-                    except SinkError as error:
-                        failure = failure or error
-        if failure is not None:
-            raise failure
 
     def _metadata(self, name: str, values: dict[str, str]) -> None:
         for s in self.sinks:
@@ -587,10 +551,16 @@ class Daemon:
             if missing > 0:
                 self.missing_samples += missing
         radius = self._wheel_radius_m
-        self._write_rows(t_ns, ((self._telemetry_spec, tel, seq),))
         if self.truth is not None:
-            self._truth_rows.t_ns.append(t_ns)
-            self._truth_rows.rows.append(plant_state_row(t, self.truth(), radius, False))
+            self._write_rows(
+                t_ns,
+                (
+                    (self._telemetry_spec, tel, seq),
+                    (SIM_TRUTH, plant_state_row(t, self.truth(), radius, False), 0),
+                ),
+            )
+        else:
+            self._write_rows(t_ns, ((self._telemetry_spec, tel, seq),))
         pipeline = self.pipeline
         assert pipeline is not None
         # armed means the board says so
@@ -654,22 +624,31 @@ class Daemon:
         self._window_latencies.append(latency)
         self._window_ticks += 1
         # log (after the Command is on the wire: the latency covers only what the loop must do)
-        self._write_rows(
-            t_ns, ((LINK_TX, (t, time.monotonic_ns(), link.kind, raw), 0), (self._command_spec, cmd, cmd_seq))
-        )
-        self._plant_rows.t_ns.append(t_ns)
-        self._plant_rows.rows.append(plant_state_row(t, x, radius, True))
-        self._estimator_rows.t_ns.append(t_ns)
-        self._estimator_rows.rows.append((t, *pipeline.estimator.internals()))
+        tx_row = (t, time.monotonic_ns(), link.kind, raw)
+        estimated = plant_state_row(t, x, radius, True)
+        estimator = (t, *pipeline.estimator.internals())
         if control is not None:
             u_applied = step.u_applied_Nm
-            self._controller_rows.t_ns.append(t_ns)
-            self._controller_rows.rows.append(
-                controller_state_row(t, self.controller_kind, x, self._x_d, control, u_commanded, u_applied)
-            )
-            self._actuator_rows.t_ns.append(t_ns)
-            self._actuator_rows.rows.append(
-                actuator_row(t, u_applied, step.duty_left, step.duty_right, step.saturated, armed)
+            self._write_rows(
+                t_ns,
+                (
+                    (LINK_TX, tx_row, 0),
+                    (self._command_spec, cmd, cmd_seq),
+                    (PLANT_STATE, estimated, 0),
+                    (ESTIMATOR_STATE, estimator, 0),
+                    (
+                        CONTROLLER_STATE,
+                        controller_state_row(
+                            t, self.controller_kind, x, self._x_d, control, u_commanded, u_applied
+                        ),
+                        0,
+                    ),
+                    (
+                        ACTUATOR,
+                        actuator_row(t, u_applied, step.duty_left, step.duty_right, step.saturated, armed),
+                        0,
+                    ),
+                ),
             )
             sigma = control.sigma
             self.last_sigma = sigma
@@ -677,6 +656,15 @@ class Daemon:
             self._sigma_column.append(sigma)
             self._u_column.append(u_applied)
         else:
+            self._write_rows(
+                t_ns,
+                (
+                    (LINK_TX, tx_row, 0),
+                    (self._command_spec, cmd, cmd_seq),
+                    (PLANT_STATE, estimated, 0),
+                    (ESTIMATOR_STATE, estimator, 0),
+                ),
+            )
             # ONBOARD: what the board did (its σ and u arrive in DeviceControl, its duties in Telemetry)
             self._last_duty = (tel.applied_duty_left_bp * 1e-4, tel.applied_duty_right_bp * 1e-4)
             self._sigma_column.append(math.nan)
@@ -699,7 +687,6 @@ class Daemon:
             )
 
     def _on_device_control(self, msg: protocol.DeviceControl) -> None:
-        self._write_buffered()  # its records follow the sample's in the log
         sigma = float(msg.sigma)
         u = float(msg.u_Nm)
         self.last_sigma, self.last_u_Nm = sigma, u
@@ -866,8 +853,6 @@ class Daemon:
                         f"no Telemetry from {self.link.name} for {quiet * 1e3:.0f} ms "
                         f"(safety.silence_timeout_ms = {exp.safety.silence_timeout_ms:g}): disarmed",
                     )
-                if self.t - self._block_start_t >= self._block_s:
-                    self._write_buffered()
                 if self.t - self._last_stats_t >= 0.1:
                     self._last_stats_t = self.t
                     self._link_stats(t_rx)
@@ -898,10 +883,6 @@ class Daemon:
             if self.signals is not None:
                 self.signals.quiet()  # nothing interrupts the shutdown from here on
             self.disarm()
-            try:
-                self._write_buffered()  # after the disarm: the rows the loop still held
-            except SinkError:
-                pass  # (failed_sinks says so in the outcome)
             gc.unfreeze()
             sys.setswitchinterval(switch_interval)
             if gc_was_enabled:

@@ -178,30 +178,3 @@ def actuator_row(
     """An ActuatorCommand row; the total torque is shared equally by the two motors."""
     half = 0.5 * torque_total_Nm
     return _ACTUATOR.row((t_s, torque_total_Nm, half, half, duty_left, duty_right, saturated, armed))
-
-
-class ColumnBuffer:
-    """Rows of one record kept by the 1 kHz loop and handed to the sinks as columns, a block at a time
-    (:meth:`~twiplab.log.sink.Sink.write_columns`): a row costs two list appends, not a sink call.
-
-    The loop appends to :attr:`t_ns` and :attr:`rows` (the same lists for the buffer's life, so their bound
-    ``append`` may be kept); :meth:`take` empties them.
-    """
-
-    __slots__ = ("rows", "spec", "t_ns")
-
-    def __init__(self, spec: RecordSpec) -> None:
-        self.spec = spec
-        self.t_ns: list[int] = []  # experiment time of each row, ns
-        self.rows: list[tuple[Any, ...]] = []  # in schema order
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def take(self) -> tuple[list[int], list[tuple[Any, ...]]]:
-        """(the rows' times, their values as one column per field); the buffer is empty afterwards."""
-        t_ns = self.t_ns.copy()
-        columns = list(zip(*self.rows, strict=True))
-        self.t_ns.clear()
-        self.rows.clear()
-        return t_ns, columns
