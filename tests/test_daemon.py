@@ -159,8 +159,8 @@ def test_device_reset_mid_run_is_detected_and_logged(tmp_path):
     "fault", ["device.sim.faults.reset_at_s=0.537", "device.sim.faults.silent_after_s=0.5"]
 )
 def test_a_safety_stop_keeps_every_sample_record_the_loop_held(tmp_path, fault):
-    """The host's per-sample records are written in blocks; a stop between blocks still logs all of them,
-    one per Telemetry sample, up to the last one received."""
+    """A safety stop mid-run still logs every per-sample record of the host, one per Telemetry sample, up
+    to the last one received (the rows of a tick are handed to the sinks together)."""
     outcome, log, daemon = run_sil(tmp_path, "run.duration_s=3.0", fault)
     assert outcome.reason in ("device_reset", "telemetry_silence"), outcome.message
     telemetry = log.topic("/wire/telemetry")
