@@ -6,12 +6,15 @@ stack in lockstep; kept in ``--workdir`` between runs). Each phase is timed best
 process of its own per source tree (this one, and with ``--before DIR`` another, alternated, so a change of
 machine load affects both alike):
 
-* read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame);
+* read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame),
+  of what controller mode reads (``need_truth=False`` where the tree has it) and of what plant mode reads;
 * controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare);
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
-* as the CLI does it: ``twiplab replay LOG --mode controller|plant`` in a fresh interpreter.
+* as the CLI does it: ``twiplab replay LOG --mode controller|plant`` in a fresh interpreter, as a user's
+  install runs it: with its compiled bytecode cached (here in ``--workdir``, whatever
+  ``PYTHONDONTWRITEBYTECODE`` says; one warm-up run first), best of ``--repeat``.
 
     python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR]
 """
@@ -49,12 +52,20 @@ def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
 
 def measure(log: Path, repeat: int) -> dict[str, float]:
     """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
+    import inspect
+
     from twiplab import replay as r
     from twiplab.pipeline import ControlPipeline, DeviceClock
 
-    t_read, rec = best(lambda: r.load_recording(log), repeat, "read")
+    # what the CLI's controller mode reads (trees before need_truth read the same for both modes)
+    controller_only = "need_truth" in inspect.signature(r.load_recording).parameters
+    kw = {"need_truth": False} if controller_only else {}
+    t_read, rec_ctl = best(lambda: r.load_recording(log, **kw), repeat, "read")
+    t_read_plant, rec = best(lambda: r.load_recording(log), repeat, "read_plant") if controller_only else (
+        t_read, rec_ctl)  # fmt: skip
+    CPU.setdefault("read_plant", CPU["read"])
     n = rec.samples
-    t_ctl, res = best(lambda: r.replay_controller(rec), repeat, "controller")
+    t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
 
     def controller_alone() -> None:
@@ -71,6 +82,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
         "samples": n,
         "duration_s": n / rec.info.telemetry_rate_Hz,
         "read": t_read,
+        "read_plant": t_read_plant,
         "controller": t_ctl,
         "controller_alone": t_alone,
         "plant_free": t_free,
@@ -101,20 +113,35 @@ def main() -> int:
         subprocess.run(cmd, check=True, capture_output=True)
     trees = {"after": ROOT, **({"before": args.before.resolve()} if args.before else {})}
 
-    def run(tree: Path, *cmd: str) -> subprocess.CompletedProcess:
+    def run(tree: Path, *cmd: str, cached: bool = False) -> subprocess.CompletedProcess:
         env = {**os.environ, "PYTHONPATH": str(tree)}  # cwd = the work dir: no tree comes from ''
+        if cached:  # bytecode compiled once, kept outside the source trees
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
         return subprocess.run([sys.executable, *cmd], cwd=work, env=env, check=True, capture_output=True,
                               text=True)  # fmt: skip
 
     phases: dict[str, dict[str, float]] = {}
     cli: dict[str, dict[str, float]] = {name: {} for name in trees}
+    cli_cpu: dict[str, dict[str, float]] = {name: {} for name in trees}  # the child's user + system time
+
+    def child_cpu() -> float:
+        t = os.times()
+        return t.children_user + t.children_system
+
     for name, tree in reversed(trees.items()) if args.before else trees.items():
         out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
-            t_cli, _ = best(lambda t=tree, m=mode: run(t, "-m", "twiplab", "replay", str(log), "--mode", m,
-                                                       "--json"), 1)  # fmt: skip
-            cli[name][mode] = t_cli
+            cmd = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
+            run(tree, *cmd, cached=True)  # warm-up: the bytecode cache
+            times, cpus = [], []
+            for _ in range(args.repeat):
+                t0, c0 = time.perf_counter(), child_cpu()
+                run(tree, *cmd, cached=True)
+                times.append(time.perf_counter() - t0)
+                cpus.append(child_cpu() - c0)
+            cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
     for name, ph in phases.items():
         n, dur = ph["samples"], ph["duration_s"]
@@ -129,7 +156,8 @@ def main() -> int:
             print(f"  {what:<48} {secs:7.3f} s {rate}{goal}")
 
         print(f"{name} ({trees[name]}):")
-        row("read + re-decode (load_recording)", ph["read"])
+        row("read + re-decode (load_recording, controller)", ph["read"])
+        row("read + re-decode (load_recording, plant)", ph["read_plant"])
         row("controller (replay_controller)", ph["controller"])
         row("controller incl. read", ph["controller"] + ph["read"], 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
@@ -137,14 +165,15 @@ def main() -> int:
         print(f"  controller incl. read / the controller alone: {ratio:.2f}")
         row("plant, free run (replay_plant)", ph["plant_free"])
         row("plant, re-anchored every 0.1 s", ph["plant_anchored"])
-        row("plant incl. read", ph["plant_anchored"] + ph["read"], 20)
+        row("plant incl. read", ph["plant_anchored"] + ph["read_plant"], 20)
         cpu = ph["cpu"]
         print(f"  CPU time of the same phases (best of {args.repeat}; less affected by a busy machine):")
         row("  controller incl. read (CPU)", cpu["controller"] + cpu["read"], 100)
         row("  peer: the controller alone (CPU)", cpu["controller_alone"])
-        row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read"], 20)
+        row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read_plant"], 20)
         for mode, secs in cli[name].items():
             row(f"CLI: twiplab replay --mode {mode} (fresh process)", secs)
+            row(f"  CLI --mode {mode}: its CPU time", cli_cpu[name][mode])
     if "before" in phases:
         a, b = phases["after"], phases["before"]
         for what, key in (
@@ -156,6 +185,12 @@ def main() -> int:
         ctl_a, ctl_b = a["controller"] + a["read"], b["controller"] + b["read"]
         dur = a["duration_s"]
         print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
+        for mode in ("controller", "plant"):
+            before, after = cli["before"][mode], cli["after"][mode]
+            gain = f"{before:.3f} -> {after:.3f} s ({before / after:.2f}x faster)"
+            print(f"before -> after, CLI --mode {mode}: {gain}")
+            before, after = cli_cpu["before"][mode], cli_cpu["after"][mode]
+            print(f"before -> after, CPU of CLI --mode {mode}: {before:.3f} -> {after:.3f} s")
         ca, cb = a["cpu"], b["cpu"]
         for what, keys in (("read", ("read",)), ("controller incl. read", ("controller", "read"))):
             before, after = sum(cb[k] for k in keys), sum(ca[k] for k in keys)
