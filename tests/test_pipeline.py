@@ -15,8 +15,8 @@ from tests.conftest import ROOT
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.estimation import StateEstimator
-from twiplab.motor import DCMotorParams, duty_for_torque
-from twiplab.pipeline import ControlPipeline, DeviceClock, DutyLaw, SensorFrame, make_estimator, sensor_scales
+from twiplab.motor import DCMotorParams, DutyLaw, duty_for_torque, motor_torque
+from twiplab.pipeline import ControlPipeline, DeviceClock, SensorFrame, make_estimator, sensor_scales
 from twiplab.sensors import SensorScales
 
 
@@ -25,15 +25,23 @@ def _bits(v: float) -> bytes:
 
 
 @pytest.mark.parametrize("params", [DCMotorParams(), DCMotorParams(max_duty=0.8, gear_ratio=50.0)])
-def test_duty_law_is_duty_for_torque_bit_for_bit(params: DCMotorParams) -> None:
+def test_the_duty_law_inverts_the_motor_model_and_clips(params: DCMotorParams) -> None:
+    # the law the pipeline applies every sample, against the forward model it inverts (motor_torque)
     law = DutyLaw(params)
     rng = random.Random(3)
-    cases = [(rng.uniform(-3, 3), rng.uniform(-40, 40)) for _ in range(2000)]
-    cases += [(math.nan, 1.0), (1e9, 0.0), (-1e9, 0.0), (0.0, 0.0), (-0.0, 0.0), (math.inf, 0.0)]
-    for torque, speed in cases:
+    for _ in range(2000):
+        torque, speed = rng.uniform(-3, 3), rng.uniform(-40, 40)
         duty, saturated = law(torque, speed)
-        want = duty_for_torque(torque, speed, params)
-        assert (_bits(duty), saturated) == (_bits(want.duty), want.saturated), (torque, speed)
+        if not saturated:
+            assert abs(duty) <= params.max_duty
+            assert motor_torque(duty, speed, params) == pytest.approx(torque, rel=1e-12, abs=1e-12)
+        else:  # the motor cannot deliver it: full duty towards it still gives less than asked
+            assert abs(duty) == params.max_duty
+            delivered = motor_torque(duty, speed, params)
+            assert delivered < torque if duty > 0 else delivered > torque
+    assert law(math.nan, 1.0) == (0.0, True)  # a NaN never drives a motor
+    assert law(math.inf, 0.0) == (params.max_duty, True) and law(-math.inf, 0.0) == (-params.max_duty, True)
+    assert law(0.0, 0.0) == (0.0, False)
 
 
 Frame = tuple[float, int, int, tuple[int, ...], tuple[int, ...], tuple[int, ...]]

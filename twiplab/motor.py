@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_MOTOR_PARAMS",
     "DCMotorParams",
     "DutyCommand",
+    "DutyLaw",
     "duty_for_torque",
     "duty_for_torque_array",
     "duty_for_total_torque",
@@ -222,24 +223,38 @@ def motor_torque(
     return params.stall_torque_Nm * duty - params.back_emf_damping_Nm_s_per_rad * relative_speed_rad_s
 
 
+class DutyLaw:
+    """:func:`duty_for_torque` for one motor's parameters, with its derived figures (stall torque, back-EMF
+    damping) computed once: for a loop that calls it every sample. ``law(torque_Nm, relative_speed_rad_s)``
+    is ``(duty, saturated)``: the exact inverse of :func:`motor_torque` inside ±``max_duty``; outside, the
+    duty is clipped and ``saturated`` is True (the motor then delivers ``motor_torque(duty, ...)``, not
+    ``torque_Nm``). A NaN torque gives duty 0.0 and ``saturated=True``."""
+
+    __slots__ = ("_damping", "_max_duty", "_stall")
+
+    def __init__(self, params: DCMotorParams = DEFAULT_MOTOR_PARAMS) -> None:
+        self._damping = params.back_emf_damping_Nm_s_per_rad
+        self._stall = params.stall_torque_Nm
+        self._max_duty = params.max_duty
+
+    def __call__(self, torque_Nm: float, relative_speed_rad_s: float) -> tuple[float, bool]:
+        duty = (torque_Nm + self._damping * relative_speed_rad_s) / self._stall
+        max_duty = self._max_duty
+        if duty > max_duty:
+            return max_duty, True
+        if duty < -max_duty:
+            return -max_duty, True
+        if duty != duty:  # NaN
+            return 0.0, True
+        return duty, False
+
+
 def duty_for_torque(
     torque_Nm: float, relative_speed_rad_s: float, params: DCMotorParams = DEFAULT_MOTOR_PARAMS
 ) -> DutyCommand:
-    """Duty that makes ONE motor deliver ``torque_Nm`` at its output at the given relative speed.
-
-    The exact inverse of :func:`motor_torque` inside ±``max_duty``; outside, the duty is clipped and
-    ``saturated`` is True (the motor then delivers ``motor_torque(duty, ...)``, not ``torque_Nm``).
-    A NaN torque gives duty 0.0 and ``saturated=True``.
-    """
-    duty = (torque_Nm + params.back_emf_damping_Nm_s_per_rad * relative_speed_rad_s) / params.stall_torque_Nm
-    max_duty = params.max_duty
-    if duty > max_duty:
-        return DutyCommand(max_duty, True)
-    if duty < -max_duty:
-        return DutyCommand(-max_duty, True)
-    if duty != duty:  # NaN
-        return DutyCommand(0.0, True)
-    return DutyCommand(duty, False)
+    """Duty that makes ONE motor deliver ``torque_Nm`` at its output at the given relative speed
+    (:class:`DutyLaw`, the one definition)."""
+    return DutyCommand(*DutyLaw(params)(torque_Nm, relative_speed_rad_s))
 
 
 def torque_per_motor(total_torque_Nm: float) -> float:

@@ -16,7 +16,7 @@ from twiplab.config import Experiment
 from twiplab.control import ControlOutput
 from twiplab.control.factory import make_controller
 from twiplab.estimation import StateEstimator
-from twiplab.motor import DCMotorParams
+from twiplab.motor import DutyLaw
 from twiplab.sensors import Counts3, ImuMounting, SensorScales
 
 _U32_HALF = 1 << 31
@@ -56,31 +56,6 @@ def saturate_torque(u_Nm: float, limit_Nm: float | None) -> tuple[float, bool]:
     if limit_Nm is not None and (u_Nm > limit_Nm or u_Nm < -limit_Nm):
         return (limit_Nm if u_Nm > 0 else -limit_Nm), True
     return u_Nm, False
-
-
-class DutyLaw:
-    """:func:`~twiplab.motor.duty_for_torque` for one motor's parameters, its derived figures (stall torque,
-    back-EMF damping) computed once instead of per sample: the same floats, the same clipping, the same
-    answer bit for bit (tests/test_pipeline.py compares the two). ``law(torque_Nm, relative_speed_rad_s)``
-    is ``(duty, saturated)``."""
-
-    __slots__ = ("_damping", "_max_duty", "_stall")
-
-    def __init__(self, params: DCMotorParams) -> None:
-        self._damping = params.back_emf_damping_Nm_s_per_rad
-        self._stall = params.stall_torque_Nm
-        self._max_duty = params.max_duty
-
-    def __call__(self, torque_Nm: float, relative_speed_rad_s: float) -> tuple[float, bool]:
-        duty = (torque_Nm + self._damping * relative_speed_rad_s) / self._stall
-        max_duty = self._max_duty
-        if duty > max_duty:
-            return max_duty, True
-        if duty < -max_duty:
-            return -max_duty, True
-        if duty != duty:  # NaN
-            return 0.0, True
-        return duty, False
 
 
 class Step(NamedTuple):
