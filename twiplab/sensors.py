@@ -49,6 +49,7 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from math import floor
 from typing import NamedTuple
 
 import numpy as np
@@ -322,15 +323,36 @@ _NOISE_BLOCK = 1024  # IMU samples per block of pre-drawn normals
 
 
 class SensorModel:
-    """Turns the true state ``x`` (and ``xdot``) into raw encoder and IMU counts (see module docstring)."""
+    """Turns the true state ``x`` (and ``xdot``) into raw encoder and IMU counts (see module docstring).
+
+    :meth:`sample` is the one implementation (the simulated board calls it every period, on floats);
+    :meth:`imu_counts`, :meth:`imu_true` and :meth:`encoder_counts` are its views. The constants it needs
+    are taken from ``params`` once, at construction.
+    """
 
     def __init__(self, params: SensorParams | None = None) -> None:
-        self.params = params if params is not None else SensorParams()
-        self.scales = self.params.scales
-        self._rng = np.random.default_rng(self.params.seed)
+        self.params = p = params if params is not None else SensorParams()
+        self.scales = sc = p.scales
+        self._rng = np.random.default_rng(p.seed)
         self._noise: list[float] = []
         self._noise_index = 0
-        self.mounting = ImuMounting(self.params.imu_axes)
+        self.mounting = ImuMounting(p.imu_axes)
+        # -- what sample() reads every period, resolved once
+        gb, ab, mb = p.gyro_bias_rad_s, p.accel_bias_m_s2, p.mag_bias_uT
+        # the true gyro x and z rates are 0.0 (fixed heading, no roll): 0.0 + bias, as imu_true + bias
+        self._gyro_bias = (0.0 + gb[0], gb[1], 0.0 + gb[2])
+        self._accel_bias = ab
+        self._mag_bias = mb
+        self._noise_std = (p.gyro_noise_std_rad_s, p.accel_noise_std_m_s2, p.mag_noise_std_uT)
+        self._lsb = (sc.gyro_rad_s_per_count, sc.accel_m_s2_per_count, sc.mag_uT_per_count)
+        self._body = (p.imu_height_m, p.gravity_m_s2, p.wheel_radius_m, p.earth_field_world_uT)
+        self._rad_per_count = sc.rad_per_count
+        self._encoder = (
+            p.encoder_signs[0],
+            p.encoder_signs[1],
+            p.encoder_offset_left_counts,
+            p.encoder_offset_right_counts,
+        )
 
     def reset(self) -> None:
         """Restart the noise stream from the seed."""
@@ -354,64 +376,82 @@ class SensorModel:
 
     def encoder_counts(self, x: Sequence[float]) -> tuple[int, int]:
         """(left, right) int32 encoder counts for state ``x``."""
-        p = self.params
-        nominal = round_half_up((float(x[0]) - float(x[2])) / self.scales.rad_per_count)
-        sl, sr = p.encoder_signs
+        return self.encoder_counts_of(float(x[0]), float(x[2]))
+
+    def encoder_counts_of(self, wheel_rad: float, pitch_rad: float) -> tuple[int, int]:
+        """(left, right) int32 encoder counts at wheel angle Ψ_W and pitch θ_p (floats)."""
+        nominal = math.floor((wheel_rad - pitch_rad) / self._rad_per_count + 0.5)  # round_half_up
+        sl, sr, off_l, off_r = self._encoder
         return (
-            wrap_i32(sl * nominal + p.encoder_offset_left_counts),
-            wrap_i32(sr * nominal + p.encoder_offset_right_counts),
+            ((sl * nominal + off_l + 0x80000000) & 0xFFFFFFFF) - 0x80000000,  # wrap_i32
+            ((sr * nominal + off_r + 0x80000000) & 0xFFFFFFFF) - 0x80000000,
         )
 
     # --- IMU ----------------------------------------------------------------------------------------
 
     def imu_true(self, x: Sequence[float], xdot: Sequence[float]) -> tuple[Vector3, Vector3, Vector3]:
         """Noise- and bias-free (gyro rad/s, specific force m/s², field µT), body frame."""
-        p = self.params
-        theta = float(x[2])
-        pitch_rate = float(x[3])
-        wheel_accel = float(xdot[1])
-        pitch_accel = float(xdot[3])
+        theta, pitch_rate = float(x[2]), float(x[3])
+        accel, mag = self._accel_mag(theta, pitch_rate, float(xdot[1]), float(xdot[3]))
+        return (0.0, pitch_rate, 0.0), accel, mag
+
+    def _accel_mag(
+        self, theta: float, pitch_rate: float, wheel_accel: float, pitch_accel: float
+    ) -> tuple[Vector3, Vector3]:
+        """The true specific force (m/s²) and magnetic field (µT) in body axes (module docstring)."""
+        h, g, radius, (bx, by, bz) = self._body
         s = math.sin(theta)
         c = math.cos(theta)
-        h = p.imu_height_m
-        g = p.gravity_m_s2
-        linear = p.wheel_radius_m * wheel_accel
+        linear = radius * wheel_accel
         accel = (c * linear + h * pitch_accel - g * s, 0.0, s * linear - h * pitch_rate * pitch_rate + g * c)
-        bx, by, bz = p.earth_field_world_uT
         # body = R_y(θ)^T · world
-        mag = (c * bx - s * bz, by, s * bx + c * bz)
-        return (0.0, pitch_rate, 0.0), accel, mag
+        return accel, (c * bx - s * bz, by, s * bx + c * bz)
 
     def imu_counts(self, x: Sequence[float], xdot: Sequence[float]) -> ImuCounts:
         """Raw int16 (gyro, accel, mag) counts with bias and noise; consumes 9 normals. Biases and noise are
         in body axes; the counts are on the sensor's axes as mounted (``imu_axes``)."""
-        p = self.params
-        sc = self.scales
-        gyro, accel, mag = self.imu_true(x, xdot)
-        n = self._normals9()
-        gb, ab, mb = p.gyro_bias_rad_s, p.accel_bias_m_s2, p.mag_bias_uT
-        gs, as_, ms = p.gyro_noise_std_rad_s, p.accel_noise_std_m_s2, p.mag_noise_std_uT
-        gl, al, ml = sc.gyro_rad_s_per_count, sc.accel_m_s2_per_count, sc.mag_uT_per_count
-        counts = ImuCounts(
-            (
-                _i16((gyro[0] + gb[0] + gs * n[0]) / gl),
-                _i16((gyro[1] + gb[1] + gs * n[1]) / gl),
-                _i16((gyro[2] + gb[2] + gs * n[2]) / gl),
-            ),
-            (
-                _i16((accel[0] + ab[0] + as_ * n[3]) / al),
-                _i16((accel[1] + ab[1] + as_ * n[4]) / al),
-                _i16((accel[2] + ab[2] + as_ * n[5]) / al),
-            ),
-            (
-                _i16((mag[0] + mb[0] + ms * n[6]) / ml),
-                _i16((mag[1] + mb[1] + ms * n[7]) / ml),
-                _i16((mag[2] + mb[2] + ms * n[8]) / ml),
-            ),
+        c = self.sample(float(x[2]), float(x[3]), float(xdot[1]), float(xdot[3]))
+        return ImuCounts(c[0:3], c[3:6], c[6:9])
+
+    def sample(
+        self, theta: float, pitch_rate: float, wheel_accel: float, pitch_accel: float
+    ) -> tuple[int, int, int, int, int, int, int, int, int]:
+        """One raw IMU sample from pitch θ_p, its rate θ̇_p and the accelerations Ψ̈_W, θ̈_p (floats):
+        (gyro x y z, accel x y z, mag x y z) int16 counts on the sensor's axes, bias and noise included;
+        consumes 9 normals."""
+        (ax, ay, az), (mx, my, mz) = self._accel_mag(theta, pitch_rate, wheel_accel, pitch_accel)
+        i = self._noise_index
+        noise = self._noise
+        if i >= len(noise):
+            noise = self._noise = self._rng.standard_normal(9 * _NOISE_BLOCK).tolist()
+            i = 0
+        self._noise_index = i + 9
+        n0, n1, n2, n3, n4, n5, n6, n7, n8 = noise[i : i + 9]
+        gb, ab, mb = self._gyro_bias, self._accel_bias, self._mag_bias
+        gs, as_, ms = self._noise_std
+        gl, al, ml = self._lsb
+        counts = _counts9(
+            (gb[0] + gs * n0) / gl,
+            (pitch_rate + gb[1] + gs * n1) / gl,
+            (gb[2] + gs * n2) / gl,
+            (ax + ab[0] + as_ * n3) / al,
+            (ay + ab[1] + as_ * n4) / al,
+            (az + ab[2] + as_ * n5) / al,
+            (mx + mb[0] + ms * n6) / ml,
+            (my + mb[1] + ms * n7) / ml,
+            (mz + mb[2] + ms * n8) / ml,
         )
         mounting = self.mounting
         if mounting.identity:
             return counts
-        return ImuCounts(
-            mounting.to_sensor(counts.gyro), mounting.to_sensor(counts.accel), mounting.to_sensor(counts.mag)
-        )
+        gyro = mounting.to_sensor(counts[0:3])
+        accel = mounting.to_sensor(counts[3:6])
+        mag = mounting.to_sensor(counts[6:9])
+        return (*gyro, *accel, *mag)  # type: ignore[return-value]
+
+
+def _counts9(*values: float) -> tuple[int, int, int, int, int, int, int, int, int]:
+    """Nine values in LSB to int16 counts: :func:`_i16` of each (round half up, saturated, NaN → 0)."""
+    return tuple(  # type: ignore[return-value]
+        [floor(v + 0.5) if -32768.0 < v < 32767.0 else _i16(v) for v in values]
+    )

@@ -49,7 +49,7 @@ from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.integrate import plant_derivative, rk4_step
 from twiplab.model import Coefficients, make_fast_dynamics
-from twiplab.motor import duty_for_torque
+from twiplab.motor import DCMotorParams, duty_for_torque
 from twiplab.sensors import ImuMounting, SensorModel, SensorParams
 
 _FW_VERSION = tuple(int(v) for v in __version__.split(".")[:3])
@@ -64,8 +64,11 @@ _RX_ERRORS = int(p.StatusFlags.RX_ERRORS)
 _LOW_BATTERY = int(p.StatusFlags.LOW_BATTERY)
 LOW_BATTERY_HOLD_S = 1.0  # armed below low_battery_cutoff_V this long: disarm (spec §14 item 10)
 _LATCHED = _WATCHDOG | _TILT | _ESTOP
+_MODE_DISARMED = int(p.Mode.DISARMED)
 _MODE_ARMED = int(p.Mode.ARMED)
 _MODE_ONBOARD = int(p.Mode.ONBOARD)
+_MODE_ESTOP = int(p.Mode.ESTOP)
+_ARMED_MODES = (_MODE_ARMED, _MODE_ONBOARD)  # the H-bridges are driven
 _DISARMED_BY_HOST_HELLO = 1  # Event DISARMED detail: a mismatching HostHello (0: a DISARMED Command)
 _FALLEN_PITCH_RAD = 1.45  # the body lies on the ground beyond this (about 83°)
 _ARM_REFUSED_REPEAT_S = 0.1  # ARM_REFUSED at most this often while the host keeps asking
@@ -91,6 +94,9 @@ class SimulatedStm32:
         self.coefficients = Coefficients.from_parameters(exp.plant.params)
         self._f = make_fast_dynamics(self.coefficients)
         self.motor = exp.device_motor_params()
+        self._substeps = dev.substeps
+        self._battery_V = dev.battery_voltage_V
+        self._battery_mV = round(dev.battery_voltage_V * 1e3)
         sensor_values: dict[str, Any] = {
             "wheel_radius_m": exp.plant.params.R,
             "gravity_m_s2": exp.plant.params.g,
@@ -99,6 +105,10 @@ class SimulatedStm32:
         sensor_values.update(dev.sensors)
         self.sensor_params = SensorParams(**sensor_values)
         self.sensors = SensorModel(self.sensor_params)
+        # the board reads its IMU in body axes (update_pitch): (sign, sensor axis) of forward, left, up
+        m = self.sensors.mounting
+        self._body_axes = tuple(zip(m.sign, m.index, strict=True))
+        self._gyro_rad_s_per_count = self.sensors.scales.gyro_rad_s_per_count
         dist = exp.disturbance
         self._plant = plant_derivative(
             self.coefficients,
@@ -107,7 +117,8 @@ class SimulatedStm32:
         )
         self.x = [float(v) for v in exp.plant.x0]
         self.t = 0.0
-        self.faults = dev.faults
+        self.faults = f = dev.faults
+        self._latency_s = f.latency_ms * 1e-3
         self.outbox: list[Any] = []
         self.resets = 0
         self.silent = False
@@ -164,6 +175,21 @@ class SimulatedStm32:
         self.outbox.append(p.Event(self.time_us, p.EventCode.RESET, int(cause)))
 
     @property
+    def motor(self) -> DCMotorParams:
+        """The board's two motors (both alike)."""
+        return self._motor
+
+    @motor.setter
+    def motor(self, motor: DCMotorParams) -> None:
+        self._motor = motor
+        # the held command's constants (_held_command): duty limit, stall torque, both motors' damping
+        self._motor_constants = (
+            motor.max_duty,
+            motor.stall_torque_Nm,
+            2.0 * motor.back_emf_damping_Nm_s_per_rad,
+        )
+
+    @property
     def period_s(self) -> float:
         return 1.0 / self.params[p.Param.TELEMETRY_RATE_HZ]
 
@@ -173,7 +199,7 @@ class SimulatedStm32:
 
     @property
     def battery_low(self) -> bool:
-        return self.exp.device.sim.battery_voltage_V < self.params[p.Param.LOW_BATTERY_CUTOFF_V]
+        return self._battery_V < self.params[_P_LOW_BATTERY_CUTOFF]
 
     @property
     def armed(self) -> bool:
@@ -222,19 +248,20 @@ class SimulatedStm32:
         """React to one message from the host (received at the current device time)."""
         if self.silent:
             return
+        t = self.t
         deaf = self.faults.deaf_after_s
-        if deaf is not None and self.t >= deaf:
+        if deaf is not None and t >= deaf:
             return  # the receive line is broken: nothing from the host arrives
         self.rx_ok += 1
         if isinstance(msg, p.Command):
             self.commanded = True
-            self.last_command_t = self.t
+            self.last_command_t = t
             sent = self.last_telemetry_sent_t.get(msg.telemetry_seq_echo)
             if sent is not None:
-                self.round_trip_us = min(0xFFFE, round((self.t - sent) * 1e6))
-            latency = self.faults.latency_ms * 1e-3
+                self.round_trip_us = min(0xFFFE, round((t - sent) * 1e6))
+            latency = self._latency_s
             if latency > 0:
-                self._pending.append((self.t + latency, msg, seq))
+                self._pending.append((t + latency, msg, seq))
             else:
                 self._apply(msg, seq)
         elif isinstance(msg, p.HostHello):
@@ -287,21 +314,25 @@ class SimulatedStm32:
 
     def _apply(self, cmd: p.Command, seq: int) -> None:
         self.last_command_seq = seq
-        mode = cmd.mode
-        if mode == p.Mode.DISARMED:
-            if self.mode != p.Mode.DISARMED:
+        duty_left_bp, duty_right_bp, mode, _ = cmd
+        current = self.mode
+        if mode == _MODE_ARMED and current == _MODE_ARMED:  # (most Commands: armed, staying armed)
+            self._set_duty(duty_left_bp, duty_right_bp)
+            return
+        if mode == _MODE_DISARMED:
+            if current != _MODE_DISARMED:
                 self._event(p.EventCode.DISARMED)
             self.mode = p.Mode.DISARMED
             self.duty = (0.0, 0.0)
             self.flags &= ~(_LATCHED | _ARMED)
             return
-        if mode == p.Mode.ESTOP:
+        if mode == _MODE_ESTOP:
             if not self.flags & _ESTOP:
                 self._disarm(_ESTOP, p.EventCode.ESTOP, 0)
             self.mode = p.Mode.ESTOP
             return
-        if mode in (p.Mode.ARMED, p.Mode.ONBOARD):
-            if self.armed and self.mode != mode:
+        if mode in _ARMED_MODES:
+            if self.armed and current != mode:
                 self._refuse_arming(_ARMED)  # ARMED <-> ONBOARD: the host must disarm first
                 return
             if not self.armed:
@@ -317,13 +348,16 @@ class SimulatedStm32:
                 self.mode = p.Mode(mode)
                 self.held = False
                 self._event(p.EventCode.ARMED, int(mode))
-            if self.mode == p.Mode.ARMED:
-                limit = self.params[p.Param.DUTY_LIMIT_PCT] / 100.0
-                dl, dr = cmd.duty_left_bp * 1e-4, cmd.duty_right_bp * 1e-4
-                sat = abs(dl) > limit or abs(dr) > limit
-                self.duty = (max(-limit, min(limit, dl)), max(-limit, min(limit, dr)))
-                if sat:
-                    self.flags |= _DUTY_SATURATED
+            if self.mode == _MODE_ARMED:
+                self._set_duty(duty_left_bp, duty_right_bp)
+
+    def _set_duty(self, duty_left_bp: int, duty_right_bp: int) -> None:
+        """An ARMED Command's duties, clipped to ``duty_limit_pct`` (DUTY_SATURATED in the sample if so)."""
+        limit = self.params[_P_DUTY_LIMIT] / 100.0
+        dl, dr = duty_left_bp * 1e-4, duty_right_bp * 1e-4
+        if abs(dl) > limit or abs(dr) > limit:
+            self.flags |= _DUTY_SATURATED
+        self.duty = (max(-limit, min(limit, dl)), max(-limit, min(limit, dr)))
 
     def _refuse_arming(self, detail: int) -> None:
         """ARM_REFUSED for the first refused Command, then at most every 100 ms, and at once when the
@@ -344,18 +378,22 @@ class SimulatedStm32:
         mounted), ``atan2(−a_forward, a_up)`` blended with the integrated body-y gyro rate by a
         complementary filter of time constant ``PITCH_FILTER_TIME_S``. The first sample (or one after a
         gap) starts it from the accelerometer; a NaN never survives."""
-        mounting = self.sensors.mounting
-        a_forward, _, a_up = mounting.to_body(accel)
+        (s_fwd, i_fwd), (s_left, i_left), (s_up, i_up) = self._body_axes  # ImuMounting.to_body
+        self._update_pitch(s_fwd * accel[i_fwd], s_up * accel[i_up], s_left * gyro[i_left])
+
+    def _update_pitch(self, a_forward: int, a_up: int, gyro_left: int) -> None:
+        """:meth:`update_pitch` on the sample's body-axis counts it uses."""
         if a_forward == 0 and a_up == 0:
             return  # no gravity reference in this sample
         accel_pitch = math.atan2(-a_forward, a_up)
-        dt = self.t - self._pitch_t
-        self._pitch_t = self.t
+        t = self.t
+        dt = t - self._pitch_t
+        self._pitch_t = t
         if not self.pitch_valid or not 0.0 < dt <= _PITCH_RESTART_S:
             self.pitch_rad = accel_pitch
             self.pitch_valid = True
             return
-        rate = mounting.to_body(gyro)[1] * self.sensors.scales.gyro_rad_s_per_count
+        rate = gyro_left * self._gyro_rad_s_per_count
         pitch = self.pitch_rad + rate * dt
         pitch += dt / (PITCH_FILTER_TIME_S + dt) * (accel_pitch - pitch)
         self.pitch_rad = pitch if pitch == pitch else accel_pitch
@@ -364,13 +402,17 @@ class SimulatedStm32:
         """The period's IMU sample updates the pitch estimate; armed beyond the cut-off, or armed with the
         battery below its cut-off for 1 s (spec §14 item 10), the board disarms before the sample goes out
         (the Telemetry reports it, as the firmware's does)."""
-        self.update_pitch((tel.gyro_x, tel.gyro_y, tel.gyro_z), (tel.accel_x, tel.accel_y, tel.accel_z))
-        if not self.armed:
+        (s_fwd, i_fwd), (s_left, i_left), (s_up, i_up) = self._body_axes  # ImuMounting.to_body
+        self._update_pitch(
+            s_fwd * tel[_TEL_ACCEL + i_fwd], s_up * tel[_TEL_ACCEL + i_up], s_left * tel[_TEL_GYRO + i_left]
+        )
+        mode = self.mode
+        if mode not in _ARMED_MODES:  # not self.armed
             self._low_battery_since_t = None
             return tel
         if not abs(self.pitch_rad) <= self.params[_P_TILT_LIMIT]:  # a NaN counts as tilted
             self._disarm(_TILT, p.EventCode.TILT_LIMIT, round(self.pitch_rad * 1e3))
-        elif self.battery_low:
+        elif self._battery_V < self.params[_P_LOW_BATTERY_CUTOFF]:  # self.battery_low
             if self._low_battery_since_t is None:
                 self._low_battery_since_t = self.t
             if self.t - self._low_battery_since_t < LOW_BATTERY_HOLD_S - 1e-9:
@@ -395,20 +437,16 @@ class SimulatedStm32:
         Both motors obey τ = stall torque · duty − back-EMF damping · ω_rel
         (:func:`twiplab.motor.motor_torque`), so their sum has these two constants (duties clipped once).
         """
-        if self.mode not in (_MODE_ARMED, _MODE_ONBOARD):  # not self.armed (inlined)
+        mode = self.mode
+        if mode not in _ARMED_MODES:  # not self.armed (inlined)
             return 0.0, 0.0  # H-bridges off: the wheels coast
-        m = self.motor
-        constants = self.__dict__.get("_motor_constants")
-        if constants is None or constants[0] is not m:  # the motor's derived figures, once per motor
-            constants = self._motor_constants = (
-                m,
-                m.max_duty,
-                m.stall_torque_Nm,
-                2.0 * m.back_emf_damping_Nm_s_per_rad,
-            )
-        _, lim, stall, damping = constants
-        dl = max(-lim, min(lim, self.duty[0]))
-        dr = max(-lim, min(lim, self.duty[1]))
+        lim, stall, damping = self._motor_constants
+        dl, dr = self.duty
+        # max(−lim, min(lim, duty)), written out (the same comparisons, a NaN included)
+        dl = dl if dl < lim else lim
+        dl = dl if dl > -lim else -lim
+        dr = dr if dr < lim else lim
+        dr = dr if dr > -lim else -lim
         return stall * (dl + dr), damping
 
     def _torque(self, x2: float, x4: float) -> float:
@@ -421,7 +459,7 @@ class SimulatedStm32:
         the ground."""
         drive, damping = self._held_command()
         f = self._plant
-        n = self.exp.device.sim.substeps
+        n = self._substeps
         h = duration / n
         x1, x2, x3, x4 = self.x
         t = self.t
@@ -459,7 +497,7 @@ class SimulatedStm32:
             self._boot(p.ResetCause.SOFTWARE)
             return
         mode = self.mode
-        armed = mode in (_MODE_ARMED, _MODE_ONBOARD)
+        armed = mode in _ARMED_MODES
         if armed:
             wd = params[_P_WATCHDOG] * 1e-3
             since = math.inf if self.last_command_t is None else self.t - self.last_command_t
@@ -491,39 +529,46 @@ class SimulatedStm32:
             self.round_trip_us = 0xFFFF
 
     def telemetry(self) -> p.Telemetry:
-        x = self.x
-        _, x2, x3, x4 = x
-        drive, damping = self._held_command()
-        u = drive - damping * (x2 - x4)  # self._torque(x2, x4)
-        xdot = (0.0, 0.0, 0.0, 0.0) if self.held else self._f(x2, x3, x4, u, 0.0)
-        gyro, accel, mag = self.sensors.imu_counts(x, xdot)
-        enc_l, enc_r = self.sensors.encoder_counts(x)
+        """The period's sample: the sensors at the plant's state (and its accelerations under the held
+        command, for the accelerometer)."""
+        x1, x2, x3, x4 = self.x
+        if self.held:
+            wheel_accel = pitch_accel = 0.0  # held still
+        else:
+            drive, damping = self._held_command()
+            u = drive - damping * (x2 - x4)  # self._torque(x2, x4)
+            _, wheel_accel, _, pitch_accel = self._f(x2, x3, x4, u, 0.0)
+        gx, gy, gz, ax, ay, az, mx, my, mz = self.sensors.sample(x3, x4, wheel_accel, pitch_accel)
+        enc_l, enc_r = self.sensors.encoder_counts_of(x1, x3)
         z_l, z_r = self._encoder_zero
         mode = self.mode
-        flags = self.flags | (_ARMED if mode in (_MODE_ARMED, _MODE_ONBOARD) else 0)
         self.telemetry_seq += 1
         duty_l, duty_r = self.duty
-        # positional, in Telemetry's field order (checked at import, below)
-        return p.Telemetry(
-            round((self.t - self.boot_t) * 1e6) & 0xFFFFFFFF,  # time_us
-            int(flags),
-            int(mode),
-            ((enc_l - z_l + 0x80000000) & 0xFFFFFFFF) - 0x80000000,  # wrap_i32
-            round(duty_l * 1e4),
-            self.last_command_seq & 0xFF,
-            ((enc_r - z_r + 0x80000000) & 0xFFFFFFFF) - 0x80000000,
-            round(duty_r * 1e4),
-            gyro[0],
-            gyro[1],
-            gyro[2],
-            accel[0],
-            accel[1],
-            accel[2],
-            mag[0],
-            mag[1],
-            mag[2],
-            round(self.exp.device.sim.battery_voltage_V * 1e3),
-            3150,  # imu_temperature_cdegC
+        # positional, in Telemetry's field order (checked at import, below), as the codec's decoder
+        # builds a message (tuple.__new__: no keyword handling)
+        return _new_tuple(
+            _Telemetry,
+            (
+                round((self.t - self.boot_t) * 1e6) & 0xFFFFFFFF,  # time_us
+                int(self.flags | (_ARMED if mode in _ARMED_MODES else 0)),
+                int(mode),
+                ((enc_l - z_l + 0x80000000) & 0xFFFFFFFF) - 0x80000000,  # wrap_i32
+                round(duty_l * 1e4),
+                self.last_command_seq & 0xFF,
+                ((enc_r - z_r + 0x80000000) & 0xFFFFFFFF) - 0x80000000,
+                round(duty_r * 1e4),
+                gx,
+                gy,
+                gz,
+                ax,
+                ay,
+                az,
+                mx,
+                my,
+                mz,
+                self._battery_mV,
+                3150,  # imu_temperature_cdegC
+            ),
         )
 
     def mark_sent(self, seq: int) -> None:
@@ -571,6 +616,8 @@ def onboard_controller(
 # Parameter ids as plain ints (an IntEnum member costs a Python-level lookup every period), and the field
 # order SimulatedStm32.telemetry builds Telemetry in.
 _P_TELEMETRY_RATE = int(p.Param.TELEMETRY_RATE_HZ)
+_P_DUTY_LIMIT = int(p.Param.DUTY_LIMIT_PCT)
+_P_LOW_BATTERY_CUTOFF = int(p.Param.LOW_BATTERY_CUTOFF_V)
 _P_WATCHDOG = int(p.Param.WATCHDOG_TIMEOUT_MS)
 _P_TILT_LIMIT = int(p.Param.TILT_LIMIT_RAD)
 _P_HEARTBEAT_RATE = int(p.Param.HEARTBEAT_RATE_HZ)
@@ -579,7 +626,13 @@ _TELEMETRY_ORDER = (
     "encoder_right", "applied_duty_right_bp", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z",
     "mag_x", "mag_y", "mag_z", "battery_voltage_mV", "imu_temperature_cdegC",
 )  # fmt: skip
+_TEL_GYRO = _TELEMETRY_ORDER.index("gyro_x")  # gyro_x, gyro_y, gyro_z follow
+_TEL_ACCEL = _TELEMETRY_ORDER.index("accel_x")
+_Telemetry = p.Telemetry
+_new_tuple = tuple.__new__
 if p.Telemetry._fields != _TELEMETRY_ORDER:
     raise ImportError(
         f"SimulatedStm32.telemetry builds Telemetry as {_TELEMETRY_ORDER}, not {p.Telemetry._fields}"
     )
+if p.Command._fields[:3] != ("duty_left_bp", "duty_right_bp", "mode"):
+    raise ImportError(f"SimulatedStm32._apply reads a Command's fields in order, not {p.Command._fields}")

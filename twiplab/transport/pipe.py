@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections import deque
 from collections.abc import Callable
 
 
@@ -14,13 +15,17 @@ class PipeTransport:
     is needed. While nothing arrives it is called up to ``idle_steps`` times (each may advance the device
     one period: a Telemetry the link dropped costs a period of device time, not a wall-clock timeout);
     only a device that stays silent that long makes the read wait on the wall clock.
+
+    The bytes written are queued as they came (a deque: its append and popleft are atomic, so a writer in
+    another thread needs no lock); the condition is taken only by a reader that waits and by a writer
+    that finds one waiting.
     """
 
     idle_steps = 20
 
     def __init__(self, name: str = "pipe") -> None:
         self.name = name
-        self._rx = bytearray()
+        self._rx: deque[bytes] = deque()
         self._cond = threading.Condition()
         self.peer: PipeTransport | None = None
         self.on_idle: Callable[[], None] | None = None
@@ -28,31 +33,42 @@ class PipeTransport:
         self._waiting = 0  # readers blocked in read() (the lockstep device never blocks: no notify)
 
     def _deliver(self, data: bytes) -> None:
-        with self._cond:
-            self._rx += data
-            if self._waiting:
+        if not data:
+            return
+        self._rx.append(data if type(data) is bytes else bytes(data))
+        if self._waiting:  # (set under the condition before the reader's last look at the queue)
+            with self._cond:
                 self._cond.notify_all()
 
     def read(self, timeout: float) -> bytes:
-        if not self._rx and self.on_idle is not None:
+        rx = self._rx
+        if not rx and self.on_idle is not None:
             for _ in range(self.idle_steps):
                 self.on_idle()
-                if self._rx:
+                if rx:
                     break
-        with self._cond:
-            if not self._rx and timeout > 0 and not self.closed:
+        if not rx and timeout > 0 and not self.closed:
+            with self._cond:
                 self._waiting += 1
                 try:
-                    self._cond.wait(timeout)
+                    if not rx and not self.closed:
+                        self._cond.wait(timeout)
                 finally:
                     self._waiting -= 1
-            data = bytes(self._rx)
-            self._rx.clear()
-            return data
+        if not rx:
+            return b""
+        data = rx.popleft()
+        if rx:  # more than one write: everything queued, in order
+            parts = [data]
+            while rx:
+                parts.append(rx.popleft())
+            data = b"".join(parts)
+        return data
 
     def write(self, data: bytes) -> None:
-        if self.peer is not None and not self.peer.closed:
-            self.peer._deliver(data)
+        peer = self.peer
+        if peer is not None and not peer.closed:
+            peer._deliver(data)
 
     def close(self) -> None:
         with self._cond:
