@@ -21,7 +21,7 @@ from collections.abc import Callable
 from typing import Any
 
 from twiplab.expr import Expression, array_function
-from twiplab.model import Coefficients, make_eq4_terms
+from twiplab.model import Coefficients, Eq4TermsFn, make_eq4_terms
 
 ZERO = 0.0  # the default damping, a held torque: skipped by identity (drive − 0·y is drive, exactly)
 
@@ -78,6 +78,47 @@ def rk4_step(
         x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1),
         x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
         x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3),
+        x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4),
+    )
+
+
+def rk4_held_step(
+    terms: Eq4TermsFn, h: float, x1: float, x2: float, x3: float, x4: float, drive: float, damping: Any = ZERO
+) -> tuple[float, float, float, float]:
+    """:func:`rk4_step` of the undisturbed plant on floats, with eq. (4)'s ``terms``
+    (:func:`~twiplab.model.make_eq4_terms`) called at each stage directly.
+
+    The same operations in the same order as ``rk4_step(plant_derivative(c), t, h, ...)`` — so the same
+    state, bit for bit — without a derivative call per stage: the inner loop of the simulated board and of
+    the simulator when there are no disturbances. At each stage (Ψ̇_W, θ̇_p) is the stage's own state, and
+    (Ψ̈_W, θ̈_p) = F + G·v with the held command v = drive − damping·(Ψ̇_W − θ̇_p).
+    """
+    held = damping is not ZERO  # (exact: x − 0·y is x)
+    h2 = 0.5 * h
+    # stage a, at x
+    F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3, x4)
+    v = drive - damping * (x2 - x4) if held else drive
+    a2, a4 = F_psi + G_psi * v, F_theta + G_theta * v
+    # stage b, at x + h/2·a
+    b1, b3 = x2 + h2 * a2, x4 + h2 * a4
+    F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3 + h2 * x4, b3)
+    v = drive - damping * (b1 - b3) if held else drive
+    b2, b4 = F_psi + G_psi * v, F_theta + G_theta * v
+    # stage c, at x + h/2·b
+    c1, c3 = x2 + h2 * b2, x4 + h2 * b4
+    F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3 + h2 * b3, c3)
+    v = drive - damping * (c1 - c3) if held else drive
+    c2, c4 = F_psi + G_psi * v, F_theta + G_theta * v
+    # stage d, at x + h·c
+    d1, d3 = x2 + h * c2, x4 + h * c4
+    F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3 + h * c3, d3)
+    v = drive - damping * (d1 - d3) if held else drive
+    d2, d4 = F_psi + G_psi * v, F_theta + G_theta * v
+    h6 = h / 6.0
+    return (
+        x1 + h6 * (x2 + 2.0 * (b1 + c1) + d1),
+        x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
+        x3 + h6 * (x4 + 2.0 * (b3 + c3) + d3),
         x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4),
     )
 

@@ -47,8 +47,8 @@ from typing import Any
 from twiplab import __version__
 from twiplab import protocol as p
 from twiplab.config import Experiment
-from twiplab.integrate import plant_derivative, rk4_step
-from twiplab.model import Coefficients, make_fast_dynamics
+from twiplab.integrate import plant_derivative, rk4_held_step, rk4_step
+from twiplab.model import Coefficients, make_eq4_terms, make_fast_dynamics
 from twiplab.motor import DCMotorParams, duty_for_torque
 from twiplab.sensors import ImuMounting, SensorModel, SensorParams
 
@@ -110,11 +110,11 @@ class SimulatedStm32:
         self._body_axes = tuple(zip(m.sign, m.index, strict=True))
         self._gyro_rad_s_per_count = self.sensors.scales.gyro_rad_s_per_count
         dist = exp.disturbance
-        self._plant = plant_derivative(
-            self.coefficients,
-            dist.tau_B_expr if dist.active else None,
-            dist.tau_W_expr if dist.active else None,
-        )
+        tau_B = dist.tau_B_expr if dist.active else None
+        tau_W = dist.tau_W_expr if dist.active else None
+        self._plant = plant_derivative(self.coefficients, tau_B, tau_W)
+        # undisturbed: the RK4 steps call eq. (4)'s terms directly (rk4_held_step, the same operations)
+        self._terms = make_eq4_terms(self.coefficients) if tau_B is None and tau_W is None else None
         self.x = [float(v) for v in exp.plant.x0]
         self.t = 0.0
         self.faults = f = dev.faults
@@ -454,18 +454,22 @@ class SimulatedStm32:
         return drive - damping * (x2 - x4)
 
     def _integrate(self, duration: float) -> None:
-        """RK4 over one period with the duties held (:func:`twiplab.integrate.rk4_step`, the simulator's);
+        """RK4 over one period with the duties held (:func:`twiplab.integrate.rk4_step`, the simulator's;
+        :func:`~twiplab.integrate.rk4_held_step` without disturbances);
         the motor torque is re-evaluated at every stage. Beyond ``_FALLEN_PITCH_RAD`` the body lies on
         the ground."""
         drive, damping = self._held_command()
-        f = self._plant
+        f, terms = self._plant, self._terms
         n = self._substeps
         h = duration / n
         x1, x2, x3, x4 = self.x
         t = self.t
         for _ in range(n):
-            x1, x2, x3, x4 = rk4_step(f, t, h, x1, x2, x3, x4, drive, damping)
-            t += h
+            if terms is not None:
+                x1, x2, x3, x4 = rk4_held_step(terms, h, x1, x2, x3, x4, drive, damping)
+            else:
+                x1, x2, x3, x4 = rk4_step(f, t, h, x1, x2, x3, x4, drive, damping)
+                t += h
             if abs(x3) > _FALLEN_PITCH_RAD:  # lying on the ground
                 x3 = math.copysign(_FALLEN_PITCH_RAD, x3)
                 x4 = 0.0
