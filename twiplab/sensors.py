@@ -337,6 +337,7 @@ class SensorModel:
         self._noise: list[float] = []
         self._noise_index = 0
         self.mounting = ImuMounting(p.imu_axes)
+        self._remount = not self.mounting.identity  # the counts go to the sensor's own axes
         # -- what sample() reads every period, resolved once
         gb, ab, mb = p.gyro_bias_rad_s, p.accel_bias_m_s2, p.mag_bias_uT
         # the true gyro x and z rates are 0.0 (fixed heading, no roll): 0.0 + bias, as imu_true + bias
@@ -430,7 +431,7 @@ class SensorModel:
         gb, ab, mb = self._gyro_bias, self._accel_bias, self._mag_bias
         gs, as_, ms = self._noise_std
         gl, al, ml = self._lsb
-        counts = _counts9(
+        lsb = (
             (gb[0] + gs * n0) / gl,
             (pitch_rate + gb[1] + gs * n1) / gl,
             (gb[2] + gs * n2) / gl,
@@ -441,17 +442,12 @@ class SensorModel:
             (my + mb[1] + ms * n7) / ml,
             (mz + mb[2] + ms * n8) / ml,
         )
+        # _i16 of each (round half up, saturated, NaN → 0), its common case written out
+        counts = tuple([floor(v + 0.5) if -32768.0 < v < 32767.0 else _i16(v) for v in lsb])
+        if not self._remount:
+            return counts  # type: ignore[return-value]
         mounting = self.mounting
-        if mounting.identity:
-            return counts
         gyro = mounting.to_sensor(counts[0:3])
         accel = mounting.to_sensor(counts[3:6])
         mag = mounting.to_sensor(counts[6:9])
         return (*gyro, *accel, *mag)  # type: ignore[return-value]
-
-
-def _counts9(*values: float) -> tuple[int, int, int, int, int, int, int, int, int]:
-    """Nine values in LSB to int16 counts: :func:`_i16` of each (round half up, saturated, NaN → 0)."""
-    return tuple(  # type: ignore[return-value]
-        [floor(v + 0.5) if -32768.0 < v < 32767.0 else _i16(v) for v in values]
-    )

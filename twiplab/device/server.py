@@ -55,9 +55,10 @@ class DeviceServer:
         the board never runs ahead of the host.
         """
         advanced = 0
+        board = self.board
         for item in self.link.receive(timeout):
             msg = item.message
-            self.board.handle(msg, item.seq)
+            board.handle(msg, item.seq)
             if isinstance(msg, protocol.Command):
                 self.clock_started = True
                 if self.clock == "lockstep" and (
@@ -65,9 +66,11 @@ class DeviceServer:
                 ):
                     advanced += 1
                     self._awaiting = -1  # answered
-                    self.flush()
-                    self.board.advance()
-            self.flush()
+                    if board.outbox:  # (what handling it queued goes out first)
+                        self.flush()
+                    board.advance()
+            if board.outbox:  # (a firmware restart queues its DeviceInfo and Event: flush sees it)
+                self.flush()
         rejected = self.link.rejected()
         if rejected != self._rejected_seen:
             self.board.note_rejected_frames(rejected - self._rejected_seen)

@@ -64,6 +64,7 @@ _RX_ERRORS = int(p.StatusFlags.RX_ERRORS)
 _LOW_BATTERY = int(p.StatusFlags.LOW_BATTERY)
 LOW_BATTERY_HOLD_S = 1.0  # armed below low_battery_cutoff_V this long: disarm (spec §14 item 10)
 _LATCHED = _WATCHDOG | _TILT | _ESTOP
+_CLEARED_EACH_PERIOD = ~(_DUTY_SATURATED | _RX_ERRORS)  # the flags a period's sample reports once (a mask)
 _MODE_DISARMED = int(p.Mode.DISARMED)
 _MODE_ARMED = int(p.Mode.ARMED)
 _MODE_ONBOARD = int(p.Mode.ONBOARD)
@@ -258,7 +259,8 @@ class SimulatedStm32:
             self.last_command_t = t
             sent = self.last_telemetry_sent_t.get(msg.telemetry_seq_echo)
             if sent is not None:
-                self.round_trip_us = min(0xFFFE, round((t - sent) * 1e6))
+                rtt = round((t - sent) * 1e6)
+                self.round_trip_us = rtt if rtt < 0xFFFE else 0xFFFE
             latency = self._latency_s
             if latency > 0:
                 self._pending.append((t + latency, msg, seq))
@@ -357,7 +359,12 @@ class SimulatedStm32:
         dl, dr = duty_left_bp * 1e-4, duty_right_bp * 1e-4
         if abs(dl) > limit or abs(dr) > limit:
             self.flags |= _DUTY_SATURATED
-        self.duty = (max(-limit, min(limit, dl)), max(-limit, min(limit, dr)))
+        # max(−limit, min(limit, duty)), written out (the same comparisons, so the same zero's sign)
+        dl = dl if dl < limit else limit
+        dl = dl if dl > -limit else -limit
+        dr = dr if dr < limit else limit
+        dr = dr if dr > -limit else -limit
+        self.duty = (dl, dr)
 
     def _refuse_arming(self, detail: int) -> None:
         """ARM_REFUSED for the first refused Command, then at most every 100 ms, and at once when the
@@ -489,39 +496,37 @@ class SimulatedStm32:
                 self._apply(item[1], item[2])
         if not self.held:
             self._integrate(period)
-        self.t += period
+        t = self.t = self.t + period
         f = self.faults
-        if f.silent_after_s is not None and self.t >= f.silent_after_s:
+        if f.silent_after_s is not None and t >= f.silent_after_s:
             self.silent = True
             self.outbox.clear()
             return
-        if f.reset_at_s is not None and not self._reset_done and self.t >= f.reset_at_s:
+        if f.reset_at_s is not None and not self._reset_done and t >= f.reset_at_s:
             self._reset_done = True
             self.resets += 1
             self._boot(p.ResetCause.SOFTWARE)
             return
-        mode = self.mode
-        armed = mode in _ARMED_MODES
-        if armed:
-            wd = params[_P_WATCHDOG] * 1e-3
-            since = math.inf if self.last_command_t is None else self.t - self.last_command_t
-            if since > wd:
+        if self.mode in _ARMED_MODES:
+            last = self.last_command_t
+            since = math.inf if last is None else t - last
+            if since > params[_P_WATCHDOG] * 1e-3:
                 self._disarm(_WATCHDOG, p.EventCode.WATCHDOG_TRIP, round(since * 1e3))
         tel = self._tilt_cutoff(self.telemetry())
-        self.outbox.append(tel)
+        outbox = self.outbox
+        outbox.append(tel)
         if self.mode == _MODE_ONBOARD and self.onboard is not None:
-            sigma, u = self.onboard(self.t - self.boot_t, tel)
-            self.outbox.append(p.DeviceControl(self.telemetry_seq & 0xFF, sigma, u))
-        self.flags &= ~(_DUTY_SATURATED | _RX_ERRORS)
+            sigma, u = self.onboard(t - self.boot_t, tel)
+            outbox.append(p.DeviceControl(self.telemetry_seq & 0xFF, sigma, u))
+        self.flags &= _CLEARED_EACH_PERIOD
         if self.onboard_saturated:  # the on-board controller's duty was clipped: the next sample says so
             self.flags |= _DUTY_SATURATED
             self.onboard_saturated = False
-        hb_period = 1.0 / params[_P_HEARTBEAT_RATE]
-        if self.t - self.last_heartbeat_t >= hb_period - 1e-9:
-            self.last_heartbeat_t = self.t
-            self.outbox.append(
+        if t - self.last_heartbeat_t >= 1.0 / params[_P_HEARTBEAT_RATE] - 1e-9:  # the heartbeat period
+            self.last_heartbeat_t = t
+            outbox.append(
                 p.Heartbeat(
-                    uptime_ms=round((self.t - self.boot_t) * 1e3) & 0xFFFFFFFF,
+                    uptime_ms=round((t - self.boot_t) * 1e3) & 0xFFFFFFFF,
                     device_mode=int(self.mode),
                     status_flags=int(self.flags | (_ARMED if self.armed else 0)),
                     round_trip_us=self.round_trip_us,
