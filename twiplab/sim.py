@@ -5,8 +5,9 @@ the plant is integrated by classical RK4 with ``simulation.substeps`` steps per 
 τ_B(t, x), τ_W(t, x) are evaluated at every RK4 stage. An optional torque limit saturates u.
 
 The plant and the RK4 step are :mod:`twiplab.integrate`'s (the simulated board and the batch simulator use
-the same). The loop runs on plain floats (no numpy in the inner loop): at 1 kHz this is what keeps a 5 s
-run well under a tenth of a second.
+the same; without disturbances :func:`~twiplab.integrate.rk4_held_step`, the same operations in one call).
+The loop runs on plain floats (no numpy in the inner loop): at 1 kHz this is what keeps a 5 s run well
+under a tenth of a second.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from twiplab.config import Experiment
 from twiplab.control import Controller
 from twiplab.control.factory import make_controller
 from twiplab.expr import Expression, array_function
-from twiplab.integrate import plant_derivative, rk4_step
-from twiplab.model import Coefficients, linearise
+from twiplab.integrate import plant_derivative, rk4_held_step, rk4_step
+from twiplab.model import Coefficients, linearise, make_eq4_terms
 from twiplab.pipeline import saturate_torque
 
 CONTROL_FIELDS = (
@@ -86,6 +87,8 @@ def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult
     tau_B = dist.tau_B_expr if active else None
     tau_W = dist.tau_W_expr if active else None
     f = plant_derivative(c, tau_B, tau_W)
+    # undisturbed: each RK4 stage calls eq. (4)'s terms directly (rk4_held_step, the same operations)
+    terms = make_eq4_terms(c) if tau_B is None and tau_W is None else None
     limit = exp.plant.torque_limit_Nm
     lim = math.inf if limit is None else limit
 
@@ -103,10 +106,14 @@ def simulate(exp: Experiment, controller: Controller | None = None) -> SimResult
         states.append((x1, x2, x3, x4))
         outs.append(out)
         applied.append(u)
-        ts = t
-        for _ in range(sub):
-            x1, x2, x3, x4 = rk4_step(f, ts, h, x1, x2, x3, x4, u)
-            ts += h
+        if terms is not None:
+            for _ in range(sub):
+                x1, x2, x3, x4 = rk4_held_step(terms, h, x1, x2, x3, x4, u)
+        else:
+            ts = t
+            for _ in range(sub):
+                x1, x2, x3, x4 = rk4_step(f, ts, h, x1, x2, x3, x4, u)
+                ts += h
         if not (abs(x3) < 1e6 and math.isfinite(x1 + x2 + x3 + x4)):
             n = k + 1
             diverged = True
