@@ -83,7 +83,15 @@ def rk4_step(
 
 
 def rk4_held_step(
-    terms: Eq4TermsFn, h: float, x1: float, x2: float, x3: float, x4: float, drive: float, damping: Any = ZERO
+    terms: Eq4TermsFn,
+    h: float,
+    x1: float,
+    x2: float,
+    x3: float,
+    x4: float,
+    drive: float,
+    damping: Any = ZERO,
+    at_x: tuple[float, float, float, float, float, float] | None = None,
 ) -> tuple[float, float, float, float]:
     """:func:`rk4_step` of the undisturbed plant on floats, with eq. (4)'s ``terms``
     (:func:`~twiplab.model.make_eq4_terms`) called at each stage directly.
@@ -91,12 +99,13 @@ def rk4_held_step(
     The same operations in the same order as ``rk4_step(plant_derivative(c), t, h, ...)`` — so the same
     state, bit for bit — without a derivative call per stage: the inner loop of the simulated board and of
     the simulator when there are no disturbances. At each stage (Ψ̇_W, θ̇_p) is the stage's own state, and
-    (Ψ̈_W, θ̈_p) = F + G·v with the held command v = drive − damping·(Ψ̇_W − θ̇_p).
+    (Ψ̈_W, θ̈_p) = F + G·v with the held command v = drive − damping·(Ψ̇_W − θ̇_p). ``at_x``: the terms at
+    x itself, ``terms(x3, x4)``, when the caller has them already.
     """
     held = damping is not ZERO  # (exact: x − 0·y is x)
     h2 = 0.5 * h
     # stage a, at x
-    F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3, x4)
+    F_psi, F_theta, G_psi, G_theta, _, _ = terms(x3, x4) if at_x is None else at_x
     v = drive - damping * (x2 - x4) if held else drive
     a2, a4 = F_psi + G_psi * v, F_theta + G_theta * v
     # stage b, at x + h/2·a

@@ -49,7 +49,7 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from math import floor, isfinite
+from math import floor
 from typing import NamedTuple
 
 import numpy as np
@@ -116,26 +116,14 @@ def wrap_i32(value: int) -> int:
 
 
 def _i16(value: float) -> int:
-    """int16 counts of a value in LSB: round half up, saturated; NaN → 0 (saturating it means nothing)."""
-    return _i16_half_up(value + 0.5)
-
-
-# floor(value + ½) saturated, from value + ½ itself: value ≥ 32767 exactly when value + ½ ≥ 32767.5 and
-# value ≤ −32768 exactly when value + ½ ≤ −32767.5 (near those bounds adding ½ is exact; elsewhere
-# rounding keeps the order), so this is the rule of _i16 on the shifted value.
-_I16_HI = I16_MAX + 0.5
-_I16_LO = I16_MIN + 0.5
-
-
-def _i16_half_up(shifted: float) -> int:
-    """:func:`_i16` of ``shifted − ½``, given ``shifted`` = value + ½."""
-    if shifted != shifted:
+    # round half up + saturate; NaN saturates to 0 is not meaningful, so NaN -> 0 explicitly.
+    if value != value:
         return 0
-    if shifted >= _I16_HI:
+    if value >= I16_MAX:
         return I16_MAX
-    if shifted <= _I16_LO:
+    if value <= I16_MIN:
         return I16_MIN
-    return math.floor(shifted)
+    return math.floor(value + 0.5)
 
 
 @dataclass(frozen=True, slots=True)
@@ -443,22 +431,19 @@ class SensorModel:
         gb, ab, mb = self._gyro_bias, self._accel_bias, self._mag_bias
         gs, as_, ms = self._noise_std
         gl, al, ml = self._lsb
-        # each reading in LSB, + ½: its count is the floor of that (round half up), saturated (_i16)
-        shifted = (
-            (gb[0] + gs * n0) / gl + 0.5,
-            (pitch_rate + gb[1] + gs * n1) / gl + 0.5,
-            (gb[2] + gs * n2) / gl + 0.5,
-            (ax + ab[0] + as_ * n3) / al + 0.5,
-            (ay + ab[1] + as_ * n4) / al + 0.5,
-            (az + ab[2] + as_ * n5) / al + 0.5,
-            (mx + mb[0] + ms * n6) / ml + 0.5,
-            (my + mb[1] + ms * n7) / ml + 0.5,
-            (mz + mb[2] + ms * n8) / ml + 0.5,
+        lsb = (
+            (gb[0] + gs * n0) / gl,
+            (pitch_rate + gb[1] + gs * n1) / gl,
+            (gb[2] + gs * n2) / gl,
+            (ax + ab[0] + as_ * n3) / al,
+            (ay + ab[1] + as_ * n4) / al,
+            (az + ab[2] + as_ * n5) / al,
+            (mx + mb[0] + ms * n6) / ml,
+            (my + mb[1] + ms * n7) / ml,
+            (mz + mb[2] + ms * n8) / ml,
         )
-        if min(shifted) > _I16_LO and max(shifted) < _I16_HI and isfinite(sum(shifted)):
-            counts = tuple(map(floor, shifted))  # all in range (the sum: none is NaN)
-        else:
-            counts = tuple(map(_i16_half_up, shifted))
+        # _i16 of each (round half up, saturated, NaN → 0), its common case written out
+        counts = tuple([floor(v + 0.5) if -32768.0 < v < 32767.0 else _i16(v) for v in lsb])
         if not self._remount:
             return counts  # type: ignore[return-value]
         mounting = self.mounting

@@ -84,9 +84,11 @@ class DeviceServer:
         If the host is waiting but answered nothing since the last period — it lost that Telemetry — the
         clock advances anyway, as the real board's would: a lost frame is a lost sample, never a deadlock.
         """
-        self.flush()
+        board = self.board
+        if board.outbox:
+            self.flush()
         if self.handle_received(0.0) == 0 and self.clock_started:
-            self.board.advance()
+            board.advance()
             self.flush()
 
     def run(self, duration_s: float | None = None) -> None:

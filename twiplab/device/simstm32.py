@@ -48,7 +48,7 @@ from twiplab import __version__
 from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.integrate import plant_derivative, rk4_held_step, rk4_step
-from twiplab.model import Coefficients, make_eq4_terms, make_fast_dynamics
+from twiplab.model import Coefficients, make_eq4_terms
 from twiplab.motor import DCMotorParams, duty_for_torque
 from twiplab.sensors import ImuMounting, SensorModel, SensorParams
 
@@ -93,7 +93,7 @@ class SimulatedStm32:
         dev = exp.device.sim
         self.protocol_hash = p.PROTOCOL_HASH if dev.protocol_hash is None else int(dev.protocol_hash)
         self.coefficients = Coefficients.from_parameters(exp.plant.params)
-        self._f = make_fast_dynamics(self.coefficients)
+        self._terms = make_eq4_terms(self.coefficients)  # eq. (4)
         self.motor = exp.device_motor_params()
         self._substeps = dev.substeps
         self._battery_V = dev.battery_voltage_V
@@ -115,7 +115,9 @@ class SimulatedStm32:
         tau_W = dist.tau_W_expr if dist.active else None
         self._plant = plant_derivative(self.coefficients, tau_B, tau_W)
         # undisturbed: the RK4 steps call eq. (4)'s terms directly (rk4_held_step, the same operations)
-        self._terms = make_eq4_terms(self.coefficients) if tau_B is None and tau_W is None else None
+        self._undisturbed = tau_B is None and tau_W is None
+        # eq. (4)'s terms at the latest sample's (θ_p, θ̇_p) — the objects of self.x — for the next step
+        self._sample_terms: tuple[float, float, tuple[float, float, float, float, float, float]] | None = None
         self.x = [float(v) for v in exp.plant.x0]
         self.t = 0.0
         self.faults = f = dev.faults
@@ -466,16 +468,20 @@ class SimulatedStm32:
         the motor torque is re-evaluated at every stage. Beyond ``_FALLEN_PITCH_RAD`` the body lies on
         the ground."""
         drive, damping = self._held_command()
-        f, terms = self._plant, self._terms
         n = self._substeps
         h = duration / n
         x1, x2, x3, x4 = self.x
         t = self.t
+        at_x = None
+        cached = self._sample_terms
+        if cached is not None and cached[0] is x3 and cached[1] is x4:  # still the sampled state
+            at_x = cached[2]
         for _ in range(n):
-            if terms is not None:
-                x1, x2, x3, x4 = rk4_held_step(terms, h, x1, x2, x3, x4, drive, damping)
+            if self._undisturbed:
+                x1, x2, x3, x4 = rk4_held_step(self._terms, h, x1, x2, x3, x4, drive, damping, at_x)
+                at_x = None
             else:
-                x1, x2, x3, x4 = rk4_step(f, t, h, x1, x2, x3, x4, drive, damping)
+                x1, x2, x3, x4 = rk4_step(self._plant, t, h, x1, x2, x3, x4, drive, damping)
                 t += h
             if abs(x3) > _FALLEN_PITCH_RAD:  # lying on the ground
                 x3 = math.copysign(_FALLEN_PITCH_RAD, x3)
@@ -546,7 +552,12 @@ class SimulatedStm32:
         else:
             drive, damping = self._held_command()
             u = drive - damping * (x2 - x4)  # self._torque(x2, x4)
-            _, wheel_accel, _, pitch_accel = self._f(x2, x3, x4, u, 0.0)
+            terms = self._terms(x3, x4)
+            self._sample_terms = (x3, x4, terms)
+            F_psi, F_theta, G_psi, G_theta, f_psi, f_theta = terms
+            tau_W = 0.0
+            wheel_accel = F_psi + G_psi * u + f_psi * tau_W  # eq. (4), as model.make_fast_dynamics
+            pitch_accel = F_theta + G_theta * u + f_theta * tau_W
         gx, gy, gz, ax, ay, az, mx, my, mz = self.sensors.sample(x3, x4, wheel_accel, pitch_accel)
         enc_l, enc_r = self.sensors.encoder_counts_of(x1, x3)
         z_l, z_r = self._encoder_zero
