@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -10,10 +12,10 @@ from twiplab import protocol as p
 from twiplab.config import load_experiment, load_experiment_text
 from twiplab.device.simstm32 import SimulatedStm32
 from twiplab.expr import array_function, parse_expression
-from twiplab.integrate import plant_derivative, rk4_step
+from twiplab.integrate import ZERO, plant_derivative, rk4_held_step, rk4_step
 from twiplab.log import read_log
 from twiplab.log.sim_log import write_sim_log
-from twiplab.model import Coefficients, F, G, TwipParameters, eq4_terms, f_u1_direction
+from twiplab.model import Coefficients, F, G, TwipParameters, eq4_terms, f_u1_direction, make_eq4_terms
 from twiplab.motor import DCMotorParams, duty_for_torque
 from twiplab.sim import simulate
 
@@ -161,3 +163,55 @@ def test_sim_logs_the_pwm_duty_of_the_default_motor(tmp_path):
         want = duty_for_torque(result.u_applied[k] / 2, x[1] - x[3], exp.motor_params()).duty
         assert duty[k] == pytest.approx(want, rel=1e-12, abs=1e-15)
     assert 0.1 < np.max(np.abs(duty)) <= 1.0  # a real command, within the duty range
+
+
+def _bits(values: tuple[float, ...]) -> tuple[str, ...]:
+    return tuple(v.hex() for v in values)  # equal bits: NaN to NaN, and the sign of a zero
+
+
+def test_the_held_step_is_the_generic_step_bit_for_bit():
+    """rk4_held_step (the board's and the simulator's undisturbed step) does the operations of
+    rk4_step(plant_derivative(c)): the same state to the last bit, a held torque and a motor law alike,
+    from ordinary states to a zero's sign and non-finite values."""
+    rng = np.random.default_rng(4)
+    terms = make_eq4_terms(C)
+    f = plant_derivative(C)
+    specials = [0.0, -0.0, math.nan, math.inf, -math.inf, 1e300]
+    for k in range(3000):
+        x = [float(v) for v in rng.uniform([-20, -20, -1.5, -20], [20, 20, 1.5, 20])]
+        if k % 10 == 0:
+            x[int(rng.integers(4))] = specials[int(rng.integers(len(specials)))]
+        drive, h = float(rng.uniform(-3, 3)), float(rng.choice([1e-3, 2e-3, 1e-3 / 3]))
+        for damping in (ZERO, float(rng.uniform(0, 0.5)), -0.0):
+            try:
+                expected = rk4_step(f, 0.0, h, *x, drive, damping)
+            except ValueError:  # sin(±inf): both refuse it
+                with pytest.raises(ValueError):
+                    rk4_held_step(terms, h, *x, drive, damping)
+                continue
+            assert _bits(rk4_held_step(terms, h, *x, drive, damping)) == _bits(expected)
+            at_x = terms(x[2], x[3])  # the terms at x, passed in: the same step
+            assert _bits(rk4_held_step(terms, h, *x, drive, damping, at_x)) == _bits(expected)
+
+
+def test_a_board_whose_state_is_set_between_periods_samples_it_afresh():
+    """The board reuses eq. (4)'s terms of its latest sample for the next step only while its state is
+    that sample's; a state set from outside (a replay's anchor, the lab setting the robot up) is used as
+    set: the run equals one that was never given the terms."""
+    overrides = ["plant.x0=[0.0, 0.0, 0.05, 0.0]"]
+    a, b = _board(overrides), _board(overrides)
+    for board in (a, b):
+        board.handle(p.HostHello(p.PROTOCOL_HASH), 0)
+        board.advance()  # one IMU sample: the attitude it needs to arm
+    for i in range(N_PERIODS):
+        cmd = p.Command(300 + i, 200 - i, int(p.Mode.ARMED), i + 1)
+        for board in (a, b):
+            board.handle(cmd, i + 1)
+            if i % 50 == 25:
+                board.x = [0.01, 0.2, -0.03 + 1e-4 * i, 0.5]  # set from outside
+        b._sample_terms = None  # b never reuses them
+        a.advance()
+        b.advance()
+        assert a.armed and _bits(tuple(a.x)) == _bits(tuple(b.x))
+        assert a.take_outbox() == b.take_outbox()
+    assert abs(a.x[0] - 0.01) > 1e-3  # driven: the wheels turned since the state was last set

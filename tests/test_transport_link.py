@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 
 import can
 import pytest
@@ -102,6 +103,32 @@ def test_pipe_pair_delivers_both_ways():
     dev.write(b"xyz")
     assert host.read(0.0) == b"xyz"
     assert host.read(0.0) == b""
+
+
+def test_pipe_keeps_writes_in_order_and_wakes_a_waiting_reader():
+    """The in-process pipe of a realtime simulated board: writes from another thread arrive whole and in
+    order, and a reader waiting for the first byte is woken by it (it does not sit out its timeout)."""
+    host, dev = pipe_pair()
+    host.write(b"a")
+    host.write(bytearray(b"bc"))  # (a mutable buffer: what was written is what arrives)
+    host.write(b"")
+    assert dev.read(0.0) == b"abc"
+    got: list[bytes] = []
+    thread = threading.Thread(target=lambda: got.append(dev.read(600.0)), daemon=True)
+    thread.start()
+    while not dev._waiting:  # until the reader waits for its first byte
+        pass
+    host.write(b"xyz")
+    thread.join(60.0)
+    assert not thread.is_alive() and got == [b"xyz"]  # woken by the write, not by its timeout
+    chunks = [bytes([k]) * 3 for k in range(1, 200)]
+    writer = threading.Thread(target=lambda: [host.write(c) for c in chunks])
+    writer.start()
+    received = b""
+    while len(received) < 3 * len(chunks):
+        received += dev.read(1.0)
+    writer.join()
+    assert received == b"".join(chunks)
 
 
 def test_fault_injector_is_seeded_and_counts():
