@@ -361,14 +361,6 @@ class SensorModel:
         self._noise = []
         self._noise_index = 0
 
-    def _normals9(self) -> list[float]:
-        i = self._noise_index
-        if i >= len(self._noise):
-            self._noise = self._rng.standard_normal(9 * _NOISE_BLOCK).tolist()
-            i = 0
-        self._noise_index = i + 9
-        return self._noise[i : i + 9]
-
     # --- encoders -----------------------------------------------------------------------------------
 
     def encoder_angle(self, x: Sequence[float]) -> float:
@@ -421,7 +413,7 @@ class SensorModel:
         (gyro x y z, accel x y z, mag x y z) int16 counts on the sensor's axes, bias and noise included;
         consumes 9 normals."""
         (ax, ay, az), (mx, my, mz) = self._accel_mag(theta, pitch_rate, wheel_accel, pitch_accel)
-        i = self._noise_index
+        i = self._noise_index  # the next 9 normals of the current block
         noise = self._noise
         if i >= len(noise):
             noise = self._noise = self._rng.standard_normal(9 * _NOISE_BLOCK).tolist()
