@@ -276,7 +276,16 @@ def test_an_expression_that_fails_mid_run_is_a_clean_stop(tmp_path):
 def test_onboard_mode_reports_what_the_board_did(tmp_path):
     out = tmp_path / "onboard.mcap"
     done = run_cli(
-        "run", str(SIL), "-o", str(out), "--set", "controller.type=none", "--set", "run.duration_s=1.5"
+        "run",
+        str(SIL),
+        "-o",
+        str(out),
+        "--set",
+        "controller.type=none",
+        "--set",
+        "run.duration_s=1.5",
+        "--set",
+        "run.status_rate_hz=1000",  # a status line however fast the run goes (lockstep: wall time)
     )
     assert done.returncode == 0, done.stderr
     status = [line for line in done.stderr.splitlines() if line.startswith("t=")]
