@@ -19,6 +19,10 @@ from twiplab.log import read_log
 SIL = EXPERIMENTS / "paper_sil.yaml"
 # a stall of this shared machine must not end a cross-process run early (not a test of the silence timeout)
 PATIENT = ("safety.silence_timeout_ms=500",)
+# The firmware's lockstep clock with a 50 ms silence wait instead of the spec's 5 ms: its 100 ms watchdog is
+# 50 unanswered 2 ms periods, which the 5 ms wait makes 0.25 s of a host stalled by this shared machine and
+# a WATCHDOG_TRIP that says nothing about the firmware (50 ms: 2.5 s). test_firmware_posix checks the 5 ms.
+LOCKSTEP = ("--clock", "lockstep", "--lockstep-silence-ms", "50")
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +37,7 @@ def run_through(rig: HilRig, out, *overrides: str):
 
 
 def test_host_smc_balances_through_the_c_firmware_and_the_hil_plant(tmp_path, exe):
-    rig = HilRig(SIL, [str(exe), "--clock", "lockstep"])
+    rig = HilRig(SIL, [str(exe), *LOCKSTEP])
     try:
         r = run_through(rig, tmp_path / "hil.mcap", "run.duration_s=3.0")
     finally:
@@ -56,7 +60,7 @@ def test_onboard_mode_runs_the_emitted_design_and_balances(tmp_path):
     r = run_cli("design", str(SIL), "--set", "controller.type=none", "--emit-c", str(design))
     assert r.returncode == 0, r.stderr
     onboard = build_posix(tmp_path / "build", design)
-    rig = HilRig(SIL, [str(onboard), "--clock", "lockstep"])
+    rig = HilRig(SIL, [str(onboard), *LOCKSTEP])
     try:
         r = run_through(rig, tmp_path / "onboard.mcap", "run.duration_s=3.0", "controller.type=none")
     finally:
@@ -75,7 +79,7 @@ def test_onboard_mode_runs_the_emitted_design_and_balances(tmp_path):
 
 
 def test_tilt_cutoff_on_the_boards_own_pitch_estimate_disarms_a_falling_robot(exe):
-    rig = HilRig(SIL, [str(exe), "--clock", "lockstep"])
+    rig = HilRig(SIL, [str(exe), *LOCKSTEP])
     try:
         board = Board.attach(rig.port)
         board.hello()
@@ -98,7 +102,7 @@ def test_tilt_cutoff_on_the_boards_own_pitch_estimate_disarms_a_falling_robot(ex
 
 
 def test_board_disarms_on_its_own_watchdog_when_the_host_is_killed(tmp_path, exe):
-    rig = HilRig(SIL, [str(exe), "--clock", "lockstep"])
+    rig = HilRig(SIL, [str(exe), *LOCKSTEP])
     host = subprocess.Popen(
         [
             *(
