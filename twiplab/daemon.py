@@ -81,6 +81,12 @@ _ARMED_FLAG = int(StatusFlags.ARMED)  # plain ints on the 1 kHz path (IntFlag ar
 _DISARMED = int(Mode.DISARMED)
 _new_tuple = tuple.__new__  # a Command from its values without NamedTuple's Python-level __new__
 
+
+def _log_time_ns(t: float) -> int:
+    """A record's log time (ns) from experiment time t (s): the log has no times before t = 0."""
+    return max(0, round(t * 1e9))
+
+
 # Latched device faults that end a run (and forbid arming).
 _LATCHED_FLAGS = (
     StatusFlags.WATCHDOG_TRIPPED | StatusFlags.TILT_CUTOFF | StatusFlags.ESTOP | StatusFlags.LOW_BATTERY
@@ -285,13 +291,10 @@ class Daemon:
 
     # -- sinks ------------------------------------------------------------------------------------------
 
-    def _t_ns(self) -> int:
-        return max(0, round(self.t * 1e9))
-
     def _write(
         self, spec: RecordSpec, values: Sequence[Any], t: float | None = None, sequence: int = 0
     ) -> None:
-        t_ns = self._t_ns() if t is None else max(0, round(t * 1e9))
+        t_ns = _log_time_ns(self.t if t is None else t)
         for s in self.sinks:
             try:
                 s.write(spec, t_ns, values, sequence)
@@ -323,7 +326,7 @@ class Daemon:
     def _log_rx(self, raw: bytes, wall_ns: int) -> None:
         if raw:
             t = self.t
-            self._write_rows(max(0, round(t * 1e9)), ((LINK_RX, (t, wall_ns, self.link.kind, raw), 0),))
+            self._write_rows(_log_time_ns(t), ((LINK_RX, (t, wall_ns, self.link.kind, raw), 0),))
 
     def _log_wire(self, msg: Any, seq: int = 0) -> None:
         """A decoded wire message; the frame's sequence number goes in the MCAP message's ``sequence``."""
@@ -544,7 +547,7 @@ class Daemon:
         prev_t = self.t
         index = self.telemetry_count
         t = self.t = self._seconds(tel.time_us)
-        t_ns = max(0, round(t * 1e9))
+        t_ns = _log_time_ns(t)
         self.telemetry_count = index + 1
         if index:
             missing = round((t - prev_t) * self.telemetry_rate_hz) - 1
@@ -627,15 +630,18 @@ class Daemon:
         tx_row = (t, time.monotonic_ns(), link.kind, raw)
         estimated = plant_state_row(t, x, radius, True)
         estimator = (t, *pipeline.estimator.internals())
+        sent = (
+            (LINK_TX, tx_row, 0),
+            (self._command_spec, cmd, cmd_seq),
+            (PLANT_STATE, estimated, 0),
+            (ESTIMATOR_STATE, estimator, 0),
+        )
         if control is not None:
             u_applied = step.u_applied_Nm
             self._write_rows(
                 t_ns,
                 (
-                    (LINK_TX, tx_row, 0),
-                    (self._command_spec, cmd, cmd_seq),
-                    (PLANT_STATE, estimated, 0),
-                    (ESTIMATOR_STATE, estimator, 0),
+                    *sent,
                     (
                         CONTROLLER_STATE,
                         controller_state_row(
@@ -656,15 +662,7 @@ class Daemon:
             self._sigma_column.append(sigma)
             self._u_column.append(u_applied)
         else:
-            self._write_rows(
-                t_ns,
-                (
-                    (LINK_TX, tx_row, 0),
-                    (self._command_spec, cmd, cmd_seq),
-                    (PLANT_STATE, estimated, 0),
-                    (ESTIMATOR_STATE, estimator, 0),
-                ),
-            )
+            self._write_rows(t_ns, sent)
             # ONBOARD: what the board did (its σ and u arrive in DeviceControl, its duties in Telemetry)
             self._last_duty = (tel.applied_duty_left_bp * 1e-4, tel.applied_duty_right_bp * 1e-4)
             self._sigma_column.append(math.nan)

@@ -458,10 +458,6 @@ class SimulatedStm32:
         dr = dr if dr > -lim else -lim
         return stall * (dl + dr), damping
 
-    def _torque(self, x2: float, x4: float) -> float:
-        drive, damping = self._held_command()
-        return drive - damping * (x2 - x4)
-
     def _integrate(self, duration: float) -> None:
         """RK4 over one period with the duties held (:func:`twiplab.integrate.rk4_step`, the simulator's;
         :func:`~twiplab.integrate.rk4_held_step` without disturbances);
@@ -551,7 +547,7 @@ class SimulatedStm32:
             wheel_accel = pitch_accel = 0.0  # held still
         else:
             drive, damping = self._held_command()
-            u = drive - damping * (x2 - x4)  # self._torque(x2, x4)
+            u = drive - damping * (x2 - x4)  # the held torque (_held_command)
             terms = self._terms(x3, x4)
             self._sample_terms = (x3, x4, terms)
             F_psi, F_theta, G_psi, G_theta, f_psi, f_theta = terms
