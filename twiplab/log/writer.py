@@ -18,16 +18,18 @@ import json
 import math
 import struct
 import time
-from collections.abc import Sequence
+import zlib
+from collections.abc import Callable, Sequence
 from functools import cache
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import zstandard
 from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex
+from mcap.records import Chunk, ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import NDArray
 
@@ -62,9 +64,9 @@ class _PackedIndex(MessageIndex):
         self.parts.append(entries)
 
     def write(self, stream: RecordBuilder) -> None:
-        blob = b"".join(p.tobytes() for p in self.parts) + b"".join(
-            struct.pack("<QQ", t, o) for t, o in self.records
-        )
+        blob = np.concatenate(self.parts).tobytes() if self.parts else b""
+        if self.records:  # (entries the library's own add_message made)
+            blob += b"".join(struct.pack("<QQ", t, o) for t, o in self.records)
         stream.start_record(Opcode.MESSAGE_INDEX)
         stream.write2(self.channel_id)
         stream.write4(len(blob))
@@ -73,12 +75,16 @@ class _PackedIndex(MessageIndex):
 
 
 class _FixedRecords:
-    """MCAP Message records of one channel whose payload has a fixed layout, built in bulk with numpy.
+    """MCAP Message records of one channel whose payload has a fixed layout.
 
     One structured dtype covers the whole record: the Message header (opcode, length, channel, sequence,
     log and publish time) and the payload's protobuf tags and values (:attr:`RecordCodec.numpy_dtype`,
-    the same bytes as :meth:`RecordCodec.encode`). A block of rows becomes one array, filled column by
-    column, and its bytes are the records: no payload per message is ever made.
+    the same bytes as :meth:`RecordCodec.encode`). A row is packed when it is written, with one
+    ``struct.pack`` of its sequence number, log time (twice) and values — the parts of the record that
+    vary, without the tags (:attr:`row`); a block of such rows becomes records in one numpy assignment
+    into copies of the constant record (:meth:`records_of_rows`). Rows given as per-field columns
+    (``write_columns``, and rows the packed layout does not take) are filled column by column
+    (:meth:`records`). No payload per message is ever made.
     """
 
     def __init__(self, channel_id: int, codec: RecordCodec) -> None:
@@ -96,6 +102,26 @@ class _FixedRecords:
         self.names = codec.spec.field_names  # with void fields field by field: bytes * n is one memcpy)
         # enum fields are one varint byte in this layout: values 0..ENUM_MAX (others: the codec's general one)
         self.enum_at = tuple(i for i, f in enumerate(codec.spec.fields) if f.enum is not None)
+        # a row as packed: (sequence, log time, publish time, *values), each as in the record; an enum as a
+        # signed byte, so that 128 and more do not pack (they take the general layout) and a negative value
+        # is found in the block (the codec's error)
+        varying = ("seq", "lt", "pt", *self.names)
+        where: Any = self.dtype.fields  # name -> (dtype, offset)
+        formats = [where[n][0] for n in varying]
+        for i in self.enum_at:
+            formats[3 + i] = np.dtype("i1")
+        self.row = struct.Struct("<" + "".join(_STRUCT_CODES[f.str] for f in formats))
+        self.row_dtype = np.dtype(list(zip(varying, formats, strict=True)))
+        assert self.row_dtype.itemsize == self.row.size
+        # the same fields where the record has them (the tags and the constant header around them)
+        in_record: Any = {
+            "names": varying,
+            "formats": formats,
+            "offsets": [where[n][1] for n in varying],
+            "itemsize": self.size,
+        }
+        self._in_record = np.dtype(in_record)
+        self._enum_names = tuple(self.names[i] for i in self.enum_at)
 
     def fits(self, columns: Sequence[Any]) -> bool:
         """Every enum value of these rows fits the fixed layout (an integer in 0..ENUM_MAX)."""
@@ -116,13 +142,48 @@ class _FixedRecords:
             arr[name] = column
         return arr.tobytes()
 
+    def unpack_rows(self, packed: bytes | bytearray) -> Any:
+        """Rows packed with :attr:`row`, as a structured array (fields seq, lt, pt and the record's)."""
+        return np.frombuffer(packed, dtype=self.row_dtype)
+
+    def enums_fit(self, rows: Any) -> bool:
+        """No enum value of these packed rows is negative (128 and more never pack)."""
+        return all(_MIN(rows[name]) >= 0 for name in self._enum_names)
+
+    def records_of_rows(self, rows: Any) -> bytearray:
+        """The records of rows packed with :attr:`row` (:meth:`unpack_rows`; every enum fits)."""
+        out = bytearray(self._constant * len(rows))
+        np.frombuffer(out, dtype=self._in_record)[...] = rows
+        return out
+
+
+_MIN, _MAX = np.minimum.reduce, np.maximum.reduce  # (array.min() goes through a Python-level wrapper)
+_STRUCT_CODES = {
+    "<f8": "d",
+    "<f4": "f",
+    "<i8": "q",
+    "<u8": "Q",
+    "<i4": "i",
+    "<u4": "I",
+    "|b1": "?",
+    "|i1": "b",
+}
+# what struct.pack raises for a value the packed layout does not take (such a row takes the columns' way)
+_PACK_ERRORS = (struct.error, OverflowError, TypeError, ValueError)
+
 
 class _VariableRecords:
     """Payloads of one channel with string or bytes fields, as protobuf's ``SerializeToString`` makes them
     (proto3: fields in number order, a field holding its default — zero bits, False, empty — left out),
-    without a protobuf message object per row (the 1 kHz raw-bytes records of the daemon)."""
+    without a protobuf message object per row (the 1 kHz raw-bytes records of the daemon).
 
-    def __init__(self, spec: RecordSpec) -> None:
+    :meth:`record` makes the whole MCAP Message record. When the fields are fixed-size numbers followed
+    by text and bytes (LinkBytes, Event) and every number is set (not zero: the usual row), the header
+    and the numbers with their tags are one ``struct.pack``; any other row is encoded field by field
+    (:meth:`encode`). Both give the same bytes.
+    """
+
+    def __init__(self, spec: RecordSpec, channel_id: int = 0) -> None:
         self._fields: list[tuple[bytes, Any, bytes, str]] = []
         for number, f in enumerate(spec.fields, start=1):
             _, code, wire = _PROTO_SCALARS[f.type]
@@ -134,6 +195,64 @@ class _VariableRecords:
             else:
                 packer = struct.Struct("<" + code)
                 self._fields.append((tag, packer.pack, bytes(packer.size), f.type))
+        # The shape of LinkBytes: leading numbers (not bool, not enum), then two text or bytes fields.
+        lead = 0
+        while lead < len(spec.fields) and self._fields[lead][1] is not None:
+            lead += 1
+        tail = self._fields[lead:]
+        self._lead = lead if lead and len(tail) == 2 and all(k in _TEXT for *_, k in tail) else 0
+        tags = [tag for tag, *_ in self._fields[: self._lead]]
+        codes = [_PROTO_SCALARS[f.type][1] for f in spec.fields[: self._lead]]
+        self._head = struct.Struct(
+            "<BQHIQQ" + "".join(f"{len(t)}s{c}" for t, c in zip(tags, codes, strict=True))
+        )
+        self._args: list[Any] = [int(Opcode.MESSAGE), 0, channel_id, 0, 0, 0]
+        for t in tags:
+            self._args += (t, None)
+        self._numbers = slice(7, None, 2)  # where the numbers go in _args
+        # each text/bytes field: its tag and one-byte length, by length (< 128); its tag
+        self._short = tuple(tuple(tag + bytes([n]) for n in range(128)) for tag, *_ in tail)
+        self._tags = tuple(tag for tag, *_ in tail)
+        # the record's length field without the text and bytes (with their tags and one-byte lengths)
+        self._length = self._head.size - 9 + sum(len(t) + 1 for t in self._tags) if self._lead else 0
+        self._channel_id = channel_id
+
+    def record(self, sequence: int, log_time: int, values: Sequence[Any]) -> bytes:
+        """The Message record of one row (publish time = log time)."""
+        lead = self._lead
+        if lead:  # (written out: a loop or a call per field costs more than the rest)
+            try:
+                head = values[:lead]
+                a, b = values[lead:]
+                if a.__class__ is str:
+                    a = a.encode()
+                if b.__class__ is str:
+                    b = b.encode()
+                na, nb = len(a), len(b)
+                # every number set (so in the payload), two non-empty bytes of one-byte lengths
+                if (
+                    all(head)
+                    and a.__class__ is bytes
+                    and b.__class__ is bytes
+                    and 0 < na < 128
+                    and 0 < nb < 128
+                ):
+                    args = self._args
+                    args[1] = self._length + na + nb
+                    args[3] = sequence
+                    args[4] = args[5] = log_time
+                    args[self._numbers] = head
+                    short_a, short_b = self._short
+                    return b"".join((self._head.pack(*args), short_a[na], a, short_b[nb], b))
+            except _PACK_ERRORS:
+                pass  # (encode raises what this row is refused for)
+        payload = self.encode(values)
+        return (
+            _MESSAGE_RECORD.pack(
+                Opcode.MESSAGE, 22 + len(payload), self._channel_id, sequence, log_time, log_time
+            )
+            + payload
+        )
 
     def encode(self, values: Sequence[Any]) -> bytes:
         out: list[bytes] = []
@@ -165,7 +284,7 @@ class _VariableRecords:
 
 
 _LENGTH = [bytes([n]) for n in range(128)]
-_Block = tuple[Any, Sequence[int], Sequence[int], Sequence[Any]]  # (channel, log times, sequences, data)
+_TEXT = ("string", "bytes")
 
 
 class _Writer(Writer):
@@ -192,12 +311,68 @@ class _Writer(Writer):
                 "_Writer__finalize_chunk",
                 "_Writer__channels",
                 "_Writer__schemas",
+                "_Writer__statistics",
+                "_Writer__compression",
+                "_Writer__enable_crcs",
+                "_Writer__record_builder",
+                "_Writer__stream",
+                "_Writer__flush",
+                "_Writer__chunk_indices",
             )
         )
         # One chunk in progress per group of channels (here: per channel), so a reader of one topic
         # decompresses only that topic's chunks; the library's own builder is the current group's.
         self._builders: dict[int, ChunkBuilder] = {}
         self._group: int | None = None
+        # (the library's level; zstandard is what the library itself compresses with)
+        self._zstd = zstandard.ZstdCompressor(level=3)
+
+    def _Writer__finalize_chunk(self) -> None:
+        """The library's ``Writer.__finalize_chunk`` (the same records), with one zstd compressor for
+        every chunk: the library's ``zstandard.compress`` makes a new one (a new context) per chunk."""
+        builder = self._Writer__chunk_builder  # type: ignore[has-type]
+        if not builder or builder.num_messages == 0:
+            return
+        if self._Writer__compression != CompressionType.ZSTD:  # type: ignore[attr-defined]
+            super()._Writer__finalize_chunk()  # type: ignore[misc]
+            return
+        self._Writer__statistics.chunk_count += 1  # type: ignore[attr-defined]
+        chunk_data = builder.end()
+        compressed = self._zstd.compress(chunk_data)
+        chunk = Chunk(
+            compression="zstd",
+            data=compressed,
+            message_start_time=builder.message_start_time,
+            message_end_time=builder.message_end_time,
+            uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs else 0,  # type: ignore[attr-defined]
+            uncompressed_size=len(chunk_data),
+        )
+        records = self._Writer__record_builder  # type: ignore[attr-defined]
+        stream = self._Writer__stream  # type: ignore[attr-defined]
+        self._Writer__flush()  # type: ignore[attr-defined]
+        chunk_start_offset = stream.tell()
+        chunk.write(records)
+        chunk_index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time,
+            chunk_start_offset=chunk_start_offset,
+            chunk_length=records.count,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=chunk.compression,
+            compressed_size=len(compressed),
+            uncompressed_size=chunk.uncompressed_size,
+        )
+        self._Writer__flush()  # type: ignore[attr-defined]
+        message_index_start_offset = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            for channel_id, index in builder.message_indices.items():
+                chunk_index.message_index_offsets[channel_id] = message_index_start_offset + records.count
+                index.write(records)
+        chunk_index.message_index_length = records.count
+        self._Writer__flush()  # type: ignore[attr-defined]
+        self._Writer__chunk_indices.append(chunk_index)  # type: ignore[attr-defined]
+        builder.reset()
 
     @property
     def fast(self) -> bool:
@@ -287,78 +462,182 @@ class _Writer(Writer):
             index = builder.message_indices[channel_id] = _PackedIndex(channel_id)
         return index
 
-    def add_fixed(
-        self,
-        channel_id: int,
-        layout: _FixedRecords,
-        codec: RecordCodec,
-        log_times: Any,
-        sequences: Any,
-        columns: Sequence[Any],
-    ) -> int:
-        """Add ``len(log_times)`` messages of a fixed-layout channel from per-field columns (log times a
-        list of ints); returns the bytes added."""
-        n = len(log_times)
-        if n == 0:
-            return 0
-        if not self.fast or not layout.fits(columns):  # (an enum value beyond one byte: the codec's layout)
-            payloads = codec.encode_columns(columns)
-            return self.add_records(channel_id, log_times, sequences, payloads)
-        blob = layout.records(log_times, sequences, columns)
-        index = self._account(channel_id, min(log_times), max(log_times), n)
-        buf = self._Writer__chunk_builder.record_writer._buffer  # type: ignore[attr-defined]
-        base = buf.tell()
-        if index is not None:
-            size = layout.size
-            index.add(log_times, np.arange(base, base + n * size, size, dtype=np.uint64))
-        buf.write(blob)
-        return len(blob)
-
-    def add_records(
-        self, channel_id: int, log_times: Sequence[int], sequences: Sequence[int], payloads: Sequence[bytes]
-    ) -> int:
-        """Add messages with payloads of any size (publish_time = log_time); returns the bytes added."""
-        n = len(log_times)
-        if n == 0:
-            return 0
+    def add_block(self, block: _Block) -> None:
+        """Add a block of one channel's Message records (:data:`_Block`) to the chunk in progress."""
+        channel_id, log_times, t_min, t_max, records, offsets = block
         if not self.fast:
-            for t, sq, d in zip(log_times, sequences, payloads, strict=True):
-                super().add_message(channel_id, t, d, t, sq)
-            return sum(31 + len(d) for d in payloads)
-        index = self._account(channel_id, min(log_times), max(log_times), n)
+            view = memoryview(records)
+            for start, end in zip(offsets.tolist(), [*offsets[1:].tolist(), len(records)], strict=True):
+                _, _, ch, seq, lt, pt = _MESSAGE_RECORD.unpack_from(view, start)
+                super().add_message(ch, lt, bytes(view[start + _MESSAGE_RECORD.size : end]), pt, seq)
+            return
+        index = self._account(channel_id, t_min, t_max, len(log_times))
         buf = self._Writer__chunk_builder.record_writer._buffer  # type: ignore[attr-defined]
-        base = buf.tell()
-        parts = []
-        offsets = []
-        off = base
-        pack = _MESSAGE_RECORD.pack
-        for t, sq, d in zip(log_times, sequences, payloads, strict=True):
-            parts.append(pack(Opcode.MESSAGE, 22 + len(d), channel_id, sq, t, t))
-            parts.append(d)
-            offsets.append(off)
-            off += 31 + len(d)
-        blob = b"".join(parts)
         if index is not None:
-            index.add(log_times, np.asarray(offsets, dtype=np.uint64))
-        buf.write(blob)
-        return len(blob)
+            index.add(log_times, offsets + np.uint64(buf.tell()))
+        buf.write(records)
 
 
-class _Pending:
-    """Rows of one channel waiting to be written, and how the channel's records are made."""
+# One channel's records ready for its chunk: (channel id, log times, the earliest and the latest of them,
+# the Message records one after another, the offset of each record in them as np.uint64)
+_Block = tuple[int, Any, int, int, Any, Any]
 
-    __slots__ = ("cid", "codec", "encode", "fixed", "rows")
 
-    def __init__(self, cid: int, codec: RecordCodec) -> None:
+def _payload_block(
+    channel_id: int, log_times: Sequence[int], sequences: Sequence[int], payloads: Sequence[bytes]
+) -> _Block:
+    """The records of messages with these payloads (publish time = log time)."""
+    parts = []
+    offsets = []
+    off = 0
+    pack = _MESSAGE_RECORD.pack
+    for t, sq, d in zip(log_times, sequences, payloads, strict=True):
+        parts.append(pack(Opcode.MESSAGE, 22 + len(d), channel_id, sq, t, t))
+        parts.append(d)
+        offsets.append(off)
+        off += 31 + len(d)
+    return (
+        channel_id,
+        log_times,
+        min(log_times),
+        max(log_times),
+        b"".join(parts),
+        np.asarray(offsets, dtype=np.uint64),
+    )
+
+
+class _FixedChannel:
+    """The rows of a fixed-layout channel not yet in its chunk: packed as they are written
+    (:attr:`_FixedRecords.row`); a row that does not pack (a value of another type, an enum value
+    beyond one byte) and the channel's rows after it wait as values, for the columns' way."""
+
+    __slots__ = ("_full", "_pack", "cid", "codec", "layout", "mirrored", "packed", "rows")
+
+    def __init__(self, cid: int, codec: RecordCodec, mirrored: bool = False) -> None:
+        self.cid = cid
+        self.mirrored = mirrored
+        self.codec = codec
+        self.layout = _FixedRecords(cid, codec)
+        self.packed = bytearray()
+        self.rows: list[tuple[int, int, Sequence[Any]]] | None = None  # (log time, sequence, values)
+        self._pack = self.layout.row.pack
+        self._full = MAX_PENDING_ROWS * self.layout.row.size
+
+    def entry(self) -> _TopicEntry:
+        """How LogWriter.write adds a row: packed onto :attr:`packed` (while no row waits as values)."""
+        if self.rows is None:
+            return (self._pack, self.packed, self._full, self)
+        return (None, None, 0, self)
+
+    def add(self, log_time: int, sequence: int, values: Sequence[Any]) -> bool:
+        """Hold one row; whether the channel holds MAX_PENDING_ROWS."""
+        rows = self.rows
+        if rows is None:
+            try:
+                self.packed += self._pack(sequence, log_time, log_time, *values)
+            except _PACK_ERRORS:
+                rows = self.rows = []
+            else:
+                return len(self.packed) >= self._full
+        rows.append((log_time, sequence, values))
+        return len(self.packed) // self.layout.row.size + len(rows) >= MAX_PENDING_ROWS
+
+    def take(self) -> tuple[list[_Block], list[int], list[Sequence[Any]]]:
+        """The held rows as blocks (in the order written) and, for a mirrored channel, their log times and
+        per-field columns (for the Foxglove mirror); none held after."""
+        blocks: list[_Block] = []
+        times: list[int] = []
+        columns: list[Any] = []
+        layout = self.layout
+        if self.packed:
+            rows = layout.unpack_rows(self.packed)
+            self.packed = bytearray()  # (write() gets it with entry())
+            lt = rows["lt"]
+            if self.mirrored or self.rows is not None:
+                times = lt.tolist()
+                columns = [rows[name] for name in layout.names]
+            if layout.enums_fit(rows):
+                n = len(rows)
+                records = layout.records_of_rows(rows)
+                offsets = np.arange(0, n * layout.size, layout.size, dtype=np.uint64)
+                blocks.append((self.cid, lt, int(_MIN(lt)), int(_MAX(lt)), records, offsets))
+            else:  # (a negative enum value: the codec's error)
+                columns = [rows[name] for name in layout.names]
+                blocks.append(self._column_block(lt.tolist(), rows["seq"].tolist(), columns))
+        if self.rows is not None:
+            odd, self.rows = self.rows, None
+            odd_times, seqs, values = zip(*odd, strict=True)
+            odd_columns = list(zip(*values, strict=True))
+            blocks.append(self._column_block(odd_times, seqs, odd_columns))
+            times = [*times, *odd_times]
+            columns = (
+                [[*a, *b] for a, b in zip(columns, odd_columns, strict=True)] if columns else odd_columns
+            )
+        return blocks, times, columns
+
+    def _column_block(
+        self, log_times: Sequence[int], sequences: Sequence[int], columns: Sequence[Any]
+    ) -> _Block:
+        """Rows given as per-field columns: the fixed layout, or the codec's general one where an enum value
+        does not fit it."""
+        layout = self.layout
+        if not layout.fits(columns):
+            return _payload_block(self.cid, log_times, sequences, self.codec.encode_columns(columns))
+        n = len(log_times)
+        records = layout.records(log_times, sequences, columns)
+        offsets = np.arange(0, n * layout.size, layout.size, dtype=np.uint64)
+        return (self.cid, log_times, min(log_times), max(log_times), records, offsets)
+
+
+class _VariableChannel:
+    """The rows of a channel with text or bytes fields not yet in its chunk: each row's Message record
+    made as it is written (:meth:`_VariableRecords.record`)."""
+
+    __slots__ = ("_record", "cid", "codec", "data", "records", "rows", "starts", "times")
+
+    def __init__(self, cid: int, codec: RecordCodec, keep_rows: bool = False) -> None:
         self.cid = cid
         self.codec = codec
-        self.fixed = _FixedRecords(cid, codec) if codec.fixed_layout else None
-        self.encode = _VariableRecords(codec.spec).encode if self.fixed is None else _no_encoder
-        self.rows: list[tuple[int, int, Sequence[Any]]] = []  # (log time, sequence, values); cleared in place
+        self.records = _VariableRecords(codec.spec, cid)
+        self._record = self.records.record
+        self.data = bytearray()
+        self.starts: list[int] = []  # each record's offset in data
+        self.times: list[int] = []
+        self.rows: list[Sequence[Any]] | None = [] if keep_rows else None  # (the Foxglove mirror's)
+
+    def entry(self) -> _TopicEntry:
+        """How LogWriter.write adds a row: by :meth:`add`."""
+        return (None, None, 0, self)
+
+    def add(self, log_time: int, sequence: int, values: Sequence[Any]) -> bool:
+        record = self._record(sequence, log_time, values)
+        data = self.data
+        self.starts.append(len(data))
+        data += record
+        self.times.append(log_time)
+        if self.rows is not None:
+            self.rows.append(values)
+        return len(self.times) >= MAX_PENDING_ROWS
+
+    def take(self) -> tuple[list[_Block], list[int], list[Sequence[Any]]]:
+        """The held rows as one block, their log times and the rows themselves (if kept); none held after."""
+        if not self.times:
+            return [], [], []
+        times, self.times = self.times, []
+        starts, self.starts = self.starts, []
+        records = bytes(self.data)
+        self.data.clear()
+        rows: list[Sequence[Any]] = []
+        if self.rows is not None:
+            rows, self.rows = self.rows, []
+        block = (self.cid, times, min(times), max(times), records, np.asarray(starts, dtype=np.uint64))
+        return [block], times, rows
 
 
-def _no_encoder(values: Sequence[Any]) -> bytes:
-    raise AssertionError("a fixed-layout channel is encoded in bulk (_FixedRecords)")
+MAX_PENDING_ROWS = 20000  # rows of one channel held before they are written, whatever their times
+# per topic: (the row's struct.pack, the bytearray it packs onto, its size when full, the channel); the
+# first two None when rows go to the channel's add
+_TopicEntry = tuple[Callable[..., bytes] | None, bytearray | None, int, "_FixedChannel | _VariableChannel"]
 
 
 class LogWriter:
@@ -418,8 +697,8 @@ class LogWriter:
             raise ValueError(f"epoch_ns out of range: {epoch_ns}")
         self._chunk_start_ns: int | None = None  # the first log time of the rows in open chunks
         self._channels: dict[str, tuple[int, RecordCodec]] = {}
-        self._pending: dict[str, _Pending] = {}
-        self._rows: dict[str, list[tuple[int, int, Sequence[Any]]]] = {}  # topic -> its _Pending.rows
+        self._pending: dict[str, _FixedChannel | _VariableChannel] = {}
+        self._by_topic: dict[str, _TopicEntry] = {}  # how write() adds a row of each topic
         self._pending_start_ns: int | None = None
         self._schemas: dict[str, int] = {}
         self.messages_written = 0
@@ -472,45 +751,66 @@ class LogWriter:
 
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
         """Log one record (values in the spec's field order) at experiment time ``t_ns``."""
-        try:  # (the 1 kHz loop's path: one dict look-up, one append)
-            rows = self._rows[spec.topic]
+        # (the 1 kHz loop's path: one dict look-up; a fixed-layout row is one struct.pack onto its
+        # channel's buffer, any other goes to its channel)
+        try:
+            pack, packed, limit, channel = self._by_topic[spec.topic]
         except KeyError:
-            rows = self._pending_of(spec).rows
+            pack, packed, limit, channel = self._open(spec)
         t_ns += self.epoch_ns
-        rows.append((t_ns, sequence, values))
+        if pack is not None:
+            try:
+                packed += pack(sequence, t_ns, t_ns, *values)  # type: ignore[operator]
+            except _PACK_ERRORS:  # a value the packed layout does not take: this block's rows wait as values
+                self._by_topic[spec.topic] = (None, None, 0, channel)
+                full = channel.add(t_ns, sequence, values)
+            else:
+                full = len(packed) >= limit
+        else:
+            full = channel.add(t_ns, sequence, values)
         start = self._pending_start_ns
         if start is None:
             self._pending_start_ns = t_ns
-        elif t_ns - start >= self._block_ns or len(rows) >= 20000:
+        elif full or t_ns - start >= self._block_ns:
             self.write_pending()
 
-    def _pending_of(self, spec: RecordSpec) -> _Pending:
+    def _open(self, spec: RecordSpec) -> _TopicEntry:
+        self._pending_of(spec)
+        return self._by_topic[spec.topic]
+
+    def _pending_of(self, spec: RecordSpec) -> _FixedChannel | _VariableChannel:
         pending = self._pending.get(spec.topic)
         if pending is None:
-            pending = self._pending[spec.topic] = _Pending(*self.channel(spec))
-            self._rows[spec.topic] = pending.rows
+            cid, codec = self.channel(spec)
+            mirrored = self._mirror is not None and spec.topic in _MIRRORED_TOPICS
+            pending = self._pending[spec.topic] = (
+                _FixedChannel(cid, codec, mirrored)
+                if codec.fixed_layout
+                else _VariableChannel(cid, codec, mirrored)
+            )
+            self._by_topic[spec.topic] = pending.entry()
         return pending
 
     def write_pending(self) -> None:
-        """Encode the buffered rows and add them to the chunk in progress."""
+        """Add the held rows to their channels' chunks in progress."""
         blocks: list[_Block] = []
         t_first, t_last = None, None
         for pending in self._pending.values():
-            if not pending.rows:
+            got, times, rows_or_columns = pending.take()
+            if not got:
                 continue
-            times, seqs, rows = zip(*pending.rows, strict=True)
-            pending.rows.clear()
-            lo, hi = min(times), max(times)
-            t_first = lo if t_first is None or lo < t_first else t_first
-            t_last = hi if t_last is None or hi > t_last else t_last
-            columns = None
-            if pending.fixed is not None:
-                columns = list(zip(*rows, strict=True))
-                blocks.append((pending, times, seqs, columns))
-            else:
-                blocks.append((pending, times, seqs, list(map(pending.encode, rows))))
-            if pending.codec.spec.topic in _MIRRORED_TOPICS:
-                blocks.extend(self._mirrored(pending.codec.spec, times, rows, columns))
+            self._by_topic[pending.codec.spec.topic] = pending.entry()  # (packed again)
+            for block in got:
+                lo, hi = block[2], block[3]
+                t_first = lo if t_first is None or lo < t_first else t_first
+                t_last = hi if t_last is None or hi > t_last else t_last
+            blocks.extend(got)
+            spec = pending.codec.spec
+            if spec.topic in _MIRRORED_TOPICS:
+                if isinstance(pending, _FixedChannel):
+                    blocks.extend(self._mirrored(spec, times, None, rows_or_columns))
+                else:
+                    blocks.extend(self._mirrored(spec, times, rows_or_columns))
         self._pending_start_ns = None
         if not blocks:
             return
@@ -518,22 +818,16 @@ class LogWriter:
         self._add_blocks(blocks)
 
     def _add_blocks(self, blocks: list[_Block]) -> None:
-        """Blocks of (pending channel or raw channel id, log times, sequences, columns or payloads), each
-        added to its channel's chunk in progress (closed first when the block would make it too large)."""
+        """Blocks of records, each added to its channel's chunk in progress (closed first when the block
+        would make it too large)."""
         writer = self._writer
-        for target, times, seqs, data in blocks:
-            cid = target if isinstance(target, int) else target.cid
-            fixed = None if isinstance(target, int) else target.fixed
-            size = len(times) * fixed.size if fixed is not None else sum(map(len, data)) + 31 * len(data)
+        for block in blocks:
+            cid = block[0]
             held = writer.group(cid)
-            if held and held + size > self._max_chunk_bytes:
+            if held and held + len(block[4]) > self._max_chunk_bytes:
                 writer.close_group(cid)
-            if fixed is not None:
-                assert not isinstance(target, int)
-                writer.add_fixed(cid, fixed, target.codec, times, seqs, data)
-            else:
-                writer.add_records(cid, times, seqs, data)
-            self.messages_written += len(times)
+            writer.add_block(block)
+            self.messages_written += len(block[1])
 
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
@@ -546,10 +840,13 @@ class LogWriter:
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
         seqs = [0] * n
         blocks: list[_Block]
-        if pending.fixed is not None:
-            blocks = [(pending, times, seqs, columns)]
+        if isinstance(pending, _FixedChannel):
+            blocks = [pending._column_block(times, seqs, columns)]
         else:
-            blocks = [(pending, times, seqs, list(map(pending.encode, zip(*columns, strict=True))))]
+            record = pending.records.record
+            parts = [record(0, t, row) for t, row in zip(times, zip(*columns, strict=True), strict=True)]
+            offsets = np.cumsum([0, *map(len, parts[:-1])], dtype=np.uint64)
+            blocks = [(pending.cid, times, min(times), max(times), b"".join(parts), offsets)]
         self._room_for(min(times), max(times))
         if spec.topic in _MIRRORED_TOPICS:
             blocks.extend(self._mirrored(spec, times, None, columns))
@@ -577,7 +874,10 @@ class LogWriter:
             ts, ps = by_topic.setdefault(topic, ([], []))
             ts.append(t)
             ps.append(payload)
-        return [(self._raw_channel(topic), ts, [0] * len(ts), ps) for topic, (ts, ps) in by_topic.items()]
+        return [
+            _payload_block(self._raw_channel(topic), ts, [0] * len(ts), ps)
+            for topic, (ts, ps) in by_topic.items()
+        ]
 
     def _raw_channel(self, topic: str) -> int:
         cid = self._raw_channels.get(topic)
