@@ -423,19 +423,28 @@ class SensorModel:
         gb, ab, mb = self._gyro_bias, self._accel_bias, self._mag_bias
         gs, as_, ms = self._noise_std
         gl, al, ml = self._lsb
-        lsb = (
-            (gb[0] + gs * n0) / gl,
-            (pitch_rate + gb[1] + gs * n1) / gl,
-            (gb[2] + gs * n2) / gl,
-            (ax + ab[0] + as_ * n3) / al,
-            (ay + ab[1] + as_ * n4) / al,
-            (az + ab[2] + as_ * n5) / al,
-            (mx + mb[0] + ms * n6) / ml,
-            (my + mb[1] + ms * n7) / ml,
-            (mz + mb[2] + ms * n8) / ml,
+        # each in LSB, then _i16 of each (round half up, saturated, NaN → 0), its common case written out
+        # (no loop: a comprehension is a call of its own, as much as the arithmetic)
+        v0 = (gb[0] + gs * n0) / gl
+        v1 = (pitch_rate + gb[1] + gs * n1) / gl
+        v2 = (gb[2] + gs * n2) / gl
+        v3 = (ax + ab[0] + as_ * n3) / al
+        v4 = (ay + ab[1] + as_ * n4) / al
+        v5 = (az + ab[2] + as_ * n5) / al
+        v6 = (mx + mb[0] + ms * n6) / ml
+        v7 = (my + mb[1] + ms * n7) / ml
+        v8 = (mz + mb[2] + ms * n8) / ml
+        counts = (
+            floor(v0 + 0.5) if -32768.0 < v0 < 32767.0 else _i16(v0),
+            floor(v1 + 0.5) if -32768.0 < v1 < 32767.0 else _i16(v1),
+            floor(v2 + 0.5) if -32768.0 < v2 < 32767.0 else _i16(v2),
+            floor(v3 + 0.5) if -32768.0 < v3 < 32767.0 else _i16(v3),
+            floor(v4 + 0.5) if -32768.0 < v4 < 32767.0 else _i16(v4),
+            floor(v5 + 0.5) if -32768.0 < v5 < 32767.0 else _i16(v5),
+            floor(v6 + 0.5) if -32768.0 < v6 < 32767.0 else _i16(v6),
+            floor(v7 + 0.5) if -32768.0 < v7 < 32767.0 else _i16(v7),
+            floor(v8 + 0.5) if -32768.0 < v8 < 32767.0 else _i16(v8),
         )
-        # _i16 of each (round half up, saturated, NaN → 0), its common case written out
-        counts = tuple([floor(v + 0.5) if -32768.0 < v < 32767.0 else _i16(v) for v in lsb])
         if not self._remount:
             return counts  # type: ignore[return-value]
         mounting = self.mounting

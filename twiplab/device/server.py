@@ -44,7 +44,7 @@ class DeviceServer:
             seq = link.tx_seq
             link.send(msg)
             if type(msg) is protocol.Telemetry:
-                board.mark_sent(seq)
+                board.last_telemetry_sent_t[seq & 0xFF] = board.t  # board.mark_sent(seq)
                 self._awaiting = seq & 0xFF
 
     def handle_received(self, timeout: float) -> int:

@@ -458,12 +458,12 @@ class SimulatedStm32:
         dr = dr if dr > -lim else -lim
         return stall * (dl + dr), damping
 
-    def _integrate(self, duration: float) -> None:
+    def _integrate(self, duration: float) -> tuple[float, float]:
         """RK4 over one period with the duties held (:func:`twiplab.integrate.rk4_step`, the simulator's;
         :func:`~twiplab.integrate.rk4_held_step` without disturbances);
         the motor torque is re-evaluated at every stage. Beyond ``_FALLEN_PITCH_RAD`` the body lies on
-        the ground."""
-        drive, damping = self._held_command()
+        the ground. Returns the held command (:meth:`_held_command`)."""
+        drive, damping = held = self._held_command()
         n = self._substeps
         h = duration / n
         x1, x2, x3, x4 = self.x
@@ -483,6 +483,7 @@ class SimulatedStm32:
                 x3 = math.copysign(_FALLEN_PITCH_RAD, x3)
                 x4 = 0.0
         self.x = [x1, x2, x3, x4]
+        return held
 
     def advance(self) -> None:
         """One telemetry period: plant, safety, faults, and the period's outgoing messages."""
@@ -496,8 +497,8 @@ class SimulatedStm32:
             for item in due:
                 self._pending.remove(item)
                 self._apply(item[1], item[2])
-        if not self.held:
-            self._integrate(period)
+        # the held command the period integrated with (the sample's too, unless the watchdog disarms)
+        held = None if self.held else self._integrate(period)
         t = self.t = self.t + period
         f = self.faults
         if f.silent_after_s is not None and t >= f.silent_after_s:
@@ -514,7 +515,8 @@ class SimulatedStm32:
             since = math.inf if last is None else t - last
             if since > params[_P_WATCHDOG] * 1e-3:
                 self._disarm(_WATCHDOG, p.EventCode.WATCHDOG_TRIP, round(since * 1e3))
-        tel = self._tilt_cutoff(self.telemetry())
+                held = None
+        tel = self._tilt_cutoff(self.telemetry(held))
         outbox = self.outbox
         outbox.append(tel)
         if self.mode == _MODE_ONBOARD and self.onboard is not None:
@@ -539,14 +541,14 @@ class SimulatedStm32:
             )
             self.round_trip_us = 0xFFFF
 
-    def telemetry(self) -> p.Telemetry:
+    def telemetry(self, held: tuple[float, float] | None = None) -> p.Telemetry:
         """The period's sample: the sensors at the plant's state (and its accelerations under the held
-        command, for the accelerometer)."""
+        command, for the accelerometer; ``held``: :meth:`_held_command` when the caller has it)."""
         x1, x2, x3, x4 = self.x
         if self.held:
             wheel_accel = pitch_accel = 0.0  # held still
         else:
-            drive, damping = self._held_command()
+            drive, damping = self._held_command() if held is None else held
             u = drive - damping * (x2 - x4)  # the held torque (_held_command)
             terms = self._terms(x3, x4)
             self._sample_terms = (x3, x4, terms)
