@@ -348,28 +348,28 @@ class _Writer(Writer):
             uncompressed_size=len(chunk_data),
         )
         records = self._Writer__record_builder  # type: ignore[attr-defined]
-        stream = self._Writer__stream  # type: ignore[attr-defined]
-        self._Writer__flush()  # type: ignore[attr-defined]
-        chunk_start_offset = stream.tell()
+        # What the record builder holds, the chunk and its message indexes go to the file in one write (the
+        # library writes three times; the same bytes, the same data CRC): offsets from what is buffered.
+        file_at = self._Writer__stream.tell()  # type: ignore[attr-defined]  # where the buffered bytes go
+        chunk_start_offset = file_at + records.count
         chunk.write(records)
         chunk_index = ChunkIndex(
             message_start_time=chunk.message_start_time,
             message_end_time=chunk.message_end_time,
             chunk_start_offset=chunk_start_offset,
-            chunk_length=records.count,
+            chunk_length=file_at + records.count - chunk_start_offset,
             message_index_offsets={},
             message_index_length=0,
             compression=chunk.compression,
             compressed_size=len(compressed),
             uncompressed_size=chunk.uncompressed_size,
         )
-        self._Writer__flush()  # type: ignore[attr-defined]
-        message_index_start_offset = stream.tell()
+        message_index_start_offset = file_at + records.count
         if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
             for channel_id, index in builder.message_indices.items():
-                chunk_index.message_index_offsets[channel_id] = message_index_start_offset + records.count
+                chunk_index.message_index_offsets[channel_id] = file_at + records.count
                 index.write(records)
-        chunk_index.message_index_length = records.count
+        chunk_index.message_index_length = file_at + records.count - message_index_start_offset
         self._Writer__flush()  # type: ignore[attr-defined]
         self._Writer__chunk_indices.append(chunk_index)  # type: ignore[attr-defined]
         builder.reset()
