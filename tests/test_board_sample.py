@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import copy
 
+from tests.conftest import EXPERIMENTS
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.device.simstm32 import SimulatedStm32
-from tests.conftest import EXPERIMENTS
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
 DUTY_BP = 3000  # a torque large enough to show in the accelerometer

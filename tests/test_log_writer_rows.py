@@ -112,12 +112,12 @@ def test_an_enum_value_no_protobuf_enum_takes_stops_the_block_with_the_codecs_er
     row = [0] * len(TELEMETRY.fields)
     row[_MODE_AT] = -1
     codec = RecordCodec(TELEMETRY)
-    with pytest.raises(ValueError, match="Telemetry.device_mode: -1 is not a u8 value"):
+    with pytest.raises(ValueError, match=r"Telemetry\.device_mode: -1 is not a u8 value"):
         codec.encode(row)
     log = LogWriter(io.BytesIO(), epoch_ns=0, foxglove=False)
     log.write(TELEMETRY, 0, [1] * len(TELEMETRY.fields))
     log.write(TELEMETRY, 1_000_000, row)
-    with pytest.raises(ValueError, match="Telemetry.device_mode: -1 is not a u8 value"):
+    with pytest.raises(ValueError, match=r"Telemetry\.device_mode: -1 is not a u8 value"):
         log.close()
 
 
