@@ -4,8 +4,12 @@
   telemetry, command) for ``--seconds`` of log time, with message indexes and the data-section CRC and,
   in the same run, without them (the peer). Target: the indexes cost ≤ 10 %.
 * read: the same file read into columns by twiplab's reader and iterated by the library's ``make_reader``.
+* lockstep rows (``--lockstep``): the rows a lockstep ``twiplab run`` of experiments/paper_sil.yaml logs
+  (nine a tick, 5 s at 1 kHz, as the daemon hands them to its sinks), written again by ``LogWriter``: CPU
+  per tick of the log write path. Peer in the same run: the same rows through the ``mcap`` library's own
+  writer (``Writer.add_message`` of each row's ``RecordCodec.encode`` payload, zstd chunks).
 
-    python benchmarks/bench_log.py [--seconds 120] [--repeat 3]
+    python benchmarks/bench_log.py [--seconds 120] [--repeat 3] [--lockstep]
 """
 
 from __future__ import annotations
@@ -49,11 +53,105 @@ def write(path: Path, data: list[tuple], indexes: bool) -> tuple[float, float]:
     return time.perf_counter() - t0, time.process_time() - c0
 
 
+class _Recorder:
+    """A sink that keeps what it is given (the daemon's calls, in order)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+        self.meta: list[tuple] = []
+
+    def write(self, spec, t_ns, values, sequence=0) -> None:
+        self.rows.append((spec, t_ns, values, sequence))
+
+    def write_columns(self, spec, t_ns, columns) -> None:
+        raise AssertionError("the daemon writes rows")
+
+    def metadata(self, name, values) -> None:
+        self.meta.append((name, dict(values)))
+
+    def close(self) -> None:
+        pass
+
+
+def lockstep_rows() -> tuple[_Recorder, int]:
+    import io
+
+    from twiplab.config import load_experiment
+    from twiplab.daemon import Daemon
+    from twiplab.session import open_link
+
+    exp = load_experiment(Path(__file__).resolve().parents[1] / "experiments" / "paper_sil.yaml")
+    link, truth, _ = open_link(exp)
+    rec = _Recorder()
+    daemon = Daemon(exp, link, [rec], truth=truth, out=io.StringIO())
+    daemon.run()
+    return rec, daemon.telemetry_count
+
+
+def write_lockstep(path: Path, rec: _Recorder) -> float:
+    c0 = time.process_time()
+    with LogWriter(path, epoch_ns=0) as w:
+        for name, values in rec.meta:
+            w.metadata(name, values)
+        write = w.write
+        for spec, t_ns, values, seq in rec.rows:
+            write(spec, t_ns, values, seq)
+    return time.process_time() - c0
+
+
+def write_lockstep_library(path: Path, rec: _Recorder) -> float:
+    from mcap.writer import Writer
+
+    from twiplab.log.schema import RecordCodec, schema_bytes
+
+    c0 = time.process_time()
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        channels: dict[str, tuple[int, RecordCodec]] = {}
+        for name, values in rec.meta:
+            w.add_metadata(name, values)
+        for spec, t_ns, values, seq in rec.rows:
+            entry = channels.get(spec.topic)
+            if entry is None:
+                sid = w.register_schema(spec.full_name, "protobuf", schema_bytes(spec))
+                entry = channels[spec.topic] = (
+                    w.register_channel(spec.topic, "protobuf", sid),
+                    RecordCodec(spec),
+                )
+            w.add_message(entry[0], t_ns, entry[1].encode(values), t_ns, seq)
+        w.finish()
+    return time.process_time() - c0
+
+
+def lockstep(repeat: int) -> None:
+    rec, ticks = lockstep_rows()
+    with tempfile.TemporaryDirectory() as d:
+        ours, lib = Path(d) / "ours.mcap", Path(d) / "lib.mcap"
+        write_lockstep(ours, rec)  # warm-up
+        a, b = [], []
+        for _ in range(repeat):  # interleaved, so a busy machine slows both alike
+            a.append(write_lockstep(ours, rec))
+            b.append(write_lockstep_library(lib, rec))
+        best_a, best_b = min(a), min(b)
+        n = len(rec.rows)
+        print(f"lockstep rows: {n} rows of {ticks} ticks (paper_sil, 5 s at 1 kHz), CPU, best of {repeat}:")
+        print(f"  twiplab LogWriter             : {best_a:.3f} s = {best_a / ticks * 1e6:.1f} µs per tick, "
+              f"{best_a / n * 1e9:.0f} ns per row, {ours.stat().st_size / 1e6:.2f} MB")  # fmt: skip
+        print(f"  mcap Writer.add_message (peer): {best_b:.3f} s = {best_b / ticks * 1e6:.1f} µs per tick, "
+              f"{best_b / n * 1e9:.0f} ns per row, {lib.stat().st_size / 1e6:.2f} MB")  # fmt: skip
+        print(f"  LogWriter / peer: {best_a / best_b:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=120.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--lockstep", action="store_true", help="only the lockstep run's rows")
     args = ap.parse_args()
+    if args.lockstep:
+        lockstep(args.repeat)
+        return
     data = rows(args.seconds)
     with tempfile.TemporaryDirectory() as d:
         with_idx, without = Path(d) / "with.mcap", Path(d) / "without.mcap"
