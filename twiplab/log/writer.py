@@ -178,9 +178,9 @@ class _VariableRecords:
     without a protobuf message object per row (the 1 kHz raw-bytes records of the daemon).
 
     :meth:`record` makes the whole MCAP Message record. When the fields are fixed-size numbers followed
-    by text and bytes (LinkBytes, Event) and every number is set (not zero: the usual row), the header
-    and the numbers with their tags are one ``struct.pack``; any other row is encoded field by field
-    (:meth:`encode`). Both give the same bytes.
+    by two text or bytes fields (LinkBytes), every number is set (not zero: the usual row) and both texts
+    are 1-127 bytes, the header and the numbers with their tags are one ``struct.pack``; any other row is
+    encoded field by field (:meth:`encode`). Both give the same bytes.
     """
 
     def __init__(self, spec: RecordSpec, channel_id: int = 0) -> None:
