@@ -78,7 +78,7 @@ def _chunk_of(data: bytes, topic_index: int) -> int:
             break
         if op == r.Opcode.CHUNK:
             h = r._chunk_header(data, pos + 9, pos + 9 + length)
-            index = r._message_indexes(data, pos + 9 + length)
+            index, _, _ = r._message_indexes(data, pos + 9 + length)
             if list(index) == [topic_index + 1]:  # channel ids count from 1 in the order registered
                 found.append(h.data_start + (h.data_end - h.data_start) // 2)
         pos += 9 + length

@@ -63,10 +63,12 @@ def test_controller_mode_reads_only_what_it_uses_and_replays_the_same():
     assert "/sim/truth" in full.log.topics and "/sim/truth" not in rec.log.topics
     assert r.replay_controller(rec).to_json() == r.replay_controller(full).to_json()
     assert r.replay_controller(rec).exact
-    received = p.StreamDecoder().feed(b"".join(full.log.topic("/link/rx")["data"]))
+    raw = read_log(NOMINAL, ["/link/rx", "/link/tx"])  # one object per message: the plain columns
+    assert full.log.topic("/link/rx").joined["data"].split() == raw.topic("/link/rx")["data"].tolist()
+    received = p.StreamDecoder().feed(b"".join(raw.topic("/link/rx")["data"]))
     tels = [d.message for d in received if isinstance(d.message, p.Telemetry)]
     assert rec.telemetry == tels[len(tels) - len(rec.telemetry) :] and len(rec.telemetry) >= rec.samples
-    sent = p.StreamDecoder().feed(b"".join(full.log.topic("/link/tx")["data"]))
+    sent = p.StreamDecoder().feed(b"".join(raw.topic("/link/tx")["data"]))
     cmds = [d.message for d in sent if isinstance(d.message, p.Command)]
     assert [rec.start_command, *rec.commands] == cmds
 

@@ -6,10 +6,13 @@ so a log made by this version with the same settings reproduces its Commands exa
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
-from typing import NamedTuple
+from types import SimpleNamespace
+from typing import Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from twiplab import protocol as p
 from twiplab.config import Experiment
@@ -69,8 +72,18 @@ class Step(NamedTuple):
 
     @property
     def duty_bp(self) -> tuple[int, int]:
-        """The Command's duty fields (basis points, ±10000 = ±100 %)."""
-        return round(self.duty_left * 1e4), round(self.duty_right * 1e4)
+        """The Command's duty fields (basis points, ±10000 = ±100 %): :func:`duty_bp`."""
+        return duty_bp(self.duty_left), duty_bp(self.duty_right)
+
+
+def duty_bp(duty: float) -> int:
+    """A Command's duty field for a duty of −1..1: basis points (±10000 = ±100 %), rounded half to even."""
+    return round(duty * 1e4)
+
+
+def duty_bp_array(duty: npt.ArrayLike) -> np.ndarray:
+    """:func:`duty_bp` of many duties at once (int64): the same product, the same rounding (half to even)."""
+    return np.rint(np.asarray(duty, dtype=float) * 1e4).astype(np.int64)
 
 
 def sensor_scales(info: p.DeviceInfo) -> SensorScales:
@@ -99,8 +112,9 @@ class SensorFrame:
         self.encoder_signs = tuple(exp.estimator.encoder_signs)
         self.identity = self.mounting.identity and self.encoder_signs == (1, 1)
 
-    def counts(self, tel: p.Telemetry) -> tuple[int, int, Counts3, Counts3, Counts3]:
-        """(encoder left, right, gyro, accel, mag) in body axes."""
+    def counts(self, tel: Any) -> tuple[Any, Any, Counts3, Counts3, Counts3]:
+        """(encoder left, right, gyro, accel, mag) in body axes, of a Telemetry (ints), or of an object
+        holding a Telemetry's count fields as int64 arrays (arrays: the same integer arithmetic)."""
         gyro = (tel.gyro_x, tel.gyro_y, tel.gyro_z)
         accel = (tel.accel_x, tel.accel_y, tel.accel_z)
         mag = (tel.mag_x, tel.mag_y, tel.mag_z)
@@ -152,6 +166,7 @@ assert _TELEMETRY_FIELDS[_IMU:_IMU_END] == (
     *("accel_x", "accel_y", "accel_z"),
     *("mag_x", "mag_y", "mag_z"),
 )
+_COUNT_FIELDS = ("encoder_left", "encoder_right", *_TELEMETRY_FIELDS[_IMU:_IMU_END])
 _new_tuple = tuple.__new__  # a NamedTuple from its values without its Python-level __new__
 
 
@@ -176,12 +191,26 @@ class ControlPipeline:
         self._control = self.controller.step if self.controller is not None else None
 
     def step(self, t: float, tel: p.Telemetry) -> Step:
+        """One Telemetry sample at experiment time ``t`` [s]: estimate → control → torque → duty."""
         if self._identity_frame:  # the counts as they are: straight from the Telemetry's fields
-            imu = tel[_IMU:_IMU_END]
-            x1, x2, x3, x4 = self._update_counts(t, tel[_ENCODER_LEFT], tel[_ENCODER_RIGHT], imu)
-        else:
-            enc_l, enc_r, gyro, accel, mag = self.frame.counts(tel)
-            x1, x2, x3, x4 = self._update_counts(t, enc_l, enc_r, (*gyro, *accel, *mag))
+            return self.step_counts(t, tel[_ENCODER_LEFT], tel[_ENCODER_RIGHT], tel[_IMU:_IMU_END])
+        enc_l, enc_r, gyro, accel, mag = self.frame.counts(tel)
+        return self.step_counts(t, enc_l, enc_r, (*gyro, *accel, *mag))
+
+    def steps(self, t_s: np.ndarray, telemetry: np.ndarray) -> Iterator[Step]:
+        """:meth:`step` on each row of a Telemetry array (raw field values, one row per sample, as
+        :func:`~twiplab.protocol.bulk.message_array` holds them) at the times ``t_s`` [s], in order, without a
+        message object per sample: the counts are put in body axes column by column (the same integer
+        arithmetic), then fed to :meth:`step_counts` as Python ints."""
+        columns = SimpleNamespace(**{name: telemetry[name].astype(np.int64) for name in _COUNT_FIELDS})
+        enc_l, enc_r, gyro, accel, mag = self.frame.counts(columns)
+        imu = zip(*(np.asarray(c).tolist() for c in (*gyro, *accel, *mag)), strict=True)
+        return map(self.step_counts, t_s.tolist(), enc_l.tolist(), enc_r.tolist(), imu)
+
+    def step_counts(self, t: float, enc_left: int, enc_right: int, imu_counts: Sequence[int]) -> Step:
+        """:meth:`step` on a sample's counts already in body axes (:meth:`SensorFrame.counts`): the
+        encoders, and the IMU's nine counts (gyro, accelerometer, magnetometer x, y, z)."""
+        x1, x2, x3, x4 = self._update_counts(t, enc_left, enc_right, imu_counts)
         offset = self.wheel_offset
         if offset is None:
             # Encoders count from the device's reset: the wheel angle is measured from the start of the run,

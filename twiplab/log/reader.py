@@ -29,7 +29,7 @@ import json
 import mmap
 import struct
 import zlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -88,14 +88,33 @@ class Damage:
         return f"bytes {self.start}-{self.end}: {self.what}"
 
 
+@dataclass(frozen=True)
+class JoinedBytes:
+    """A bytes field of every message of a topic, back to back (``data``), and the length of each
+    message's value (``lengths``): what a caller wanting the stream a link carried reads, without an
+    object per message (:func:`read_log` ``joined``)."""
+
+    data: bytes
+    lengths: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def split(self) -> list[bytes]:
+        """Each message's value, in order."""
+        return _split_payloads(self.data, self.lengths)
+
+
 @dataclass
 class TopicData:
-    """One topic's messages as columns; ``log_time_ns`` is experiment time (ns), ``t`` the same in s."""
+    """One topic's messages as columns; ``log_time_ns`` is experiment time (ns), ``t`` the same in s.
+    ``joined``: the bytes fields asked for joined (:func:`read_log`), instead of as columns."""
 
     topic: str
     schema_name: str
     log_time_ns: np.ndarray
     columns: dict[str, np.ndarray]
+    joined: dict[str, JoinedBytes] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.log_time_ns)
@@ -252,17 +271,26 @@ class _ChunkHeader:
     data_end: int
 
 
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, CRC, compression name's length
+
+
 def _chunk_header(data: _Data, s: int, e: int) -> _ChunkHeader:
-    b = _Buf(data, s, e)
-    t0, t1, usize, crc = b.u64(), b.u64(), b.u64(), b.u32()
-    clen = b.u32()
+    """A Chunk record's fields (its records' bytes at ``data_start:data_end``); ValueError if malformed."""
+    head = s + _CHUNK_HEAD.size
+    if head > e:
+        raise ValueError("field runs past the record")
+    t0, t1, usize, crc, clen = _CHUNK_HEAD.unpack_from(data, s)
     if clen > 8:
         raise ValueError("compression name too long")
-    b.pos -= 4
-    compression = b.string()
-    rlen = b.u64()
-    start = b._take(rlen)
-    b.done()
+    if head + clen + 8 > e:
+        raise ValueError("field runs past the record")
+    compression = bytes(data[head : head + clen]).decode("utf-8")
+    (rlen,) = struct.unpack_from("<Q", data, head + clen)
+    start = head + clen + 8
+    if start + rlen > e:
+        raise ValueError("field runs past the record")
+    if start + rlen != e:
+        raise ValueError("record length does not match its fields")
     if compression not in _COMPRESSIONS:
         raise ValueError(f"unsupported chunk compression {compression!r}")
     if usize > MAX_CHUNK_BYTES:
@@ -652,19 +680,23 @@ def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     return True
 
 
-def _message_indexes(data: _Data, pos: int) -> dict[int, int]:
+def _message_indexes(data: _Data, pos: int) -> tuple[dict[int, int], int, int]:
     """Messages per channel as the MessageIndex records that follow a chunk (from ``pos``) list them, read
-    up to the first record that is not a sound MessageIndex: only a claim (see :meth:`_Scan.deferrable`)."""
+    up to the first record that is not a sound MessageIndex: only a claim (see :meth:`_Scan.deferrable`);
+    and where those records end and the last of them starts (−1: none), for the scan to step over them
+    (each is sound as the scan reads a MessageIndex)."""
     n = len(data)
     out: dict[int, int] = {}
     unpack = struct.unpack_from
+    last = -1
     while pos + 15 <= n:
         op, length, cid, size = unpack("<BQHI", data, pos)
         if op != Opcode.MESSAGE_INDEX or size % 16 or length != 6 + size or pos + 9 + length > n:
             break
         out[cid] = out.get(cid, 0) + size // 16
+        last = pos
         pos += 9 + length
-    return out
+    return out, pos, last
 
 
 def _resync(data: _Data, start: int, dctx: zstandard.ZstdDecompressor) -> int | None:
@@ -764,6 +796,7 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False, defer
     # attachment...) may be where a damaged length landed, and its own length then means nothing.
     last = pos - 1
     confirmed = True  # whether the last record read had its length confirmed
+    indexes_end = last_index = -1  # after a chunk: where its MessageIndex records end, the last's start
     while pos < n:
         data_crc.release(pos)
         bad: str | None = None
@@ -781,7 +814,7 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False, defer
                 if op == Opcode.CHUNK:
                     h = _chunk_header(data, s, e)
                     sc.seen += 1
-                    index = _message_indexes(data, e)
+                    index, indexes_end, last_index = _message_indexes(data, e)
                     if sc.deferrable(index):
                         sc.deferred.append((h, index))
                         sc.skipped += sum(index.values())
@@ -833,6 +866,9 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False, defer
                 last = pos
             confirmed = op in _LENGTH_CONFIRMED
             pos = end_read = e
+            if op == Opcode.CHUNK and last_index >= 0:  # its MessageIndex records: read already, sound
+                last = last_index
+                pos = end_read = indexes_end
             continue
         nxt = _resync(data, last + 1, dctx)  # from the last record read: its length may be the damage
         if nxt is not None and nxt < pos:  # it was: read on from the first sound record it covered
@@ -1077,19 +1113,20 @@ def _split_payloads(data: bytes, lengths: np.ndarray) -> list[bytes]:
 
 
 def _known_protobuf_columns(
-    spec: RecordSpec, data: bytes, lengths: np.ndarray
-) -> tuple[dict[str, np.ndarray], np.ndarray, str | None] | None:
+    spec: RecordSpec, data: bytes, lengths: np.ndarray, joined: Collection[str] = ()
+) -> tuple[dict[str, Any], np.ndarray, str | None] | None:
     """What :func:`_protobuf_columns` returns for messages of a twiplab record with variable-length fields
     (``/link/rx``: bytes), parsed field by field for all messages at once with numpy; None (use the
     protobuf runtime) unless every message is exactly fields in number order, each at most once, with
-    their declared wire types: what the runtime writes (anything else is left to it)."""
+    their declared wire types: what the runtime writes (anything else is left to it). A bytes field named
+    in ``joined`` is returned as :class:`JoinedBytes` (no object per message)."""
     m = len(lengths)
     if not m or len(spec.fields) > 15:  # one-byte tags only
         return None
     buf = np.frombuffer(data, dtype=np.uint8)
     end = np.cumsum(lengths)
     pos = end - lengths
-    cols: dict[str, np.ndarray] = {}
+    cols: dict[str, Any] = {}
     for number, f in enumerate(spec.fields, start=1):
         _, code, wire = _SCALARS[f.type]
         live = np.flatnonzero(pos < end)
@@ -1123,6 +1160,12 @@ def _known_protobuf_columns(
                 return None
             sizes = got[0].astype(np.int64)
             stop_at = got[1] + sizes
+            if f.type == "bytes" and f.name in joined:
+                every = np.zeros(m, dtype=np.int64)
+                every[here] = sizes
+                cols[f.name] = JoinedBytes(_gathered(buf, got[1], sizes), every)
+                pos[here] = stop_at
+                continue
             items: list[Any] | None = None
             if f.type == "string" and len(here) and _all_equal(buf, got[1], sizes):
                 # one text in every message (e.g. the transport): decoded once
@@ -1152,6 +1195,21 @@ def _known_protobuf_columns(
     if not np.array_equal(pos, end):  # a field out of order, repeated or unknown: the runtime decides
         return None
     return cols, np.arange(m, dtype=np.int64), None
+
+
+def _gathered(buf: np.ndarray, starts: np.ndarray, sizes: np.ndarray) -> bytes:
+    """The byte ranges ``buf[starts[k] : starts[k] + sizes[k]]`` (in increasing order, apart), joined:
+    ``buf`` masked by runs of False (the gap before each range) and True (the range)."""
+    if not len(starts):
+        return b""
+    stops = starts + sizes
+    runs = np.empty(2 * len(starts) + 1, dtype=np.int64)
+    runs[0:-1:2] = starts - np.concatenate(([0], stops[:-1]))
+    runs[1::2] = sizes
+    runs[-1] = len(buf) - stops[-1]
+    inside = np.zeros(len(runs), dtype=bool)
+    inside[1::2] = True
+    return buf[np.repeat(inside, runs)].tobytes()
 
 
 def _all_equal(buf: np.ndarray, starts: np.ndarray, sizes: np.ndarray) -> bool:
@@ -1225,7 +1283,7 @@ def _known_spec(schema_name: str, schema_data: bytes) -> RecordSpec | None:
 
 
 def _decode(
-    sc: _Scan, channels: dict[int, ChannelInfo], epoch_ns: int
+    sc: _Scan, channels: dict[int, ChannelInfo], epoch_ns: int, joined: Collection[str] = ()
 ) -> tuple[dict[str, TopicData], dict[str, str]]:
     topics: dict[str, TopicData] = {}
     undecodable: dict[str, str] = {}
@@ -1250,7 +1308,7 @@ def _decode(
             bulk = None
             if spec is not None and ch.message_encoding == "protobuf":  # twiplab's, variable fields
                 data, lengths = _joined_payloads(parts)
-                bulk = _known_protobuf_columns(spec, data, lengths)
+                bulk = _known_protobuf_columns(spec, data, lengths, joined)
                 payloads = _split_payloads(data, lengths) if bulk is None else []
                 del data
             else:
@@ -1279,8 +1337,23 @@ def _decode(
                 times = times[keep]
             if not len(keep):
                 continue
-        topics[ch.topic] = TopicData(ch.topic, ch.schema_name, times, cols)
+        together = _joined_columns(cols, joined)
+        topics[ch.topic] = TopicData(ch.topic, ch.schema_name, times, cols, together)
     return topics, undecodable
+
+
+def _joined_columns(cols: dict[str, Any], joined: Collection[str]) -> dict[str, JoinedBytes]:
+    """The bytes fields named in ``joined``, taken out of ``cols`` as :class:`JoinedBytes` (joined here
+    where the protobuf runtime decoded them one by one)."""
+    out: dict[str, JoinedBytes] = {}
+    for name in joined:
+        col = cols.get(name)
+        if isinstance(col, JoinedBytes):
+            out[name] = cols.pop(name)
+        elif col is not None and col.dtype == object and all(isinstance(v, bytes) for v in col):
+            values = cols.pop(name).tolist()
+            out[name] = JoinedBytes(b"".join(values), np.fromiter(map(len, values), np.int64, len(values)))
+    return out
 
 
 def _epoch(metadata: dict[str, dict[str, str]]) -> int:
@@ -1331,10 +1404,18 @@ def _mapped(fh: Any) -> mmap.mmap | bytes:
         return fh.read()  # type: ignore[no-any-return]
 
 
-def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_messages: bool = True) -> Log:
+def read_log(
+    path: str | Path,
+    topics: Iterable[str] | None = None,
+    *,
+    need_messages: bool = True,
+    joined: Collection[str] = (),
+) -> Log:
     """Read a log (or the ``topics`` of it) into columns; see the module docstring for the failure rule.
 
     ``need_messages=False`` returns a log without messages (metadata only, say) instead of refusing it.
+    ``joined``: bytes fields (by name, e.g. ``data`` of ``/link/rx``) returned in :attr:`TopicData.joined`,
+    every message's value back to back, instead of as a column of one object per message.
     """
     p = Path(path)
     data = _checked(p, _mapped)
@@ -1350,7 +1431,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *, need_mess
                 pass
     channels = sc.channels()
     epoch = _epoch(sc.metadata)
-    decoded, undecodable = _decode(sc, channels, epoch)
+    decoded, undecodable = _decode(sc, channels, epoch, joined)
     log = Log(
         path=p,
         topics=decoded,

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from itertools import chain
-from operator import attrgetter
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from twiplab import protocol as p
-from twiplab.pipeline import ControlPipeline, Step
-from twiplab.protocol.bulk import as_messages
+from twiplab.pipeline import ControlPipeline, duty_bp_array
 from twiplab.replay.compare import Difference, difference
 from twiplab.replay.recording import (
     STATE_NAMES,
@@ -76,10 +74,7 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
     )
     tel = rec.telemetry_array[:n]
     t = telemetry_seconds(tel)
-    # the daemon's loop, without its I/O: one pipeline step per recorded Telemetry
-    tels = cast(list[p.Telemetry], as_messages(p.Telemetry, tel))
-    steps = list(map(pipe.step, t.tolist(), tels))
-    x, u, duty = _step_columns(steps)
+    x, u, duty = _run_pipeline(pipe, t, tel)
     modes = np.full(n, mode, dtype=np.int64)
     # the daemon's upright check: DISARMED Commands for the first samples (logs before it had none)
     arm_after = int(rec.log.metadata.get("twiplab.device", {}).get("arm_after_samples", 0))
@@ -102,13 +97,21 @@ def _replay_controller(rec: Recording, overrides: list[str] | None) -> Controlle
     return ControllerReplay(rec, n, t, diffs, duty, rec_duty)
 
 
-def _step_columns(steps: list[Step]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x (n, 4), u_applied_Nm (n,), the Command's duty fields (n, 2), int64) of the pipeline's steps."""
-    n = len(steps)
-    if not n:
-        return np.zeros((0, 4)), np.zeros(0), np.zeros((0, 2), dtype=np.int64)
-    xs, _, _, u_applied, *_ = zip(*steps, strict=True)
+def _run_pipeline(pipe: ControlPipeline, t: np.ndarray, tel: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The daemon's loop without its I/O, one pipeline step per recorded Telemetry: of each step, what the
+    comparison needs (x (n, 4), u_applied_Nm (n,), the Command's duty fields (n, 2), int64), kept as
+    plain floats as the loop goes (no step object outlives its sample), made arrays at the end."""
+    n = len(tel)
+    xs: list[tuple[float, float, float, float]] = []
+    u_applied: list[float] = []
+    duty_left: list[float] = []
+    duty_right: list[float] = []
+    keep_x, keep_u, keep_left, keep_right = xs.append, u_applied.append, duty_left.append, duty_right.append
+    for step in pipe.steps(t, tel):
+        keep_x(step[0])  # Step.x
+        keep_u(step[3])  # Step.u_applied_Nm
+        keep_left(step[4])  # Step.duty_left
+        keep_right(step[5])
     x = np.fromiter(chain.from_iterable(xs), dtype=float, count=4 * n).reshape(n, 4)
-    duty_bp = map(attrgetter("duty_bp"), steps)  # the Command's duty fields by the daemon's own rule
-    duty = np.fromiter(chain.from_iterable(duty_bp), dtype=np.int64, count=2 * n).reshape(n, 2)
-    return x, np.array(u_applied, dtype=float), duty
+    duty = np.column_stack([duty_bp_array(duty_left), duty_bp_array(duty_right)]).reshape(n, 2)
+    return x, np.array(u_applied, dtype=float).reshape(n), duty

@@ -16,6 +16,7 @@ from twiplab import protocol as p
 from twiplab.config import Experiment, experiment_from_log_metadata
 from twiplab.errors import TwiplabError
 from twiplab.log import Log, read_log
+from twiplab.log.reader import JoinedBytes, TopicData
 from twiplab.pipeline import unwrap_time_us
 from twiplab.protocol.bulk import as_messages, decode_stream_bulk, message_array
 
@@ -214,7 +215,7 @@ def _load_recording(path: Path, need_wire: bool, need_truth: bool = True) -> Rec
     if path.is_dir():
         raise ReplayError(f"{path}: is a directory, expected an MCAP log")
     topics = (*_WIRE_TOPICS, *((_TRUTH_TOPIC,) if need_truth else ())) if need_wire else None
-    log = read_log(path, topics, need_messages=False)
+    log = read_log(path, topics, need_messages=False, joined=("data",) if need_wire else ())
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
     exp = experiment_of(log, path)
     rec = Recording(path=path, log=log, experiment=exp, kind=kind)
@@ -235,16 +236,17 @@ def _load_recording(path: Path, need_wire: bool, need_truth: bool = True) -> Rec
         )
     link_kind = str(rx["transport"][0])
     rec.link_kind = link_kind
+    rx_data, tx_data = _link_bytes(rx, path), _link_bytes(tx, path)
     if link_kind == "can":
-        received, rec.rx_stats = _decode(link_kind, rx["data"])
-        sent, _ = _decode(link_kind, tx["data"])
+        received, rec.rx_stats = _decode(link_kind, rx_data.split())
+        sent, _ = _decode(link_kind, tx_data.split())
         _take_session([it.message for it in received], rec)
         commands = message_array("Command", [it.message for it in sent if isinstance(it.message, p.Command)])
     else:  # serial: the whole recorded stream at once, one numpy array per message
-        rx_bulk = decode_stream_bulk(b"".join(rx["data"]))
+        rx_bulk = decode_stream_bulk(rx_data.data)
         rec.rx_stats = rx_bulk.stats.as_dict()
         _take_session_bulk(rx_bulk, rec)
-        commands = decode_stream_bulk(b"".join(tx["data"])).fields.get("Command", message_array("Command"))
+        commands = decode_stream_bulk(tx_data.data).fields.get("Command", message_array("Command"))
     if rec.info is None:
         if rec.first_hash is not None and rec.first_hash != p.PROTOCOL_HASH:
             raise ReplayError(
@@ -256,6 +258,14 @@ def _load_recording(path: Path, need_wire: bool, need_truth: bool = True) -> Rec
         rec.start_command = as_messages(p.Command, commands[:1])[0]  # type: ignore[assignment]
         rec.command_array = commands[1:]
     return rec
+
+
+def _link_bytes(td: TopicData, path: Path) -> JoinedBytes:
+    """The bytes a link topic (``/link/rx``, ``/link/tx``) carried, every message's back to back."""
+    data = td.joined.get("data")
+    if data is None:
+        raise ReplayError(f"{path}: {td.topic} holds no raw bytes (its records have no data field)")
+    return data
 
 
 def recording_facts(rec: Recording) -> dict[str, Any]:
