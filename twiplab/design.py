@@ -13,6 +13,7 @@ From the linearisation (A, B) and the design parameters δ = (δ1, δ2, δ3), Q:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -56,8 +57,15 @@ class SmcDesign:
     A11s: np.ndarray  # Ā11^s, eq. (21)
     lemma1: Lemma1  # eq. (22)
     A11s_eigenvalues: np.ndarray
-    P: np.ndarray  # eq. (25)
     A_norm: float  # ‖A‖ (spectral norm), in the switching gain of (28)
+
+    @cached_property
+    def P(self) -> np.ndarray:
+        """P of eq. (25), Ā11sᵀ P + P Ā11s = −Q (made on first use: the controller does not need it)."""
+        import scipy.linalg  # here, not at import: scipy costs every command ~0.2 s of start-up
+
+        P = scipy.linalg.solve_continuous_lyapunov(self.A11s.T, -self.Q)
+        return 0.5 * (P + P.T)  # type: ignore[no-any-return]
 
     @property
     def B2(self) -> float:
@@ -191,11 +199,7 @@ def design_smc(
     Q = np.eye(3) if Q is None else np.asarray(Q, dtype=float)
     if Q.shape != (3, 3) or not np.allclose(Q, Q.T) or np.any(np.linalg.eigvalsh(Q) <= 0):
         raise DesignError("Q must be a symmetric positive definite 3×3 matrix", key="controller.Q")
-    # eq. (25): Ā11sᵀ P + P Ā11s = −Q  ⇔  solve_continuous_lyapunov(Ā11sᵀ, −Q)
-    import scipy.linalg  # here, not at import: scipy costs every command ~0.2 s of start-up
-
-    P = scipy.linalg.solve_continuous_lyapunov(A11s.T, -Q)
-    P = 0.5 * (P + P.T)
+    # eq. (25): Ā11sᵀ P + P Ā11s = −Q  ⇔  solve_continuous_lyapunov(Ā11sᵀ, −Q): SmcDesign.P
     return SmcDesign(
         coefficients=c,
         lin=lin,
@@ -208,6 +212,5 @@ def design_smc(
         A11s=A11s,
         lemma1=lemma,
         A11s_eigenvalues=eig,
-        P=P,
         A_norm=float(np.linalg.norm(lin.A, 2)),
     )
