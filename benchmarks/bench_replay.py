@@ -8,7 +8,9 @@ machine load affects both alike):
 
 * read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame),
   of what controller mode reads (``need_truth=False`` where the tree has it) and of what plant mode reads;
-* controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare);
+* controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare;
+  on a machine with an idle second core the controller runs in a second process beside the estimator,
+  printed as "2 process(es)"; CPU times include that process's);
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
@@ -37,14 +39,20 @@ SIL = ROOT / "experiments" / "paper_sil.yaml"
 CPU: dict[str, float] = {}  # phase -> best CPU time of this process [s] (the machine may be shared)
 
 
+def cpu_time() -> float:
+    """CPU time of this process and of its children that ended (controller mode's second process)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
     """Best wall time of ``repeat`` runs (and, under ``phase``, the best CPU time in :data:`CPU`)."""
     times, cpus, out = [], [], None
     for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), cpu_time()
         out = fn()
         times.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
+        cpus.append(cpu_time() - c0)
     if phase:
         CPU[phase] = min(cpus)
     return min(times), out
@@ -67,6 +75,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
     n = rec.samples
     t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
+    processes = getattr(res, "processes", 1)  # 2: its controller ran in a second process
 
     def controller_alone() -> None:
         pipe, clock = ControlPipeline(rec.experiment, rec.info), DeviceClock()
@@ -88,6 +97,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
         "plant_free": t_free,
         "plant_anchored": t_anc,
         "cpu": CPU,
+        "controller_processes": processes,
     }
 
 
@@ -143,6 +153,7 @@ def main() -> int:
                 cpus.append(child_cpu() - c0)
             cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
+    print(f"machine: {os.cpu_count()} cores, 1-minute load average {os.getloadavg()[0]:.2f} at the end")
     for name, ph in phases.items():
         n, dur = ph["samples"], ph["duration_s"]
 
@@ -158,7 +169,7 @@ def main() -> int:
         print(f"{name} ({trees[name]}):")
         row("read + re-decode (load_recording, controller)", ph["read"])
         row("read + re-decode (load_recording, plant)", ph["read_plant"])
-        row("controller (replay_controller)", ph["controller"])
+        row(f"controller (replay_controller, {ph.get('controller_processes', 1)} process(es))", ph["controller"])
         row("controller incl. read", ph["controller"] + ph["read"], 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
         ratio = (ph["controller"] + ph["read"]) / ph["controller_alone"]

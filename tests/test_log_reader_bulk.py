@@ -101,3 +101,65 @@ def test_a_text_field_read_in_bulk_holds_each_message_s_own_text(tmp_path):
         td = read_log(path).topic("/link/rx")
         assert td["transport"].tolist() == texts
         assert td["data"].tolist() == [bytes([k % 256]) for k in range(len(texts))]
+
+
+def _joined_matches_columns(path, topic: str = "/link/rx") -> None:
+    """read_log(joined=("data",)) holds every message's data back to back: what the plain read's column
+    of one bytes object per message holds, with the same other columns and times, and the same faults."""
+    plain, joined = read_log(path, [topic]), read_log(path, [topic], joined=("data",))
+    a, b = plain.topic(topic), joined.topic(topic)
+    values = a["data"].tolist()
+    assert "data" not in b.columns and b.joined["data"].data == b"".join(values)
+    assert (
+        b.joined["data"].lengths.tolist() == [len(v) for v in values] and b.joined["data"].split() == values
+    )
+    assert np.array_equal(a.log_time_ns, b.log_time_ns) and set(a.columns) - {"data"} == set(b.columns)
+    for name in b.columns:
+        assert a[name].tolist() == b[name].tolist(), name
+    assert (plain.damage, plain.complete, plain.what_is_wrong()) == (
+        joined.damage,
+        joined.complete,
+        joined.what_is_wrong(),
+    )
+
+
+def test_a_bytes_field_read_joined_is_the_column_joined(tmp_path):
+    path = tmp_path / "link.mcap"
+    rows = LINK_ROWS * 40 + [(k * 1e-3, k, "serial", bytes([k % 7]) * (k % 5)) for k in range(3000)]
+    with LogWriter(path, epoch_ns=0) as w:
+        for k, row in enumerate(rows):
+            w.write(LINK_RX, k * 1_000_000, row)
+    _joined_matches_columns(path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"  # cut short by a crash: what its complete chunks hold
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    _joined_matches_columns(cut)
+    damaged = tmp_path / "damaged.mcap"  # a byte flipped inside a chunk: that chunk skipped, named
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0x20
+    damaged.write_bytes(bytes(flipped))
+    assert read_log(damaged, ["/link/rx"]).damage
+    _joined_matches_columns(damaged)
+
+
+def test_a_bytes_field_the_runtime_decodes_is_joined_too(tmp_path):
+    """Messages the bulk parser leaves to the protobuf runtime (fields out of order): joined the same."""
+    path = tmp_path / "odd.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start()
+        sid = w.register_schema(LINK_RX.full_name, "protobuf", schema_bytes(LINK_RX))
+        cid = w.register_channel(LINK_RX.topic, "protobuf", sid)
+        for k in range(5):
+            payload = _field(4, 2, bytes([k]) + b"\xab" * k) + _field(1, 1, struct.pack("<d", k))
+            w.add_message(cid, log_time=k, publish_time=k, data=payload)
+        w.finish()
+    td = read_log(path, joined=("data",)).topic("/link/rx")
+    assert td.joined["data"].split() == [b"\xab" * k for k in range(5)] and td["t_s"].tolist() == [
+        0,
+        1,
+        2,
+        3,
+        4,
+    ]
+    _joined_matches_columns(path)

@@ -9,6 +9,7 @@ import random
 import struct
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from tests.conftest import ROOT
@@ -16,7 +17,15 @@ from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.estimation import StateEstimator
 from twiplab.motor import DCMotorParams, DutyLaw, duty_for_torque, motor_torque
-from twiplab.pipeline import ControlPipeline, DeviceClock, SensorFrame, make_estimator, sensor_scales
+from twiplab.pipeline import (
+    ControlPipeline,
+    DeviceClock,
+    SensorFrame,
+    duty_bp,
+    duty_bp_array,
+    make_estimator,
+    sensor_scales,
+)
 from twiplab.sensors import SensorScales
 
 
@@ -116,3 +125,46 @@ def test_pipeline_step_is_the_frame_estimator_and_controller_composed(axes_signs
         assert step.u_commanded_Nm == step.control.u
         want = duty_for_torque(0.5 * step.u_applied_Nm, step.x[1] - step.x[3], pipe.motor)
         assert (step.duty_left, step.duty_right) == (want.duty, want.duty)
+
+
+@pytest.mark.parametrize(
+    "axes_signs", [(["+x", "+y", "+z"], [1, 1]), (["-y", "+x", "+z"], [-1, 1]), (["+x", "-y", "-z"], [1, -1])]
+)
+def test_the_pipeline_on_telemetry_columns_is_its_step_on_each_message(axes_signs: tuple) -> None:
+    """Replay's entry: a Telemetry array (no message object per sample) through estimates() and control()
+    gives, bit for bit, what step() gives message by message, whatever the mounting (extreme counts too:
+    −32768 turned by a sign, counters near the int32 wrap)."""
+    from twiplab.protocol.bulk import message_array
+
+    axes, signs = axes_signs
+    exp = load_experiment(ROOT / "experiments" / "paper_sil.yaml")
+    exp = replace(exp, estimator=replace(exp.estimator, imu_axes=axes, encoder_signs=signs))
+    info = p.DeviceInfo(*([0] * len(p.DeviceInfo._fields)))._replace(
+        encoder_counts_per_rev=1920, gyro_full_scale_dps=2000, accel_full_scale_g=2, mag_full_scale_uT=4900,
+        telemetry_rate_Hz=1000,
+    )  # fmt: skip
+    tels = [
+        _telemetry(round(t_s * 1e6), (el + 2**31 - 500) % 2**32 - 2**31, er, g, acc, m)
+        for t_s, el, er, g, acc, m in _frames(400, 11)
+    ]
+    tels[7] = tels[7]._replace(gyro_x=-32768, accel_y=-32768, mag_z=-32768)
+    one, columns = ControlPipeline(exp, info), ControlPipeline(exp, info)
+    clock = DeviceClock()
+    t = [clock.seconds(tel.time_us) for tel in tels]
+    want = [one.step(ti, tel) for ti, tel in zip(t, tels, strict=True)]
+    estimates = list(columns.estimates(np.array(t), message_array("Telemetry", tels)))
+    got = [columns.control(ti, x) for ti, x in zip(t, estimates, strict=True)]
+    assert [list(map(_bits, s.x)) for s in got] == [list(map(_bits, s.x)) for s in want]
+    assert [s[2:] for s in got] == [s[2:] for s in want] and [s.control for s in got] == [
+        s.control for s in want
+    ]
+
+
+def test_duty_basis_points_of_many_round_as_of_one() -> None:
+    """duty_bp_array (replay, all samples at once) is duty_bp (the daemon's Command) on every value,
+    halves included (both round half to even)."""
+    rng = random.Random(4)
+    duties = [rng.uniform(-1, 1) for _ in range(5000)]
+    duties += [k / 2e4 for k in range(-40, 41)] + [0.5, -0.5, 1.0, -1.0, 0.0, -0.0, 0.99995, -0.00015]
+    assert duty_bp_array(duties).tolist() == [duty_bp(d) for d in duties]
+    assert duty_bp_array(duties).dtype == np.int64

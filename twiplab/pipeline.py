@@ -18,7 +18,7 @@ from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.control import ControlOutput
 from twiplab.control.factory import make_controller
-from twiplab.estimation import StateEstimator
+from twiplab.estimation import State, StateEstimator
 from twiplab.motor import DutyLaw
 from twiplab.sensors import Counts3, ImuMounting, SensorScales
 
@@ -193,34 +193,41 @@ class ControlPipeline:
     def step(self, t: float, tel: p.Telemetry) -> Step:
         """One Telemetry sample at experiment time ``t`` [s]: estimate → control → torque → duty."""
         if self._identity_frame:  # the counts as they are: straight from the Telemetry's fields
-            return self.step_counts(t, tel[_ENCODER_LEFT], tel[_ENCODER_RIGHT], tel[_IMU:_IMU_END])
-        enc_l, enc_r, gyro, accel, mag = self.frame.counts(tel)
-        return self.step_counts(t, enc_l, enc_r, (*gyro, *accel, *mag))
+            x = self.estimate(t, tel[_ENCODER_LEFT], tel[_ENCODER_RIGHT], tel[_IMU:_IMU_END])
+        else:
+            enc_l, enc_r, gyro, accel, mag = self.frame.counts(tel)
+            x = self.estimate(t, enc_l, enc_r, (*gyro, *accel, *mag))
+        return self.control(t, x)
 
-    def steps(self, t_s: np.ndarray, telemetry: np.ndarray) -> Iterator[Step]:
-        """:meth:`step` on each row of a Telemetry array (raw field values, one row per sample, as
+    def estimates(self, t_s: np.ndarray, telemetry: np.ndarray) -> Iterator[State]:
+        """:meth:`estimate` of each row of a Telemetry array (raw field values, one row per sample, as
         :func:`~twiplab.protocol.bulk.message_array` holds them) at the times ``t_s`` [s], in order, without a
         message object per sample: the counts are put in body axes column by column (the same integer
-        arithmetic), then fed to :meth:`step_counts` as Python ints."""
+        arithmetic as :meth:`step`), then fed to :meth:`estimate` as Python ints."""
         columns = SimpleNamespace(**{name: telemetry[name].astype(np.int64) for name in _COUNT_FIELDS})
         enc_l, enc_r, gyro, accel, mag = self.frame.counts(columns)
         imu = zip(*(np.asarray(c).tolist() for c in (*gyro, *accel, *mag)), strict=True)
-        return map(self.step_counts, t_s.tolist(), enc_l.tolist(), enc_r.tolist(), imu)
+        return map(self.estimate, t_s.tolist(), enc_l.tolist(), enc_r.tolist(), imu)
 
-    def step_counts(self, t: float, enc_left: int, enc_right: int, imu_counts: Sequence[int]) -> Step:
-        """:meth:`step` on a sample's counts already in body axes (:meth:`SensorFrame.counts`): the
-        encoders, and the IMU's nine counts (gyro, accelerometer, magnetometer x, y, z)."""
+    def estimate(self, t: float, enc_left: int, enc_right: int, imu_counts: Sequence[int]) -> State:
+        """The first half of :meth:`step`: the state estimated from a sample's counts in body axes
+        (:meth:`SensorFrame.counts`): the encoders, and the IMU's nine counts (gyro, accelerometer,
+        magnetometer x, y, z)."""
         x1, x2, x3, x4 = self._update_counts(t, enc_left, enc_right, imu_counts)
         offset = self.wheel_offset
         if offset is None:
             # Encoders count from the device's reset: the wheel angle is measured from the start of the run,
             # where it is plant.x0[0] (the paper's x1(0)).
             offset = self.wheel_offset = self.wheel_start - x1
-        x1 += offset
-        x = (x1, x2, x3, x4)
+        return (x1 + offset, x2, x3, x4)
+
+    def control(self, t: float, x: State) -> Step:
+        """The second half of :meth:`step`: controller → torque limit → duty, on the estimated state ``x``
+        (it does not depend on the estimator: given the estimates, it can run apart from them)."""
         control_step = self._control
         if control_step is None:
             return _new_tuple(Step, (x, None, 0.0, 0.0, 0.0, 0.0, False))
+        x1, x2, x3, x4 = x
         control = control_step(t, x1, x2, x3, x4)
         u = control[0]  # ControlOutput.u
         u_applied, limited = saturate_torque(u, self.torque_limit)
