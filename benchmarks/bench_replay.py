@@ -169,7 +169,8 @@ def main() -> int:
         print(f"{name} ({trees[name]}):")
         row("read + re-decode (load_recording, controller)", ph["read"])
         row("read + re-decode (load_recording, plant)", ph["read_plant"])
-        row(f"controller (replay_controller, {ph.get('controller_processes', 1)} process(es))", ph["controller"])
+        processes = ph.get("controller_processes", 1)
+        row(f"controller (replay_controller, {processes} process(es))", ph["controller"])
         row("controller incl. read", ph["controller"] + ph["read"], 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
         ratio = (ph["controller"] + ph["read"]) / ph["controller_alone"]
