@@ -17,6 +17,7 @@ from __future__ import annotations
 from binascii import crc32
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import numpy.typing as npt
@@ -109,18 +110,38 @@ class BulkDecoded:
 def _crc_ok(rows: npt.NDArray[np.uint8], seed: int) -> npt.NDArray[np.bool_]:
     """Per row: CRC-32 continued from ``seed`` over the row (frame + its CRC) equals the residue.
 
-    The table-driven CRC of section 3 of the spec, one byte column at a time for all rows at once."""
-    columns = np.ascontiguousarray(rows.T)
-    register = np.full(rows.shape[0], seed ^ 0xFFFFFFFF, dtype=np.uint32)
+    The table-driven CRC of section 3 of the spec for all rows at once, two bytes a step: the register
+    after two bytes is (register >> 16) ^ G[(register ^ the two bytes) & 0xFFFF], G the register after two
+    steps of the byte table from each 16-bit value (the CRC is linear); an odd last byte a byte step."""
+    n, width = rows.shape
+    pairs = np.ascontiguousarray(rows[:, : width - width % 2]).view("<u2")
+    columns = np.ascontiguousarray(pairs.T)
+    table = _pair_table()
+    register = np.full(n, seed ^ 0xFFFFFFFF, dtype=np.uint32)
     index = np.empty_like(register)
     looked_up = np.empty_like(register)
     for column in columns:
         np.bitwise_xor(register, column, out=index)
+        np.bitwise_and(index, 0xFFFF, out=index)
+        np.right_shift(register, 16, out=register)
+        np.take(table, index, out=looked_up)
+        np.bitwise_xor(register, looked_up, out=register)
+    if width % 2:
+        np.bitwise_xor(register, rows[:, -1], out=index)
         np.bitwise_and(index, 0xFF, out=index)
         np.right_shift(register, 8, out=register)
         np.take(_TABLE, index, out=looked_up)
         np.bitwise_xor(register, looked_up, out=register)
     return register == np.uint32(CRC32_RESIDUE ^ 0xFFFFFFFF)
+
+
+@cache
+def _pair_table() -> np.ndarray:
+    """G of :func:`_crc_ok`: the CRC-32 register after two zero bytes, from each 16-bit register value."""
+    register = np.arange(1 << 16, dtype=np.uint32)
+    for _ in range(2):
+        register = (register >> 8) ^ _TABLE[register & 0xFF]
+    return register
 
 
 def decode_stream_bulk(data: bytes | bytearray | memoryview | Iterable[bytes]) -> BulkDecoded:
