@@ -2,7 +2,8 @@
 log >= 100x real time (aim 300x); plant >= 20x).
 
 The log is made once with ``twiplab run experiments/paper_sil.yaml --set run.duration_s=60`` (the whole
-stack in lockstep; kept in ``--workdir`` between runs). Each phase is timed best-of ``--repeat``, in a
+stack in lockstep; kept in ``--workdir`` between runs, remade when the protocol or this tree's log writer
+changes: a replay reads what the current writer writes). Each phase is timed best-of ``--repeat``, in a
 process of its own per source tree (this one, and with ``--before DIR`` another, alternated, so a change of
 machine load affects both alike):
 
@@ -30,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,7 +118,9 @@ def main() -> int:
 
     work = args.workdir or Path(tempfile.gettempdir()) / "twiplab-bench-replay"
     work.mkdir(parents=True, exist_ok=True)
-    log = work / f"sil_{args.seconds:g}s_{p.PROTOCOL_HASH:08x}.mcap"  # remade when the protocol changes
+    # remade when the protocol or the log writer (its file layout: chunks per channel...) changes
+    writer = zlib.crc32((ROOT / "twiplab" / "log" / "writer.py").read_bytes())
+    log = work / f"sil_{args.seconds:g}s_{p.PROTOCOL_HASH:08x}_{writer:08x}.mcap"
     if not log.exists():
         cmd = [sys.executable, "-m", "twiplab", "run", str(SIL), "--set", f"run.duration_s={args.seconds}",
                "-o", str(log)]  # fmt: skip
