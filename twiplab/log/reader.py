@@ -272,6 +272,9 @@ class _ChunkHeader:
 
 
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, CRC, compression name's length
+_RECORD_HEAD = struct.Struct("<BQ")  # a record's opcode and length
+_INDEX_HEAD = struct.Struct("<BQHI")  # a MessageIndex record's opcode, length, channel, entries' length
+_U64 = struct.Struct("<Q")
 
 
 def _chunk_header(data: _Data, s: int, e: int) -> _ChunkHeader:
@@ -285,7 +288,7 @@ def _chunk_header(data: _Data, s: int, e: int) -> _ChunkHeader:
     if head + clen + 8 > e:
         raise ValueError("field runs past the record")
     compression = bytes(data[head : head + clen]).decode("utf-8")
-    (rlen,) = struct.unpack_from("<Q", data, head + clen)
+    (rlen,) = _U64.unpack_from(data, head + clen)
     start = head + clen + 8
     if start + rlen > e:
         raise ValueError("field runs past the record")
@@ -687,10 +690,10 @@ def _message_indexes(data: _Data, pos: int) -> tuple[dict[int, int], int, int]:
     (each is sound as the scan reads a MessageIndex)."""
     n = len(data)
     out: dict[int, int] = {}
-    unpack = struct.unpack_from
+    unpack = _INDEX_HEAD.unpack_from
     last = -1
     while pos + 15 <= n:
-        op, length, cid, size = unpack("<BQHI", data, pos)
+        op, length, cid, size = unpack(data, pos)
         if op != Opcode.MESSAGE_INDEX or size % 16 or length != 6 + size or pos + 9 + length > n:
             break
         out[cid] = out.get(cid, 0) + size // 16
@@ -803,7 +806,7 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False, defer
         if pos + 9 > n:
             sc.problem = f"file ends inside a record at byte {pos} of {n}"
             break
-        op, length = struct.unpack_from("<BQ", data, pos)
+        op, length = _RECORD_HEAD.unpack_from(data, pos)
         s, e = pos + 9, pos + 9 + length
         if op not in _TOP_LEVEL or op == Opcode.FOOTER:
             bad = f"no record can start here (opcode 0x{op:02x})"
