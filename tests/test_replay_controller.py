@@ -4,6 +4,7 @@ process (and when that process fails), the comparison against the recorded Comma
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from twiplab import replay as r
 from twiplab.errors import ExpressionError
 from twiplab.pipeline import ControlPipeline, DeviceClock
 from twiplab.replay import controller as controller_mode
+from twiplab.replay.recording import telemetry_seconds
 
 NOMINAL = ROOT / "replay" / "sil_nominal.mcap"
 CORRUPTED = ROOT / "replay" / "sil_corrupted.mcap"
@@ -96,3 +98,27 @@ def test_a_planted_mismatch_is_found_at_its_sample():
     rec.command_array["mode"][rec.samples - 1] = int(p.Mode.DISARMED)
     mode = next(d for d in r.replay_controller(rec).differences if d.name == "mode")
     assert mode.first_index == rec.samples - 1
+
+
+@fork_only
+@pytest.mark.timeout(60)  # a process left behind would hang the wait
+def test_a_replay_stopped_midway_ends_its_second_process(monkeypatch):
+    """Ctrl-C (or any error) in the estimator while the controller's process runs: the error comes
+    through, and the second process has ended and been waited for (no process left behind)."""
+    rec = r.load_recording(NOMINAL, need_truth=False)
+    monkeypatch.setattr(controller_mode, "_BLOCK", 100)  # several blocks sent before the stop
+    # more estimates than a pipe holds of the controller's results: a process left writing them would hang
+    tel = np.concatenate([rec.telemetry_array[: rec.samples]] * 5)
+    t = telemetry_seconds(tel)
+    pipe = ControlPipeline(rec.experiment, rec.info)  # type: ignore[arg-type]
+
+    def stopped() -> Iterator[tuple[float, float, float, float]]:
+        for k, x in enumerate(pipe.estimates(t, tel)):
+            if k == 4500:
+                raise KeyboardInterrupt
+            yield x
+
+    with pytest.raises(KeyboardInterrupt):
+        controller_mode._control_apart(pipe, t.tolist(), stopped(), [])
+    with pytest.raises(ChildProcessError):
+        os.waitpid(-1, os.WNOHANG)  # no child of this process is left

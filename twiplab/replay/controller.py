@@ -193,8 +193,8 @@ def _control_apart(
     os.close(child_writes)
     apart = True
     columns: list[bytes | None] = []
+    out, back = os.fdopen(parent_writes, "wb"), os.fdopen(parent_reads, "rb")
     try:
-        out = os.fdopen(parent_writes, "wb")
         try:
             while block := list(islice(estimates, _BLOCK)):
                 xs.extend(block)
@@ -204,12 +204,12 @@ def _control_apart(
             apart = apart and _send(out, b"")
         finally:
             try:
-                out.close()
+                out.close()  # the end of the estimates (also if this process stops early)
             except OSError:  # what a failed write left in the buffer: the second process is gone
                 apart = False
-        with os.fdopen(parent_reads, "rb") as back:
-            columns = [_read_block(back) for _ in range(3)] if apart else []
+        columns = [_read_block(back) for _ in range(3)] if apart else []
     finally:
+        back.close()  # before the wait: a second process still writing gets EPIPE and ends
         _, status = os.waitpid(pid, 0)
     if not apart or status != 0 or any(c is None or len(c) != 8 * len(xs) for c in columns):
         return None
