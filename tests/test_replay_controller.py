@@ -79,6 +79,13 @@ def test_a_second_process_that_fails_leaves_the_controller_to_this_one(monkeypat
     fallen_back = r.replay_controller(rec, split=True)
     assert fallen_back.processes == 1 and fallen_back.to_json() == here.to_json()
 
+    def no_fork() -> int:
+        raise BlockingIOError(11, "Resource temporarily unavailable")  # what a limit on processes gives
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    not_started = r.replay_controller(rec, split=True)
+    assert not_started.processes == 1 and not_started.to_json() == here.to_json()
+
 
 def test_a_planted_mismatch_is_found_at_its_sample():
     rec = r.load_recording(NOMINAL, need_truth=False)

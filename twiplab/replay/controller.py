@@ -121,7 +121,7 @@ def _run_pipeline(
 
     The estimator's input is the recorded Telemetry, not the controller's output, so the two halves of a
     step (``ControlPipeline.estimate``, ``ControlPipeline.control``) can run one after the other over all
-    samples; with ``split`` (default: a long session on a machine with a second core) the controller's
+    samples; with ``split`` (default: a long session on a machine with an idle second core) the controller's
     half runs in a second process as the estimates come: the same code on the same numbers, so the results
     are the same bit for bit (:func:`_control_apart`)."""
     n = len(tel)
@@ -133,7 +133,7 @@ def _run_pipeline(
     got = _control_apart(pipe, t_list, pipe.estimates(t, tel), xs) if split else None
     processes = 1 if got is None else 2
     if got is None:  # in this process (also where the second one failed: it reproduces any error)
-        if not split:
+        if not xs:  # (else every estimate is made already)
             xs.extend(pipe.estimates(t, tel))
         got = _control_here(pipe, t_list, xs)
     u_applied, duty_left, duty_right = got
@@ -179,7 +179,12 @@ def _control_apart(
     error it raises is raised as it would be)."""
     child_reads, parent_writes = os.pipe()
     parent_reads, child_writes = os.pipe()
-    pid = os.fork()
+    try:
+        pid = os.fork()
+    except OSError:  # no second process to be had (a limit on processes, memory): none estimated yet
+        for fd in (child_reads, parent_writes, parent_reads, child_writes):
+            os.close(fd)
+        return None
     if pid == 0:  # the controller's process: never returns
         status = 1
         try:
