@@ -32,7 +32,9 @@ import sys
 import tempfile
 import time
 import zlib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
@@ -47,9 +49,11 @@ def cpu_time() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
-def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
+def best(fn: Callable[[], Any], repeat: int, phase: str = "") -> tuple[float, Any]:
     """Best wall time of ``repeat`` runs (and, under ``phase``, the best CPU time in :data:`CPU`)."""
-    times, cpus, out = [], [], None
+    times: list[float] = []
+    cpus: list[float] = []
+    out = None
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), cpu_time()
         out = fn()
@@ -60,7 +64,7 @@ def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
     return min(times), out
 
 
-def measure(log: Path, repeat: int) -> dict[str, float]:
+def measure(log: Path, repeat: int) -> dict[str, Any]:
     """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
     import inspect
 
@@ -135,7 +139,7 @@ def main() -> int:
         return subprocess.run([sys.executable, *cmd], cwd=work, env=env, check=True, capture_output=True,
                               text=True)  # fmt: skip
 
-    phases: dict[str, dict[str, float]] = {}
+    phases: dict[str, dict[str, Any]] = {}
     cli: dict[str, dict[str, float]] = {name: {} for name in trees}
     cli_cpu: dict[str, dict[str, float]] = {name: {} for name in trees}  # the child's user + system time
 
@@ -147,12 +151,12 @@ def main() -> int:
         out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
-            cmd = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
-            run(tree, *cmd, cached=True)  # warm-up: the bytecode cache
+            replay = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
+            run(tree, *replay, cached=True)  # warm-up: the bytecode cache
             times, cpus = [], []
             for _ in range(args.repeat):
                 t0, c0 = time.perf_counter(), child_cpu()
-                run(tree, *cmd, cached=True)
+                run(tree, *replay, cached=True)
                 times.append(time.perf_counter() - t0)
                 cpus.append(child_cpu() - c0)
             cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
