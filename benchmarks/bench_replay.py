@@ -2,13 +2,16 @@
 log >= 100x real time (aim 300x); plant >= 20x).
 
 The log is made once with ``twiplab run experiments/paper_sil.yaml --set run.duration_s=60`` (the whole
-stack in lockstep; kept in ``--workdir`` between runs). Each phase is timed best-of ``--repeat``, in a
+stack in lockstep; kept in ``--workdir`` between runs, remade when the protocol or this tree's log writer
+changes: a replay reads what the current writer writes). Each phase is timed best-of ``--repeat``, in a
 process of its own per source tree (this one, and with ``--before DIR`` another, alternated, so a change of
 machine load affects both alike):
 
 * read: ``load_recording`` (``read_log`` of the topics replay needs plus the re-decoding of every raw frame),
   of what controller mode reads (``need_truth=False`` where the tree has it) and of what plant mode reads;
-* controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare);
+* controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare;
+  on a machine with an idle second core the controller runs in a second process beside the estimator,
+  printed as "2 process(es)"; CPU times include that process's);
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
@@ -28,7 +31,10 @@ import subprocess
 import sys
 import tempfile
 import time
+import zlib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
@@ -37,20 +43,28 @@ SIL = ROOT / "experiments" / "paper_sil.yaml"
 CPU: dict[str, float] = {}  # phase -> best CPU time of this process [s] (the machine may be shared)
 
 
-def best(fn, repeat: int, phase: str = "") -> tuple[float, object]:
+def cpu_time() -> float:
+    """CPU time of this process and of its children that ended (controller mode's second process)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def best(fn: Callable[[], Any], repeat: int, phase: str = "") -> tuple[float, Any]:
     """Best wall time of ``repeat`` runs (and, under ``phase``, the best CPU time in :data:`CPU`)."""
-    times, cpus, out = [], [], None
+    times: list[float] = []
+    cpus: list[float] = []
+    out = None
     for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), cpu_time()
         out = fn()
         times.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
+        cpus.append(cpu_time() - c0)
     if phase:
         CPU[phase] = min(cpus)
     return min(times), out
 
 
-def measure(log: Path, repeat: int) -> dict[str, float]:
+def measure(log: Path, repeat: int) -> dict[str, Any]:
     """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
     import inspect
 
@@ -67,6 +81,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
     n = rec.samples
     t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
+    processes = getattr(res, "processes", 1)  # 2: its controller ran in a second process
 
     def controller_alone() -> None:
         pipe, clock = ControlPipeline(rec.experiment, rec.info), DeviceClock()
@@ -88,6 +103,7 @@ def measure(log: Path, repeat: int) -> dict[str, float]:
         "plant_free": t_free,
         "plant_anchored": t_anc,
         "cpu": CPU,
+        "controller_processes": processes,
     }
 
 
@@ -106,7 +122,9 @@ def main() -> int:
 
     work = args.workdir or Path(tempfile.gettempdir()) / "twiplab-bench-replay"
     work.mkdir(parents=True, exist_ok=True)
-    log = work / f"sil_{args.seconds:g}s_{p.PROTOCOL_HASH:08x}.mcap"  # remade when the protocol changes
+    # remade when the protocol or the log writer (its file layout: chunks per channel...) changes
+    writer = zlib.crc32((ROOT / "twiplab" / "log" / "writer.py").read_bytes())
+    log = work / f"sil_{args.seconds:g}s_{p.PROTOCOL_HASH:08x}_{writer:08x}.mcap"
     if not log.exists():
         cmd = [sys.executable, "-m", "twiplab", "run", str(SIL), "--set", f"run.duration_s={args.seconds}",
                "-o", str(log)]  # fmt: skip
@@ -121,7 +139,7 @@ def main() -> int:
         return subprocess.run([sys.executable, *cmd], cwd=work, env=env, check=True, capture_output=True,
                               text=True)  # fmt: skip
 
-    phases: dict[str, dict[str, float]] = {}
+    phases: dict[str, dict[str, Any]] = {}
     cli: dict[str, dict[str, float]] = {name: {} for name in trees}
     cli_cpu: dict[str, dict[str, float]] = {name: {} for name in trees}  # the child's user + system time
 
@@ -133,16 +151,17 @@ def main() -> int:
         out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
-            cmd = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
-            run(tree, *cmd, cached=True)  # warm-up: the bytecode cache
+            replay = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
+            run(tree, *replay, cached=True)  # warm-up: the bytecode cache
             times, cpus = [], []
             for _ in range(args.repeat):
                 t0, c0 = time.perf_counter(), child_cpu()
-                run(tree, *cmd, cached=True)
+                run(tree, *replay, cached=True)
                 times.append(time.perf_counter() - t0)
                 cpus.append(child_cpu() - c0)
             cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
+    print(f"machine: {os.cpu_count()} cores, 1-minute load average {os.getloadavg()[0]:.2f} at the end")
     for name, ph in phases.items():
         n, dur = ph["samples"], ph["duration_s"]
 
@@ -158,7 +177,8 @@ def main() -> int:
         print(f"{name} ({trees[name]}):")
         row("read + re-decode (load_recording, controller)", ph["read"])
         row("read + re-decode (load_recording, plant)", ph["read_plant"])
-        row("controller (replay_controller)", ph["controller"])
+        processes = ph.get("controller_processes", 1)
+        row(f"controller (replay_controller, {processes} process(es))", ph["controller"])
         row("controller incl. read", ph["controller"] + ph["read"], 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
         ratio = (ph["controller"] + ph["read"]) / ph["controller_alone"]
