@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import io
 import math
+import os
 import select
 import subprocess
 import sys
@@ -52,12 +53,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
 
 
+BOARD_CPUS: set[int] | None = None  # where the simulated board runs (None: it inherits this process's)
+
+
 def _simdevice() -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "twiplab", "simdevice", str(SIL), "--pty", "--clock", "realtime"],
         stdout=subprocess.PIPE,
         text=True,
     )
+    if BOARD_CPUS is not None:
+        os.sched_setaffinity(proc.pid, BOARD_CPUS)
     assert proc.stdout is not None
     path = proc.stdout.readline().split(" serving on ")[1].split(" (")[0]
     return proc, path
@@ -90,9 +96,13 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
             if live is not None:
                 sinks.append(live)
         daemon = Daemon(exp, link, sinks, out=io.StringIO())
-        wall0, cpu0 = time.perf_counter(), time.process_time()
+        writer_clock = _thread_clock(log)
+        wall0, cpu0, main0 = time.perf_counter(), time.process_time(), time.thread_time()
+        writer0 = time.clock_gettime(writer_clock) if writer_clock is not None else math.nan
         outcome = daemon.run()
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        main_cpu = time.thread_time() - main0
+        writer_cpu = time.clock_gettime(writer_clock) - writer0 if writer_clock is not None else math.nan
         for s in sinks[1:]:
             s.close()
         log.close()
@@ -113,7 +123,11 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         f"max {lat.max():.0f} µs over {lat.size} ticks"
     )
     print(f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period")
-    print(f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s)")
+    print(
+        f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s, "
+        f"{cpu / lat.size * 1e6:.0f} µs per tick): the loop's thread {100 * main_cpu / wall:.1f} %, "
+        f"the log writer's thread {100 * writer_cpu / wall:.1f} %; load average {_load()}"
+    )
     floor_met = np.percentile(lat, 99) <= 1000 and daemon.missing_samples == 0 and late == 0
     print(
         f"  floor p99 <= 1000 µs and no tick missed: "
@@ -122,6 +136,15 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         f"CPU <= 15 %: {'met' if cpu / wall <= 0.15 else 'MISSED'}"
     )
     return cpu / wall, lat
+
+
+def _thread_clock(sink: ThreadedSink) -> int | None:
+    """The CPU clock of a ThreadedSink's thread (POSIX), to split the daemon's CPU between the threads."""
+    thread = getattr(sink, "_thread", None)
+    try:
+        return time.pthread_getcpuclockid(thread.ident)  # type: ignore[union-attr,arg-type]
+    except (AttributeError, OSError, TypeError):
+        return None
 
 
 def pty_peer(seconds: float) -> float:
@@ -146,7 +169,7 @@ def pty_peer(seconds: float) -> float:
         proc.wait(10)
     print(
         f"peer: a loop that only reads the pty and writes a Command, {seconds:g} s: {frames} frames, "
-        f"CPU {100 * cpu / wall:.1f} % of one core"
+        f"CPU {100 * cpu / wall:.1f} % of one core; load average {_load()}"
     )
     return cpu / wall
 
@@ -169,6 +192,10 @@ def clock_peer(seconds: float, window_us: float, period_s: float = 1e-3) -> np.n
             pass
         took.append(clock() - t0)
     return np.asarray(took) * 1e6
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def _steal_ticks() -> int | None:
@@ -287,7 +314,18 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="lockstep runs (the best counts)")
     ap.add_argument("--rt-priority", type=int, default=80, help="run.realtime.priority for the realtime part")
     ap.add_argument("--rt-cpu", type=int, default=1, help="run.realtime.cpu for the realtime part")
+    ap.add_argument(
+        "--board-cpu",
+        default="other",
+        choices=["other", "same"],
+        help="where the simulated board runs: on the other CPUs (default; the real board is its own chip) "
+        "or on --rt-cpu, sharing the daemon's core and its caches",
+    )
     args = ap.parse_args()
+    global BOARD_CPUS
+    if args.board_cpu == "other" and hasattr(os, "sched_getaffinity"):
+        others = os.sched_getaffinity(0) - {args.rt_cpu}
+        BOARD_CPUS = others or None
     with tempfile.TemporaryDirectory() as d:
         lockstep(Path(d), args.repeat)
         controller_alone(Path(d) / "ls0.mcap", 5 * args.repeat)
@@ -298,6 +336,8 @@ def main() -> None:
         try:
             for grant in scheduling.grants:
                 print(grant.line())
+            where = "its own CPUs " + str(sorted(BOARD_CPUS)) if BOARD_CPUS else "the daemon's CPU"
+            print(f"simulated board (simdevice, SCHED_FIFO as inherited) on {where}; load average {_load()}")
             peer_cpu = pty_peer(args.seconds)
             steal0 = _steal_ticks()
             cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms)

@@ -210,3 +210,32 @@ def test_a_burst_arrives_whole_and_in_order_over_a_pty():
         host.close()
         master.close()
         os.close(slave)
+
+
+def test_a_long_wait_in_short_selects_still_waits_the_whole_timeout_and_returns_what_came():
+    """A read longer than wait_slice_s is several short selects (to keep the core out of deep idle): a
+    silent port still waits the full timeout before saying nothing came, and bytes written while the
+    reader waits are returned whole."""
+    import queue
+    import time
+
+    master, path, slave = open_pty()
+    host = SerialTransport(path, 921600, wait_slice_s=1e-4)
+    try:
+        t0 = time.monotonic()
+        assert host.read(0.03) == b""
+        assert time.monotonic() - t0 >= 0.03  # not one slice: the silence rule counts on the whole wait
+        got: queue.Queue[bytes] = queue.Queue()
+        reader = threading.Thread(target=lambda: got.put(host.read(10.0)))
+        reader.start()
+        master.write(b"\x05\x06\x00")
+        reader.join(10.0)
+        data = got.get(timeout=10.0)
+        while len(data) < 3:
+            data += host.read(1.0)
+        assert data == b"\x05\x06\x00"
+        assert host.read(5e-5) == b""  # a timeout within one slice: one select
+    finally:
+        host.close()
+        master.close()
+        os.close(slave)

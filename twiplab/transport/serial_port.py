@@ -5,10 +5,18 @@ from __future__ import annotations
 import errno
 import os
 import select
+import time
 
 import serial
 
 from twiplab.transport.base import TransportError
+
+# A wait for bytes is cut into selects no longer than this. A CPU left idle for longer (for most of a 1 kHz
+# period) is put in a deep idle state — by the hypervisor (KVM's halt polling gives up after 200 µs by
+# default) or by the idle governor on bare metal — and comes back with its caches empty: measured here, the
+# loop's Python then runs 2-5x slower on the next frame (benchmarks/bench_daemon.py). Short waits keep the
+# core in a shallow state; each extra wake-up costs a few µs.
+WAIT_SLICE_S = 150e-6
 
 
 def _reason(exc: BaseException) -> str:
@@ -42,8 +50,15 @@ class SerialTransport:
     one ``os.write``; only when the port's buffer is full does pyserial wait (``write_timeout``) for room.
     """
 
-    def __init__(self, port: str, baudrate: int = 921600, write_timeout: float = 0.1) -> None:
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 921600,
+        write_timeout: float = 0.1,
+        wait_slice_s: float | None = WAIT_SLICE_S,
+    ) -> None:
         self.name = port
+        self.wait_slice_s = wait_slice_s  # (POSIX serial devices; None: one select per read)
         if "://" not in port and not os.path.exists(port):
             raise TransportError(f"{port}: no such device")
         kwargs: dict = {"baudrate": baudrate, "timeout": 0.0, "write_timeout": write_timeout}
@@ -74,9 +89,18 @@ class SerialTransport:
 
     def _read_fd(self, fd: int, timeout: float) -> bytes:
         try:
-            ready, _, _ = select.select([fd], [], [], max(0.0, timeout))
-            if not ready:
-                return b""
+            slice_s = self.wait_slice_s
+            if slice_s is None or timeout <= slice_s:
+                if not select.select([fd], [], [], max(0.0, timeout))[0]:
+                    return b""
+            elif not select.select([fd], [], [], slice_s)[0]:
+                end = time.monotonic() + timeout - slice_s
+                while True:
+                    left = end - time.monotonic()
+                    if left <= 0:
+                        return b""
+                    if select.select([fd], [], [], min(left, slice_s))[0]:
+                        break
             data = os.read(fd, 65536)
         except BlockingIOError:  # readable, then taken by no one else: nothing after all
             return b""
