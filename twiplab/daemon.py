@@ -727,6 +727,7 @@ class Daemon:
         if elapsed > 0 and self._window_ticks:
             self.loop_rate_hz = self._window_ticks / elapsed
         lat = self._window_latencies
+        p50, p99 = np.percentile(lat, (50, 99)).tolist() if lat else (math.nan, math.nan)  # (one sort)
         self._write(
             LINK_STATS,
             (
@@ -744,8 +745,8 @@ class Daemon:
                 self.missing_samples,
                 self.commands_sent,
                 self.loop_rate_hz,
-                _pct(lat, 50),
-                _pct(lat, 99),
+                p50,
+                p99,
                 max(lat) if lat else math.nan,
                 self.round_trip_us,
             ),
