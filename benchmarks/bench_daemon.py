@@ -34,8 +34,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +47,7 @@ from twiplab.link import SerialLink
 from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
 from twiplab.protocol import Command, Mode, encode_frame
+from twiplab.realtime import RealtimeState
 from twiplab.realtime import apply as apply_realtime
 from twiplab.session import open_link, write_run_header
 from twiplab.transport import SerialTransport
@@ -54,6 +57,7 @@ SIL = ROOT / "experiments" / "paper_sil.yaml"
 
 
 BOARD_CPUS: set[int] | None = None  # where the simulated board runs (None: it inherits this process's)
+BOARD_PRIORITY: int | None = None  # its SCHED_FIFO priority (it stands in for a board with its own clock)
 
 
 def _simdevice() -> tuple[subprocess.Popen, str]:
@@ -64,13 +68,22 @@ def _simdevice() -> tuple[subprocess.Popen, str]:
     )
     if BOARD_CPUS is not None:
         os.sched_setaffinity(proc.pid, BOARD_CPUS)
+    if BOARD_PRIORITY is not None:
+        try:
+            os.sched_setscheduler(proc.pid, os.SCHED_FIFO, os.sched_param(BOARD_PRIORITY))
+        except OSError:  # refused (no root): the board runs as any process does
+            pass
     assert proc.stdout is not None
     path = proc.stdout.readline().split(" serving on ")[1].split(" (")[0]
     return proc, path
 
 
-def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tuple[float, np.ndarray]:
-    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs)."""
+def realtime(
+    seconds: float, view: str, workdir: Path, silence_ms: float, schedule: Callable[[], RealtimeState]
+) -> tuple[float, np.ndarray]:
+    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs). As in
+    ``twiplab run``, the sinks (the log writer's thread) exist before ``schedule`` makes this thread
+    real-time: the writer is an ordinary thread the loop preempts."""
     proc, path = _simdevice()
     try:
         exp = load_experiment(
@@ -85,13 +98,13 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         )
         link = SerialLink(SerialTransport(path, exp.transport.serial.baudrate))
         out = workdir / f"rt_{view}.mcap"
-        sinks = []
+        sinks: list[Any] = []
         log = ThreadedSink(LogWriter(out))
         sinks.append(log)
         if view != "off":
             from twiplab.view.live import make_live_sink
 
-            exp = replace(exp, view=replace(exp.view, mode=view))
+            exp = replace(exp, view=replace(exp.view, mode=view))  # type: ignore[arg-type]
             live = make_live_sink(exp.view, out)
             if live is not None:
                 sinks.append(live)
@@ -99,7 +112,11 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         writer_clock = _thread_clock(log)
         wall0, cpu0, main0 = time.perf_counter(), time.process_time(), time.thread_time()
         writer0 = time.clock_gettime(writer_clock) if writer_clock is not None else math.nan
-        outcome = daemon.run()
+        scheduling = schedule()
+        try:
+            outcome = daemon.run()
+        finally:
+            scheduling.restore()
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         main_cpu = time.thread_time() - main0
         writer_cpu = time.clock_gettime(writer_clock) - writer0 if writer_clock is not None else math.nan
@@ -111,6 +128,7 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         proc.terminate()
         proc.wait(10)
     lat = np.asarray(daemon.latencies_us)
+    assert daemon.device_info is not None
     period_us = 1e6 / daemon.device_info.telemetry_rate_Hz
     late = int(np.count_nonzero(lat > period_us))
     print(
@@ -147,7 +165,7 @@ def _thread_clock(sink: ThreadedSink) -> int | None:
         return None
 
 
-def pty_peer(seconds: float) -> float:
+def pty_peer(seconds: float, schedule: Callable[[], RealtimeState]) -> float:
     """Peer: read the pty, write one pre-encoded DISARMED Command per Telemetry frame (its 0x00
     delimiter), nothing else; returns its CPU share of one core."""
     proc, path = _simdevice()
@@ -155,14 +173,18 @@ def pty_peer(seconds: float) -> float:
     try:
         port = SerialTransport(path)
         command = encode_frame(Command(0, 0, int(Mode.DISARMED), 0), 0)
-        end = time.perf_counter() + seconds
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        while time.perf_counter() < end:
-            data = port.read(0.05)
-            for _ in range(data.count(0)):
-                port.write(command)
-                frames += 1
-        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        scheduling = schedule()
+        try:
+            end = time.perf_counter() + seconds
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            while time.perf_counter() < end:
+                data = port.read(0.05)
+                for _ in range(data.count(0)):
+                    port.write(command)
+                    frames += 1
+            wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        finally:
+            scheduling.restore()
         port.close()
     finally:
         proc.terminate()
@@ -269,6 +291,7 @@ def controller_alone(log: Path, repeat: int) -> None:
     samples = [(clock.seconds(tel.time_us), tel) for tel in telemetry]
 
     def steps() -> None:
+        assert rec.info is not None
         step = ControlPipeline(rec.experiment, rec.info).step
         for t, tel in samples:
             step(t, tel)
@@ -322,25 +345,34 @@ def main() -> None:
         "or on --rt-cpu, sharing the daemon's core and its caches",
     )
     args = ap.parse_args()
-    global BOARD_CPUS
-    if args.board_cpu == "other" and hasattr(os, "sched_getaffinity"):
+    global BOARD_CPUS, BOARD_PRIORITY
+    BOARD_PRIORITY = args.rt_priority
+    if hasattr(os, "sched_getaffinity"):
         others = os.sched_getaffinity(0) - {args.rt_cpu}
-        BOARD_CPUS = others or None
+        BOARD_CPUS = others if args.board_cpu == "other" and others else {args.rt_cpu}
+
+    def schedule() -> RealtimeState:
+        return apply_realtime(args.rt_priority, args.rt_cpu, True)
+
     with tempfile.TemporaryDirectory() as d:
         lockstep(Path(d), args.repeat)
         controller_alone(Path(d) / "ls0.mcap", 5 * args.repeat)
         if args.skip_realtime:
             return
         machine_jitter(args.jitter_seconds)
-        scheduling = apply_realtime(args.rt_priority, args.rt_cpu, True)
+        scheduling = schedule()
+        scheduling.restore()
+        for grant in scheduling.grants:
+            print(grant.line())
+        print(
+            f"simulated board (simdevice, SCHED_FIFO {BOARD_PRIORITY}) on CPUs {sorted(BOARD_CPUS or ())}; "
+            f"the log writer's thread an ordinary one; load average {_load()}"
+        )
+        peer_cpu = pty_peer(args.seconds, schedule)
+        steal0 = _steal_ticks()
+        cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
+        scheduling = schedule()
         try:
-            for grant in scheduling.grants:
-                print(grant.line())
-            where = "its own CPUs " + str(sorted(BOARD_CPUS)) if BOARD_CPUS else "the daemon's CPU"
-            print(f"simulated board (simdevice, SCHED_FIFO as inherited) on {where}; load average {_load()}")
-            peer_cpu = pty_peer(args.seconds)
-            steal0 = _steal_ticks()
-            cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms)
             steal1 = _steal_ticks()
             if steal0 is not None and steal1 is not None:
                 print(f"  hypervisor steal during the realtime run: {steal1 - steal0} ticks")

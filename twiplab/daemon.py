@@ -82,6 +82,12 @@ _DISARMED = int(Mode.DISARMED)
 _new_tuple = tuple.__new__  # a Command from its values without NamedTuple's Python-level __new__
 
 
+# A threaded sink (the log writer's thread) is woken this often, right after a Command went out: its work
+# then falls in the loop's idle time instead of holding the interpreter lock when the next Telemetry
+# arrives (its own timer remains the fallback).
+WAKE_SINKS_EVERY_S = 0.01
+
+
 def _log_time_ns(t: float) -> int:
     """A record's log time (ns) from experiment time t (s): the log has no times before t = 0."""
     return max(0, round(t * 1e9))
@@ -288,6 +294,8 @@ class Daemon:
         self._x_column = self._rows["x"]
         self._u_column = self._rows["u"]
         self._sigma_column = self._rows["sigma"]
+        self._wakers: list[Callable[[], None]] = [s.wake for s in self.sinks if hasattr(s, "wake")]
+        self._next_wake_t = -math.inf
 
     # -- sinks ------------------------------------------------------------------------------------------
 
@@ -669,6 +677,10 @@ class Daemon:
             self._u_column.append(0.0 if not armed else math.nan)
         self._t_column.append(t)
         self._x_column.append(x)
+        if self._wakers and t >= self._next_wake_t:  # this tick's rows are queued, its Command is out
+            self._next_wake_t = t + WAKE_SINKS_EVERY_S
+            for wake in self._wakers:
+                wake()
         if checking and index == self.arm_after - 1:
             try:
                 self._check_upright()

@@ -3,7 +3,9 @@
 The MCAP writer's periodic work — encoding a block of rows, compressing and writing a chunk — takes a few
 milliseconds every 100–500 ms. Done in the 1 kHz loop, those pauses would delay the Commands that follow
 them. :class:`ThreadedSink` moves it to a thread: ``write`` is a ``deque.append`` (thread-safe, no lock),
-and the thread drains the queue every ``interval_s``. Closing drains everything, so nothing is lost on a
+and the thread drains the queue every ``interval_s`` — or at once when the producer calls :meth:`wake`:
+the daemon does so right after a Command went out, so the drain falls in the loop's idle time, not while
+the next Telemetry is being answered. Closing drains everything, so nothing is lost on a
 normal end, an error, Ctrl-C or SIGTERM. A write that fails in the thread (a full disk) is not swallowed:
 the next ``write`` or ``metadata`` call raises it in the caller's thread, and ``close`` raises it too.
 (Use ``sys.setswitchinterval`` to bound how long the loop waits for
@@ -52,6 +54,10 @@ class ThreadedSink:
             self._raise_error()
         self._queue.append((2, name, 0, values, 0))
 
+    def wake(self) -> None:
+        """Drain now (the caller has nothing to do for a while) instead of at the next interval."""
+        self._wake.set()
+
     def _drain(self) -> None:
         q = self._queue
         inner = self.inner
@@ -67,6 +73,7 @@ class ThreadedSink:
     def _run(self) -> None:
         while not self._stop and self.error is None:
             self._wake.wait(self.interval_s)
+            self._wake.clear()  # (a wake() from here on is for the rows queued after this drain)
             try:
                 self._drain()
             except Exception as exc:  # raised in the caller's thread by the next write, and by close
