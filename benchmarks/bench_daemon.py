@@ -26,6 +26,7 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import io
 import math
 import os
@@ -34,7 +35,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -79,11 +80,15 @@ def _simdevice() -> tuple[subprocess.Popen, str]:
 
 
 def realtime(
-    seconds: float, view: str, workdir: Path, silence_ms: float, schedule: Callable[[], RealtimeState]
+    seconds: float,
+    view: str,
+    workdir: Path,
+    silence_ms: float,
+    schedule: Callable[[Sequence[int]], RealtimeState],
 ) -> tuple[float, np.ndarray]:
     """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs). As in
-    ``twiplab run``, the sinks (the log writer's thread) exist before ``schedule`` makes this thread
-    real-time: the writer is an ordinary thread the loop preempts."""
+    ``twiplab run``, the sinks exist before ``schedule`` makes this thread real-time, and the log writer's
+    thread is passed as its helper (SCHED_FIFO one below the loop, on its CPU, where the tree has that)."""
     proc, path = _simdevice()
     try:
         exp = load_experiment(
@@ -112,7 +117,8 @@ def realtime(
         writer_clock = _thread_clock(log)
         wall0, cpu0, main0 = time.perf_counter(), time.process_time(), time.thread_time()
         writer0 = time.clock_gettime(writer_clock) if writer_clock is not None else math.nan
-        scheduling = schedule()
+        writer_id: int | None = getattr(log, "native_id", None)  # (an older tree's sink has none)
+        scheduling = schedule([writer_id] if writer_id else [])
         try:
             outcome = daemon.run()
         finally:
@@ -165,7 +171,7 @@ def _thread_clock(sink: ThreadedSink) -> int | None:
         return None
 
 
-def pty_peer(seconds: float, schedule: Callable[[], RealtimeState]) -> float:
+def pty_peer(seconds: float, schedule: Callable[[Sequence[int]], RealtimeState]) -> float:
     """Peer: read the pty, write one pre-encoded DISARMED Command per Telemetry frame (its 0x00
     delimiter), nothing else; returns its CPU share of one core."""
     proc, path = _simdevice()
@@ -173,7 +179,7 @@ def pty_peer(seconds: float, schedule: Callable[[], RealtimeState]) -> float:
     try:
         port = SerialTransport(path)
         command = encode_frame(Command(0, 0, int(Mode.DISARMED), 0), 0)
-        scheduling = schedule()
+        scheduling = schedule([])
         try:
             end = time.perf_counter() + seconds
             wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -351,8 +357,10 @@ def main() -> None:
         others = os.sched_getaffinity(0) - {args.rt_cpu}
         BOARD_CPUS = others if args.board_cpu == "other" and others else {args.rt_cpu}
 
-    def schedule() -> RealtimeState:
-        return apply_realtime(args.rt_priority, args.rt_cpu, True)
+    def schedule(helpers: Sequence[int]) -> RealtimeState:
+        if helpers and "helper_threads" in inspect.signature(apply_realtime).parameters:
+            return apply_realtime(args.rt_priority, args.rt_cpu, True, helper_threads=helpers)
+        return apply_realtime(args.rt_priority, args.rt_cpu, True)  # (an older tree: no helpers)
 
     with tempfile.TemporaryDirectory() as d:
         lockstep(Path(d), args.repeat)
@@ -360,18 +368,18 @@ def main() -> None:
         if args.skip_realtime:
             return
         machine_jitter(args.jitter_seconds)
-        scheduling = schedule()
+        scheduling = schedule([])
         scheduling.restore()
         for grant in scheduling.grants:
             print(grant.line())
         print(
             f"simulated board (simdevice, SCHED_FIFO {BOARD_PRIORITY}) on CPUs {sorted(BOARD_CPUS or ())}; "
-            f"the log writer's thread an ordinary one; load average {_load()}"
+            f"load average {_load()}"
         )
         peer_cpu = pty_peer(args.seconds, schedule)
         steal0 = _steal_ticks()
         cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
-        scheduling = schedule()
+        scheduling = schedule([])
         try:
             steal1 = _steal_ticks()
             if steal0 is not None and steal1 is not None:

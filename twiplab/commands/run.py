@@ -99,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             sinks.extend(_live_sinks(exp, args, out))
             daemon = Daemon(exp, link, sinks, truth=truth, signals=signals)
             rt = exp.run.realtime
-            scheduling = apply_realtime(rt.priority, rt.cpu, rt.lock_memory)  # each answer said, never silent
+            helpers = [log.native_id] if isinstance(log, ThreadedSink) and log.native_id else []
+            scheduling = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, helpers)  # each answer said
             for grant in scheduling.grants:
                 print(grant.line(), file=sys.stderr)
             if scheduling.grants:

@@ -54,6 +54,11 @@ class ThreadedSink:
             self._raise_error()
         self._queue.append((2, name, 0, values, 0))
 
+    @property
+    def native_id(self) -> int | None:
+        """The writer thread's id in the kernel (for its scheduling: :func:`twiplab.realtime.apply`)."""
+        return self._thread.native_id
+
     def wake(self) -> None:
         """Drain now (the caller has nothing to do for a while) instead of at the next interval."""
         self._wake.set()
