@@ -26,15 +26,19 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import io
 import math
+import os
 import select
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +48,7 @@ from twiplab.link import SerialLink
 from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
 from twiplab.protocol import Command, Mode, encode_frame
+from twiplab.realtime import RealtimeState
 from twiplab.realtime import apply as apply_realtime
 from twiplab.session import open_link, write_run_header
 from twiplab.transport import SerialTransport
@@ -52,19 +57,38 @@ ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
 
 
+BOARD_CPUS: set[int] | None = None  # where the simulated board runs (None: it inherits this process's)
+BOARD_PRIORITY: int | None = None  # its SCHED_FIFO priority (it stands in for a board with its own clock)
+
+
 def _simdevice() -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "twiplab", "simdevice", str(SIL), "--pty", "--clock", "realtime"],
         stdout=subprocess.PIPE,
         text=True,
     )
+    if BOARD_CPUS is not None:
+        os.sched_setaffinity(proc.pid, BOARD_CPUS)
+    if BOARD_PRIORITY is not None:
+        try:
+            os.sched_setscheduler(proc.pid, os.SCHED_FIFO, os.sched_param(BOARD_PRIORITY))
+        except OSError:  # refused (no root): the board runs as any process does
+            pass
     assert proc.stdout is not None
     path = proc.stdout.readline().split(" serving on ")[1].split(" (")[0]
     return proc, path
 
 
-def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tuple[float, np.ndarray]:
-    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs)."""
+def realtime(
+    seconds: float,
+    view: str,
+    workdir: Path,
+    silence_ms: float,
+    schedule: Callable[[Sequence[int]], RealtimeState],
+) -> tuple[float, np.ndarray]:
+    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs). As in
+    ``twiplab run``, the sinks exist before ``schedule`` makes this thread real-time, and the log writer's
+    thread is passed as its helper (SCHED_FIFO one below the loop, on its CPU, where the tree has that)."""
     proc, path = _simdevice()
     try:
         exp = load_experiment(
@@ -79,20 +103,29 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         )
         link = SerialLink(SerialTransport(path, exp.transport.serial.baudrate))
         out = workdir / f"rt_{view}.mcap"
-        sinks = []
+        sinks: list[Any] = []
         log = ThreadedSink(LogWriter(out))
         sinks.append(log)
         if view != "off":
             from twiplab.view.live import make_live_sink
 
-            exp = replace(exp, view=replace(exp.view, mode=view))
+            exp = replace(exp, view=replace(exp.view, mode=view))  # type: ignore[arg-type]
             live = make_live_sink(exp.view, out)
             if live is not None:
                 sinks.append(live)
         daemon = Daemon(exp, link, sinks, out=io.StringIO())
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        outcome = daemon.run()
+        writer_clock = _thread_clock(log)
+        wall0, cpu0, main0 = time.perf_counter(), time.process_time(), time.thread_time()
+        writer0 = time.clock_gettime(writer_clock) if writer_clock is not None else math.nan
+        writer_id: int | None = getattr(log, "native_id", None)  # (an older tree's sink has none)
+        scheduling = schedule([writer_id] if writer_id else [])
+        try:
+            outcome = daemon.run()
+        finally:
+            scheduling.restore()
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        main_cpu = time.thread_time() - main0
+        writer_cpu = time.clock_gettime(writer_clock) - writer0 if writer_clock is not None else math.nan
         for s in sinks[1:]:
             s.close()
         log.close()
@@ -101,6 +134,7 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         proc.terminate()
         proc.wait(10)
     lat = np.asarray(daemon.latencies_us)
+    assert daemon.device_info is not None
     period_us = 1e6 / daemon.device_info.telemetry_rate_Hz
     late = int(np.count_nonzero(lat > period_us))
     print(
@@ -113,7 +147,11 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
         f"max {lat.max():.0f} µs over {lat.size} ticks"
     )
     print(f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period")
-    print(f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s)")
+    print(
+        f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s, "
+        f"{cpu / lat.size * 1e6:.0f} µs per tick): the loop's thread {100 * main_cpu / wall:.1f} %, "
+        f"the log writer's thread {100 * writer_cpu / wall:.1f} %; load average {_load()}"
+    )
     floor_met = np.percentile(lat, 99) <= 1000 and daemon.missing_samples == 0 and late == 0
     print(
         f"  floor p99 <= 1000 µs and no tick missed: "
@@ -124,7 +162,16 @@ def realtime(seconds: float, view: str, workdir: Path, silence_ms: float) -> tup
     return cpu / wall, lat
 
 
-def pty_peer(seconds: float) -> float:
+def _thread_clock(sink: ThreadedSink) -> int | None:
+    """The CPU clock of a ThreadedSink's thread (POSIX), to split the daemon's CPU between the threads."""
+    thread = getattr(sink, "_thread", None)
+    try:
+        return time.pthread_getcpuclockid(thread.ident)  # type: ignore[union-attr,arg-type]
+    except (AttributeError, OSError, TypeError):
+        return None
+
+
+def pty_peer(seconds: float, schedule: Callable[[Sequence[int]], RealtimeState]) -> float:
     """Peer: read the pty, write one pre-encoded DISARMED Command per Telemetry frame (its 0x00
     delimiter), nothing else; returns its CPU share of one core."""
     proc, path = _simdevice()
@@ -132,21 +179,25 @@ def pty_peer(seconds: float) -> float:
     try:
         port = SerialTransport(path)
         command = encode_frame(Command(0, 0, int(Mode.DISARMED), 0), 0)
-        end = time.perf_counter() + seconds
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        while time.perf_counter() < end:
-            data = port.read(0.05)
-            for _ in range(data.count(0)):
-                port.write(command)
-                frames += 1
-        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        scheduling = schedule([])
+        try:
+            end = time.perf_counter() + seconds
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            while time.perf_counter() < end:
+                data = port.read(0.05)
+                for _ in range(data.count(0)):
+                    port.write(command)
+                    frames += 1
+            wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        finally:
+            scheduling.restore()
         port.close()
     finally:
         proc.terminate()
         proc.wait(10)
     print(
         f"peer: a loop that only reads the pty and writes a Command, {seconds:g} s: {frames} frames, "
-        f"CPU {100 * cpu / wall:.1f} % of one core"
+        f"CPU {100 * cpu / wall:.1f} % of one core; load average {_load()}"
     )
     return cpu / wall
 
@@ -169,6 +220,10 @@ def clock_peer(seconds: float, window_us: float, period_s: float = 1e-3) -> np.n
             pass
         took.append(clock() - t0)
     return np.asarray(took) * 1e6
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def _steal_ticks() -> int | None:
@@ -242,6 +297,7 @@ def controller_alone(log: Path, repeat: int) -> None:
     samples = [(clock.seconds(tel.time_us), tel) for tel in telemetry]
 
     def steps() -> None:
+        assert rec.info is not None
         step = ControlPipeline(rec.experiment, rec.info).step
         for t, tel in samples:
             step(t, tel)
@@ -287,20 +343,44 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="lockstep runs (the best counts)")
     ap.add_argument("--rt-priority", type=int, default=80, help="run.realtime.priority for the realtime part")
     ap.add_argument("--rt-cpu", type=int, default=1, help="run.realtime.cpu for the realtime part")
+    ap.add_argument(
+        "--board-cpu",
+        default="other",
+        choices=["other", "same"],
+        help="where the simulated board runs: on the other CPUs (default; the real board is its own chip) "
+        "or on --rt-cpu, sharing the daemon's core and its caches",
+    )
     args = ap.parse_args()
+    global BOARD_CPUS, BOARD_PRIORITY
+    BOARD_PRIORITY = args.rt_priority
+    if hasattr(os, "sched_getaffinity"):
+        others = os.sched_getaffinity(0) - {args.rt_cpu}
+        BOARD_CPUS = others if args.board_cpu == "other" and others else {args.rt_cpu}
+
+    def schedule(helpers: Sequence[int]) -> RealtimeState:
+        if helpers and "helper_threads" in inspect.signature(apply_realtime).parameters:
+            return apply_realtime(args.rt_priority, args.rt_cpu, True, helper_threads=helpers)
+        return apply_realtime(args.rt_priority, args.rt_cpu, True)  # (an older tree: no helpers)
+
     with tempfile.TemporaryDirectory() as d:
         lockstep(Path(d), args.repeat)
         controller_alone(Path(d) / "ls0.mcap", 5 * args.repeat)
         if args.skip_realtime:
             return
         machine_jitter(args.jitter_seconds)
-        scheduling = apply_realtime(args.rt_priority, args.rt_cpu, True)
+        scheduling = schedule([])
+        scheduling.restore()
+        for grant in scheduling.grants:
+            print(grant.line())
+        print(
+            f"simulated board (simdevice, SCHED_FIFO {BOARD_PRIORITY}) on CPUs {sorted(BOARD_CPUS or ())}; "
+            f"load average {_load()}"
+        )
+        peer_cpu = pty_peer(args.seconds, schedule)
+        steal0 = _steal_ticks()
+        cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
+        scheduling = schedule([])
         try:
-            for grant in scheduling.grants:
-                print(grant.line())
-            peer_cpu = pty_peer(args.seconds)
-            steal0 = _steal_ticks()
-            cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms)
             steal1 = _steal_ticks()
             if steal0 is not None and steal1 is not None:
                 print(f"  hypervisor steal during the realtime run: {steal1 - steal0} ticks")
