@@ -43,8 +43,8 @@ def test_the_file_is_the_one_the_writer_makes_alone_nothing_lost(tmp_path):
     state = got.topic("/twip/state")
     for name in ("t_s", "wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "is_estimate"):
         assert state[name].tolist() == want.topic("/twip/state")[name].tolist()
-    assert sorted(state["t_s"].tolist()) == [k * 1e-3 for k in range(3100)]
-    assert sorted(state["wheel_rate_rad_s"].tolist(), reverse=True) == [-0.25 * k for k in range(3100)]
+    assert state["t_s"].tolist() == [k * 1e-3 for k in range(3100)]  # every row, in the order written
+    assert state["wheel_rate_rad_s"].tolist() == [-0.25 * k for k in range(3100)]
     assert got.metadata["twiplab.experiment"]["name"] == "threaded"
 
 

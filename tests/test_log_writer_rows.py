@@ -16,7 +16,7 @@ from mcap.stream_reader import StreamReader
 
 from twiplab import protocol as p
 from twiplab.log.device_records import LINK_RX
-from twiplab.log.records import CONTROLLER_STATE
+from twiplab.log.records import CONTROLLER_STATE, PLANT_STATE
 from twiplab.log.schema import RecordCodec
 from twiplab.log.wire_records import log_record_specs
 from twiplab.log.writer import LogWriter
@@ -138,3 +138,28 @@ def test_the_wire_messages_as_the_daemon_logs_them():
     got = _messages(buf.getvalue())
     assert got["/wire/telemetry"] == [(5, 3, RecordCodec(TELEMETRY).encode(tel))]
     assert got["/wire/command"] == [(5, 4, RecordCodec(WIRE["Command"]).encode(cmd))]
+
+
+def _state_row(k: int) -> tuple:
+    return (k * 1e-3, 0.5 * k, -0.25 * k, k * 1e-6, 0.0, 1.0, k % 2 == 0)
+
+
+def _link_row(k: int) -> tuple:
+    return (k * 1e-3, 10 * k, "pty", bytes([k % 256]) * (k % 7))
+
+
+@pytest.mark.parametrize(
+    "spec, row", [(PLANT_STATE, _state_row), (LINK_RX, _link_row)], ids=["fixed", "bytes"]
+)
+def test_columns_after_rows_of_the_same_topic_come_after_them_on_the_file(spec, row):
+    # rows still held in the writer's block when a block of columns of the same topic arrives
+    buf = io.BytesIO()
+    with LogWriter(buf, epoch_ns=0, foxglove=False) as log:
+        for k in range(10):
+            log.write(spec, 1_000_000 * k, row(k))
+        ks = range(10, 20)
+        columns = [list(c) for c in zip(*map(row, ks), strict=True)]
+        log.write_columns(spec, [1_000_000 * k for k in ks], columns)
+    codec = RecordCodec(spec)
+    got = _messages(buf.getvalue())[spec.topic]  # in file order
+    assert [(t, m) for t, _, m in got] == [(1_000_000 * k, codec.encode(list(row(k)))) for k in range(20)]

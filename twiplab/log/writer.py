@@ -836,6 +836,8 @@ class LogWriter:
         n = len(t_ns)
         if not n:
             return
+        if self._pending_start_ns is not None:  # rows written before these go on the file before them
+            self.write_pending()
         pending = self._pending_of(spec)
         times = (np.asarray(t_ns, dtype=np.int64) + self.epoch_ns).tolist()
         seqs = [0] * n
