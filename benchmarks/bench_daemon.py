@@ -53,6 +53,11 @@ from twiplab.realtime import apply as apply_realtime
 from twiplab.session import open_link, write_run_header
 from twiplab.transport import SerialTransport
 
+try:
+    from twiplab.session import short_waits
+except ImportError:  # a tree before it
+    short_waits = None  # type: ignore[assignment]
+
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
 
@@ -119,6 +124,10 @@ def realtime(
         writer0 = time.clock_gettime(writer_clock) if writer_clock is not None else math.nan
         writer_id: int | None = getattr(log, "native_id", None)  # (an older tree's sink has none)
         scheduling = schedule([writer_id] if writer_id else [])
+        if short_waits is not None:  # as twiplab run does (an older tree: one select per wait)
+            waits = short_waits(link, scheduling)
+            if waits is not None:
+                print(waits.line())
         try:
             outcome = daemon.run()
         finally:

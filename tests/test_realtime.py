@@ -145,3 +145,30 @@ def test_a_priority_out_of_range_is_refused_by_the_loader() -> None:
     assert r.stderr.strip().splitlines() == [
         "twiplab: error: --set: run.realtime.priority: must be an integer in 1..99, got 100"
     ]
+
+
+def test_short_waits_only_on_a_cpu_of_the_loops_own() -> None:
+    from twiplab.link import SerialLink
+    from twiplab.session import short_waits
+    from twiplab.transport import SerialTransport
+    from twiplab.transport.serial_port import WAIT_SLICE_S
+
+    board, port = os.openpty()
+    try:
+        link = SerialLink(SerialTransport(os.ttyname(port)))
+        shared = realtime.apply(priority=None, cpu=None, lock_memory=False)
+        answer = short_waits(link, shared)
+        assert answer is not None and not answer.granted
+        assert "run.realtime.cpu" in answer.reason
+        assert link.transport.wait_slice_s is None  # a shared core: one select per wait
+        pinned = realtime.apply(priority=None, cpu=min(os.sched_getaffinity(0)), lock_memory=False)
+        try:
+            answer = short_waits(link, pinned)
+        finally:
+            pinned.restore()
+        assert answer is not None and answer.granted, answer
+        assert link.transport.wait_slice_s == WAIT_SLICE_S
+        link.close()
+    finally:
+        os.close(board)
+        os.close(port)

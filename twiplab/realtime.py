@@ -50,6 +50,11 @@ class RealtimeState:
     _locked: bool = False
     _helpers: list[tuple[int, int, int, set[int]]] = field(default_factory=list)  # tid, policy, prio, CPUs
 
+    @property
+    def pinned(self) -> bool:
+        """The loop was granted its CPU affinity (``run.realtime.cpu``): a core of its own."""
+        return self._affinity is not None
+
     def restore(self) -> None:
         for tid, policy, prio, cpus in self._helpers:
             try:

@@ -14,7 +14,9 @@ from twiplab.config import Experiment
 from twiplab.link import CanLink, Link, SerialLink
 from twiplab.log.records import META_EXPERIMENT, META_RUN
 from twiplab.log.writer import experiment_metadata, run_metadata
+from twiplab.realtime import Grant, RealtimeState
 from twiplab.transport import CanTransport, SerialTransport
+from twiplab.transport.serial_port import WAIT_SLICE_S
 
 State4 = tuple[float, float, float, float]
 
@@ -57,3 +59,19 @@ def write_run_header(log: Any, exp: Experiment, link: Link, **extra: str) -> Non
             **extra,
         ),
     )
+
+
+def short_waits(link: Link, scheduling: RealtimeState) -> Grant | None:
+    """On a CPU of the loop's own (``run.realtime.cpu`` granted), a serial port's waits for the next frame
+    become selects of at most :data:`~twiplab.transport.serial_port.WAIT_SLICE_S`, which keep the core out
+    of deep idle between frames (its Python runs 2-5x slower on a core that went cold; a few µs per extra
+    wake-up). On a shared core the wake-ups only cost CPU, so they are left off there. The answer to
+    report (None: not a serial link)."""
+    transport = getattr(link, "transport", None)
+    if not isinstance(transport, SerialTransport):
+        return None
+    what = f"short waits ({WAIT_SLICE_S * 1e6:.0f} µs selects between frames)"
+    if not scheduling.pinned:
+        return Grant(what, False, "the loop has no CPU of its own (run.realtime.cpu)")
+    transport.wait_slice_s = WAIT_SLICE_S
+    return Grant(what, True)

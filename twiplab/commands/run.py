@@ -20,7 +20,7 @@ from twiplab.log.records import META_SUMMARY
 from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
 from twiplab.realtime import apply as apply_realtime
-from twiplab.session import open_link, write_run_header
+from twiplab.session import open_link, short_waits, write_run_header
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -101,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
             rt = exp.run.realtime
             helpers = [log.native_id] if isinstance(log, ThreadedSink) and log.native_id else []
             scheduling = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, helpers)  # each answer said
+            waits = short_waits(link, scheduling)
+            if waits is not None and scheduling.grants:  # (asked for no realtime: nothing to say)
+                scheduling.grants.append(waits)
             for grant in scheduling.grants:
                 print(grant.line(), file=sys.stderr)
             if scheduling.grants:

@@ -11,11 +11,13 @@ import serial
 
 from twiplab.transport.base import TransportError
 
-# A wait for bytes is cut into selects no longer than this. A CPU left idle for longer (for most of a 1 kHz
-# period) is put in a deep idle state — by the hypervisor (KVM's halt polling gives up after 200 µs by
-# default) or by the idle governor on bare metal — and comes back with its caches empty: measured here, the
-# loop's Python then runs 2-5x slower on the next frame (benchmarks/bench_daemon.py). Short waits keep the
-# core in a shallow state; each extra wake-up costs a few µs.
+# With ``wait_slice_s`` set (``twiplab run`` sets it when the loop holds a CPU of its own, run.realtime.cpu:
+# twiplab.session.short_waits), a wait for bytes is cut into selects no longer than this. A CPU left idle for
+# longer (for most of a 1 kHz period) is put in a deep idle state — by the hypervisor (KVM's halt polling
+# gives up after 200 µs by default) or by the idle governor on bare metal — and comes back with its caches
+# empty: measured here, the loop's Python then runs 2-5x slower on the next frame
+# (benchmarks/bench_daemon.py). Short waits keep the core in a shallow state; each extra wake-up costs a few
+# µs, which on a shared core only adds CPU.
 WAIT_SLICE_S = 150e-6
 
 
@@ -55,7 +57,7 @@ class SerialTransport:
         port: str,
         baudrate: int = 921600,
         write_timeout: float = 0.1,
-        wait_slice_s: float | None = WAIT_SLICE_S,
+        wait_slice_s: float | None = None,
     ) -> None:
         self.name = port
         self.wait_slice_s = wait_slice_s  # (POSIX serial devices; None: one select per read)
