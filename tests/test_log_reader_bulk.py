@@ -5,6 +5,7 @@ mapped rather than read, and only the topics asked for."""
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -44,15 +45,8 @@ def _field(number: int, wire: int, body: bytes) -> bytes:
     return bytes([(number << 3) | wire]) + body
 
 
-def test_messages_the_bulk_parser_does_not_take_are_decoded_by_protobuf(tmp_path):
-    """Fields in another order, repeated (the last one counts) or unknown: valid protobuf, decoded as the
-    protobuf runtime does (here: by hand, from the wire format)."""
-    data = _field(4, 2, b"\x02hi")
-    reordered = data + _field(2, 1, struct.pack("<q", 7)) + _field(1, 1, struct.pack("<d", 2.5))
-    repeated = _field(1, 1, struct.pack("<d", 1.0)) + _field(1, 1, struct.pack("<d", 3.0))
-    unknown = _field(1, 1, struct.pack("<d", 4.0)) + _field(9, 0, b"\x05")
-    payloads = [reordered, repeated, unknown]
-    path = tmp_path / "odd.mcap"
+def _link_rx_log(path: Path, payloads: list[bytes]) -> Path:
+    """An MCAP file (written by the mcap library) of /link/rx messages with these protobuf payloads."""
     with path.open("wb") as fh:
         w = Writer(fh, compression=CompressionType.ZSTD)
         w.start()
@@ -61,6 +55,17 @@ def test_messages_the_bulk_parser_does_not_take_are_decoded_by_protobuf(tmp_path
         for k, payload in enumerate(payloads):
             w.add_message(cid, log_time=k, publish_time=k, data=payload)
         w.finish()
+    return path
+
+
+def test_messages_the_bulk_parser_does_not_take_are_decoded_by_protobuf(tmp_path):
+    """Fields in another order, repeated (the last one counts) or unknown: valid protobuf, decoded as the
+    protobuf runtime does (here: by hand, from the wire format)."""
+    data = _field(4, 2, b"\x02hi")
+    reordered = data + _field(2, 1, struct.pack("<q", 7)) + _field(1, 1, struct.pack("<d", 2.5))
+    repeated = _field(1, 1, struct.pack("<d", 1.0)) + _field(1, 1, struct.pack("<d", 3.0))
+    unknown = _field(1, 1, struct.pack("<d", 4.0)) + _field(9, 0, b"\x05")
+    path = _link_rx_log(tmp_path / "odd.mcap", [reordered, repeated, unknown])
     td = read_log(path).topic("/link/rx")
     assert td["t_s"].tolist() == [2.5, 3.0, 4.0]
     assert td["host_time_ns"].tolist() == [7, 0, 0]
@@ -144,22 +149,9 @@ def test_a_bytes_field_read_joined_is_the_column_joined(tmp_path):
 
 def test_a_bytes_field_the_runtime_decodes_is_joined_too(tmp_path):
     """Messages the bulk parser leaves to the protobuf runtime (fields out of order): joined the same."""
-    path = tmp_path / "odd.mcap"
-    with path.open("wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD)
-        w.start()
-        sid = w.register_schema(LINK_RX.full_name, "protobuf", schema_bytes(LINK_RX))
-        cid = w.register_channel(LINK_RX.topic, "protobuf", sid)
-        for k in range(5):
-            payload = _field(4, 2, bytes([k]) + b"\xab" * k) + _field(1, 1, struct.pack("<d", k))
-            w.add_message(cid, log_time=k, publish_time=k, data=payload)
-        w.finish()
+    payloads = [_field(4, 2, bytes([k]) + b"\xab" * k) + _field(1, 1, struct.pack("<d", k)) for k in range(5)]
+    path = _link_rx_log(tmp_path / "odd.mcap", payloads)
     td = read_log(path, joined=("data",)).topic("/link/rx")
-    assert td.joined["data"].split() == [b"\xab" * k for k in range(5)] and td["t_s"].tolist() == [
-        0,
-        1,
-        2,
-        3,
-        4,
-    ]
+    assert td.joined["data"].split() == [b"\xab" * k for k in range(5)]
+    assert td["t_s"].tolist() == [0, 1, 2, 3, 4]
     _joined_matches_columns(path)

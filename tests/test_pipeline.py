@@ -96,19 +96,24 @@ def _telemetry(t_us: int, el: int, er: int, g: tuple, acc: tuple, m: tuple) -> p
     return p.Telemetry(**values)
 
 
-@pytest.mark.parametrize(
-    "axes_signs", [(["+x", "+y", "+z"], [1, 1]), (["-y", "+x", "+z"], [-1, 1]), (["+x", "-y", "-z"], [1, -1])]
-)
-def test_pipeline_step_is_the_frame_estimator_and_controller_composed(axes_signs: tuple) -> None:
-    """The pipeline's step (straight from the Telemetry's fields when the mounting is the identity) gives what
-    the documented composition gives: SensorFrame.counts → StateEstimator.update → controller → duty."""
-    axes, signs = axes_signs
+def _mounted(axes: list[str], signs: list[int]) -> tuple:
+    """paper_sil with the IMU's axes and the encoders' signs given, and a DeviceInfo of the board's scales."""
     exp = load_experiment(ROOT / "experiments" / "paper_sil.yaml")
     exp = replace(exp, estimator=replace(exp.estimator, imu_axes=axes, encoder_signs=signs))
     info = p.DeviceInfo(*([0] * len(p.DeviceInfo._fields)))._replace(
         encoder_counts_per_rev=1920, gyro_full_scale_dps=2000, accel_full_scale_g=2, mag_full_scale_uT=4900,
         telemetry_rate_Hz=1000,
     )  # fmt: skip
+    return exp, info
+
+
+@pytest.mark.parametrize(
+    "axes_signs", [(["+x", "+y", "+z"], [1, 1]), (["-y", "+x", "+z"], [-1, 1]), (["+x", "-y", "-z"], [1, -1])]
+)
+def test_pipeline_step_is_the_frame_estimator_and_controller_composed(axes_signs: tuple) -> None:
+    """The pipeline's step (straight from the Telemetry's fields when the mounting is the identity) gives what
+    the documented composition gives: SensorFrame.counts → StateEstimator.update → controller → duty."""
+    exp, info = _mounted(*axes_signs)
     pipe = ControlPipeline(exp, info)
     frame = SensorFrame(exp)
     est = make_estimator(exp, sensor_scales(info))
@@ -136,13 +141,7 @@ def test_the_pipeline_on_telemetry_columns_is_its_step_on_each_message(axes_sign
     −32768 turned by a sign, counters near the int32 wrap)."""
     from twiplab.protocol.bulk import message_array
 
-    axes, signs = axes_signs
-    exp = load_experiment(ROOT / "experiments" / "paper_sil.yaml")
-    exp = replace(exp, estimator=replace(exp.estimator, imu_axes=axes, encoder_signs=signs))
-    info = p.DeviceInfo(*([0] * len(p.DeviceInfo._fields)))._replace(
-        encoder_counts_per_rev=1920, gyro_full_scale_dps=2000, accel_full_scale_g=2, mag_full_scale_uT=4900,
-        telemetry_rate_Hz=1000,
-    )  # fmt: skip
+    exp, info = _mounted(*axes_signs)
     tels = [
         _telemetry(round(t_s * 1e6), (el + 2**31 - 500) % 2**32 - 2**31, er, g, acc, m)
         for t_s, el, er, g, acc, m in _frames(400, 11)
