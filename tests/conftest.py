@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import io
 import os
 import shutil
 import subprocess
@@ -37,6 +38,28 @@ def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> subpro
         cwd=cwd,
         timeout=timeout,
     )
+
+
+def ok(r: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
+    """A CLI run that exited 0 (else its output is the failure's message)."""
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r
+
+
+class Unseekable(io.RawIOBase):
+    """The bytes of a file as a pipe gives them: the ``mcap`` library's ``make_reader`` then streams them
+    front to back (no summary)."""
+
+    def __init__(self, data: bytes) -> None:
+        self._src = io.BytesIO(data)
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:  # type: ignore[no-untyped-def]
+        chunk = self._src.read(len(b))
+        b[: len(chunk)] = chunk
+        return len(chunk)
 
 
 @pytest.fixture

@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from tests.conftest import EXPERIMENTS, run_cli
+from tests.conftest import EXPERIMENTS, Unseekable, run_cli
 from twiplab.errors import LogFormatError
 from twiplab.log import LogWriter, read_log
 from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
@@ -68,24 +68,9 @@ def chunk_ends_and_counts(data: bytes, every_channel: bool = False) -> list[tupl
     return out
 
 
-class _Unseekable(io.RawIOBase):
-    """The bytes of a file as a pipe gives them: the library's ``make_reader`` then streams them."""
-
-    def __init__(self, data: bytes) -> None:
-        self._src = io.BytesIO(data)
-
-    def readable(self) -> bool:
-        return True
-
-    def readinto(self, b) -> int:  # type: ignore[no-untyped-def]
-        chunk = self._src.read(len(b))
-        b[: len(chunk)] = chunk
-        return len(chunk)
-
-
 def library_messages(data: bytes, every_channel: bool = False) -> int:
     """twiplab records the ``mcap`` library's ``make_reader`` yields before it meets the end of a cut file."""
-    reader = make_reader(io.BufferedReader(_Unseekable(data)))
+    reader = make_reader(io.BufferedReader(Unseekable(data)))
     n = 0
     try:
         for _, channel, _ in reader.iter_messages(log_time_order=False):

@@ -11,14 +11,13 @@ from __future__ import annotations
 import csv
 import io
 import struct
-import subprocess
 from pathlib import Path
 
 import pytest
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from tests.conftest import EXPERIMENTS, ROOT, run_cli
+from tests.conftest import EXPERIMENTS, ROOT, Unseekable, ok, run_cli
 from twiplab.log import LogWriter
 from twiplab.log.records import EVENT, PLANT_STATE
 from twiplab.log.schema import message_class_from_schema
@@ -26,18 +25,13 @@ from twiplab.log.schema import message_class_from_schema
 REPLAY_LOG = ROOT / "replay" / "sil_nominal.mcap"
 
 
-def _ok(r: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
-    assert r.returncode == 0, r.stdout + r.stderr
-    return r
-
-
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("groups")
     sim, run = d / "sim.mcap", d / "run.mcap"
-    _ok(run_cli("sim", str(EXPERIMENTS / "paper_sim.yaml"), "--set", "simulation.duration_s=3",
+    ok(run_cli("sim", str(EXPERIMENTS / "paper_sim.yaml"), "--set", "simulation.duration_s=3",
                 "-o", str(sim), "--view", "off"))  # fmt: skip
-    _ok(run_cli("run", str(EXPERIMENTS / "paper_sil.yaml"), "--set", "run.duration_s=1", "-o", str(run),
+    ok(run_cli("run", str(EXPERIMENTS / "paper_sil.yaml"), "--set", "run.duration_s=1", "-o", str(run),
                 "--view", "off"))  # fmt: skip
     return {"sim": sim, "run": run}
 
@@ -87,7 +81,7 @@ def test_log_cat_reads_only_the_chunks_of_its_topic(logs, tmp_path):
         data[c.chunk_start_offset + c.chunk_length - 3] ^= 0x40  # inside the compressed records
     bad = tmp_path / "others_damaged.mcap"
     bad.write_bytes(bytes(data))
-    r = _ok(run_cli("log", "cat", str(bad), "/twip/state", "--fields", "pitch_rad,pitch_rate_rad_s",
+    r = ok(run_cli("log", "cat", str(bad), "/twip/state", "--fields", "pitch_rad,pitch_rate_rad_s",
                     "--format", "csv"))  # fmt: skip
     assert r.stderr == ""
     rows = list(csv.reader(io.StringIO(r.stdout)))
@@ -103,7 +97,7 @@ def test_log_cat_of_an_old_log_with_every_topic_in_each_chunk(tmp_path):
     summary = _summary(REPLAY_LOG)
     assert any(len(c.message_index_offsets) > 1 for c in summary.chunk_indexes)  # the old layout
     fields = ["pitch_rad", "wheel_rate_rad_s", "pitch_rate_rad_s"]
-    r = _ok(run_cli("log", "cat", str(REPLAY_LOG), "/twip/state", "--fields", ",".join(fields), "--format",
+    r = ok(run_cli("log", "cat", str(REPLAY_LOG), "/twip/state", "--fields", ",".join(fields), "--format",
                     "csv"))  # fmt: skip
     rows = list(csv.reader(io.StringIO(r.stdout)))
     assert rows[0] == ["t_s", *fields]
@@ -121,8 +115,8 @@ def test_log_cat_names_enums_in_every_format(logs):
                 msg.device_mode].name)  # fmt: skip
     assert {"DISARMED", "ARMED"} <= set(want_modes)
     args = ("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode")
-    csv_rows = list(csv.reader(io.StringIO(_ok(run_cli(*args, "--format", "csv")).stdout)))[1:]
-    table = _ok(run_cli(*args, "--format", "table")).stdout.splitlines()[1:]
+    csv_rows = list(csv.reader(io.StringIO(ok(run_cli(*args, "--format", "csv")).stdout)))[1:]
+    table = ok(run_cli(*args, "--format", "table")).stdout.splitlines()[1:]
     assert [row[1] for row in csv_rows] == want_modes
     assert [line.split()[1] for line in table] == want_modes
 
@@ -130,26 +124,11 @@ def test_log_cat_names_enums_in_every_format(logs):
 # -- the writer's bounds, per topic -----------------------------------------------------------------------
 
 
-class _Unseekable(io.RawIOBase):
-    """A cut file as a stream: the library's reader then reads it front to back (no summary)."""
-
-    def __init__(self, data: bytes) -> None:
-        self._data = io.BytesIO(data)
-
-    def readable(self) -> bool:
-        return True
-
-    def readinto(self, b) -> int:  # type: ignore[no-untyped-def]
-        chunk = self._data.read(len(b))
-        b[: len(chunk)] = chunk
-        return len(chunk)
-
-
 def _on_file(data: bytes) -> dict[str, list[float]]:
     """t_s of each topic's messages the mcap library reads from a file as it is now (cut anywhere)."""
     out: dict[str, list[float]] = {}
     try:
-        for schema, channel, m in make_reader(io.BufferedReader(_Unseekable(data))).iter_messages(
+        for schema, channel, m in make_reader(io.BufferedReader(Unseekable(data))).iter_messages(
             log_time_order=False
         ):
             if channel.topic in (PLANT_STATE.topic, EVENT.topic):

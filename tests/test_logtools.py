@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from tests.conftest import EXPERIMENTS, ROOT, run_cli
+from tests.conftest import EXPERIMENTS, ROOT, ok, run_cli
 from twiplab.log.schema import message_class_from_schema
 
 SIM = EXPERIMENTS / "paper_sim.yaml"
@@ -24,18 +24,13 @@ SIL = EXPERIMENTS / "paper_sil.yaml"
 REPLAY_LOG = ROOT / "replay" / "sil_nominal.mcap"
 
 
-def _ok(r: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
-    assert r.returncode == 0, r.stdout + r.stderr
-    return r
-
-
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("logs")
     sim = d / "sim.mcap"
     run = d / "run.mcap"
-    _ok(run_cli("sim", str(SIM), "--set", "simulation.duration_s=2", "-o", str(sim), "--view", "off"))
-    _ok(run_cli("run", str(SIL), "--set", "run.duration_s=1", "-o", str(run), "--view", "off"))
+    ok(run_cli("sim", str(SIM), "--set", "simulation.duration_s=2", "-o", str(sim), "--view", "off"))
+    ok(run_cli("run", str(SIL), "--set", "run.duration_s=1", "-o", str(run), "--view", "off"))
     return {"sim": sim, "run": run, "replay": REPLAY_LOG}
 
 
@@ -54,7 +49,7 @@ def _messages(path: Path, topic: str) -> list:
 
 def test_default_names_are_unique_for_runs_in_the_same_second(tmp_path):
     for rho in (3.0, 4.0, 5.0):
-        _ok(run_cli("sim", str(SIM), "--set", "simulation.duration_s=0.05", "--set", f"controller.rho={rho}",
+        ok(run_cli("sim", str(SIM), "--set", "simulation.duration_s=0.05", "--set", f"controller.rho={rho}",
                     "--view", "off", cwd=tmp_path))  # fmt: skip
     logs = sorted((tmp_path / "runs").glob("paper_sim_*.mcap"))
     assert len(logs) == 3
@@ -108,7 +103,7 @@ def test_output_refuses_an_existing_file_unless_force(tmp_path):
         r.returncode == 2 and "exists" in r.stderr and "--force" in r.stderr and "Traceback" not in r.stderr
     )
     assert out.read_bytes() == b"precious"
-    _ok(
+    ok(
         run_cli(
             "sim", str(SIM), "--set", "simulation.duration_s=0.05", "-o", str(out), "--force", "--view", "off"
         )
@@ -162,7 +157,7 @@ def test_report_refuses_to_replace_its_figures(tmp_path, logs):
 @pytest.mark.parametrize("which", ["sim", "run", "replay"])
 def test_log_info_counts_and_spans_agree_with_the_mcap_library(logs, which):
     path = logs[which]
-    r = _ok(run_cli("log", "info", str(path), "--json"))
+    r = ok(run_cli("log", "info", str(path), "--json"))
     info = json.loads(r.stdout)
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -185,7 +180,7 @@ def test_log_info_counts_and_spans_agree_with_the_mcap_library(logs, which):
 
 
 def test_log_info_text_shows_device_settings_and_events(logs):
-    r = _ok(run_cli("log", "info", str(logs["run"])))
+    r = ok(run_cli("log", "info", str(logs["run"])))
     out = r.stdout
     assert "complete" in out and "paper_sil" in out
     assert "reset cause POWER_ON" in out and "firmware 0.1.0" in out
@@ -196,10 +191,10 @@ def test_log_info_text_shows_device_settings_and_events(logs):
 
 def test_log_info_reads_the_summary_of_an_indexed_log(tmp_path, logs):
     out = tmp_path / "indexed.mcap"
-    _ok(run_cli("log", "trim", str(logs["run"]), "-o", str(out)))  # written by the mcap library's writer
-    info = json.loads(_ok(run_cli("log", "info", str(out), "--json")).stdout)
+    ok(run_cli("log", "trim", str(logs["run"]), "-o", str(out)))  # written by the mcap library's writer
+    info = json.loads(ok(run_cli("log", "info", str(out), "--json")).stdout)
     assert info["read_from"] == "summary"
-    scanned = json.loads(_ok(run_cli("log", "info", str(logs["run"]), "--json")).stdout)
+    scanned = json.loads(ok(run_cli("log", "info", str(logs["run"]), "--json")).stdout)
     strip = ("path", "size_bytes", "read_from", "library", "chunks", "compression", "compressed_bytes",
              "uncompressed_bytes", "metadata")  # fmt: skip
     a = {k: v for k, v in info.items() if k not in strip}
@@ -253,9 +248,7 @@ def test_log_info_of_a_file_that_is_not_mcap(tmp_path):
 
 
 def test_log_cat_csv_is_exactly_the_logged_values(logs):
-    r = _ok(
-        run_cli("log", "cat", str(logs["sim"]), "/twip/state", "--fields", "pitch_rad", "--format", "csv")
-    )
+    r = ok(run_cli("log", "cat", str(logs["sim"]), "/twip/state", "--fields", "pitch_rad", "--format", "csv"))
     lines = r.stdout.splitlines()
     assert lines[0] == "t_s,pitch_rad"
     want = _messages(logs["sim"], "/twip/state")
@@ -266,7 +259,7 @@ def test_log_cat_csv_is_exactly_the_logged_values(logs):
 
 
 def test_log_cat_window_and_every(logs):
-    r = _ok(run_cli("log", "cat", str(logs["sim"]), "/twip/control", "--fields", "sigma,u_applied_Nm",
+    r = ok(run_cli("log", "cat", str(logs["sim"]), "/twip/control", "--fields", "sigma,u_applied_Nm",
                     "--start", "0.5", "--end", "0.6", "--every", "10", "--format", "jsonl"))  # fmt: skip
     rows = [json.loads(line) for line in r.stdout.splitlines()]
     want = [m for _lt, m in _messages(logs["sim"], "/twip/control") if 5e8 <= round(m.t_s * 1e9) <= 6e8][::10]
@@ -276,19 +269,19 @@ def test_log_cat_window_and_every(logs):
 
 
 def test_log_cat_prints_enum_fields_by_name(logs):
-    r = _ok(run_cli("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode,status_flags",
+    r = ok(run_cli("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode,status_flags",
                     "--format", "csv"))  # fmt: skip
     rows = list(csv.reader(io.StringIO(r.stdout)))[1:]
     modes = {m for _t, m, _f in rows}
     assert "ARMED" in modes and modes <= {"DISARMED", "ARMED", "ESTOP", "ONBOARD"}
     assert any(f == "ARMED|HANDSHAKE_OK" for _t, _m, f in rows)
-    raw = _ok(run_cli("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode",
+    raw = ok(run_cli("log", "cat", str(logs["run"]), "/wire/telemetry", "--fields", "device_mode",
                       "--format", "csv", "--raw-enums"))  # fmt: skip
     assert {row[1] for row in list(csv.reader(io.StringIO(raw.stdout)))[1:]} <= {"0", "1", "2", "3"}
 
 
 def test_log_cat_variable_length_records_and_table(logs):
-    r = _ok(run_cli("log", "cat", str(logs["replay"]), "/twip/event"))
+    r = ok(run_cli("log", "cat", str(logs["replay"]), "/twip/event"))
     want = _messages(logs["replay"], "/twip/event")
     lines = r.stdout.splitlines()
     assert lines[0].split() == ["t_s", "severity", "code", "message"]
@@ -323,13 +316,13 @@ def test_log_cat_of_a_cut_short_log_prints_what_precedes_and_exits_2(tmp_path, l
 
 def test_log_plot_writes_png_and_svg(tmp_path, logs):
     png, svg = tmp_path / "a.png", tmp_path / "a.svg"
-    _ok(
+    ok(
         run_cli(
             "log", "plot", str(logs["sim"]), "/twip/state.pitch_rad", "/twip/control.sigma", "-o", str(png)
         )
     )
     assert png.read_bytes().startswith(b"\x89PNG")
-    _ok(run_cli("log", "plot", str(logs["sim"]), "/twip/state.pitch_rad", "--start", "0", "--end", "1",
+    ok(run_cli("log", "plot", str(logs["sim"]), "/twip/state.pitch_rad", "--start", "0", "--end", "1",
                 "-o", str(svg)))  # fmt: skip
     assert "pitch_rad" in svg.read_text()
     r = run_cli("log", "plot", str(logs["sim"]), "/twip/state.pitch_rad", "-o", str(png))
@@ -343,7 +336,7 @@ def test_log_plot_writes_png_and_svg(tmp_path, logs):
 
 def test_log_trim_window_and_topics_passes_rerun_check(tmp_path, logs, rerun_cli):
     out = tmp_path / "trim.mcap"
-    _ok(run_cli("log", "trim", str(logs["run"]), "-o", str(out), "--start", "0.2", "--end", "0.4",
+    ok(run_cli("log", "trim", str(logs["run"]), "-o", str(out), "--start", "0.2", "--end", "0.4",
                 "--topics", "/twip/*,/wire/device_info"))  # fmt: skip
     r = subprocess.run([rerun_cli, "mcap", "check", str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -360,9 +353,9 @@ def test_log_trim_window_and_topics_passes_rerun_check(tmp_path, logs, rerun_cli
 
 def test_log_merge_keeps_every_message(tmp_path, logs, rerun_cli):
     a, b, out = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "m.mcap"
-    _ok(run_cli("log", "trim", str(logs["sim"]), "-o", str(a), "--end", "1"))
-    _ok(run_cli("log", "trim", str(logs["sim"]), "-o", str(b), "--start", "1.001"))
-    _ok(run_cli("log", "merge", str(a), str(b), "-o", str(out)))
+    ok(run_cli("log", "trim", str(logs["sim"]), "-o", str(a), "--end", "1"))
+    ok(run_cli("log", "trim", str(logs["sim"]), "-o", str(b), "--start", "1.001"))
+    ok(run_cli("log", "merge", str(a), str(b), "-o", str(out)))
     r = subprocess.run([rerun_cli, "mcap", "check", str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     assert [m.t_s for _t, m in _messages(out, "/twip/state")] == [
