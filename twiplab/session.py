@@ -6,6 +6,7 @@ neither imports the other or the CLI.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -75,3 +76,28 @@ def short_waits(link: Link, scheduling: RealtimeState) -> Grant | None:
         return Grant(what, False, "the loop has no CPU of its own (run.realtime.cpu)")
     transport.wait_slice_s = WAIT_SLICE_S
     return Grant(what, True)
+
+
+WRITER_PLACEMENT = "log writer process at normal priority, off the loop's CPU"
+
+
+def place_log_writer(pid: int, scheduling: RealtimeState) -> Grant:
+    """Where the log writer's process (:class:`~twiplab.log.process.ProcessSink`) runs once the loop has
+    its real-time settings: at normal priority (SCHED_OTHER: its work has no deadline, and falling behind
+    costs memory, never the loop's time; it shares no interpreter lock with the loop), and, when the loop
+    was granted a CPU of its own, on the other CPUs, so it never takes the loop's core. The answer to
+    report."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))  # (as started: said, and sure)
+    except (OSError, AttributeError) as exc:
+        return Grant(WRITER_PLACEMENT, False, f"process {pid}: {getattr(exc, 'strerror', exc)}")
+    if not scheduling.pinned:
+        return Grant(WRITER_PLACEMENT, False, "the loop has no CPU of its own (run.realtime.cpu)")
+    try:
+        others = os.sched_getaffinity(pid) - os.sched_getaffinity(0)
+        if not others:
+            return Grant(WRITER_PLACEMENT, False, "this machine has no CPU other than the loop's")
+        os.sched_setaffinity(pid, others)
+    except OSError as exc:
+        return Grant(WRITER_PLACEMENT, False, f"process {pid}: {exc.strerror or exc}")
+    return Grant(WRITER_PLACEMENT, True)

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 from twiplab.analysis import format_summary, json_safe
 from twiplab.commands import add_force_option, add_set_option
@@ -16,11 +15,10 @@ from twiplab.control.factory import make_controller
 from twiplab.daemon import Daemon, stop_signals
 from twiplab.errors import TwiplabError
 from twiplab.log.paths import default_log_path, output_path
+from twiplab.log.process import ProcessSink
 from twiplab.log.records import META_SUMMARY
-from twiplab.log.threaded import ThreadedSink
-from twiplab.log.writer import LogWriter
 from twiplab.realtime import apply as apply_realtime
-from twiplab.session import open_link, short_waits, write_run_header
+from twiplab.session import open_link, place_log_writer, short_waits, write_run_header
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -51,23 +49,23 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _open_log(out: Path, flush_interval_s: float) -> tuple[LogWriter, BinaryIO]:
-    """The log and its file. The file's first bytes go through to the disk at once, so a full disk (or
-    ``-o /dev/full``) is one line, exit 2, before anything is armed; later, a chunk that cannot be written
+def _open_log(out: Path, flush_interval_s: float) -> ProcessSink:
+    """The log, written by a process of its own (:class:`~twiplab.log.process.ProcessSink`) to the file
+    opened here. The file's first bytes go through to the disk at once, so a full disk (or ``-o
+    /dev/full``) is one line, exit 2, before anything is armed; later, a chunk that cannot be written
     stops the run (the daemon disarms first)."""
     existed = out.exists()
     try:
-        file = open(out, "wb")  # noqa: SIM115 - closed by run() after the log
+        file = open(out, "wb")  # noqa: SIM115 - this process's copy, closed once the writer has its own
     except OSError as exc:
         raise TwiplabError(f"{out}: cannot create the log: {exc.strerror or exc}") from None
     try:
-        file.write(_MCAP_MAGIC)  # through to the disk now (the writer buffers its header)
-        file.flush()
-        file.seek(0)
-        return LogWriter(file, flush_interval_s=flush_interval_s), file
+        with file:
+            file.write(_MCAP_MAGIC)  # through to the disk now (the writer buffers its header)
+            file.flush()
+            file.seek(0)
+            return ProcessSink(file, flush_interval_s=flush_interval_s)
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            file.close()  # flushing the rest fails again
         if not existed and out.is_file():
             out.unlink()
         raise TwiplabError(f"{out}: cannot write the log: {exc.strerror or exc}") from None
@@ -84,14 +82,10 @@ def run(args: argparse.Namespace) -> int:
     with stop_signals() as signals:
         link, truth, _server = open_link(exp)  # a missing or busy port: one line, exit 2, nothing written
         try:
-            writer, file = _open_log(out, exp.log.flush_interval_s)
+            log = _open_log(out, exp.log.flush_interval_s)  # its process starts while we shake hands
         except TwiplabError:
             link.close()
             raise
-        # On a wall clock, chunk compression and file writes go to a thread, out of the loop's way; in
-        # lockstep no deadline is at stake and handing the interpreter lock back and forth only slows it.
-        lockstep = exp.transport.kind == "sim" and exp.device.sim.clock == "lockstep"
-        log: Any = writer if lockstep else ThreadedSink(writer)
         sinks: list[Any] = [log]
         log_error: str | None = None
         try:
@@ -99,11 +93,12 @@ def run(args: argparse.Namespace) -> int:
             sinks.extend(_live_sinks(exp, args, out))
             daemon = Daemon(exp, link, sinks, truth=truth, signals=signals)
             rt = exp.run.realtime
-            helpers = [log.native_id] if isinstance(log, ThreadedSink) and log.native_id else []
-            scheduling = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, helpers)  # each answer said
-            waits = short_waits(link, scheduling)
-            if waits is not None and scheduling.grants:  # (asked for no realtime: nothing to say)
-                scheduling.grants.append(waits)
+            scheduling = apply_realtime(rt.priority, rt.cpu, rt.lock_memory)  # each answer said
+            if scheduling.grants:  # (asked for no realtime: nothing to say)
+                waits = short_waits(link, scheduling)
+                if waits is not None:
+                    scheduling.grants.append(waits)
+                scheduling.grants.append(place_log_writer(log.pid, scheduling))
             for grant in scheduling.grants:
                 print(grant.line(), file=sys.stderr)
             if scheduling.grants:
@@ -123,14 +118,9 @@ def run(args: argparse.Namespace) -> int:
             for s in sinks[1:]:
                 s.close()
             try:
-                log.close()
-                file.flush()
+                log.close()  # the rest handed off, the writer's file finished, its error raised
             except OSError as exc:
                 log_error = exc.strerror or str(exc)
-            try:
-                file.close()
-            except OSError as exc:
-                log_error = log_error or exc.strerror or str(exc)
             link.close()
     if log_error is not None and outcome.reason != "log_write":
         outcome.reason, outcome.exit_code = "log_write", 1

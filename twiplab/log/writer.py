@@ -664,11 +664,16 @@ class LogWriter:
         epoch_ns: int | None = None,
         indexes: bool = True,
         foxglove: bool = True,
+        clock: str | None = None,
     ) -> None:
         """``indexes=False`` leaves out the message indexes and the data CRC (only to measure their cost);
-        ``foxglove=False`` the Foxglove channels (:mod:`twiplab.log.foxglove`)."""
+        ``foxglove=False`` the Foxglove channels (:mod:`twiplab.log.foxglove`). ``clock`` names where a
+        given ``epoch_ns`` came from in the ``twiplab.clock`` record: "wall" when it is the wall clock
+        read elsewhere (the writer process gets its parent's), else "fixed" when given, "wall" when not."""
         if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
             raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
+        if clock not in (None, "wall", "fixed"):
+            raise ValueError(f"clock must be 'wall' or 'fixed', not {clock!r}")
         if isinstance(path, str | Path):
             self.path: Path | None = Path(path)
             self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
@@ -709,7 +714,7 @@ class LogWriter:
             META_CLOCK,
             {
                 "log_time_epoch_ns": str(self.epoch_ns),
-                "clock": "wall" if epoch_ns is None else "fixed",
+                "clock": clock or ("wall" if epoch_ns is None else "fixed"),
                 "meaning": "MCAP log_time = log_time_epoch_ns + experiment time (ns); t_s: experiment time",
             },
         )

@@ -1,0 +1,408 @@
+"""A sink whose MCAP writer runs in a process of its own: the control loop only hands rows off.
+
+:class:`ProcessSink` takes the calls every sink takes (:class:`~twiplab.log.sink.Sink`). ``write``
+appends the row to a list; every ``ship_interval_s`` of log time (and whenever the daemon calls
+:meth:`~ProcessSink.wake`, right after a Command went out) the list goes to the writer process as one
+pickle through a pipe. The process (``python -m twiplab.log.process``) makes the same
+:class:`~twiplab.log.writer.LogWriter` calls in the same order, so the file is byte for byte the one a
+``LogWriter`` in the loop's process writes with the same epoch. Encoding, compression and file writes —
+about a third of a lockstep tick in the loop's process — run on another core, outside the loop's
+interpreter lock.
+
+The hand-off never blocks the loop: the pipe is made large (``F_SETPIPE_SZ``), its end is non-blocking,
+and what does not fit waits in a queue in this process (a writer that falls behind costs memory, not
+the loop's time). Rows reach the writer at least every ``ship_interval_s`` (at most ``flush_interval_s /
+5``, 0.1 s) of log time, and the writer closes chunks as ``LogWriter`` does, so a SIGKILL of both
+processes loses at most ``ship_interval_s + flush_interval_s`` of log; a SIGKILL of this process loses
+only the rows not shipped: the writer sees the end of the pipe and finishes a complete file of all it
+received.
+
+The file is opened here, before the run (an existing file, a missing directory, a full disk: the
+caller's error, nothing started); the writer gets its descriptor. It runs in a session of its own, so
+the terminal's Ctrl-C reaches only this process, which disarms and then closes the sink; a catchable
+signal sent to the writer itself (SIGTERM, SIGINT, SIGHUP) makes it finish the file with what it has and
+exit. A write that fails in the writer (a full disk) is sent back (errno and text) and raised here as
+``OSError`` by the next ``write`` that ships, ``metadata``, ``wake`` or ``close``, as a writer in this
+process would raise it; a writer that ended without a report is an ``OSError`` naming its PID and exit
+status. ``close`` hands off the rest, ends the pipe and waits for the writer, at most
+``close_timeout_s`` without progress (then it stops the writer, SIGKILL by its PID, and raises).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import math
+import os
+import pickle
+import select
+import signal
+import site
+import struct
+import subprocess
+import sys
+import time
+import traceback
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO, Any
+
+from numpy.typing import NDArray
+
+from twiplab.log.schema import RecordSpec
+
+_FRAME = struct.Struct("<I")  # each batch: its length, then one pickle of its list of calls
+# a call other than write(): its kind first (a write is (topic, t_ns, values, sequence), a str first)
+_SPEC, _COLUMNS, _METADATA = 0, 1, 2
+PIPE_BYTES = 1 << 20  # asked of F_SETPIPE_SZ (the kernel's limit for a user: /proc/sys/fs/pipe-max-size)
+MAX_BATCH_CALLS = 8192  # a batch ships when it holds this many calls, whatever their log times
+_F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
+_STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+class ProcessSink:
+    """The MCAP log of ``path`` (a path, or an open file whose descriptor the writer takes; the caller
+    may close its own copy at once), written by a process of its own with ``LogWriter``'s options."""
+
+    def __init__(
+        self,
+        path: str | Path | IO[bytes],
+        *,
+        flush_interval_s: float = 0.5,
+        max_chunk_bytes: int = 1 << 20,
+        epoch_ns: int | None = None,
+        indexes: bool = True,
+        foxglove: bool = True,
+        close_timeout_s: float = 30.0,
+    ) -> None:
+        if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
+            raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
+        if not (math.isfinite(close_timeout_s) and close_timeout_s > 0):
+            raise ValueError(f"close_timeout_s must be > 0, not {close_timeout_s!r}")
+        # the wall clock now, as a LogWriter opened here would read it (and say so: clock "wall")
+        clock = "wall" if epoch_ns is None else None
+        self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
+        if not 0 <= self.epoch_ns < 1 << 62:
+            raise ValueError(f"epoch_ns out of range: {epoch_ns}")
+        self.close_timeout_s = close_timeout_s
+        self.ship_interval_s = min(0.1, flush_interval_s / 5)
+        self._ship_ns = int(self.ship_interval_s * 1e9)
+        own: IO[bytes] | None = None
+        file: IO[bytes]
+        if isinstance(path, str | Path):
+            own = file = open(path, "wb")  # noqa: SIM115 - this process's copy, closed below
+            self.path: Path | None = Path(path)
+        else:
+            file = path
+            file.flush()
+            self.path = None
+        options: dict[str, Any] = {
+            "flush_interval_s": flush_interval_s,
+            "max_chunk_bytes": max_chunk_bytes,
+            "epoch_ns": self.epoch_ns,
+            "clock": clock,
+            "indexes": indexes,
+            "foxglove": foxglove,
+        }
+        rows_r, rows_w = os.pipe()
+        status_r, status_w = os.pipe()
+        try:
+            with contextlib.suppress(OSError):  # (refused: the default size, the queue here takes more)
+                fcntl.fcntl(rows_w, _F_SETPIPE_SZ, PIPE_BYTES)
+            os.set_blocking(rows_w, False)
+            options["fds"] = [rows_r, status_w, file.fileno()]
+            self._process = subprocess.Popen(
+                [sys.executable, "-P", "-m", "twiplab.log.process", json.dumps(options)],
+                pass_fds=(rows_r, status_w, file.fileno()),
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,  # the terminal's Ctrl-C is for the loop, which closes this sink
+                env=_same_twiplab(),
+            )
+        except BaseException:
+            for fd in (rows_r, rows_w, status_r, status_w):
+                os.close(fd)
+            if own is not None:
+                own.close()
+            raise
+        os.close(rows_r)
+        os.close(status_w)
+        if own is not None:
+            own.close()
+        self.pid = self._process.pid
+        self._rows_fd = rows_w
+        self._status_fd = status_r
+        self._calls: list[tuple[Any, ...]] = []
+        self._topics: dict[str, RecordSpec] = {}  # the specs the writer has been given, by topic
+        self._due_ns = -(1 << 63)  # the first row ships at once (the writer starts with it)
+        self._backlog: deque[memoryview] = deque()  # batches (and parts) the pipe has not taken yet
+        self.error: OSError | None = None
+        self.closed = False
+
+    # -- the calls of a sink -----------------------------------------------------------------------------
+
+    def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
+        """One record. Its values go as a plain tuple (the writer reads them in order only; a namedtuple's
+        class would cost microseconds of pickling per row, a list could change before its batch ships)."""
+        topic = spec.topic
+        if topic not in self._topics:
+            self._new_topic(spec)
+        if values.__class__ is not tuple:
+            values = tuple(values)
+        calls = self._calls
+        calls.append((topic, t_ns, values, sequence))
+        if t_ns >= self._due_ns or len(calls) >= MAX_BATCH_CALLS:
+            self._due_ns = t_ns + self._ship_ns
+            self._ship()
+
+    def write_columns(
+        self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
+    ) -> None:
+        if spec.topic not in self._topics:
+            self._new_topic(spec)
+        self._calls.append((_COLUMNS, spec.topic, t_ns, columns))
+        self._ship()
+
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        """A metadata record, shipped at once (the writer puts it on the file at once)."""
+        self._calls.append((_METADATA, name, dict(values)))
+        self._ship()
+
+    def wake(self) -> None:
+        """Ship what is held now (the loop has nothing to do for a while)."""
+        self._ship()
+
+    def close(self) -> None:
+        """Hand off the rest, end the pipe and wait for the writer to finish the file; raise its error."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            try:
+                if self.error is None:
+                    self._ship()
+                    self._drain_within(self.close_timeout_s)
+            except OSError:
+                pass  # (kept in self.error, raised below)
+            finally:
+                os.close(self._rows_fd)  # the end of the writer's input: it finishes the file
+            try:
+                self._process.wait(self.close_timeout_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(OSError):
+                    self._stop_writer(f"did not finish the log within {self.close_timeout_s:g} s")
+            if self.error is None:
+                report = self._report()
+                if self._process.returncode != 0 or report.get("ok") is not True:
+                    self.error = self._error_of(report)
+        finally:
+            os.close(self._status_fd)
+        self._raise_if_failed()
+
+    # -- hand-off ------------------------------------------------------------------------------------------
+
+    def _new_topic(self, spec: RecordSpec) -> None:
+        self._topics[spec.topic] = spec
+        self._calls.append((_SPEC, spec))
+
+    def _ship(self) -> None:
+        self._raise_if_failed()
+        calls = self._calls
+        if calls:
+            try:
+                data = pickle.dumps(calls, protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception as exc:  # (a value no writer could take: the run stops as for a full disk)
+                self.error = OSError(errno.EINVAL, f"a record the log writer cannot be given: {exc}")
+                self._raise_if_failed()
+            calls.clear()
+            self._backlog.append(memoryview(_FRAME.pack(len(data)) + data))
+        if self._backlog:
+            self._drain()
+
+    def _drain(self) -> bool:
+        """Put on the pipe what it takes now, never waiting; whether anything went."""
+        backlog, fd = self._backlog, self._rows_fd
+        moved = False
+        while backlog:
+            head = backlog[0]
+            try:
+                n = os.write(fd, head)
+            except BlockingIOError:
+                return moved
+            except BrokenPipeError:  # the writer has ended
+                self._writer_ended()
+            moved = True
+            if n == len(head):
+                backlog.popleft()
+            else:
+                backlog[0] = head[n:]
+        return moved
+
+    def _drain_within(self, timeout_s: float) -> None:
+        """Put the whole backlog on the pipe, waiting at most ``timeout_s`` for the writer to take any."""
+        deadline = time.monotonic() + timeout_s
+        while self._backlog:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([], [self._rows_fd], [], left)[1]:
+                self._stop_writer(f"took nothing of the rows left to write for {timeout_s:g} s")
+            if self._drain():
+                deadline = time.monotonic() + timeout_s
+
+    # -- the writer's end ------------------------------------------------------------------------------------
+
+    def _writer_ended(self) -> None:
+        """The pipe is broken: the writer has exited (its report says why)."""
+        try:
+            self._process.wait(self.close_timeout_s)
+        except subprocess.TimeoutExpired:  # (it closed its input and hangs)
+            self._stop_writer("closed its input but did not exit")
+        self.error = self._error_of(self._report())
+        self._raise_if_failed()
+
+    def _stop_writer(self, why: str) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, signal.SIGKILL)  # ours, by its PID
+        self._process.wait()
+        self.error = OSError(
+            errno.ETIMEDOUT,
+            f"the log writer process (pid {self.pid}) {why}: stopped it (SIGKILL); the log is incomplete",
+        )
+        self._backlog.clear()
+        self._raise_if_failed()
+
+    def _report(self) -> dict[str, Any]:
+        """The writer's last word (it has exited: its end of the status pipe is closed)."""
+        chunks: list[bytes] = []
+        deadline = time.monotonic() + 1.0  # (bounded even if another process holds its end)
+        while time.monotonic() < deadline:
+            if not select.select([self._status_fd], [], [], deadline - time.monotonic())[0]:
+                break
+            chunk = os.read(self._status_fd, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+        try:
+            report = json.loads(b"".join(chunks) or b"{}")
+        except ValueError:
+            report = {}
+        return report if isinstance(report, dict) else {}
+
+    def _error_of(self, report: dict[str, Any]) -> OSError:
+        who = f"the log writer process (pid {self.pid})"
+        code = self._process.returncode
+        if isinstance(report.get("errno"), int):
+            return OSError(report["errno"], str(report.get("strerror") or "write failed"))
+        if report.get("error"):
+            return OSError(errno.EIO, f"{who} failed: {report['error']}")
+        if report.get("signal"):
+            return OSError(
+                errno.EIO, f"{who} was stopped by {report['signal']}: the log ends with the rows it had"
+            )
+        if code is not None and code < 0:
+            return OSError(errno.EIO, f"{who} was killed by {signal.Signals(-code).name}")
+        return OSError(errno.EIO, f"{who} exited with status {code} without a report")
+
+    def _raise_if_failed(self) -> None:
+        error = self.error
+        if error is not None:
+            self._calls.clear()
+            raise OSError(error.errno, error.strerror)  # a fresh one: the caller's traceback
+
+
+def _same_twiplab() -> dict[str, str]:
+    """The environment of the writer process: this process's, with this twiplab first on its path when
+    it is not the installed one (a source tree named by PYTHONPATH, or the current directory, which
+    ``-P`` leaves out of the writer's path)."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])
+    if root not in {str(Path(p).resolve()) for p in [*site.getsitepackages(), site.getusersitepackages()]}:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    return env
+
+
+# -- the writer process ------------------------------------------------------------------------------------
+
+
+def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
+    """Make the calls the pipe brings until its end (None) or a stop signal (its number)."""
+    specs: dict[str, RecordSpec] = {}
+    write, write_columns, metadata = writer.write, writer.write_columns, writer.metadata
+    buf = bytearray()
+    while True:
+        ready = select.select([rows_fd, signal_fd], [], [])[0]
+        if signal_fd in ready:
+            return os.read(signal_fd, 64)[0]
+        data = os.read(rows_fd, PIPE_BYTES)
+        if not data:
+            return None  # (an incomplete batch at the end: the parent died writing it)
+        buf += data
+        pos = 0
+        while len(buf) - pos >= _FRAME.size:
+            (n,) = _FRAME.unpack_from(buf, pos)
+            end = pos + _FRAME.size + n
+            if end > len(buf):
+                break
+            calls = pickle.loads(bytes(buf[pos + _FRAME.size : end]))
+            pos = end
+            for call in calls:
+                kind = call[0]
+                if kind.__class__ is str:
+                    write(specs[kind], call[1], call[2], call[3])
+                elif kind == _SPEC:
+                    specs[call[1].topic] = call[1]
+                elif kind == _COLUMNS:
+                    write_columns(specs[call[1]], call[2], call[3])
+                else:
+                    metadata(call[1], call[2])
+        del buf[:pos]
+
+
+def _writer_main(options: dict[str, Any]) -> int:
+    rows_fd, status_fd, file_fd = options["fds"]
+    # A stop signal is noted on a pipe (so no call is cut in half) and ends the loop between batches.
+    signal_r, signal_w = os.pipe()
+    os.set_blocking(signal_w, False)
+    signal.set_wakeup_fd(signal_w)
+    for signum in _STOP_SIGNALS:
+        signal.signal(signum, lambda *_: None)
+    report: dict[str, Any] = {"ok": True}
+    code = 0
+    writer = file = None
+    try:
+        from twiplab.log.writer import LogWriter
+
+        file = os.fdopen(file_fd, "wb")
+        writer = LogWriter(
+            file,
+            flush_interval_s=options["flush_interval_s"],
+            max_chunk_bytes=options["max_chunk_bytes"],
+            epoch_ns=options["epoch_ns"],
+            clock=options["clock"],
+            indexes=options["indexes"],
+            foxglove=options["foxglove"],
+        )
+        stopped = _serve(writer, rows_fd, signal_r)
+        if stopped is not None:
+            report, code = {"signal": signal.Signals(stopped).name}, 128 + stopped
+        writer.close()
+        file.close()
+    except OSError as exc:
+        report, code = {"errno": exc.errno, "strerror": exc.strerror or str(exc)}, 1
+    except Exception as exc:  # a fault of ours: said to the parent, which stops the run
+        traceback.print_exc()
+        report, code = {"error": f"{type(exc).__name__}: {exc}"}, 1
+    if code == 1:
+        with contextlib.suppress(Exception):  # the rows before the failure, if the file takes them
+            if writer is not None:
+                writer.close()
+            if file is not None:
+                file.close()
+    with contextlib.suppress(OSError):  # (the parent may be gone)
+        os.write(status_fd, json.dumps(report).encode())
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(_writer_main(json.loads(sys.argv[1])))
