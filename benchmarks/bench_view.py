@@ -242,8 +242,7 @@ def bench_daemon(workdir: Path, seconds: float, repeats: int = 2) -> None:
     from twiplab.control.factory import make_controller
     from twiplab.daemon import Daemon
     from twiplab.link import SerialLink
-    from twiplab.log.threaded import ThreadedSink
-    from twiplab.log.writer import LogWriter
+    from twiplab.log.process import ProcessSink
     from twiplab.transport import SerialTransport
     from twiplab.view.live import make_live_sink
 
@@ -266,7 +265,7 @@ def bench_daemon(workdir: Path, seconds: float, repeats: int = 2) -> None:
                 )
                 make_controller(exp)  # the design (and its imports) before the link opens, as `twiplab run`
                 out = workdir / f"daemon_{mode}{rate}_{k}.mcap"
-                log = ThreadedSink(LogWriter(out))
+                log = ProcessSink(out)
                 sinks = [log]
                 live = make_live_sink(exp.view, out, mode=mode, experiment=exp)
                 if live is not None:

@@ -468,37 +468,3 @@ def test_device_that_never_answers_the_handshake(tmp_path):
     dec = p.StreamDecoder()
     msgs = [d.message for d in dec.feed(sent)]
     assert msgs and all(not (isinstance(m, p.Command) and m.mode == p.Mode.ARMED) for m in msgs)
-
-
-def test_a_threaded_log_is_drained_during_the_run_not_only_at_close(tmp_path):
-    """The daemon wakes a ThreadedSink right after its Commands, so the writer's thread works in the loop's
-    idle time while the run goes on (its own timer, an hour here, never fires)."""
-    from twiplab.log.threaded import ThreadedSink
-
-    class Inner:
-        def __init__(self) -> None:
-            self.arrived = threading.Event()
-            self.rows = 0
-
-        def write(self, spec, t_ns, values, sequence=0) -> None:
-            self.rows += 1
-            self.arrived.set()
-
-        def metadata(self, name, values) -> None:
-            pass
-
-        def close(self) -> None:
-            pass
-
-    exp = load_experiment(SIL, ["run.duration_s=0.2"])
-    link, truth, _server = open_link(exp)
-    inner = Inner()
-    sink = ThreadedSink(inner, interval_s=3600.0)
-    try:
-        outcome = Daemon(exp, link, [sink], truth=truth, out=io.StringIO()).run()
-        assert outcome.reason == "end"
-        assert inner.arrived.wait(30.0)  # drained before close
-    finally:
-        sink.close()
-        link.close()
-    assert inner.rows > 200 * 9  # and close drained the rest: every tick's rows

@@ -114,13 +114,18 @@ class ProcessSink:
                 fcntl.fcntl(rows_w, _F_SETPIPE_SZ, PIPE_BYTES)
             os.set_blocking(rows_w, False)
             options["fds"] = [rows_r, status_w, file.fileno()]
-            self._process = subprocess.Popen(
-                [sys.executable, "-P", "-m", "twiplab.log.process", json.dumps(options)],
-                pass_fds=(rows_r, status_w, file.fileno()),
-                stdin=subprocess.DEVNULL,
-                start_new_session=True,  # the terminal's Ctrl-C is for the loop, which closes this sink
-                env=_same_twiplab(),
-            )
+            # Stop signals are blocked in the writer until its handlers are in place (it inherits the mask).
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+            try:
+                self._process = subprocess.Popen(
+                    [sys.executable, "-P", "-m", "twiplab.log.process", json.dumps(options)],
+                    pass_fds=(rows_r, status_w, file.fileno()),
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,  # the terminal's Ctrl-C is for the loop, which closes this sink
+                    env=_same_twiplab(),
+                )
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         except BaseException:
             for fd in (rows_r, rows_w, status_r, status_w):
                 os.close(fd)
@@ -138,8 +143,14 @@ class ProcessSink:
         self._topics: dict[str, RecordSpec] = {}  # the specs the writer has been given, by topic
         self._due_ns = -(1 << 63)  # the first row ships at once (the writer starts with it)
         self._backlog: deque[memoryview] = deque()  # batches (and parts) the pipe has not taken yet
+        self.batches = 0  # batches handed off so far
         self.error: OSError | None = None
         self.closed = False
+
+    @property
+    def backlog_bytes(self) -> int:
+        """Bytes handed off that the pipe has not taken yet (the writer is behind by at least the pipe)."""
+        return sum(len(part) for part in self._backlog)
 
     # -- the calls of a sink -----------------------------------------------------------------------------
 
@@ -171,8 +182,11 @@ class ProcessSink:
         self._ship()
 
     def wake(self) -> None:
-        """Ship what is held now (the loop has nothing to do for a while)."""
-        self._ship()
+        """Ship what is held now (the loop has nothing to do for a while). Never raises: a failure found
+        here is raised by the next ``write`` (whatever its time), ``metadata`` or ``close``."""
+        if self.error is None:
+            with contextlib.suppress(OSError):
+                self._ship()
 
     def close(self) -> None:
         """Hand off the rest, end the pipe and wait for the writer to finish the file; raise its error."""
@@ -214,9 +228,9 @@ class ProcessSink:
             try:
                 data = pickle.dumps(calls, protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:  # (a value no writer could take: the run stops as for a full disk)
-                self.error = OSError(errno.EINVAL, f"a record the log writer cannot be given: {exc}")
-                self._raise_if_failed()
+                self._fail(OSError(errno.EINVAL, f"a record the log writer cannot be given: {exc}"))
             calls.clear()
+            self.batches += 1
             self._backlog.append(memoryview(_FRAME.pack(len(data)) + data))
         if self._backlog:
             self._drain()
@@ -258,17 +272,23 @@ class ProcessSink:
             self._process.wait(self.close_timeout_s)
         except subprocess.TimeoutExpired:  # (it closed its input and hangs)
             self._stop_writer("closed its input but did not exit")
-        self.error = self._error_of(self._report())
-        self._raise_if_failed()
+        self._fail(self._error_of(self._report()))
 
     def _stop_writer(self, why: str) -> None:
         with contextlib.suppress(ProcessLookupError):
             os.kill(self.pid, signal.SIGKILL)  # ours, by its PID
         self._process.wait()
-        self.error = OSError(
-            errno.ETIMEDOUT,
-            f"the log writer process (pid {self.pid}) {why}: stopped it (SIGKILL); the log is incomplete",
+        self._fail(
+            OSError(
+                errno.ETIMEDOUT,
+                f"the log writer process (pid {self.pid}) {why}: stopped it (SIGKILL); the log is incomplete",
+            )
         )
+
+    def _fail(self, error: OSError) -> None:
+        """The writer cannot take more: every call from now on raises ``error`` (the next ``write`` too,
+        whatever its time); nothing more is held."""
+        self.error = error
         self._backlog.clear()
         self._raise_if_failed()
 
@@ -308,6 +328,7 @@ class ProcessSink:
         error = self.error
         if error is not None:
             self._calls.clear()
+            self._due_ns = -(1 << 63)  # the next write raises too, whatever its time
             raise OSError(error.errno, error.strerror)  # a fresh one: the caller's traceback
 
 
@@ -326,17 +347,25 @@ def _same_twiplab() -> dict[str, str]:
 
 
 def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
-    """Make the calls the pipe brings until its end (None) or a stop signal (its number)."""
+    """Make the calls the pipe brings until its end (None) or a stop signal (its number; the calls the
+    pipe holds when it comes are made first)."""
     specs: dict[str, RecordSpec] = {}
     write, write_columns, metadata = writer.write, writer.write_columns, writer.metadata
     buf = bytearray()
-    while True:
+    stopped: int | None = None
+    while stopped is None:
         ready = select.select([rows_fd, signal_fd], [], [])[0]
-        if signal_fd in ready:
-            return os.read(signal_fd, 64)[0]
-        data = os.read(rows_fd, PIPE_BYTES)
-        if not data:
-            return None  # (an incomplete batch at the end: the parent died writing it)
+        if signal_fd in ready:  # what the pipe holds already is written, then the file finished
+            stopped = os.read(signal_fd, 64)[0]
+            os.set_blocking(rows_fd, False)
+            data = bytearray()
+            with contextlib.suppress(BlockingIOError):
+                while len(data) < 4 * PIPE_BYTES and (part := os.read(rows_fd, PIPE_BYTES)):
+                    data += part
+        else:
+            data = bytearray(os.read(rows_fd, PIPE_BYTES))
+            if not data:
+                return None  # (an incomplete batch at the end: the parent died writing it)
         buf += data
         pos = 0
         while len(buf) - pos >= _FRAME.size:
@@ -357,6 +386,7 @@ def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
                 else:
                     metadata(call[1], call[2])
         del buf[:pos]
+    return stopped
 
 
 def _writer_main(options: dict[str, Any]) -> int:
@@ -367,6 +397,7 @@ def _writer_main(options: dict[str, Any]) -> int:
     signal.set_wakeup_fd(signal_w)
     for signum in _STOP_SIGNALS:
         signal.signal(signum, lambda *_: None)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # (blocked by the parent until now)
     report: dict[str, Any] = {"ok": True}
     code = 0
     writer = file = None

@@ -1,7 +1,8 @@
 """Where records go: the one interface every producer writes to and every consumer implements.
 
-The MCAP :class:`~twiplab.log.writer.LogWriter`, the live Rerun view, and the background
-:class:`~twiplab.log.threaded.ThreadedSink` take the same calls with the same records; the daemon, the
+The MCAP :class:`~twiplab.log.writer.LogWriter`, the live Rerun view, and the
+:class:`~twiplab.log.process.ProcessSink` (the MCAP writer in a process of its own) take the same calls
+with the same records; the daemon, the
 simulator's log writer and replay write to a sequence of them without knowing which they are.
 """
 
