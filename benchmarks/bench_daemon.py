@@ -1,14 +1,18 @@
 """Speed of ``twiplab run``: host latency and CPU against ``simdevice`` on a pty, and the lockstep speed.
 
-1. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack + MCAP, in-process) — the real-time
-   factor (target >= 20×), and the CPU time per tick. Then the controller alone: ``ControlPipeline.step``
-   on that log's Telemetry, µs per sample (the floor of ``replay --mode controller``; target <= 6 µs).
+1. Lockstep: experiments/paper_sil.yaml (5 s at 1 kHz, full stack + MCAP, in-process board) with the log
+   ``twiplab run`` writes (this tree's: the writer process, ``twiplab.log.process``; an older tree's: its
+   own) — the real-time factor by wall clock (target >= 20×), the loop's CPU per tick and the writer
+   process's. Peers in the same run, alternated: the same run with an in-process ``LogWriter``, and with a
+   null sink (the loop without a log). Then the controller alone: ``ControlPipeline.step`` on that log's
+   Telemetry, µs per sample (the floor of ``replay --mode controller``; target <= 6 µs).
 2. Realtime: ``twiplab simdevice experiments/paper_sil.yaml --pty --clock realtime`` in another process at
    1 kHz; the daemon (in this process, MCAP logging on) runs for ``--seconds`` (default 60) with the
    ``run.realtime`` settings of a lab PC (``--rt-priority 80 --rt-cpu 1``, mlockall; each granted or
    refused, printed). Prints the host's latency from a Telemetry frame's last byte read to its Command
    written (p50 / p99 / p99.9 / max), the ticks missed (Telemetry samples lost, and samples whose Command
-   took longer than one period), and the daemon's CPU as a share of one core (target <= 15 %).
+   took longer than one period), and the daemon's CPU as a share of one core: the loop's process and,
+   separately, the log writer's process (target: both together <= 15 %).
    ``--view save`` repeats it with the live Rerun view on. Peers in the same run, each under the same
    scheduling:
 
@@ -45,7 +49,6 @@ import numpy as np
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon
 from twiplab.link import SerialLink
-from twiplab.log.threaded import ThreadedSink
 from twiplab.log.writer import LogWriter
 from twiplab.protocol import Command, Mode, encode_frame
 from twiplab.realtime import RealtimeState
@@ -57,9 +60,58 @@ try:
     from twiplab.session import short_waits
 except ImportError:  # a tree before it
     short_waits = None  # type: ignore[assignment]
+try:  # this tree: the MCAP writer of twiplab run in a process of its own
+    from twiplab.log.process import ProcessSink
+    from twiplab.session import place_log_writer
+except ImportError:  # a tree before it: a writer thread in real time, the writer itself in lockstep
+    ProcessSink = None  # type: ignore[assignment,misc]
+    place_log_writer = None  # type: ignore[assignment]
+try:
+    from twiplab.log.threaded import ThreadedSink
+except ImportError:  # (this tree: replaced by the writer process)
+    ThreadedSink = None  # type: ignore[assignment,misc]
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "experiments" / "paper_sil.yaml"
+
+
+def run_log(path: Path, lockstep: bool) -> Any:
+    """The MCAP sink `twiplab run` of this tree writes its log with."""
+    if ProcessSink is not None:
+        return ProcessSink(path)
+    writer = LogWriter(path)
+    return writer if lockstep or ThreadedSink is None else ThreadedSink(writer)
+
+
+class NullSink:
+    """The peer without a log: takes every call, does nothing."""
+
+    def write(self, spec: Any, t_ns: int, values: Any, sequence: int = 0) -> None:
+        pass
+
+    def write_columns(self, spec: Any, t_ns: Any, columns: Any) -> None:
+        pass
+
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def writer_process_cpu_s(log: Any) -> float:
+    """CPU time the log's writer process has used so far (/proc/PID/stat, 10 ms steps); nan if none."""
+    pid = getattr(log, "pid", None)
+    if pid is None:
+        return math.nan
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) * _TICK_S  # utime + stime
 
 
 BOARD_CPUS: set[int] | None = None  # where the simulated board runs (None: it inherits this process's)
@@ -109,7 +161,7 @@ def realtime(
         link = SerialLink(SerialTransport(path, exp.transport.serial.baudrate))
         out = workdir / f"rt_{view}.mcap"
         sinks: list[Any] = []
-        log = ThreadedSink(LogWriter(out))
+        log = run_log(out, lockstep=False)
         sinks.append(log)
         if view != "off":
             from twiplab.view.live import make_live_sink
@@ -122,12 +174,15 @@ def realtime(
         writer_clock = _thread_clock(log)
         wall0, cpu0, main0 = time.perf_counter(), time.process_time(), time.thread_time()
         writer0 = time.clock_gettime(writer_clock) if writer_clock is not None else math.nan
-        writer_id: int | None = getattr(log, "native_id", None)  # (an older tree's sink has none)
+        process0 = writer_process_cpu_s(log)
+        writer_id: int | None = getattr(log, "native_id", None)  # (an older tree's thread)
         scheduling = schedule([writer_id] if writer_id else [])
         if short_waits is not None:  # as twiplab run does (an older tree: one select per wait)
             waits = short_waits(link, scheduling)
             if waits is not None:
                 print(waits.line())
+        if place_log_writer is not None and ProcessSink is not None and isinstance(log, ProcessSink):
+            print(place_log_writer(log.pid, scheduling).line())
         try:
             outcome = daemon.run()
         finally:
@@ -135,6 +190,7 @@ def realtime(
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         main_cpu = time.thread_time() - main0
         writer_cpu = time.clock_gettime(writer_clock) - writer0 if writer_clock is not None else math.nan
+        process_cpu = writer_process_cpu_s(log) - process0
         for s in sinks[1:]:
             s.close()
         log.close()
@@ -156,22 +212,33 @@ def realtime(
         f"max {lat.max():.0f} µs over {lat.size} ticks"
     )
     print(f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period")
-    print(
-        f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s, "
-        f"{cpu / lat.size * 1e6:.0f} µs per tick): the loop's thread {100 * main_cpu / wall:.1f} %, "
-        f"the log writer's thread {100 * writer_cpu / wall:.1f} %; load average {_load()}"
-    )
+    if math.isnan(process_cpu):  # an older tree: the writer is a thread of this process
+        print(
+            f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s, "
+            f"{cpu / lat.size * 1e6:.0f} µs per tick): the loop's thread {100 * main_cpu / wall:.1f} %, "
+            f"the log writer's thread {100 * writer_cpu / wall:.1f} %; load average {_load()}"
+        )
+        total = cpu
+    else:
+        total = cpu + process_cpu
+        print(
+            f"  daemon CPU: {100 * total / wall:.1f} % of one core ({total:.2f} s CPU in {wall:.2f} s, "
+            f"{total / lat.size * 1e6:.0f} µs per tick): the loop's process {100 * cpu / wall:.1f} % "
+            f"({cpu / lat.size * 1e6:.0f} µs per tick; its loop thread {100 * main_cpu / wall:.1f} %), "
+            f"the log writer's process {100 * process_cpu / wall:.1f} % "
+            f"({process_cpu / lat.size * 1e6:.0f} µs per tick); load average {_load()}"
+        )
     floor_met = np.percentile(lat, 99) <= 1000 and daemon.missing_samples == 0 and late == 0
     print(
         f"  floor p99 <= 1000 µs and no tick missed: "
         f"{'met' if floor_met else 'MISSED'}; "
         f"aim p99 <= 200 µs: {'met' if np.percentile(lat, 99) <= 200 else 'not met'}; "
-        f"CPU <= 15 %: {'met' if cpu / wall <= 0.15 else 'MISSED'}"
+        f"CPU (both processes) <= 15 %: {'met' if total / wall <= 0.15 else 'MISSED'}"
     )
-    return cpu / wall, lat
+    return total / wall, lat
 
 
-def _thread_clock(sink: ThreadedSink) -> int | None:
+def _thread_clock(sink: Any) -> int | None:
     """The CPU clock of a ThreadedSink's thread (POSIX), to split the daemon's CPU between the threads."""
     thread = getattr(sink, "_thread", None)
     try:
@@ -269,26 +336,49 @@ def machine_jitter(seconds: float) -> None:
 
 
 def lockstep(workdir: Path, repeat: int) -> None:
+    """paper_sil in lockstep with twiplab run's log, and its two peers, alternated ``repeat`` times; the
+    best of each. ``ls0.mcap`` is twiplab run's log (for the controller-alone row)."""
     exp = load_experiment(SIL)
-    best = best_cpu = math.inf
+    kinds: list[tuple[str, Callable[[Path], Any]]] = [
+        ("twiplab run's log" + (" (writer process)" if ProcessSink is not None else ""),
+         lambda path: run_log(path, lockstep=True)),
+        ("peer: in-process LogWriter", LogWriter),
+        ("peer: null sink (no log)", lambda path: NullSink()),
+    ]  # fmt: skip
+    best: dict[str, tuple[float, float, float, float]] = {}  # loop wall, loop CPU, writer CPU, to file
     ticks = 0
     for i in range(repeat):
-        link, truth, _ = open_link(exp)
-        with LogWriter(workdir / f"ls{i}.mcap") as log:
+        for k, (name, make) in enumerate(kinds):
+            link, truth, _ = open_link(exp)
+            log = make(workdir / f"ls{i}.mcap" if k == 0 else workdir / f"peer{k}_{i}.mcap")
             write_run_header(log, exp, link)  # as twiplab run does (the replay of the log needs it)
             d = Daemon(exp, link, [log], truth=truth, out=io.StringIO())
+            w0 = writer_process_cpu_s(log)
             t0, c0 = time.perf_counter(), time.process_time()
             d.run()
             dt, dc = time.perf_counter() - t0, time.process_time() - c0
-        best, best_cpu = min(best, dt), min(best_cpu, dc)
-        ticks = d.telemetry_count
-    factor = exp.run.duration_s / best
+            dw = writer_process_cpu_s(log) - w0
+            log.close()
+            done = time.perf_counter() - t0  # the file complete
+            link.close()
+            ticks = d.telemetry_count
+            if name not in best or dt < best[name][0]:
+                best[name] = (dt, dc, dw, done)
     print(
-        f"lockstep, in-process, paper_sil ({exp.run.duration_s:g} s at {exp.device.telemetry_rate_hz} Hz, "
-        f"full stack + MCAP): best {best:.3f} s -> {factor:.1f}× real time "
-        f"(target >= 20×: {'met' if factor >= 20 else 'NOT met'}); "
-        f"CPU {best_cpu:.3f} s = {best_cpu / ticks * 1e6:.0f} µs per tick"
+        f"lockstep, in-process board, paper_sil ({exp.run.duration_s:g} s at "
+        f"{exp.device.telemetry_rate_hz} Hz, full stack), best of {repeat}, alternated; "
+        f"load average {_load()}:"
     )
+    for name, (dt, dc, dw, done) in best.items():
+        factor = exp.run.duration_s / dt
+        writer = "" if math.isnan(dw) else f"; the writer process's CPU {dw / ticks * 1e6:.0f} µs per tick"
+        target = f" (target >= 20×: {'met' if factor >= 20 else 'NOT met'})" if name == kinds[0][0] else ""
+        print(
+            f"  {name}: loop {dt:.3f} s -> {factor:.1f}× real time{target}; the loop's CPU "
+            f"{dc / ticks * 1e6:.0f} µs per tick{writer}; the file complete after {done:.3f} s"
+        )
+    run_t, peer_t = best[kinds[0][0]][0], best[kinds[1][0]][0]
+    print(f"  loop with twiplab run's log / with the in-process LogWriter: {run_t / peer_t:.2f}")
 
 
 def controller_alone(log: Path, repeat: int) -> None:

@@ -133,8 +133,15 @@ def test_twiplab_run_says_what_was_granted_and_records_it(tmp_path) -> None:
     assert r.returncode == 0, r.stderr
     assert "realtime: SCHED_FIFO priority 10: granted" in r.stderr
     assert "realtime: mlockall (current and future pages): granted" in r.stderr
+    writer = "log writer process at normal priority, off the loop's CPU"
+    no_cpu = "the loop has no CPU of its own (run.realtime.cpu)"
+    assert f"realtime: {writer}: refused ({no_cpu})" in r.stderr
     meta = read_log(out, need_messages=False).metadata["twiplab.realtime"]
-    assert meta == {"SCHED_FIFO priority 10": "granted", "mlockall (current and future pages)": "granted"}
+    assert meta == {
+        "SCHED_FIFO priority 10": "granted",
+        "mlockall (current and future pages)": "granted",
+        writer: f"refused: {no_cpu}",
+    }
 
 
 def test_a_priority_out_of_range_is_refused_by_the_loader() -> None:

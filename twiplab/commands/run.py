@@ -112,7 +112,12 @@ def run(args: argparse.Namespace) -> int:
                 scheduling.restore()
             summary = json_safe(outcome.summary)
             for s in daemon.sinks:
-                s.metadata(META_SUMMARY, {"json": json.dumps(summary)})
+                try:
+                    s.metadata(META_SUMMARY, {"json": json.dumps(summary)})
+                except OSError as exc:  # (the log's writer failed after the loop's last record)
+                    if s is not log:
+                        raise
+                    log_error = exc.strerror or str(exc)
         finally:
             signals.quiet()  # the log is finalised whatever arrives now
             for s in sinks[1:]:
@@ -120,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 log.close()  # the rest handed off, the writer's file finished, its error raised
             except OSError as exc:
-                log_error = exc.strerror or str(exc)
+                log_error = log_error or exc.strerror or str(exc)
             link.close()
     if log_error is not None and outcome.reason != "log_write":
         outcome.reason, outcome.exit_code = "log_write", 1

@@ -61,6 +61,7 @@ PIPE_BYTES = 1 << 20  # asked of F_SETPIPE_SZ (the kernel's limit for a user: /p
 MAX_BATCH_CALLS = 8192  # a batch ships when it holds this many calls, whatever their log times
 _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
 _STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+_SIGPIPE = (signal.SIGPIPE,)
 
 
 class ProcessSink:
@@ -236,22 +237,33 @@ class ProcessSink:
             self._drain()
 
     def _drain(self) -> bool:
-        """Put on the pipe what it takes now, never waiting; whether anything went."""
+        """Put on the pipe what it takes now, never waiting; whether anything went. A write to the pipe of
+        a writer that has ended raises SIGPIPE, which the daemon catches as a stop signal: it is blocked
+        here, and the one such a write raised is taken back (the error is the writer's report)."""
         backlog, fd = self._backlog, self._rows_fd
-        moved = False
-        while backlog:
-            head = backlog[0]
-            try:
-                n = os.write(fd, head)
-            except BlockingIOError:
-                return moved
-            except BrokenPipeError:  # the writer has ended
-                self._writer_ended()
-            moved = True
-            if n == len(head):
-                backlog.popleft()
-            else:
-                backlog[0] = head[n:]
+        moved = broken = False
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGPIPE)
+        try:
+            while backlog:
+                head = backlog[0]
+                try:
+                    n = os.write(fd, head)
+                except BlockingIOError:
+                    break
+                except BrokenPipeError:  # the writer has ended
+                    broken = True
+                    break
+                moved = True
+                if n == len(head):
+                    backlog.popleft()
+                else:
+                    backlog[0] = head[n:]
+        finally:
+            if broken and signal.SIGPIPE not in mask:
+                signal.sigtimedwait(_SIGPIPE, 0)  # (None if SIGPIPE is ignored: then none was raised)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        if broken:
+            self._writer_ended()
         return moved
 
     def _drain_within(self, timeout_s: float) -> None:
