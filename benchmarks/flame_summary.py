@@ -1,6 +1,7 @@
 """A text summary of a py-spy profile of the lockstep loop: the top frames, by self and by total time.
 
-Record the loop (5 s of paper_sil at 1 kHz, in-process, MCAP on; ``--runs`` repeats it) and summarise:
+Record the loop (5 s of paper_sil at 1 kHz, in-process board, MCAP on, written as ``twiplab run`` writes
+it: by a process of its own, which py-spy does not sample; ``--runs`` repeats it) and summarise:
 
     py-spy record -r 1000 -f raw -o lockstep.txt -- python benchmarks/flame_summary.py --run --runs 5
     python benchmarks/flame_summary.py lockstep.txt [--top 25]
@@ -28,13 +29,19 @@ def run_loop(runs: int) -> None:
     from twiplab.log.writer import LogWriter
     from twiplab.session import open_link
 
+    try:  # as twiplab run logs: the writer in a process of its own (py-spy samples this process only)
+        from twiplab.log.process import ProcessSink as make_log
+    except ImportError:  # a tree before it: the writer in the loop's process
+        make_log = LogWriter  # type: ignore[assignment,misc]
+
     exp = load_experiment(ROOT / "experiments" / "paper_sil.yaml")
     with tempfile.TemporaryDirectory() as d:
         for i in range(runs):
             link, truth, _ = open_link(exp)
             t0 = time.perf_counter()
-            with LogWriter(Path(d) / f"ls{i}.mcap", epoch_ns=0) as log:
-                Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
+            log = make_log(Path(d) / f"ls{i}.mcap", epoch_ns=0)
+            Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
+            log.close()
             print(f"run {i}: {time.perf_counter() - t0:.3f} s")
 
 

@@ -308,9 +308,13 @@ def test_the_writer_runs_at_normal_priority_off_the_loops_cpu_and_says_so(tmp_pa
         sink.close()
 
 
-def test_signals_reach_twiplab_run_not_its_writer_and_the_log_is_complete(tmp_path):
-    """Ctrl-C goes to the terminal's process group: the daemon's; the writer has a session of its own."""
-    out = tmp_path / "ctrl_c.mcap"
+@pytest.mark.parametrize(
+    ("how", "signum"), [("group", signal.SIGINT), ("process", signal.SIGTERM), ("process", signal.SIGINT)]
+)
+def test_signals_reach_twiplab_run_not_its_writer_and_the_log_is_complete(tmp_path, how, signum):
+    """Ctrl-C goes to the terminal's process group: the daemon's (the writer has a session of its own);
+    SIGTERM or SIGINT to the daemon's PID. It disarms, then closes the log: complete, with its summary."""
+    out = tmp_path / "stopped.mcap"
     run = subprocess.Popen(
         [
             sys.executable, "-m", "twiplab", "run", str(SIL), "-o", str(out),
@@ -321,10 +325,14 @@ def test_signals_reach_twiplab_run_not_its_writer_and_the_log_is_complete(tmp_pa
     assert run.stderr is not None
     for _ in range(2):  # status lines: the loop is running
         assert run.stderr.readline()
-    os.killpg(run.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+    if how == "group":
+        os.killpg(run.pid, signum)  # what the terminal does on Ctrl-C
+    else:
+        os.kill(run.pid, signum)
     _, err = run.communicate(timeout=120)
-    assert run.returncode == 130, err
+    assert run.returncode == 128 + signum, err
     assert "Traceback" not in err and "cannot write the log" not in err
     log = read_log(out)
-    assert log.complete and log.summary is not None
+    assert log.complete and not log.damage and log.summary is not None
+    assert log.summary["stop_reason"] == ("interrupted" if signum == signal.SIGINT else "terminated")
     assert int(log.topic("/wire/command")["mode"][-1]) == protocol.Mode.DISARMED
