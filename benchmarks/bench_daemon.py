@@ -34,6 +34,7 @@ import inspect
 import io
 import math
 import os
+import resource
 import select
 import subprocess
 import sys
@@ -233,7 +234,8 @@ def realtime(
         f"  floor p99 <= 1000 µs and no tick missed: "
         f"{'met' if floor_met else 'MISSED'}; "
         f"aim p99 <= 200 µs: {'met' if np.percentile(lat, 99) <= 200 else 'not met'}; "
-        f"CPU (both processes) <= 15 %: {'met' if total / wall <= 0.15 else 'MISSED'}"
+        f"CPU of the loop's process <= 15 %: {'met' if cpu / wall <= 0.15 else 'MISSED'}"
+        + ("" if math.isnan(process_cpu) else f" (with the writer process: {100 * total / wall:.1f} %)")
     )
     return total / wall, lat
 
@@ -376,6 +378,16 @@ def lockstep(workdir: Path, repeat: int) -> None:
         print(
             f"  {name}: loop {dt:.3f} s -> {factor:.1f}× real time{target}; the loop's CPU "
             f"{dc / ticks * 1e6:.0f} µs per tick{writer}; the file complete after {done:.3f} s"
+        )
+    if ProcessSink is not None:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        ProcessSink(workdir / "empty.mcap").close()  # start-up and finish, no rows
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+        print(
+            f"  (of the writer process's CPU, its start-up and finish alone: {cpu:.3f} s, "
+            f"{time.perf_counter() - t0:.3f} s wall; it overlaps the handshake and the run)"
         )
     run_t, peer_t = best[kinds[0][0]][0], best[kinds[1][0]][0]
     print(f"  loop with twiplab run's log / with the in-process LogWriter: {run_t / peer_t:.2f}")

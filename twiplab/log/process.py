@@ -53,6 +53,7 @@ from typing import IO, Any
 from numpy.typing import NDArray
 
 from twiplab.log.schema import RecordSpec
+from twiplab.log.writer import check_epoch, check_flush_interval
 
 _FRAME = struct.Struct("<I")  # each batch: its length, then one pickle of its list of calls
 # a call other than write(): its kind first (a write is (topic, t_ns, values, sequence), a str first)
@@ -79,15 +80,12 @@ class ProcessSink:
         foxglove: bool = True,
         close_timeout_s: float = 30.0,
     ) -> None:
-        if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
-            raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
+        check_flush_interval(flush_interval_s)
         if not (math.isfinite(close_timeout_s) and close_timeout_s > 0):
             raise ValueError(f"close_timeout_s must be > 0, not {close_timeout_s!r}")
         # the wall clock now, as a LogWriter opened here would read it (and say so: clock "wall")
         clock = "wall" if epoch_ns is None else None
-        self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
-        if not 0 <= self.epoch_ns < 1 << 62:
-            raise ValueError(f"epoch_ns out of range: {epoch_ns}")
+        self.epoch_ns = check_epoch(time.time_ns() if epoch_ns is None else int(epoch_ns))
         self.close_timeout_s = close_timeout_s
         self.ship_interval_s = min(0.1, flush_interval_s / 5)
         self._ship_ns = int(self.ship_interval_s * 1e9)
@@ -166,7 +164,6 @@ class ProcessSink:
         calls = self._calls
         calls.append((topic, t_ns, values, sequence))
         if t_ns >= self._due_ns or len(calls) >= MAX_BATCH_CALLS:
-            self._due_ns = t_ns + self._ship_ns
             self._ship()
 
     def write_columns(
@@ -226,6 +223,9 @@ class ProcessSink:
         self._raise_if_failed()
         calls = self._calls
         if calls:
+            last = calls[-1]
+            if last[0].__class__ is str:  # a row: the next batch is due ship_interval_s after it
+                self._due_ns = last[1] + self._ship_ns
             try:
                 data = pickle.dumps(calls, protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:  # (a value no writer could take: the run stops as for a full disk)

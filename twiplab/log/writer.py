@@ -634,6 +634,20 @@ class _VariableChannel:
         return [block], times, rows
 
 
+def check_flush_interval(flush_interval_s: float) -> None:
+    """``flush_interval_s`` in its domain (> 0, ≤ 3600 s, finite), else ValueError."""
+    if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
+        raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
+
+
+def check_epoch(epoch_ns: int) -> int:
+    """``epoch_ns`` if it is a log time epoch (0 ≤ epoch < 2⁶²: log times stay in MCAP's u64), else
+    ValueError."""
+    if not 0 <= epoch_ns < 1 << 62:
+        raise ValueError(f"epoch_ns out of range: {epoch_ns}")
+    return epoch_ns
+
+
 MAX_PENDING_ROWS = 20000  # rows of one channel held before they are written, whatever their times
 # per topic: (the row's struct.pack, the bytearray it packs onto, its size when full, the channel); the
 # first two None when rows go to the channel's add
@@ -670,8 +684,7 @@ class LogWriter:
         ``foxglove=False`` the Foxglove channels (:mod:`twiplab.log.foxglove`). ``clock`` names where a
         given ``epoch_ns`` came from in the ``twiplab.clock`` record: "wall" when it is the wall clock
         read elsewhere (the writer process gets its parent's), else "fixed" when given, "wall" when not."""
-        if not (math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 3600):
-            raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
+        check_flush_interval(flush_interval_s)
         if clock not in (None, "wall", "fixed"):
             raise ValueError(f"clock must be 'wall' or 'fixed', not {clock!r}")
         if isinstance(path, str | Path):
@@ -697,9 +710,7 @@ class LogWriter:
         self._max_chunk_ns = int((flush_interval_s - block_s) * 1e9)
         self._max_chunk_bytes = max_chunk_bytes
         self._block_ns = int(block_s * 1e9)
-        self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
-        if not 0 <= self.epoch_ns < 1 << 62:
-            raise ValueError(f"epoch_ns out of range: {epoch_ns}")
+        self.epoch_ns = check_epoch(time.time_ns() if epoch_ns is None else int(epoch_ns))
         self._chunk_start_ns: int | None = None  # the first log time of the rows in open chunks
         self._channels: dict[str, tuple[int, RecordCodec]] = {}
         self._pending: dict[str, _FixedChannel | _VariableChannel] = {}
