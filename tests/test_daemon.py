@@ -11,11 +11,13 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.conftest import EXPERIMENTS, run_cli
 from twiplab import protocol as p
 from twiplab.config import load_experiment
-from twiplab.daemon import Daemon, HandshakeError
+from twiplab.daemon import Daemon, HandshakeError, percentiles
 from twiplab.device.server import can_server
 from twiplab.link import CanLink
 from twiplab.log import LogWriter, read_log
@@ -502,3 +504,17 @@ def test_a_threaded_log_is_drained_during_the_run_not_only_at_close(tmp_path):
         sink.close()
         link.close()
     assert inner.rows > 200 * 9  # and close drained the rest: every tick's rows
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 1e6, allow_nan=False), min_size=1, max_size=300),
+    st.lists(st.sampled_from([0.0, 1.0, 25.0, 50.0, 90.0, 99.0, 99.9, 100.0]), min_size=1, max_size=4),
+)
+def test_link_stats_percentiles_are_numpys(values, qs):
+    """/link/stats' latency p50/p99 come from a sorted list: the same numbers np.percentile gives."""
+    assert percentiles(values, qs) == np.percentile(values, qs).tolist()
+
+
+def test_link_stats_percentiles_of_no_latencies_are_nan():
+    assert all(np.isnan(percentiles([], (50, 99))))

@@ -196,8 +196,26 @@ def stop_signals() -> Iterator[StopSignals]:
         guard.restore()
 
 
-def _pct(values: list[float], q: float) -> float:
-    return float(np.percentile(values, q)) if values else math.nan
+def percentiles(values: Sequence[float], qs: Sequence[float]) -> list[float]:
+    """numpy's default ("linear") percentiles of ``values`` at each q in ``qs`` (0-100), NaN if empty.
+
+    The same arithmetic as ``np.percentile`` (virtual index (n − 1)·q, then its two-sided lerp), on one
+    ``sorted`` list: for the ~100 latencies of a /link/stats window numpy's set-up costs 30 times the sort.
+    """
+    if not values:
+        return [math.nan] * len(qs)
+    ordered = sorted(values)
+    last = len(ordered) - 1
+    out = []
+    for q in qs:
+        index = last * (q / 100)
+        below = min(math.floor(index), last)
+        above = min(below + 1, last)
+        gamma = index - below
+        a, b = ordered[below], ordered[above]
+        diff = b - a
+        out.append(b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma)
+    return out
 
 
 def _flag_names(flags: int) -> str:
@@ -739,7 +757,7 @@ class Daemon:
         if elapsed > 0 and self._window_ticks:
             self.loop_rate_hz = self._window_ticks / elapsed
         lat = self._window_latencies
-        p50, p99 = np.percentile(lat, (50, 99)).tolist() if lat else (math.nan, math.nan)  # (one sort)
+        p50, p99 = percentiles(lat, (50, 99))
         self._write(
             LINK_STATS,
             (
@@ -987,6 +1005,7 @@ class Daemon:
                 balanced_pitch_rad=a.balanced_pitch_rad,
             )
         lat = self.latencies_us
+        p50, p99 = percentiles(lat, (50, 99))
         stats = self.link.rx_stats()
         s.update(
             {
@@ -1001,8 +1020,8 @@ class Daemon:
                 "commands_sent": self.commands_sent,
                 "disarm_written": bool(self.disarm_written),
                 "rx_stats": stats,
-                "latency_p50_us": _pct(lat, 50),
-                "latency_p99_us": _pct(lat, 99),
+                "latency_p50_us": p50,
+                "latency_p99_us": p99,
                 "latency_max_us": max(lat) if lat else math.nan,
             }
         )
