@@ -79,7 +79,7 @@ SIL = ROOT / "experiments" / "paper_sil.yaml"
 def run_log(path: Path, lockstep: bool) -> Any:
     """The MCAP sink `twiplab run` of this tree writes its log with."""
     if ProcessSink is not None:
-        return ProcessSink(path)
+        return ProcessSink(path, background=lockstep)
     writer = LogWriter(path)
     return writer if lockstep or ThreadedSink is None else ThreadedSink(writer)
 

@@ -17,6 +17,7 @@ import collections
 import io
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,9 +31,13 @@ def run_loop(runs: int) -> None:
     from twiplab.session import open_link
 
     try:  # as twiplab run logs: the writer in a process of its own (py-spy samples this process only)
-        from twiplab.log.process import ProcessSink as make_log
+        from twiplab.log.process import ProcessSink
+
+        def make_log(path: Path, epoch_ns: int) -> Any:
+            return ProcessSink(path, epoch_ns=epoch_ns, background=True)
+
     except ImportError:  # a tree before it: the writer in the loop's process
-        make_log = LogWriter  # type: ignore[assignment,misc]
+        make_log = LogWriter  # type: ignore[assignment]
 
     exp = load_experiment(ROOT / "experiments" / "paper_sil.yaml")
     with tempfile.TemporaryDirectory() as d:

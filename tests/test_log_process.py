@@ -19,7 +19,7 @@ from tests.conftest import EXPERIMENTS
 from twiplab import protocol
 from twiplab.config import load_experiment
 from twiplab.daemon import WIRE_SPECS, Daemon
-from twiplab.log.process import PIPE_BYTES, ProcessSink
+from twiplab.log.process import BACKGROUND_NICE, PIPE_BYTES, ProcessSink
 from twiplab.log.reader import read_log
 from twiplab.log.records import EVENT, PLANT_STATE
 from twiplab.log.writer import LogWriter
@@ -285,6 +285,23 @@ def test_the_writer_does_not_get_the_terminals_ctrl_c(tmp_path):
         assert os.getsid(sink.pid) == sink.pid != os.getsid(0)  # a session (and process group) of its own
     finally:
         sink.close()
+
+
+def test_a_background_writer_yields_the_cpu_to_the_loop_a_default_one_runs_as_we_do(tmp_path):
+    """Lockstep's writer (background=True) is SCHED_BATCH at nice +10: on a busy machine its wake-ups do
+    not preempt the loop; the real-time one keeps the scheduling it was started with."""
+    background = ProcessSink(tmp_path / "background.mcap", background=True)
+    default = ProcessSink(tmp_path / "default.mcap")
+    try:
+        assert background.background
+        assert os.sched_getscheduler(background.pid) == os.SCHED_BATCH
+        assert os.getpriority(os.PRIO_PROCESS, background.pid) == BACKGROUND_NICE
+        assert not default.background
+        assert os.sched_getscheduler(default.pid) == os.sched_getscheduler(0)
+        assert os.getpriority(os.PRIO_PROCESS, default.pid) == os.getpriority(os.PRIO_PROCESS, 0)
+    finally:
+        background.close()
+        default.close()
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs a CPU besides the loop's")

@@ -49,7 +49,7 @@ def _live_sinks(exp: Experiment, args: argparse.Namespace, log_path: Path) -> li
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _open_log(out: Path, flush_interval_s: float) -> ProcessSink:
+def _open_log(out: Path, flush_interval_s: float, lockstep: bool) -> ProcessSink:
     """The log, written by a process of its own (:class:`~twiplab.log.process.ProcessSink`) to the file
     opened here. The file's first bytes go through to the disk at once, so a full disk (or ``-o
     /dev/full``) is one line, exit 2, before anything is armed; later, a chunk that cannot be written
@@ -64,7 +64,7 @@ def _open_log(out: Path, flush_interval_s: float) -> ProcessSink:
             file.write(_MCAP_MAGIC)  # through to the disk now (the writer buffers its header)
             file.flush()
             file.seek(0)
-            return ProcessSink(file, flush_interval_s=flush_interval_s)
+            return ProcessSink(file, flush_interval_s=flush_interval_s, background=lockstep)
     except OSError as exc:
         if not existed and out.is_file():
             out.unlink()
@@ -82,7 +82,10 @@ def run(args: argparse.Namespace) -> int:
     with stop_signals() as signals:
         link, truth, _server = open_link(exp)  # a missing or busy port: one line, exit 2, nothing written
         try:
-            log = _open_log(out, exp.log.flush_interval_s)  # its process starts while we shake hands
+            # its process starts while we shake hands; in lockstep a background one (no deadline is at
+            # stake, and the loop should not wait for it)
+            lockstep = exp.transport.kind == "sim" and exp.device.sim.clock == "lockstep"
+            log = _open_log(out, exp.log.flush_interval_s, lockstep)
         except TwiplabError:
             link.close()
             raise

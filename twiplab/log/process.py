@@ -63,11 +63,19 @@ MAX_BATCH_CALLS = 8192  # a batch ships when it holds this many calls, whatever 
 _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
 _STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 _SIGPIPE = (signal.SIGPIPE,)
+BACKGROUND_NICE = 10  # the writer's nice value with background=True
 
 
 class ProcessSink:
     """The MCAP log of ``path`` (a path, or an open file whose descriptor the writer takes; the caller
-    may close its own copy at once), written by a process of its own with ``LogWriter``'s options."""
+    may close its own copy at once), written by a process of its own with ``LogWriter``'s options.
+
+    ``background=True`` (``twiplab run`` in lockstep, where the loop runs as fast as it can and no
+    deadline is at stake) makes the writer a background process, SCHED_BATCH at nice +10: on a machine
+    with no free core its wake-ups do not preempt the loop, which it would otherwise slow by about a
+    third; its rows wait in the pipe and the queue here, and it catches up when the loop waits or
+    ends. (With a free core it changes nothing.) In real time the writer keeps normal priority (see
+    :func:`twiplab.session.place_log_writer`)."""
 
     def __init__(
         self,
@@ -79,6 +87,7 @@ class ProcessSink:
         indexes: bool = True,
         foxglove: bool = True,
         close_timeout_s: float = 30.0,
+        background: bool = False,
     ) -> None:
         check_flush_interval(flush_interval_s)
         if not (math.isfinite(close_timeout_s) and close_timeout_s > 0):
@@ -136,6 +145,7 @@ class ProcessSink:
         if own is not None:
             own.close()
         self.pid = self._process.pid
+        self.background = background and _to_background(self.pid)
         self._rows_fd = rows_w
         self._status_fd = status_r
         self._calls: list[tuple[Any, ...]] = []
@@ -342,6 +352,17 @@ class ProcessSink:
             self._calls.clear()
             self._due_ns = -(1 << 63)  # the next write raises too, whatever its time
             raise OSError(error.errno, error.strerror)  # a fresh one: the caller's traceback
+
+
+def _to_background(pid: int) -> bool:
+    """Make process ``pid`` a background one: SCHED_BATCH (a wake-up does not preempt the running task)
+    and nice +10 (a small share against busy processes); whether the kernel took both."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_BATCH, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, pid, BACKGROUND_NICE)
+    except (OSError, AttributeError):  # (not Linux, or the process has ended)
+        return False
+    return True
 
 
 def _same_twiplab() -> dict[str, str]:
