@@ -21,11 +21,13 @@ The file is opened here, before the run (an existing file, a missing directory, 
 caller's error, nothing started); the writer gets its descriptor. It runs in a session of its own, so
 the terminal's Ctrl-C reaches only this process, which disarms and then closes the sink; a catchable
 signal sent to the writer itself (SIGTERM, SIGINT, SIGHUP) makes it finish the file with what it has and
-exit. A write that fails in the writer (a full disk) is sent back (errno and text) and raised here as
-``OSError`` by the next ``write`` that ships, ``metadata``, ``wake`` or ``close``, as a writer in this
-process would raise it; a writer that ended without a report is an ``OSError`` naming its PID and exit
-status. ``close`` hands off the rest, ends the pipe and waits for the writer, at most
-``close_timeout_s`` without progress (then it stops the writer, SIGKILL by its PID, and raises).
+exit. A write that fails in the writer (a full disk) is sent back (errno and text), the writer exits,
+and the failure is raised here as ``OSError`` by the next ``write`` that ships (and every call after it:
+``write``, ``metadata``, ``close``), as a writer in this process would raise it; ``wake`` never raises
+(the daemon wakes its sinks outside its error handling; the next ``write`` raises). A writer that ended
+without a report is an ``OSError`` naming its PID and how it ended. ``close`` hands off the rest, ends
+the pipe and waits for the writer, at most ``close_timeout_s`` without progress (then it stops the
+writer, SIGKILL by its PID, and raises).
 """
 
 from __future__ import annotations
