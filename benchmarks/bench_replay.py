@@ -12,6 +12,9 @@ machine load affects both alike):
 * controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare;
   on a machine with an idle second core the controller runs in a second process beside the estimator,
   printed as "2 process(es)"; CPU times include that process's);
+* controller incl. read: ``replay_controller_log`` (what the CLI runs: the reading overlapped with the
+  estimator by two processes where the machine has an idle second core, "2 process(es)"); for a tree
+  without it, read + controller as two calls;
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
@@ -71,6 +74,12 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
     from twiplab import replay as r
     from twiplab.pipeline import ControlPipeline, DeviceClock
 
+    # the controller replay of the file as the CLI runs it, first (as the CLI: no recording in memory yet);
+    # trees before it: the read, then the replay (below)
+    if hasattr(r, "replay_controller_log"):
+        t_whole, whole = best(lambda: r.replay_controller_log(log), repeat, "controller_incl_read")
+        assert whole.exact, "the benchmark log must replay exactly"
+        whole_processes, whole_how = whole.processes, "replay_controller_log"
     # what the CLI's controller mode reads (trees before need_truth read the same for both modes)
     controller_only = "need_truth" in inspect.signature(r.load_recording).parameters
     kw = {"need_truth": False} if controller_only else {}
@@ -82,6 +91,10 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
     t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
     processes = getattr(res, "processes", 1)  # 2: its controller ran in a second process
+
+    if not hasattr(r, "replay_controller_log"):
+        t_whole, whole_processes, whole_how = t_read + t_ctl, processes, "read + controller"
+        CPU["controller_incl_read"] = CPU["read"] + CPU["controller"]
 
     def controller_alone() -> None:
         pipe, clock = ControlPipeline(rec.experiment, rec.info), DeviceClock()
@@ -104,6 +117,9 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
         "plant_anchored": t_anc,
         "cpu": CPU,
         "controller_processes": processes,
+        "controller_incl_read": t_whole,
+        "controller_incl_read_processes": whole_processes,
+        "controller_incl_read_how": whole_how,
     }
 
 
@@ -179,16 +195,18 @@ def main() -> int:
         row("read + re-decode (load_recording, plant)", ph["read_plant"])
         processes = ph.get("controller_processes", 1)
         row(f"controller (replay_controller, {processes} process(es))", ph["controller"])
-        row("controller incl. read", ph["controller"] + ph["read"], 100)
+        whole = ph["controller_incl_read"]
+        how = f"{ph['controller_incl_read_how']}, {ph['controller_incl_read_processes']} process(es)"
+        row(f"controller incl. read ({how})", whole, 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
-        ratio = (ph["controller"] + ph["read"]) / ph["controller_alone"]
+        ratio = whole / ph["controller_alone"]
         print(f"  controller incl. read / the controller alone: {ratio:.2f}")
         row("plant, free run (replay_plant)", ph["plant_free"])
         row("plant, re-anchored every 0.1 s", ph["plant_anchored"])
         row("plant incl. read", ph["plant_anchored"] + ph["read_plant"], 20)
         cpu = ph["cpu"]
         print(f"  CPU time of the same phases (best of {args.repeat}; less affected by a busy machine):")
-        row("  controller incl. read (CPU)", cpu["controller"] + cpu["read"], 100)
+        row("  controller incl. read (CPU)", cpu["controller_incl_read"], 100)
         row("  peer: the controller alone (CPU)", cpu["controller_alone"])
         row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read_plant"], 20)
         for mode, secs in cli[name].items():
@@ -202,7 +220,7 @@ def main() -> int:
             ("plant re-anchored", "plant_anchored"),
         ):
             print(f"before -> after, {what}: {b[key]:.3f} -> {a[key]:.3f} s ({b[key] / a[key]:.2f}x faster)")
-        ctl_a, ctl_b = a["controller"] + a["read"], b["controller"] + b["read"]
+        ctl_a, ctl_b = a["controller_incl_read"], b["controller_incl_read"]
         dur = a["duration_s"]
         print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
         for mode in ("controller", "plant"):
@@ -212,7 +230,7 @@ def main() -> int:
             before, after = cli_cpu["before"][mode], cli_cpu["after"][mode]
             print(f"before -> after, CPU of CLI --mode {mode}: {before:.3f} -> {after:.3f} s")
         ca, cb = a["cpu"], b["cpu"]
-        for what, keys in (("read", ("read",)), ("controller incl. read", ("controller", "read"))):
+        for what, keys in (("read", ("read",)), ("controller incl. read", ("controller_incl_read",))):
             before, after = sum(cb[k] for k in keys), sum(ca[k] for k in keys)
             print(
                 f"before -> after, CPU of {what}: {before:.3f} -> {after:.3f} s ({before / after:.2f}x less)"

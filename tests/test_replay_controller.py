@@ -126,6 +126,6 @@ def test_a_replay_stopped_midway_ends_its_second_process(monkeypatch):
             yield x
 
     with pytest.raises(KeyboardInterrupt):
-        controller_mode._control_apart(pipe, t.tolist(), stopped(), [])
+        controller_mode._control_apart(pipe, t, stopped(), [])
     with pytest.raises(ChildProcessError):
         os.waitpid(-1, os.WNOHANG)  # no child of this process is left

@@ -194,15 +194,15 @@ def _run(args: argparse.Namespace) -> int:
         else:
             _print_closed_loop(res)
         return 0
-    rec = r.load_recording(args.log, need_truth=args.mode == "plant")
     if args.mode == "controller":
-        res = r.replay_controller(rec, args.overrides)
+        res = r.replay_controller_log(args.log, args.overrides)
         if args.json:
             print(json.dumps(json_safe(res.to_json())))
         else:
             _print_controller(res)
-        _bad_input(rec)  # a damaged file: the replay of what it holds is printed, then exit 2
+        _bad_input(res.recording)  # a damaged file: the replay of what it holds is printed, then exit 2
         return 1 if args.expect_exact and not res.exact else 0
+    rec = r.load_recording(args.log)
     if args.overrides:
         raise TwiplabError("--set applies to --mode controller and closed-loop, not plant")
     res = r.replay_plant(rec, horizon_s=args.horizon, thresholds=_thresholds(args.threshold))

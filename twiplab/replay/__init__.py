@@ -34,7 +34,12 @@ from __future__ import annotations
 
 from twiplab.replay.closed_loop import ClosedLoopReplay, replay_closed_loop, rerun_experiment
 from twiplab.replay.compare import Difference, difference
-from twiplab.replay.controller import CONTROLLER_QUANTITIES, ControllerReplay, replay_controller
+from twiplab.replay.controller import (
+    CONTROLLER_QUANTITIES,
+    ControllerReplay,
+    replay_controller,
+    replay_controller_log,
+)
 from twiplab.replay.expectations import Expectations, ReplaySpec, check_expectations, load_spec, run_check
 from twiplab.replay.plant import DEFAULT_THRESHOLDS, PlantReplay, anchor_states, replay_plant
 from twiplab.replay.recording import (
@@ -69,6 +74,7 @@ __all__ = [
     "recording_facts",
     "replay_closed_loop",
     "replay_controller",
+    "replay_controller_log",
     "replay_plant",
     "rerun_experiment",
     "run_check",

@@ -4,15 +4,18 @@ recorded Commands (a log of the same version with the same settings differs by e
 from __future__ import annotations
 
 import os
-import threading
+import pickle
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import partial
 from itertools import chain, islice
-from typing import Any
+from pathlib import Path
+from typing import Any, BinaryIO
 
 import numpy as np
 
 from twiplab import protocol as p
+from twiplab.config import Experiment
 from twiplab.estimation import State
 from twiplab.pipeline import ControlPipeline, duty_bp_array
 from twiplab.replay.compare import Difference, difference
@@ -22,8 +25,13 @@ from twiplab.replay.recording import (
     Recording,
     experiment_of,
     gc_paused,
+    load_received,
+    load_recording,
+    read_sent,
     telemetry_seconds,
+    with_sent,
 )
+from twiplab.replay.second_process import SecondProcess, can_fork, read_block, write_block
 
 # the quantities controller mode compares (torque only where the log has it and a host controller ran)
 CONTROLLER_QUANTITIES = ("duty_left_bp", "duty_right_bp", "mode", *STATE_NAMES, "torque_Nm")
@@ -72,20 +80,59 @@ def replay_controller(
         return _replay_controller(rec, overrides, split)
 
 
+def replay_controller_log(
+    path: str | Path, overrides: list[str] | None = None, *, split: bool | None = None
+) -> ControllerReplay:
+    """:func:`replay_controller` of ``load_recording(path, need_truth=False)``: the same replay bit for bit,
+    and the same errors.
+
+    ``split`` (default: a log of :data:`SPLIT_BYTES` or more, on a machine with an idle second core): a
+    second process forked before the log is read reads what the host sent (the Commands and the rows to
+    compare with) and runs the controller, while this one reads what the device sent and estimates, so
+    the reading overlaps the estimator (:func:`_replay_apart`). Wherever that does not give the replay
+    (no second process, an error in either, a file that is not sound), the log is read and replayed as
+    :func:`replay_controller` does it, which raises any error as it would."""
+    path = Path(path)
+    with gc_paused():
+        if split is None:
+            split = _file_bytes(path) >= SPLIT_BYTES and can_fork()
+        if split and hasattr(os, "fork"):
+            res = _replay_apart(path, overrides)
+            if res is not None:
+                return res
+        return _replay_controller(load_recording(path, need_truth=False), overrides, None)
+
+
+def _mode(exp: Experiment) -> int:
+    """The mode of the Commands the daemon sends in a session of ``exp`` once armed."""
+    if not exp.run.arm:
+        return int(p.Mode.DISARMED)
+    return int(p.Mode.ONBOARD if exp.controller.type == "none" else p.Mode.ARMED)
+
+
 def _replay_controller(rec: Recording, overrides: list[str] | None, split: bool | None) -> ControllerReplay:
     exp = experiment_of(rec.log, rec.path, overrides) if overrides else rec.experiment
     assert rec.info is not None
     n = rec.samples
-    pipe = ControlPipeline(exp, rec.info)
-    mode = (
-        int(p.Mode.DISARMED)
-        if not exp.run.arm
-        else int(p.Mode.ONBOARD if exp.controller.type == "none" else p.Mode.ARMED)
-    )
     tel = rec.telemetry_array[:n]
     t = telemetry_seconds(tel)
-    x, u, duty, processes = _run_pipeline(pipe, t, tel, split)
-    modes = np.full(n, mode, dtype=np.int64)
+    x, u, duty, processes = _run_pipeline(ControlPipeline(exp, rec.info), t, tel, split)
+    return _compared(rec, exp, t, x, u, duty, processes)
+
+
+def _compared(
+    rec: Recording,
+    exp: Experiment,
+    t: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    duty: np.ndarray,
+    processes: int,
+) -> ControllerReplay:
+    """The replay of ``rec``'s first :attr:`Recording.samples` samples at times ``t``: the estimates ``x``
+    (n, 4), the applied torques ``u`` (n,) and the Commands' duties ``duty`` (n, 2), against the log."""
+    n = rec.samples
+    modes = np.full(n, _mode(exp), dtype=np.int64)
     # the daemon's upright check: DISARMED Commands for the first samples (logs before it had none)
     arm_after = int(rec.log.metadata.get("twiplab.device", {}).get("arm_after_samples", 0))
     duty[:arm_after] = 0
@@ -109,7 +156,17 @@ def _replay_controller(rec: Recording, overrides: list[str] | None, split: bool 
 
 # A session this long runs its controller in a second process beside the estimator (see _control_apart)
 SPLIT_SAMPLES = 20_000
+# A log file this big is replayed by two processes from its reading on (see _replay_apart): about 20,000
+# samples of a `twiplab run` log at 1 kHz (a device session's log holds about 630 bytes per sample).
+SPLIT_BYTES = 12_000_000
 _BLOCK = 4096  # estimates sent to the controller's process at a time
+
+
+def _file_bytes(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:  # (reading it says what is wrong)
+        return 0
 
 
 def _run_pipeline(
@@ -125,35 +182,24 @@ def _run_pipeline(
     half runs in a second process as the estimates come: the same code on the same numbers, so the results
     are the same bit for bit (:func:`_control_apart`)."""
     n = len(tel)
-    t_list = t.tolist()
     if split is None:
-        split = n >= SPLIT_SAMPLES and _can_split()
+        split = n >= SPLIT_SAMPLES and can_fork()
     split = split and hasattr(os, "fork")
     xs: list[State] = []
-    got = _control_apart(pipe, t_list, pipe.estimates(t, tel), xs) if split else None
+    got = _control_apart(pipe, t, pipe.estimates(t, tel), xs) if split else None
     processes = 1 if got is None else 2
     if got is None:  # in this process (also where the second one failed: it reproduces any error)
         if not xs:  # (else every estimate is made already)
             xs.extend(pipe.estimates(t, tel))
-        got = _control_here(pipe, t_list, xs)
+        got = _control_here(pipe, t.tolist(), xs)
     u_applied, duty_left, duty_right = got
     x = np.fromiter(chain.from_iterable(xs), dtype=float, count=4 * n).reshape(n, 4)
-    duty = np.column_stack([duty_bp_array(duty_left), duty_bp_array(duty_right)]).reshape(n, 2)
-    return x, np.asarray(u_applied, dtype=float).reshape(n), duty, processes
+    return x, np.asarray(u_applied, dtype=float).reshape(n), _duty_bp(duty_left, duty_right), processes
 
 
-def _can_split() -> bool:
-    """An idle second core to use (the 1-minute load average below the cores − 1: on a busy machine a
-    second process only waits), and no other thread (a fork copies only the calling thread)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on every platform
-        cores = os.cpu_count() or 1
-    try:
-        idle = os.getloadavg()[0] < cores - 1
-    except (AttributeError, OSError):
-        idle = False
-    return cores >= 2 and idle and threading.active_count() == 1 and hasattr(os, "fork")
+def _duty_bp(duty_left: np.ndarray, duty_right: np.ndarray) -> np.ndarray:
+    """The Commands' duty fields (n, 2) of the duties per wheel (−1..1)."""
+    return np.column_stack([duty_bp_array(duty_left), duty_bp_array(duty_right)]).reshape(len(duty_left), 2)
 
 
 def _control_here(pipe: ControlPipeline, t: list[float], xs: list[State]) -> tuple[np.ndarray, ...]:
@@ -170,93 +216,118 @@ def _control_here(pipe: ControlPipeline, t: list[float], xs: list[State]) -> tup
     return tuple(np.array(column, dtype=float) for column in (u_applied, duty_left, duty_right))
 
 
+def _estimates_block(t: np.ndarray, values: np.ndarray) -> bytes:
+    """A block of estimates for the controller's process: their times, then their values (float64: exact)."""
+    return t.tobytes() + values.tobytes()
+
+
+def _controlled(pipe: ControlPipeline, src: BinaryIO) -> tuple[np.ndarray, ...]:
+    """In the second process: :func:`_control_here` on every block of estimates until their end (EOFError
+    if the stream ends inside one, or without its end: the parent stopped)."""
+    outputs: list[tuple[np.ndarray, ...]] = []
+    while block := read_block(src):
+        values = np.frombuffer(block, dtype=float)
+        m = len(values) // 5
+        estimates = list(zip(*values[m:].reshape(m, 4).T.tolist(), strict=True))
+        outputs.append(_control_here(pipe, values[:m].tolist(), estimates))
+    if block is None:
+        raise EOFError("the estimates ended early")
+    return tuple(np.concatenate([o[i] for o in outputs]) if outputs else np.zeros(0) for i in range(3))
+
+
 def _control_apart(
-    pipe: ControlPipeline, t: list[float], estimates: Iterator[State], xs: list[State]
+    pipe: ControlPipeline, t: np.ndarray, estimates: Iterator[State], xs: list[State]
 ) -> tuple[np.ndarray, ...] | None:
     """The estimator here (every estimate appended to ``xs``), the controller in a forked copy of this
     process, fed blocks of estimates through a pipe (float64: exact); what :func:`_control_here` returns,
     or None if the second process could not give it (the caller then runs the controller here, so an
     error it raises is raised as it would be)."""
-    child_reads, parent_writes = os.pipe()
-    parent_reads, child_writes = os.pipe()
     try:
-        pid = os.fork()
+        second = SecondProcess(partial(_controller_process, pipe))
     except OSError:  # no second process to be had (a limit on processes, memory): none estimated yet
-        for fd in (child_reads, parent_writes, parent_reads, child_writes):
-            os.close(fd)
         return None
-    if pid == 0:  # the controller's process: never returns
-        status = 1
-        try:
-            os.close(parent_writes)
-            os.close(parent_reads)
-            _controller_process(pipe, t, child_reads, child_writes)
-            status = 0
-        finally:
-            os._exit(status)
-    os.close(child_reads)
-    os.close(child_writes)
-    apart = True
-    columns: list[bytes | None] = []
-    out, back = os.fdopen(parent_writes, "wb"), os.fdopen(parent_reads, "rb")
-    try:
-        try:
-            while block := list(islice(estimates, _BLOCK)):
-                xs.extend(block)
-                if apart:
-                    values = np.fromiter(chain.from_iterable(block), float, 4 * len(block))
-                    apart = _send(out, values.tobytes())
-            apart = apart and _send(out, b"")
-        finally:
-            try:
-                out.close()  # the end of the estimates (also if this process stops early)
-            except OSError:  # what a failed write left in the buffer: the second process is gone
-                apart = False
-        columns = [_read_block(back) for _ in range(3)] if apart else []
-    finally:
-        back.close()  # before the wait: a second process still writing gets EPIPE and ends
-        _, status = os.waitpid(pid, 0)
-    if not apart or status != 0 or any(c is None or len(c) != 8 * len(xs) for c in columns):
+    with second:
+        while block := list(islice(estimates, _BLOCK)):
+            done = len(xs)
+            xs.extend(block)
+            if second.ok:
+                values = np.fromiter(chain.from_iterable(block), float, 4 * len(block))
+                second.send(_estimates_block(t[done : len(xs)], values))
+        columns = [second.receive() for _ in range(3)] if second.end() else []
+    if not second.close() or any(c is None or len(c) != 8 * len(xs) for c in columns):
         return None
     return tuple(np.frombuffer(c or b"", dtype=float) for c in columns)
 
 
-def _controller_process(pipe: ControlPipeline, t: list[float], from_parent: int, to_parent: int) -> None:
+def _controller_process(pipe: ControlPipeline, src: BinaryIO, out: BinaryIO) -> None:
     """The second process of :func:`_control_apart`: blocks of estimates in, (u, duty left, duty right) of
     all of them out when the estimates end."""
-    with os.fdopen(from_parent, "rb") as src, os.fdopen(to_parent, "wb") as out:
-        done = 0
-        outputs: list[tuple[np.ndarray, ...]] = []
-        while block := _read_block(src):
-            x = np.frombuffer(block, dtype=float).reshape(-1, 4)
-            estimates = list(zip(*x.T.tolist(), strict=True))
-            outputs.append(_control_here(pipe, t[done : done + len(x)], estimates))
-            done += len(x)
-        for i in range(3):
-            column = np.concatenate([o[i] for o in outputs]) if outputs else np.zeros(0)
-            _write_block(out, column.tobytes())
+    for column in _controlled(pipe, src):
+        write_block(out, column.tobytes())
 
 
-def _send(out: Any, data: bytes) -> bool:
-    """Write a block to the second process; False if it is gone."""
+def _replay_apart(path: Path, overrides: list[str] | None) -> ControllerReplay | None:
+    """:func:`replay_controller_log` in two processes, or None where they do not give it.
+
+    This one reads what the device sent (:func:`~twiplab.replay.recording.load_received`), tells the
+    second process the handshake's DeviceInfo and estimates, sending it each block of estimates; the
+    second one, forked before the reading, reads the rest of the log meanwhile
+    (:func:`~twiplab.replay.recording.read_sent`), runs the controller on the estimates as they come and
+    answers with its part of the log and the controller's outputs, joined here into the recording
+    :func:`load_recording` gives (:func:`~twiplab.replay.recording.with_sent`). Every sample of the
+    Telemetry is estimated and controlled, then the first :attr:`Recording.samples` of them compared:
+    the same numbers as one process computes (estimator and controller are step by step, so what comes
+    after a sample does not change it; float64 through the pipes: exact)."""
     try:
-        _write_block(out, data)
+        second = SecondProcess(partial(_sent_part_process, path, overrides))
     except OSError:
-        return False
-    return True
-
-
-def _write_block(out: Any, data: bytes) -> None:
-    out.write(len(data).to_bytes(8, "little"))
-    out.write(data)
-    out.flush()
-
-
-def _read_block(src: Any) -> bytes | None:
-    """The next block (b"" marks the end), None if the stream ends inside one."""
-    head = src.read(8)
-    if len(head) < 8:
         return None
-    size = int.from_bytes(head, "little")
-    data = src.read(size)
-    return data if len(data) == size else None
+    with second:
+        try:
+            rec = load_received(path)
+            exp = experiment_of(rec.log, rec.path, overrides) if overrides else rec.experiment
+            assert rec.info is not None
+            pipe = ControlPipeline(exp, rec.info)
+            if not second.send(pickle.dumps(rec.info)):
+                return None
+            tel = rec.telemetry_array
+            t = telemetry_seconds(tel)
+            estimates = pipe.estimates(t, tel)
+            x_blocks: list[np.ndarray] = []
+            done = 0
+            while block := list(islice(estimates, _BLOCK)):
+                values = np.fromiter(chain.from_iterable(block), float, 4 * len(block))
+                x_blocks.append(values)
+                if not second.send(_estimates_block(t[done : done + len(block)], values)):
+                    return None
+                done += len(block)
+        except Exception:  # read and replayed in one process: there it is raised as it would be
+            return None
+        answer = [second.receive() for _ in range(4)] if second.end() else []
+    if not second.close() or any(a is None for a in answer):
+        return None
+    sent, commands = pickle.loads(answer[0] or b"")
+    whole = with_sent(rec, sent, commands)
+    columns = [np.frombuffer(a or b"", dtype=float) for a in answer[1:]]
+    if whole is None or any(len(c) != len(tel) for c in columns):
+        return None
+    n = whole.samples
+    x = np.concatenate(x_blocks).reshape(len(tel), 4)[:n] if x_blocks else np.zeros((0, 4))
+    u, duty_left, duty_right = (c[:n] for c in columns)
+    return _compared(whole, exp, t[:n], x, u, _duty_bp(duty_left, duty_right), 2)
+
+
+def _sent_part_process(path: Path, overrides: list[str] | None, src: BinaryIO, out: BinaryIO) -> None:
+    """The second process of :func:`_replay_apart`: reads its part of the log, then runs the controller
+    (with the DeviceInfo the parent sends first) on the blocks of estimates; answers with its part of the
+    log and the Commands sent (pickled), then (u, duty left, duty right) of every estimate."""
+    sent, commands = read_sent(path)
+    part = pickle.dumps((sent, commands), protocol=pickle.HIGHEST_PROTOCOL)  # while the estimates come
+    info = read_block(src)
+    if not info:
+        raise EOFError("the parent stopped")
+    exp = experiment_of(sent, path, overrides)
+    columns = _controlled(ControlPipeline(exp, pickle.loads(info)), src)
+    write_block(out, part)
+    for column in columns:
+        write_block(out, column.tobytes())

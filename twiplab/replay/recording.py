@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -23,15 +23,11 @@ from twiplab.protocol.bulk import as_messages, decode_stream_bulk, message_array
 STATE_NAMES = ("wheel_angle_rad", "wheel_rate_rad_s", "pitch_rad", "pitch_rate_rad_s")
 STATE_UNITS = ("rad", "rad/s", "rad", "rad/s")
 
-# what controller and plant replay read (the other topics of a session are not needed)
-_WIRE_TOPICS = (
-    "/link/rx",
-    "/link/tx",
-    "/twip/state",
-    "/twip/actuator",
-    "/twip/event",
-    "/wire/host_hello",
-)
+# what controller and plant replay read (the other topics of a session are not needed), in two parts:
+# what the device sent (the Telemetry: all the estimator needs), and the rest (what the host sent and did)
+RECEIVED_TOPICS = ("/link/rx", "/wire/host_hello")
+SENT_TOPICS = ("/link/tx", "/twip/state", "/twip/actuator", "/twip/event")
+_WIRE_TOPICS = (*RECEIVED_TOPICS, *SENT_TOPICS)
 _TRUTH_TOPIC = "/sim/truth"  # the simulated plant's true state: plant mode compares with it
 
 
@@ -210,54 +206,139 @@ def load_recording(path: str | Path, *, need_wire: bool = True, need_truth: bool
 
 
 def _load_recording(path: Path, need_wire: bool, need_truth: bool = True) -> Recording:
+    topics = (*_WIRE_TOPICS, *((_TRUTH_TOPIC,) if need_truth else ())) if need_wire else None
+    rec = _opened(path, topics)
+    if not need_wire:
+        return rec
+    _check_protocol(rec)
+    rx = rec.log.topics.get("/link/rx")
+    tx = rec.log.topics.get("/link/tx")
+    if rx is None or tx is None or not len(rx):
+        raise _no_frames(rec)
+    rec.link_kind = str(rx["transport"][0])
+    rx_data, tx_data = _link_bytes(rx, path), _link_bytes(tx, path)
+    _take_received(rec, rx_data)
+    commands = sent_commands(rec.link_kind, tx_data)
+    _check_handshake(rec)
+    _take_sent(rec, commands)
+    return rec
+
+
+def load_received(path: str | Path) -> Recording:
+    """The part of :func:`load_recording` (``need_truth=False``) that the estimator needs, read alone:
+    :data:`RECEIVED_TOPICS` (every frame the device sent, re-decoded: the Telemetry the daemon processed,
+    the handshake's answer), without the other topics and Commands (:func:`read_sent`, joined to it by
+    :func:`with_sent`). Raises :class:`ReplayError` as :func:`load_recording` does for what it reads."""
+    path = Path(path)
+    with gc_paused():
+        rec = _opened(path, RECEIVED_TOPICS)
+        _check_protocol(rec)
+        rx = rec.log.topics.get("/link/rx")
+        if rx is None or not len(rx):
+            raise _no_frames(rec)
+        rec.link_kind = str(rx["transport"][0])
+        _take_received(rec, _link_bytes(rx, path))
+        _check_handshake(rec)
+        return rec
+
+
+def read_sent(path: str | Path) -> tuple[Log, np.ndarray]:
+    """The other part: :data:`SENT_TOPICS` of the log (what the host sent, its state and actuator rows), and
+    the Commands in its ``/link/tx`` frames (decoded by the transport that topic names). Raises
+    :class:`ReplayError` if there are none."""
+    path = Path(path)
+    with gc_paused():
+        log = _opened(path, SENT_TOPICS).log
+        tx = log.topics.get("/link/tx")
+        if tx is None or not len(tx):
+            raise ReplayError(f"{path}: no raw frames in /link/tx")
+        return log, sent_commands(str(tx["transport"][0]), _link_bytes(tx, path))
+
+
+def with_sent(rec: Recording, sent: Log, commands: np.ndarray) -> Recording | None:
+    """The recording :func:`load_recording` (``need_truth=False``) gives, from its two parts read apart: a
+    recording of :func:`load_received`, and the log and Commands of :func:`read_sent` of the same file
+    (each part reads the whole file's structure: its metadata, chunk headers, the data section's CRC and
+    the summary, and checks them). None unless both read a sound file (complete, nothing damaged, nothing
+    undecodable) whose two links have the same transport: a file that is not is read whole
+    (:func:`load_recording`), so what is said about it stays the same."""
+    same_file = (sent.file_size, sent.metadata) == (rec.log.file_size, rec.log.metadata)
+    tx = sent.topics.get("/link/tx")
+    if not (same_file and _sound(rec.log) and _sound(sent)) or tx is None:
+        return None
+    if str(tx["transport"][0]) != rec.link_kind:
+        return None
+    whole = replace(rec, log=replace(rec.log, topics={**rec.log.topics, **sent.topics}))
+    _take_sent(whole, commands)
+    return whole
+
+
+def _sound(log: Log) -> bool:
+    return log.complete and log.problem is None and not log.damage and not log.undecodable
+
+
+def _opened(path: Path, topics: tuple[str, ...] | None) -> Recording:
+    """The recording's log (``topics`` of it; None: all, joined bytes not asked for), and its experiment."""
     if not path.exists():
         raise ReplayError(f"{path}: no such file")
     if path.is_dir():
         raise ReplayError(f"{path}: is a directory, expected an MCAP log")
-    topics = (*_WIRE_TOPICS, *((_TRUTH_TOPIC,) if need_truth else ())) if need_wire else None
-    log = read_log(path, topics, need_messages=False, joined=("data",) if need_wire else ())
+    log = read_log(path, topics, need_messages=False, joined=("data",) if topics is not None else ())
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
-    exp = experiment_of(log, path)
-    rec = Recording(path=path, log=log, experiment=exp, kind=kind)
-    if not need_wire:
-        return rec
-    recorded = _recorded_hash(log)
+    return Recording(path=path, log=log, experiment=experiment_of(log, path), kind=kind)
+
+
+def _check_protocol(rec: Recording) -> None:
+    recorded = _recorded_hash(rec.log)
     if recorded is not None and recorded != p.PROTOCOL_HASH:
         raise ReplayError(
-            f"{path}: recorded with protocol 0x{recorded:08x}, this twiplab speaks 0x{p.PROTOCOL_HASH:08x}: "
-            "its frames do not decode with this version (replay it with the twiplab that recorded it)"
+            f"{rec.path}: recorded with protocol 0x{recorded:08x}, this twiplab speaks "
+            f"0x{p.PROTOCOL_HASH:08x}: its frames do not decode with this version (replay it with the "
+            "twiplab that recorded it)"
         )
-    rx = log.topics.get("/link/rx")
-    tx = log.topics.get("/link/tx")
-    if rx is None or tx is None or not len(rx):
-        raise ReplayError(
-            f"{path}: no raw frames (/link/rx, /link/tx): a log of `twiplab {kind or '?'}`, "
-            "not of `twiplab run` (controller and plant replay need a device session)"
-        )
-    link_kind = str(rx["transport"][0])
-    rec.link_kind = link_kind
-    rx_data, tx_data = _link_bytes(rx, path), _link_bytes(tx, path)
-    if link_kind == "can":
-        received, rec.rx_stats = _decode(link_kind, rx_data.split())
-        sent, _ = _decode(link_kind, tx_data.split())
+
+
+def _no_frames(rec: Recording) -> ReplayError:
+    return ReplayError(
+        f"{rec.path}: no raw frames (/link/rx, /link/tx): a log of `twiplab {rec.kind or '?'}`, "
+        "not of `twiplab run` (controller and plant replay need a device session)"
+    )
+
+
+def _take_received(rec: Recording, rx_data: JoinedBytes) -> None:
+    """The session in the received frames: the Telemetry processed, the handshake's answer, events."""
+    if rec.link_kind == "can":
+        received, rec.rx_stats = _decode(rec.link_kind, rx_data.split())
         _take_session([it.message for it in received], rec)
-        commands = message_array("Command", [it.message for it in sent if isinstance(it.message, p.Command)])
     else:  # serial: the whole recorded stream at once, one numpy array per message
         rx_bulk = decode_stream_bulk(rx_data.data)
         rec.rx_stats = rx_bulk.stats.as_dict()
         _take_session_bulk(rx_bulk, rec)
-        commands = decode_stream_bulk(tx_data.data).fields.get("Command", message_array("Command"))
+
+
+def sent_commands(link_kind: str, tx_data: JoinedBytes) -> np.ndarray:
+    """The Commands in the frames the host sent (``/link/tx``), as a Command array."""
+    if link_kind == "can":
+        sent, _ = _decode(link_kind, tx_data.split())
+        return message_array("Command", [it.message for it in sent if isinstance(it.message, p.Command)])
+    return decode_stream_bulk(tx_data.data).fields.get("Command", message_array("Command"))
+
+
+def _check_handshake(rec: Recording) -> None:
     if rec.info is None:
         if rec.first_hash is not None and rec.first_hash != p.PROTOCOL_HASH:
             raise ReplayError(
-                f"{path}: the device answered with protocol 0x{rec.first_hash:08x}, this twiplab speaks "
+                f"{rec.path}: the device answered with protocol 0x{rec.first_hash:08x}, this twiplab speaks "
                 f"0x{p.PROTOCOL_HASH:08x}: the session never armed"
             )
-        raise ReplayError(f"{path}: no handshake answer (DeviceInfo with handshake MATCH) in /link/rx")
+        raise ReplayError(f"{rec.path}: no handshake answer (DeviceInfo with handshake MATCH) in /link/rx")
+
+
+def _take_sent(rec: Recording, commands: np.ndarray) -> None:
+    """The first Command (DISARMED, sent before the session) and the ones answering each Telemetry."""
     if len(commands):
         rec.start_command = as_messages(p.Command, commands[:1])[0]  # type: ignore[assignment]
         rec.command_array = commands[1:]
-    return rec
 
 
 def _link_bytes(td: TopicData, path: Path) -> JoinedBytes:
