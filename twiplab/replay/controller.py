@@ -31,7 +31,7 @@ from twiplab.replay.recording import (
     telemetry_seconds,
     with_sent,
 )
-from twiplab.replay.second_process import SecondProcess, can_fork, read_block, write_block
+from twiplab.replay.second_process import SecondProcess, can_fork, read_block, write_block, write_object
 
 # the quantities controller mode compares (torque only where the log has it and a host controller ran)
 CONTROLLER_QUANTITIES = ("duty_left_bp", "duty_right_bp", "mode", *STATE_NAMES, "torque_Nm")
@@ -253,13 +253,20 @@ def _control_apart(
             if second.ok:
                 values = np.fromiter(chain.from_iterable(block), float, 4 * len(block))
                 second.send(_estimates_block(t[done : len(xs)], values))
-        columns = [second.receive() for _ in range(3)] if second.end() else []
-    if not second.close() or any(c is None or len(c) != 8 * len(xs) for c in columns):
+        columns = _outputs(second, len(xs))
+    return columns if second.close() else None
+
+
+def _outputs(second: SecondProcess, n: int) -> tuple[np.ndarray, ...] | None:
+    """The end of the estimates, then the controller's outputs for them (:func:`_controlled`) from the
+    second process: (u, duty left, duty right), each of ``n`` values; None if it did not give them."""
+    columns = [second.receive() for _ in range(3)] if second.end() else []
+    if len(columns) != 3 or any(c is None or len(c) != 8 * n for c in columns):
         return None
     return tuple(np.frombuffer(c or b"", dtype=float) for c in columns)
 
 
-def _controller_process(pipe: ControlPipeline, src: BinaryIO, out: BinaryIO) -> None:
+def _controller_process(pipe: ControlPipeline, src: BinaryIO, out: BinaryIO, side: BinaryIO) -> None:
     """The second process of :func:`_control_apart`: blocks of estimates in, (u, duty left, duty right) of
     all of them out when the estimates end."""
     for column in _controlled(pipe, src):
@@ -273,11 +280,11 @@ def _replay_apart(path: Path, overrides: list[str] | None) -> ControllerReplay |
     second process the handshake's DeviceInfo and estimates, sending it each block of estimates; the
     second one, forked before the reading, reads the rest of the log meanwhile
     (:func:`~twiplab.replay.recording.read_sent`), runs the controller on the estimates as they come and
-    answers with its part of the log and the controller's outputs, joined here into the recording
-    :func:`load_recording` gives (:func:`~twiplab.replay.recording.with_sent`). Every sample of the
-    Telemetry is estimated and controlled, then the first :attr:`Recording.samples` of them compared:
-    the same numbers as one process computes (estimator and controller are step by step, so what comes
-    after a sample does not change it; float64 through the pipes: exact)."""
+    answers with its part of the log, the Commands sent and the controller's outputs, joined here into
+    the recording :func:`load_recording` gives (:func:`~twiplab.replay.recording.with_sent`). Every sample
+    of the Telemetry is estimated and controlled, then the first :attr:`Recording.samples` of them
+    compared: the same numbers as one process computes (estimator and controller go step by step, so what
+    comes after a sample does not change it; float64 through the pipes: exact)."""
     try:
         second = SecondProcess(partial(_sent_part_process, path, overrides))
     except OSError:
@@ -303,31 +310,32 @@ def _replay_apart(path: Path, overrides: list[str] | None) -> ControllerReplay |
                 done += len(block)
         except Exception:  # read and replayed in one process: there it is raised as it would be
             return None
-        answer = [second.receive() for _ in range(4)] if second.end() else []
-    if not second.close() or any(a is None for a in answer):
-        return None
-    sent, commands = pickle.loads(answer[0] or b"")
-    whole = with_sent(rec, sent, commands)
-    columns = [np.frombuffer(a or b"", dtype=float) for a in answer[1:]]
-    if whole is None or any(len(c) != len(tel) for c in columns):
-        return None
-    n = whole.samples
-    x = np.concatenate(x_blocks).reshape(len(tel), 4)[:n] if x_blocks else np.zeros((0, 4))
-    u, duty_left, duty_right = (c[:n] for c in columns)
-    return _compared(whole, exp, t[:n], x, u, _duty_bp(duty_left, duty_right), 2)
+        columns = _outputs(second, len(tel))
+        part = second.side_object() if columns is not None else None  # (written before the columns)
+        if columns is None or part is None:
+            return None
+        sent, commands = part[0]
+        whole = with_sent(rec, sent, commands)
+        if whole is None:
+            return None
+        n = whole.samples
+        x = np.concatenate(x_blocks).reshape(len(tel), 4)[:n] if x_blocks else np.zeros((0, 4))
+        u, duty_left, duty_right = (c[:n] for c in columns)
+        res = _compared(whole, exp, t[:n], x, u, _duty_bp(duty_left, duty_right), 2)
+    return res if second.close() else None  # (waited for while the comparison was made)
 
 
-def _sent_part_process(path: Path, overrides: list[str] | None, src: BinaryIO, out: BinaryIO) -> None:
-    """The second process of :func:`_replay_apart`: reads its part of the log, then runs the controller
-    (with the DeviceInfo the parent sends first) on the blocks of estimates; answers with its part of the
-    log and the Commands sent (pickled), then (u, duty left, duty right) of every estimate."""
+def _sent_part_process(
+    path: Path, overrides: list[str] | None, src: BinaryIO, out: BinaryIO, side: BinaryIO
+) -> None:
+    """The second process of :func:`_replay_apart`: reads its part of the log and writes it with the
+    Commands sent to its side file, then runs the controller (with the DeviceInfo the parent sends first)
+    on the blocks of estimates, and answers with (u, duty left, duty right) of every estimate."""
     sent, commands = read_sent(path)
-    part = pickle.dumps((sent, commands), protocol=pickle.HIGHEST_PROTOCOL)  # while the estimates come
+    write_object(side, (sent, commands))  # while the parent still reads and estimates
     info = read_block(src)
     if not info:
         raise EOFError("the parent stopped")
     exp = experiment_of(sent, path, overrides)
-    columns = _controlled(ControlPipeline(exp, pickle.loads(info)), src)
-    write_block(out, part)
-    for column in columns:
+    for column in _controlled(ControlPipeline(exp, pickle.loads(info)), src):
         write_block(out, column.tobytes())
