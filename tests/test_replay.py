@@ -212,6 +212,9 @@ def test_a_can_session_replays_exactly(tmp_path):
     rec = r.load_recording(out)
     assert rec.link_kind == "can" and rec.samples >= 490
     assert r.replay_controller(rec).exact
+    if hasattr(os, "fork"):  # in two processes from the reading on: the same
+        apart = r.replay_controller_log(out, split=True)
+        assert apart.processes == 2 and apart.to_json() == r.replay_controller(rec, split=False).to_json()
 
 
 def test_closed_loop_of_a_simulation_without_overrides_reproduces_it(tmp_path):
