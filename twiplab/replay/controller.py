@@ -159,7 +159,8 @@ SPLIT_SAMPLES = 20_000
 # A log file this big is replayed by two processes from its reading on (see _replay_apart): about 20,000
 # samples of a `twiplab run` log at 1 kHz (a device session's log holds about 630 bytes per sample).
 SPLIT_BYTES = 12_000_000
-_BLOCK = 4096  # estimates sent to the controller's process at a time
+_BLOCK = 4096  # estimates sent to the controller's process at a time (fewer towards the end: _blocks)
+_LAST_BLOCK = 64
 
 
 def _file_bytes(path: Path) -> int:
@@ -200,6 +201,15 @@ def _run_pipeline(
 def _duty_bp(duty_left: np.ndarray, duty_right: np.ndarray) -> np.ndarray:
     """The Commands' duty fields (n, 2) of the duties per wheel (−1..1)."""
     return np.column_stack([duty_bp_array(duty_left), duty_bp_array(duty_right)]).reshape(len(duty_left), 2)
+
+
+def _blocks(estimates: Iterator[State], n: int) -> Iterator[list[State]]:
+    """The ``n`` estimates in blocks for the controller's process: of :data:`_BLOCK`, then ever fewer
+    (a quarter of what is left), so that when the estimates end, little is left for it to control."""
+    left = n
+    while block := list(islice(estimates, min(_BLOCK, max(_LAST_BLOCK, left // 4)))):
+        yield block
+        left -= len(block)
 
 
 def _control_here(pipe: ControlPipeline, t: list[float], xs: list[State]) -> tuple[np.ndarray, ...]:
@@ -247,7 +257,7 @@ def _control_apart(
     except OSError:  # no second process to be had (a limit on processes, memory): none estimated yet
         return None
     with second:
-        while block := list(islice(estimates, _BLOCK)):
+        for block in _blocks(estimates, len(t)):
             done = len(xs)
             xs.extend(block)
             if second.ok:
@@ -302,7 +312,7 @@ def _replay_apart(path: Path, overrides: list[str] | None) -> ControllerReplay |
             estimates = pipe.estimates(t, tel)
             x_blocks: list[np.ndarray] = []
             done = 0
-            while block := list(islice(estimates, _BLOCK)):
+            for block in _blocks(estimates, len(tel)):
                 values = np.fromiter(chain.from_iterable(block), float, 4 * len(block))
                 x_blocks.append(values)
                 if not second.send(_estimates_block(t[done : done + len(block)], values)):
