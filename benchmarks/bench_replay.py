@@ -22,7 +22,7 @@ machine load affects both alike):
   install runs it: with its compiled bytecode cached (here in ``--workdir``, whatever
   ``PYTHONDONTWRITEBYTECODE`` says; one warm-up run first), best of ``--repeat``.
 
-    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR]
+    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR] [--split]
 """
 
 from __future__ import annotations
@@ -67,8 +67,9 @@ def best(fn: Callable[[], Any], repeat: int, phase: str = "") -> tuple[float, An
     return min(times), out
 
 
-def measure(log: Path, repeat: int) -> dict[str, Any]:
-    """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
+def measure(log: Path, repeat: int, split: bool | None = None) -> dict[str, Any]:
+    """The phases, in this process (whichever twiplab PYTHONPATH gives it); ``split``: the two-process
+    paths forced (True) or as the machine's load decides (None)."""
     import inspect
 
     from twiplab import replay as r
@@ -77,7 +78,8 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
     # the controller replay of the file as the CLI runs it, first (as the CLI: no recording in memory yet);
     # trees before it: the read, then the replay (below)
     if hasattr(r, "replay_controller_log"):
-        t_whole, whole = best(lambda: r.replay_controller_log(log), repeat, "controller_incl_read")
+        replay = r.replay_controller_log
+        t_whole, whole = best(lambda: replay(log, split=split), repeat, "controller_incl_read")
         assert whole.exact, "the benchmark log must replay exactly"
         whole_processes, whole_how = whole.processes, "replay_controller_log"
     # what the CLI's controller mode reads (trees before need_truth read the same for both modes)
@@ -88,7 +90,7 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
         t_read, rec_ctl)  # fmt: skip
     CPU.setdefault("read_plant", CPU["read"])
     n = rec.samples
-    t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
+    t_ctl, res = best(lambda: r.replay_controller(rec_ctl, split=split), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
     processes = getattr(res, "processes", 1)  # 2: its controller ran in a second process
 
@@ -129,10 +131,12 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--before", type=Path, help="another source tree to measure too (before/after)")
     ap.add_argument("--workdir", type=Path)
+    forced = "force the two-process paths in both trees (default: as the CLI, by the machine's load)"
+    ap.add_argument("--split", action="store_true", help=forced)
     ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # internal: one tree's phases as JSON
     args = ap.parse_args()
     if args.measure:
-        print(json.dumps(measure(args.measure, args.repeat)))
+        print(json.dumps(measure(args.measure, args.repeat, True if args.split else None)))
         return 0
     from twiplab import protocol as p
 
@@ -164,7 +168,8 @@ def main() -> int:
         return t.children_user + t.children_system
 
     for name, tree in reversed(trees.items()) if args.before else trees.items():
-        out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
+        split = ("--split",) if args.split else ()
+        out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat), *split)
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
             replay = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
@@ -178,6 +183,8 @@ def main() -> int:
             cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
     print(f"machine: {os.cpu_count()} cores, 1-minute load average {os.getloadavg()[0]:.2f} at the end")
+    if args.split:
+        print("--split: two processes forced in both trees (the CLI rows: as the machine's load decides)")
     for name, ph in phases.items():
         n, dur = ph["samples"], ph["duration_s"]
 
