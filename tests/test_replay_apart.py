@@ -276,3 +276,28 @@ def test_a_second_process_reports_how_it_ended():
     assert not failing.close()  # status 1
     with pytest.raises(ChildProcessError):
         os.waitpid(-1, os.WNOHANG)
+
+
+@pytest.mark.timeout(60)  # a send that waited for the second process would hang here
+def test_sending_never_waits_for_a_busy_second_process_and_loses_nothing():
+    """While the second process does something else (here: waits to be let go), every block is sent
+    at once, beyond what its pipe holds; it gets all of them, in order, when it reads."""
+    let_go, go = os.pipe()
+
+    def busy_then_reads(src, out, _side) -> None:
+        os.read(let_go, 1)
+        got = []
+        while block := second_process.read_block(src):
+            got.append(block)
+        second_process.write_block(out, pickle.dumps(got))
+
+    blocks = [bytes([k]) * 100_000 for k in range(40)]  # 4 MB: more than the pipe holds
+    with second_process.SecondProcess(busy_then_reads) as second:
+        assert all(second.send(b) for b in blocks)
+        os.write(go, b"!")
+        assert second.end()
+        answer = second.receive()
+    assert second.close()
+    os.close(let_go)
+    os.close(go)
+    assert answer is not None and pickle.loads(answer) == blocks

@@ -27,7 +27,8 @@ crash replays up to its last complete chunk.
 
 The package by role: :mod:`~twiplab.replay.recording` (reading a log), :mod:`~twiplab.replay.compare`
 (differences), one module per mode (:mod:`~twiplab.replay.controller`, :mod:`~twiplab.replay.plant`,
-:mod:`~twiplab.replay.closed_loop`) and :mod:`~twiplab.replay.expectations` (``replay/*.yaml``).
+:mod:`~twiplab.replay.closed_loop`), :mod:`~twiplab.replay.expectations` (``replay/*.yaml``) and
+:mod:`~twiplab.replay.second_process` (the forked second process that shares controller mode's work).
 """
 
 from __future__ import annotations

@@ -14,8 +14,10 @@ import contextlib
 import mmap
 import os
 import pickle
+import select
 import tempfile
 import threading
+from collections import deque
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any, BinaryIO
@@ -68,8 +70,8 @@ class SecondProcess:
     """A forked copy of this process running ``work(from_parent, to_parent, side)`` (binary files; ``side``
     for :func:`write_object`, read here by :meth:`side_object`) and exiting: status 0 if ``work`` returned,
     1 if it raised. Raises OSError if no process can be had (a limit on processes, memory). Use it as a
-    context manager: on leaving, its input ends, the pipes and file are closed and it is waited for (it
-    ends when its input ends or its output is closed: no process is left)."""
+    context manager: on leaving, the pipes and file are closed and it is waited for (it ends when its
+    input or its output is closed: no process is left)."""
 
     def __init__(self, work: Callable[[BinaryIO, BinaryIO, BinaryIO], None]) -> None:
         child_reads, parent_writes = os.pipe()
@@ -107,29 +109,54 @@ class SecondProcess:
         os.close(child_writes)
         self.pid = pid
         self.ok = True  # every block went through so far
-        self._out: BinaryIO | None = os.fdopen(parent_writes, "wb")
+        os.set_blocking(parent_writes, False)  # (see send)
+        self._out: int | None = parent_writes
+        self._pending: deque[memoryview] = deque()  # what the pipe did not take yet
         self._back = os.fdopen(parent_reads, "rb")
         self._status: int | None = None
 
     def send(self, data: bytes) -> bool:
-        """Write a block to the second process; False if it is gone (then nothing more is sent)."""
+        """Send a block to the second process; False if it is gone (then nothing more is sent). Never
+        waits for it: what its pipe does not take now goes with a later block, or at :meth:`end`."""
         if self.ok and self._out is not None:
-            try:
-                write_block(self._out, data)
-            except OSError:
-                self.ok = False
+            self._pending.extend((memoryview(len(data).to_bytes(8, "little")), memoryview(data)))
+            self._write(wait=False)
         return self.ok
 
-    def end(self) -> bool:
-        """End its input (an empty block, then the pipe closed); False if it is gone."""
-        self.send(b"")
-        if self._out is not None:
-            out, self._out = self._out, None
+    def _write(self, wait: bool) -> None:
+        """Write what is pending, as far as the pipe takes it (``wait``: all of it)."""
+        pending, fd = self._pending, self._out
+        assert fd is not None
+        while pending and self.ok:
             try:
-                out.close()
-            except OSError:  # what a failed write left in the buffer: the second process is gone
+                written = os.write(fd, pending[0])
+            except BlockingIOError:  # the pipe is full
+                if not wait:
+                    return
+                select.select([], [fd], [])
+                continue
+            except OSError:  # the second process is gone
                 self.ok = False
+                pending.clear()
+                return
+            if written == len(pending[0]):
+                pending.popleft()
+            else:
+                pending[0] = pending[0][written:]
+
+    def end(self) -> bool:
+        """End its input (an empty block, all of it written, then the pipe closed); False if it is gone."""
+        if self._out is not None:
+            self.send(b"")
+            self._write(wait=True)
+            self._close_input()
         return self.ok
+
+    def _close_input(self) -> None:
+        if self._out is not None:
+            fd, self._out = self._out, None
+            self._pending.clear()
+            os.close(fd)  # (a block cut short: the second process sees its input end inside it)
 
     def receive(self) -> bytes | None:
         """Its next block (b"": the end of its stream), None if it is gone."""
@@ -145,10 +172,11 @@ class SecondProcess:
         return got
 
     def close(self) -> bool:
-        """End its input, close its output, wait for it: whether it ended well (status 0) and every block
-        went through."""
+        """Close its input (unless :meth:`end` ended it: then it is not told that its input ended, it sees
+        it end: stopped midway) and its output, and wait for it: whether it ended well (status 0) and every
+        block went through."""
         if self._status is None:
-            self.end()
+            self._close_input()
             self._back.close()  # before the wait: a second process still writing gets EPIPE and ends
             os.close(self._side)
             _, self._status = os.waitpid(self.pid, 0)
