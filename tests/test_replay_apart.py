@@ -220,6 +220,9 @@ def test_the_split_is_chosen_for_a_big_log_on_an_idle_machine(device_log, monkey
     monkeypatch.setattr(second_process, "others_running", lambda: 0.0)
     monkeypatch.setattr(controller_mode, "SPLIT_BYTES", device_log.stat().st_size + 1)  # a smaller log
     assert r.replay_controller_log(device_log).processes == 1
+    monkeypatch.setattr(controller_mode, "SPLIT_BYTES", 0)
+    monkeypatch.setattr(controller_mode, "SPLIT_SAMPLES", 0)  # (the controller's own split too)
+    assert r.replay_controller_log(device_log, split=False).processes == 1  # asked for one process
 
 
 def test_others_running_counts_the_tasks_runnable_now_less_this_one(tmp_path, monkeypatch):

@@ -94,13 +94,13 @@ def replay_controller_log(
     :func:`replay_controller` does it, which raises any error as it would."""
     path = Path(path)
     with gc_paused():
-        if split is None:
-            split = _file_bytes(path) >= SPLIT_BYTES and can_fork()
-        if split and hasattr(os, "fork"):
+        apart = _file_bytes(path) >= SPLIT_BYTES and can_fork() if split is None else split
+        if apart and hasattr(os, "fork"):
             res = _replay_apart(path, overrides)
             if res is not None:
                 return res
-        return _replay_controller(load_recording(path, need_truth=False), overrides, None)
+        # (split=False: one process; else as replay_controller decides)
+        return _replay_controller(load_recording(path, need_truth=False), overrides, None if split else split)
 
 
 def _mode(exp: Experiment) -> int:
