@@ -14,7 +14,9 @@ machine load affects both alike):
   printed as "2 process(es)"; CPU times include that process's);
 * controller incl. read: ``replay_controller_log`` (what the CLI runs: the reading overlapped with the
   estimator by two processes where the machine has an idle second core, "2 process(es)"); for a tree
-  without it, read + controller as two calls;
+  without it, read + controller as two calls; with ``--before``, measured again in ``--rounds`` rounds
+  alternated between the trees (each a process per tree, best of ``--repeat``): the row is the best of
+  every measurement of it, the rounds are printed;
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
@@ -22,7 +24,8 @@ machine load affects both alike):
   install runs it: with its compiled bytecode cached (here in ``--workdir``, whatever
   ``PYTHONDONTWRITEBYTECODE`` says; one warm-up run first), best of ``--repeat``.
 
-    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR] [--split]
+    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR [--rounds 3]] [--workdir DIR]
+                                      [--split]
 """
 
 from __future__ import annotations
@@ -125,6 +128,21 @@ def measure(log: Path, repeat: int, split: bool | None = None) -> dict[str, Any]
     }
 
 
+def headline(log: Path, repeat: int, split: bool | None = None) -> dict[str, Any]:
+    """Only the controller replay of the file including its reading, as the CLI runs it (a tree without
+    ``replay_controller_log``: the read, then the replay), best of ``repeat`` in this process."""
+    from twiplab import replay as r
+
+    def whole() -> Any:
+        if hasattr(r, "replay_controller_log"):
+            return r.replay_controller_log(log, split=split)
+        return r.replay_controller(r.load_recording(log, need_truth=False), split=split)
+
+    seconds, res = best(whole, repeat, "controller_incl_read")
+    assert res.exact, "the benchmark log must replay exactly"
+    return {"seconds": seconds, "cpu": CPU["controller_incl_read"], "processes": getattr(res, "processes", 1)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -133,10 +151,16 @@ def main() -> int:
     ap.add_argument("--workdir", type=Path)
     forced = "force the two-process paths in both trees (default: as the CLI, by the machine's load)"
     ap.add_argument("--split", action="store_true", help=forced)
+    alternated = "with --before: rounds of 'controller incl. read' alternated between the trees"
+    ap.add_argument("--rounds", type=int, default=3, help=alternated)
     ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # internal: one tree's phases as JSON
+    ap.add_argument("--headline", type=Path, help=argparse.SUPPRESS)  # internal: that row only, as JSON
     args = ap.parse_args()
     if args.measure:
         print(json.dumps(measure(args.measure, args.repeat, True if args.split else None)))
+        return 0
+    if args.headline:
+        print(json.dumps(headline(args.headline, args.repeat, True if args.split else None)))
         return 0
     from twiplab import protocol as p
 
@@ -181,6 +205,21 @@ def main() -> int:
                 times.append(time.perf_counter() - t0)
                 cpus.append(child_cpu() - c0)
             cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
+    # the target's row again, in rounds alternated between the trees (the machine's speed drifts): the best
+    # of every measurement of it
+    rounds: dict[str, list[float]] = {name: [] for name in trees}
+    if args.before:
+        for _ in range(args.rounds):
+            for name, tree in reversed(trees.items()):
+                split = ("--split",) if args.split else ()
+                got = json.loads(run(tree, __file__, "--headline", str(log), "--repeat", str(args.repeat),
+                                     *split).stdout)  # fmt: skip
+                rounds[name].append(got["seconds"])
+                ph = phases[name]
+                if got["seconds"] < ph["controller_incl_read"]:
+                    ph["controller_incl_read"] = got["seconds"]
+                    ph["controller_incl_read_processes"] = got["processes"]
+                ph["cpu"]["controller_incl_read"] = min(ph["cpu"]["controller_incl_read"], got["cpu"])
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
     print(f"machine: {os.cpu_count()} cores, 1-minute load average {os.getloadavg()[0]:.2f} at the end")
     if args.split:
@@ -227,6 +266,9 @@ def main() -> int:
             ("plant re-anchored", "plant_anchored"),
         ):
             print(f"before -> after, {what}: {b[key]:.3f} -> {a[key]:.3f} s ({b[key] / a[key]:.2f}x faster)")
+        for name, values in rounds.items():
+            each = ", ".join(f"{v:.3f}" for v in values)
+            print(f"controller incl. read, rounds alternated ({name}, best of {args.repeat} each): {each} s")
         ctl_a, ctl_b = a["controller_incl_read"], b["controller_incl_read"]
         dur = a["duration_s"]
         print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
