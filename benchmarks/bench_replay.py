@@ -12,6 +12,11 @@ machine load affects both alike):
 * controller: ``replay_controller`` (estimator + controller + inverse motor model per sample, compare;
   on a machine with an idle second core the controller runs in a second process beside the estimator,
   printed as "2 process(es)"; CPU times include that process's);
+* controller incl. read: ``replay_controller_log`` (what the CLI runs: the reading overlapped with the
+  estimator by two processes where the machine has an idle second core, "2 process(es)"); for a tree
+  without it, read + controller as two calls; with ``--before``, measured again in ``--rounds`` rounds
+  alternated between the trees (each a process per tree, best of ``--repeat``): the row is the best of
+  every measurement of it, the rounds are printed;
 * peer, the controller alone: the daemon's per-sample work on the decoded Telemetry, nothing else
   (``ControlPipeline.step`` with the device clock, in a plain loop);
 * plant: ``replay_plant`` free run and re-anchored every 0.1 s;
@@ -19,7 +24,8 @@ machine load affects both alike):
   install runs it: with its compiled bytecode cached (here in ``--workdir``, whatever
   ``PYTHONDONTWRITEBYTECODE`` says; one warm-up run first), best of ``--repeat``.
 
-    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR] [--workdir DIR]
+    python benchmarks/bench_replay.py [--seconds 60] [--repeat 3] [--before DIR [--rounds 3]] [--workdir DIR]
+                                      [--split]
 """
 
 from __future__ import annotations
@@ -64,13 +70,21 @@ def best(fn: Callable[[], Any], repeat: int, phase: str = "") -> tuple[float, An
     return min(times), out
 
 
-def measure(log: Path, repeat: int) -> dict[str, Any]:
-    """The phases, in this process (whichever twiplab PYTHONPATH gives it)."""
+def measure(log: Path, repeat: int, split: bool | None = None) -> dict[str, Any]:
+    """The phases, in this process (whichever twiplab PYTHONPATH gives it); ``split``: the two-process
+    paths forced (True) or as the machine's load decides (None)."""
     import inspect
 
     from twiplab import replay as r
     from twiplab.pipeline import ControlPipeline, DeviceClock
 
+    # the controller replay of the file as the CLI runs it, first (as the CLI: no recording in memory yet);
+    # trees before it: the read, then the replay (below)
+    if hasattr(r, "replay_controller_log"):
+        replay = r.replay_controller_log
+        t_whole, whole = best(lambda: replay(log, split=split), repeat, "controller_incl_read")
+        assert whole.exact, "the benchmark log must replay exactly"
+        whole_processes, whole_how = whole.processes, "replay_controller_log"
     # what the CLI's controller mode reads (trees before need_truth read the same for both modes)
     controller_only = "need_truth" in inspect.signature(r.load_recording).parameters
     kw = {"need_truth": False} if controller_only else {}
@@ -79,9 +93,13 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
         t_read, rec_ctl)  # fmt: skip
     CPU.setdefault("read_plant", CPU["read"])
     n = rec.samples
-    t_ctl, res = best(lambda: r.replay_controller(rec_ctl), repeat, "controller")
+    t_ctl, res = best(lambda: r.replay_controller(rec_ctl, split=split), repeat, "controller")
     assert res.exact, "the benchmark log must replay exactly"
     processes = getattr(res, "processes", 1)  # 2: its controller ran in a second process
+
+    if not hasattr(r, "replay_controller_log"):
+        t_whole, whole_processes, whole_how = t_read + t_ctl, processes, "read + controller"
+        CPU["controller_incl_read"] = CPU["read"] + CPU["controller"]
 
     def controller_alone() -> None:
         pipe, clock = ControlPipeline(rec.experiment, rec.info), DeviceClock()
@@ -104,7 +122,25 @@ def measure(log: Path, repeat: int) -> dict[str, Any]:
         "plant_anchored": t_anc,
         "cpu": CPU,
         "controller_processes": processes,
+        "controller_incl_read": t_whole,
+        "controller_incl_read_processes": whole_processes,
+        "controller_incl_read_how": whole_how,
     }
+
+
+def headline(log: Path, repeat: int, split: bool | None = None) -> dict[str, Any]:
+    """Only the controller replay of the file including its reading, as the CLI runs it (a tree without
+    ``replay_controller_log``: the read, then the replay), best of ``repeat`` in this process."""
+    from twiplab import replay as r
+
+    def whole() -> Any:
+        if hasattr(r, "replay_controller_log"):
+            return r.replay_controller_log(log, split=split)
+        return r.replay_controller(r.load_recording(log, need_truth=False), split=split)
+
+    seconds, res = best(whole, repeat, "controller_incl_read")
+    assert res.exact, "the benchmark log must replay exactly"
+    return {"seconds": seconds, "cpu": CPU["controller_incl_read"], "processes": getattr(res, "processes", 1)}
 
 
 def main() -> int:
@@ -113,10 +149,18 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--before", type=Path, help="another source tree to measure too (before/after)")
     ap.add_argument("--workdir", type=Path)
+    forced = "force the two-process paths in both trees (default: as the CLI, by the machine's load)"
+    ap.add_argument("--split", action="store_true", help=forced)
+    alternated = "with --before: rounds of 'controller incl. read' alternated between the trees"
+    ap.add_argument("--rounds", type=int, default=3, help=alternated)
     ap.add_argument("--measure", type=Path, help=argparse.SUPPRESS)  # internal: one tree's phases as JSON
+    ap.add_argument("--headline", type=Path, help=argparse.SUPPRESS)  # internal: that row only, as JSON
     args = ap.parse_args()
     if args.measure:
-        print(json.dumps(measure(args.measure, args.repeat)))
+        print(json.dumps(measure(args.measure, args.repeat, True if args.split else None)))
+        return 0
+    if args.headline:
+        print(json.dumps(headline(args.headline, args.repeat, True if args.split else None)))
         return 0
     from twiplab import protocol as p
 
@@ -148,7 +192,8 @@ def main() -> int:
         return t.children_user + t.children_system
 
     for name, tree in reversed(trees.items()) if args.before else trees.items():
-        out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat))
+        split = ("--split",) if args.split else ()
+        out = run(tree, __file__, "--measure", str(log), "--repeat", str(args.repeat), *split)
         phases[name] = json.loads(out.stdout)
         for mode in ("controller", "plant"):
             replay = ("-m", "twiplab", "replay", str(log), "--mode", mode, "--json")
@@ -160,8 +205,25 @@ def main() -> int:
                 times.append(time.perf_counter() - t0)
                 cpus.append(child_cpu() - c0)
             cli[name][mode], cli_cpu[name][mode] = min(times), min(cpus)
+    # the target's row again, in rounds alternated between the trees (the machine's speed drifts): the best
+    # of every measurement of it
+    rounds: dict[str, list[float]] = {name: [] for name in trees}
+    if args.before:
+        for _ in range(args.rounds):
+            for name, tree in reversed(trees.items()):
+                split = ("--split",) if args.split else ()
+                got = json.loads(run(tree, __file__, "--headline", str(log), "--repeat", str(args.repeat),
+                                     *split).stdout)  # fmt: skip
+                rounds[name].append(got["seconds"])
+                ph = phases[name]
+                if got["seconds"] < ph["controller_incl_read"]:
+                    ph["controller_incl_read"] = got["seconds"]
+                    ph["controller_incl_read_processes"] = got["processes"]
+                ph["cpu"]["controller_incl_read"] = min(ph["cpu"]["controller_incl_read"], got["cpu"])
     print(f"log: {log.name}, {log.stat().st_size / 1e6:.1f} MB, {phases['after']['samples']} samples")
     print(f"machine: {os.cpu_count()} cores, 1-minute load average {os.getloadavg()[0]:.2f} at the end")
+    if args.split:
+        print("--split: two processes forced in both trees (the CLI rows: as the machine's load decides)")
     for name, ph in phases.items():
         n, dur = ph["samples"], ph["duration_s"]
 
@@ -179,16 +241,18 @@ def main() -> int:
         row("read + re-decode (load_recording, plant)", ph["read_plant"])
         processes = ph.get("controller_processes", 1)
         row(f"controller (replay_controller, {processes} process(es))", ph["controller"])
-        row("controller incl. read", ph["controller"] + ph["read"], 100)
+        whole = ph["controller_incl_read"]
+        how = f"{ph['controller_incl_read_how']}, {ph['controller_incl_read_processes']} process(es)"
+        row(f"controller incl. read ({how})", whole, 100)
         row("peer: the controller alone (ControlPipeline.step)", ph["controller_alone"])
-        ratio = (ph["controller"] + ph["read"]) / ph["controller_alone"]
+        ratio = whole / ph["controller_alone"]
         print(f"  controller incl. read / the controller alone: {ratio:.2f}")
         row("plant, free run (replay_plant)", ph["plant_free"])
         row("plant, re-anchored every 0.1 s", ph["plant_anchored"])
         row("plant incl. read", ph["plant_anchored"] + ph["read_plant"], 20)
         cpu = ph["cpu"]
         print(f"  CPU time of the same phases (best of {args.repeat}; less affected by a busy machine):")
-        row("  controller incl. read (CPU)", cpu["controller"] + cpu["read"], 100)
+        row("  controller incl. read (CPU)", cpu["controller_incl_read"], 100)
         row("  peer: the controller alone (CPU)", cpu["controller_alone"])
         row("  plant incl. read (CPU)", cpu["plant_anchored"] + cpu["read_plant"], 20)
         for mode, secs in cli[name].items():
@@ -202,7 +266,10 @@ def main() -> int:
             ("plant re-anchored", "plant_anchored"),
         ):
             print(f"before -> after, {what}: {b[key]:.3f} -> {a[key]:.3f} s ({b[key] / a[key]:.2f}x faster)")
-        ctl_a, ctl_b = a["controller"] + a["read"], b["controller"] + b["read"]
+        for name, values in rounds.items():
+            each = ", ".join(f"{v:.3f}" for v in values)
+            print(f"controller incl. read, rounds alternated ({name}, best of {args.repeat} each): {each} s")
+        ctl_a, ctl_b = a["controller_incl_read"], b["controller_incl_read"]
         dur = a["duration_s"]
         print(f"before -> after, controller incl. read: {dur / ctl_b:.1f}x -> {dur / ctl_a:.1f}x real time")
         for mode in ("controller", "plant"):
@@ -212,7 +279,7 @@ def main() -> int:
             before, after = cli_cpu["before"][mode], cli_cpu["after"][mode]
             print(f"before -> after, CPU of CLI --mode {mode}: {before:.3f} -> {after:.3f} s")
         ca, cb = a["cpu"], b["cpu"]
-        for what, keys in (("read", ("read",)), ("controller incl. read", ("controller", "read"))):
+        for what, keys in (("read", ("read",)), ("controller incl. read", ("controller_incl_read",))):
             before, after = sum(cb[k] for k in keys), sum(ca[k] for k in keys)
             print(
                 f"before -> after, CPU of {what}: {before:.3f} -> {after:.3f} s ({before / after:.2f}x less)"
