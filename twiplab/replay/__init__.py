@@ -27,14 +27,20 @@ crash replays up to its last complete chunk.
 
 The package by role: :mod:`~twiplab.replay.recording` (reading a log), :mod:`~twiplab.replay.compare`
 (differences), one module per mode (:mod:`~twiplab.replay.controller`, :mod:`~twiplab.replay.plant`,
-:mod:`~twiplab.replay.closed_loop`) and :mod:`~twiplab.replay.expectations` (``replay/*.yaml``).
+:mod:`~twiplab.replay.closed_loop`), :mod:`~twiplab.replay.expectations` (``replay/*.yaml``) and
+:mod:`~twiplab.replay.second_process` (the forked second process that shares controller mode's work).
 """
 
 from __future__ import annotations
 
 from twiplab.replay.closed_loop import ClosedLoopReplay, replay_closed_loop, rerun_experiment
 from twiplab.replay.compare import Difference, difference
-from twiplab.replay.controller import CONTROLLER_QUANTITIES, ControllerReplay, replay_controller
+from twiplab.replay.controller import (
+    CONTROLLER_QUANTITIES,
+    ControllerReplay,
+    replay_controller,
+    replay_controller_log,
+)
 from twiplab.replay.expectations import Expectations, ReplaySpec, check_expectations, load_spec, run_check
 from twiplab.replay.plant import DEFAULT_THRESHOLDS, PlantReplay, anchor_states, replay_plant
 from twiplab.replay.recording import (
@@ -69,6 +75,7 @@ __all__ = [
     "recording_facts",
     "replay_closed_loop",
     "replay_controller",
+    "replay_controller_log",
     "replay_plant",
     "rerun_experiment",
     "run_check",
