@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import io
 import os
+import select
 import shutil
 import subprocess
 import sys
@@ -44,6 +45,23 @@ def ok(r: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
     """A CLI run that exited 0 (else its output is the failure's message)."""
     assert r.returncode == 0, r.stdout + r.stderr
     return r
+
+
+def gone(pid: int, timeout_s: float = 60.0) -> bool:
+    """Wait until process ``pid`` (not necessarily ours) has ended; whether it did within the time."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return True
+    try:
+        return bool(select.select([fd], [], [], timeout_s)[0])
+    finally:
+        os.close(fd)
+
+
+def children(pid: int) -> list[int]:
+    """The PIDs of process ``pid``'s children now (its main thread's: for `twiplab run`, its log writer)."""
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
 
 
 class Unseekable(io.RawIOBase):

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import EXPERIMENTS, run_cli
+from tests.conftest import EXPERIMENTS, children, gone, run_cli
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError, percentiles
@@ -363,11 +363,13 @@ def test_sigkill_then_log_recover(tmp_path):
         )
         for _ in range(12):  # > 1 s of running: at least one closed 0.5 s chunk is on disk
             assert run.stderr.readline()
+        writers = children(run.pid)
         run.kill()
         run.wait(10)
     finally:
         proc.terminate()
         proc.wait(10)
+    assert all(gone(pid) for pid in writers)  # the log's writer process has finished the file
     r = run_cli("log", "recover", str(out), "-o", str(tmp_path / "rec.mcap"))
     assert r.returncode == 0, r.stderr
     rec = read_log(tmp_path / "rec.mcap")

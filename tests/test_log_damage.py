@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from tests.conftest import EXPERIMENTS, Unseekable, run_cli
+from tests.conftest import EXPERIMENTS, Unseekable, children, gone, run_cli
 from twiplab.errors import LogFormatError
 from twiplab.log import LogWriter, read_log
 from twiplab.log.foxglove import TOPICS as FOXGLOVE_TOPICS
@@ -144,9 +144,12 @@ def test_a_sigkilled_run_opens_with_the_library_and_rerun(tmp_path, rerun_cli):
     try:
         for _ in range(12):  # > 1 s of running: closed chunks are on disk
             assert run.stderr.readline()
+        writers = children(run.pid)
     finally:
         run.kill()
         run.wait(10)
+    # the log's writer process (twiplab.log.process) finishes the file with every row it was handed
+    assert all(gone(pid) for pid in writers)
     data = out.read_bytes()
     n = library_messages(data)
     assert n > 1000

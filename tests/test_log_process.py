@@ -7,7 +7,6 @@ from __future__ import annotations
 import errno
 import io
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -15,7 +14,7 @@ import sys
 import pytest
 from mcap.reader import make_reader
 
-from tests.conftest import EXPERIMENTS
+from tests.conftest import EXPERIMENTS, gone
 from twiplab import protocol
 from twiplab.config import load_experiment
 from twiplab.daemon import WIRE_SPECS, Daemon
@@ -47,18 +46,6 @@ def _calls(sink, rows: int = 3000) -> None:
     sink.write_columns(PLANT_STATE, [k * 1_000_000 for k in ks], columns)
     sink.write(PLANT_STATE, (rows + 100) * 1_000_000, _state(rows + 100))
     sink.metadata("late", {"a": "b"})
-
-
-def _gone(pid: int, timeout_s: float = 60.0) -> bool:
-    """Wait until process ``pid`` (not necessarily ours) has ended; whether it did within the time."""
-    try:
-        fd = os.pidfd_open(pid)
-    except ProcessLookupError:
-        return True
-    try:
-        return bool(select.select([fd], [], [], timeout_s)[0])
-    finally:
-        os.close(fd)
 
 
 def test_the_file_is_byte_for_byte_the_one_a_writer_in_this_process_makes(tmp_path):
@@ -147,7 +134,7 @@ def test_rows_handed_off_survive_a_sigkill_of_the_loops_process_in_a_complete_fi
     assert helper.stdout is not None
     writer_pid = int(helper.stdout.readline())
     assert helper.wait(60) == -signal.SIGKILL
-    assert _gone(writer_pid)  # it saw the end of its pipe and finished the file
+    assert gone(writer_pid)  # it saw the end of its pipe and finished the file
     log = read_log(out)
     assert log.complete and not log.damage  # its summary and footer written, every CRC right
     assert log.topic("/twip/state")["t_s"].tolist() == [k * 1e-3 for k in range(n)]
@@ -224,7 +211,7 @@ class _KillsItsWriter:
         self.rows += 1
         if self.rows == self.after:
             os.kill(self.sink.pid, signal.SIGKILL)
-            assert _gone(self.sink.pid)
+            assert gone(self.sink.pid)
         self.sink.write(spec, t_ns, values, sequence)
 
     def close(self) -> None:
@@ -256,7 +243,7 @@ def test_a_stop_signal_sent_to_the_writer_finishes_its_file_and_is_raised_here(t
     sink.wake()
     assert sink.backlog_bytes == 0  # all in the pipe before the signal
     os.kill(sink.pid, signal.SIGTERM)
-    assert _gone(sink.pid)
+    assert gone(sink.pid)
     with pytest.raises(OSError, match=f"pid {sink.pid}.*stopped by SIGTERM"):
         for k in range(1000, 1_000_000):  # (raised once the writer's end of the pipe is gone)
             sink.write(PLANT_STATE, k * 1_000_000, _state(k))
@@ -276,7 +263,7 @@ def test_close_of_a_sink_whose_writer_hangs_gives_up_with_a_clear_error(tmp_path
         sink.close()
     assert closing.value.errno == errno.ETIMEDOUT
     assert f"log writer process (pid {sink.pid}) did not finish the log within 0.5 s" in str(closing.value)
-    assert _gone(sink.pid, 0)  # stopped and reaped: nothing is left behind
+    assert gone(sink.pid, 0)  # stopped and reaped: nothing is left behind
 
 
 def test_the_writer_does_not_get_the_terminals_ctrl_c(tmp_path):
