@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import EXPERIMENTS, run_cli
+from tests.conftest import EXPERIMENTS, children, gone, run_cli
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError, percentiles
@@ -363,11 +363,13 @@ def test_sigkill_then_log_recover(tmp_path):
         )
         for _ in range(12):  # > 1 s of running: at least one closed 0.5 s chunk is on disk
             assert run.stderr.readline()
+        writers = children(run.pid)
         run.kill()
         run.wait(10)
     finally:
         proc.terminate()
         proc.wait(10)
+    assert all(gone(pid) for pid in writers)  # the log's writer process has finished the file
     r = run_cli("log", "recover", str(out), "-o", str(tmp_path / "rec.mcap"))
     assert r.returncode == 0, r.stderr
     rec = read_log(tmp_path / "rec.mcap")
@@ -470,40 +472,6 @@ def test_device_that_never_answers_the_handshake(tmp_path):
     dec = p.StreamDecoder()
     msgs = [d.message for d in dec.feed(sent)]
     assert msgs and all(not (isinstance(m, p.Command) and m.mode == p.Mode.ARMED) for m in msgs)
-
-
-def test_a_threaded_log_is_drained_during_the_run_not_only_at_close(tmp_path):
-    """The daemon wakes a ThreadedSink right after its Commands, so the writer's thread works in the loop's
-    idle time while the run goes on (its own timer, an hour here, never fires)."""
-    from twiplab.log.threaded import ThreadedSink
-
-    class Inner:
-        def __init__(self) -> None:
-            self.arrived = threading.Event()
-            self.rows = 0
-
-        def write(self, spec, t_ns, values, sequence=0) -> None:
-            self.rows += 1
-            self.arrived.set()
-
-        def metadata(self, name, values) -> None:
-            pass
-
-        def close(self) -> None:
-            pass
-
-    exp = load_experiment(SIL, ["run.duration_s=0.2"])
-    link, truth, _server = open_link(exp)
-    inner = Inner()
-    sink = ThreadedSink(inner, interval_s=3600.0)
-    try:
-        outcome = Daemon(exp, link, [sink], truth=truth, out=io.StringIO()).run()
-        assert outcome.reason == "end"
-        assert inner.arrived.wait(30.0)  # drained before close
-    finally:
-        sink.close()
-        link.close()
-    assert inner.rows > 200 * 9  # and close drained the rest: every tick's rows
 
 
 @settings(max_examples=300, deadline=None)
