@@ -61,59 +61,6 @@ def test_an_unprivileged_user_is_refused_with_the_reason() -> None:
     assert f"policy {os.SCHED_OTHER}" in out  # nothing was changed by the refusals
 
 
-HELPER_PROBE = """
-import os, sys, threading
-from twiplab import realtime
-if sys.argv[3] == "nobody":
-    os.setgroups([])
-    os.setgid(65534)
-    os.setuid(65534)
-done = threading.Event()
-helper = threading.Thread(target=done.wait)
-helper.start()
-tid = helper.native_id
-before = (os.sched_getscheduler(tid), sorted(os.sched_getaffinity(tid)))
-priority, cpu = int(sys.argv[1]), int(sys.argv[2])
-state = realtime.apply(priority=priority, cpu=cpu, lock_memory=False, helper_threads=[tid])
-for g in state.grants:
-    print(g.line())
-param = os.sched_getparam(tid).sched_priority
-print("helper", os.sched_getscheduler(tid), param, sorted(os.sched_getaffinity(tid)))
-state.restore()
-print("restored", (os.sched_getscheduler(tid), sorted(os.sched_getaffinity(tid))) == before)
-done.set()
-"""
-
-
-@pytest.mark.skipif(os.geteuid() != 0, reason="granting SCHED_FIFO needs root (CI runs as root)")
-def test_a_helper_thread_runs_one_priority_below_the_loop_on_its_cpu_and_is_put_back() -> None:
-    cpu = max(os.sched_getaffinity(0))
-    r = subprocess.run(
-        [sys.executable, "-c", HELPER_PROBE, "10", str(cpu), "root"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert r.returncode == 0, r.stderr
-    lines = r.stdout.splitlines()
-    assert (
-        f"realtime: helper threads (1, the log writer): SCHED_FIFO priority 9 on CPU {cpu}: granted" in lines
-    )
-    assert f"helper {os.SCHED_FIFO} 9 [{cpu}]" in lines
-    assert lines[-1] == "restored True"
-
-
-@pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an unprivileged user needs root to start with")
-def test_helper_threads_are_left_alone_when_the_loop_gets_no_sched_fifo() -> None:
-    r = subprocess.run(
-        [sys.executable, "-c", HELPER_PROBE, "80", "0", "nobody"], capture_output=True, text=True, timeout=60
-    )
-    assert r.returncode == 0, r.stderr
-    assert "realtime: SCHED_FIFO priority 80: refused (not root and RLIMIT_RTPRIO is" in r.stdout
-    assert "helper threads" not in r.stdout  # nothing asked for them: the loop itself is not real-time
-    assert f"helper {os.SCHED_OTHER} 0" in r.stdout
-
-
 def test_nothing_requested_changes_nothing() -> None:
     state = realtime.apply(priority=None, cpu=None, lock_memory=False)
     assert state.grants == []

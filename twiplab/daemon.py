@@ -82,9 +82,9 @@ _DISARMED = int(Mode.DISARMED)
 _new_tuple = tuple.__new__  # a Command from its values without NamedTuple's Python-level __new__
 
 
-# A threaded sink (the log writer's thread) is woken this often, right after a Command went out: its work
-# then falls in the loop's idle time instead of holding the interpreter lock when the next Telemetry
-# arrives (its own timer remains the fallback).
+# A sink with a ``wake`` (the log's ProcessSink) is woken this often, right after a Command went out: it hands
+# its rows off in the loop's idle time instead of when the next Telemetry arrives (its own schedule by log
+# time remains the fallback).
 WAKE_SINKS_EVERY_S = 0.01
 
 
@@ -833,7 +833,7 @@ class Daemon:
             )
             gc.freeze()
             gc.disable()
-            sys.setswitchinterval(0.00005)  # a sink's thread yields the interpreter lock within 50 µs
+            sys.setswitchinterval(0.00005)  # a sink's thread (the live view's) yields the lock within 50 µs
             self.send(protocol.Command(0, 0, int(Mode.DISARMED), 0))
             now = self.clock()
             last_rx = now

@@ -21,7 +21,6 @@ import ctypes.util
 import errno
 import os
 import resource
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 _MCL_CURRENT = 1
@@ -48,7 +47,6 @@ class RealtimeState:
     _policy: tuple[int, int] | None = None  # (policy, priority) before
     _affinity: set[int] | None = None
     _locked: bool = False
-    _helpers: list[tuple[int, int, int, set[int]]] = field(default_factory=list)  # tid, policy, prio, CPUs
 
     @property
     def pinned(self) -> bool:
@@ -56,13 +54,6 @@ class RealtimeState:
         return self._affinity is not None
 
     def restore(self) -> None:
-        for tid, policy, prio, cpus in self._helpers:
-            try:
-                os.sched_setscheduler(tid, policy, os.sched_param(prio))
-                os.sched_setaffinity(tid, cpus)
-            except OSError:  # the thread has ended
-                pass
-        self._helpers.clear()
         if self._policy is not None:
             try:
                 os.sched_setscheduler(0, self._policy[0], os.sched_param(self._policy[1]))
@@ -104,13 +95,10 @@ def _why_no_mlock(err: int) -> str:
     return os.strerror(err)
 
 
-def apply(
-    priority: int | None, cpu: int | None, lock_memory: bool, helper_threads: Sequence[int] = ()
-) -> RealtimeState:
+def apply(priority: int | None, cpu: int | None, lock_memory: bool) -> RealtimeState:
     """Ask for each of SCHED_FIFO at `priority` (1-99), pinning to `cpu`, and mlockall; report each answer.
 
-    ``helper_threads`` (native thread ids) follow the loop once it has SCHED_FIFO: priority - 1 (at least
-    1), and its CPU when that was granted.
+    (The log writer is a process of its own: :func:`twiplab.session.place_log_writer` places it.)
     """
     state = RealtimeState()
     if priority is not None:
@@ -155,25 +143,4 @@ def apply(
                 state.grants.append(Grant(what, True))
             else:
                 state.grants.append(Grant(what, False, _why_no_mlock(ctypes.get_errno())))
-    if helper_threads and state._policy is not None:
-        _apply_helpers(state, helper_threads, max(1, priority - 1) if priority else 1, cpu)
     return state
-
-
-def _apply_helpers(state: RealtimeState, tids: Sequence[int], priority: int, cpu: int | None) -> None:
-    pinned = cpu is not None and state._affinity is not None
-    what = f"helper threads ({len(tids)}, the log writer): SCHED_FIFO priority {priority}" + (
-        f" on CPU {cpu}" if pinned else ""
-    )
-    for tid in tids:
-        try:
-            before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-            cpus = os.sched_getaffinity(tid)
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            state._helpers.append((tid, before[0], before[1], cpus))
-            if pinned and cpu is not None:
-                os.sched_setaffinity(tid, {cpu})
-        except OSError as exc:
-            state.grants.append(Grant(what, False, f"thread {tid}: {os.strerror(exc.errno or 0)}"))
-            return
-    state.grants.append(Grant(what, True))
