@@ -91,6 +91,7 @@ def bench_file(workdir: Path, minutes: float, repeat: int, before: Path | None) 
             results[name].append((wall, cpu, rss))
             for out in workdir.glob("*.rrd"):
                 out.unlink()  # hundreds of MB: their write-back would disturb the timing of what follows
+            os.sync()  # (and what was under write-back already: it cost the next run seconds of system time)
     size_in = log.stat().st_size / 1e6
     print(f"$ twiplab view {log.name} --save view.rrd   ({minutes:g} min of 1 kHz log, {size_in:.0f} MB)")
     best = {name: min(r, key=lambda x: x[0]) for name, r in results.items()}
