@@ -210,13 +210,8 @@ def _load_recording(path: Path, need_wire: bool, need_truth: bool = True) -> Rec
     rec = _opened(path, topics)
     if not need_wire:
         return rec
-    _check_protocol(rec)
-    rx = rec.log.topics.get("/link/rx")
-    tx = rec.log.topics.get("/link/tx")
-    if rx is None or tx is None or not len(rx):
-        raise _no_frames(rec)
-    rec.link_kind = str(rx["transport"][0])
-    rx_data, tx_data = _link_bytes(rx, path), _link_bytes(tx, path)
+    rx = _received_link(rec, with_tx=True)
+    rx_data, tx_data = _link_bytes(rx, path), _link_bytes(rec.log.topics["/link/tx"], path)
     _take_received(rec, rx_data)
     commands = sent_commands(rec.link_kind, tx_data)
     _check_handshake(rec)
@@ -232,12 +227,7 @@ def load_received(path: str | Path) -> Recording:
     path = Path(path)
     with gc_paused():
         rec = _opened(path, RECEIVED_TOPICS)
-        _check_protocol(rec)
-        rx = rec.log.topics.get("/link/rx")
-        if rx is None or not len(rx):
-            raise _no_frames(rec)
-        rec.link_kind = str(rx["transport"][0])
-        _take_received(rec, _link_bytes(rx, path))
+        _take_received(rec, _link_bytes(_received_link(rec, with_tx=False), path))
         _check_handshake(rec)
         return rec
 
@@ -286,6 +276,17 @@ def _opened(path: Path, topics: tuple[str, ...] | None) -> Recording:
     log = read_log(path, topics, need_messages=False, joined=("data",) if topics is not None else ())
     kind = log.metadata.get("twiplab.run", {}).get("kind", "")
     return Recording(path=path, log=log, experiment=experiment_of(log, path), kind=kind)
+
+
+def _received_link(rec: Recording, *, with_tx: bool) -> TopicData:
+    """The recording's /link/rx, its transport noted (``link_kind``), once the log is known to speak this
+    protocol and to hold frames (and, ``with_tx``, a /link/tx); else ReplayError."""
+    _check_protocol(rec)
+    rx = rec.log.topics.get("/link/rx")
+    if rx is None or not len(rx) or (with_tx and rec.log.topics.get("/link/tx") is None):
+        raise _no_frames(rec)
+    rec.link_kind = str(rx["transport"][0])
+    return rx
 
 
 def _check_protocol(rec: Recording) -> None:
