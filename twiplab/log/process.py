@@ -48,18 +48,27 @@ import sys
 import time
 import traceback
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 from numpy.typing import NDArray
 
-from twiplab.log.schema import RecordSpec
-from twiplab.log.writer import check_epoch, check_flush_interval
+from twiplab.log.schema import RecordCodec, RecordSpec
+from twiplab.log.writer import (
+    MAX_PENDING_ROWS,
+    PACK_ERRORS,
+    block_interval_s,
+    check_epoch,
+    check_flush_interval,
+    packed_row,
+)
 
 _FRAME = struct.Struct("<I")  # each batch: its length, then one pickle of its list of calls
-# a call other than write(): its kind first (a write is (topic, t_ns, values, sequence), a str first)
-_SPEC, _COLUMNS, _METADATA = 0, 1, 2
+# what a batch holds, in the order of the writer's calls: a row as its values (topic, log time, values,
+# sequence: a str first), else its kind first: a topic's spec (its channel opened), a topic's rows packed
+# (topic, bytes), the end of a block (LogWriter.write_pending), columns, metadata
+_SPEC, _COLUMNS, _METADATA, _PACKED, _BLOCK = 0, 1, 2, 3, 4
 PIPE_BYTES = 1 << 20  # asked of F_SETPIPE_SZ (the kernel's limit for a user: /proc/sys/fs/pipe-max-size)
 MAX_BATCH_CALLS = 8192  # a batch ships when it holds this many calls, whatever their log times
 _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
@@ -150,9 +159,13 @@ class ProcessSink:
         self.background = background and _to_background(self.pid)
         self._rows_fd = rows_w
         self._status_fd = status_r
-        self._calls: list[tuple[Any, ...]] = []
-        self._topics: dict[str, RecordSpec] = {}  # the specs the writer has been given, by topic
-        self._due_ns = -(1 << 63)  # the first row ships at once (the writer starts with it)
+        self._calls: list[tuple[Any, ...]] = []  # the next batch, in the order of the writer's calls
+        self._topics: dict[str, _Topic] = {}  # every topic the writer has been given, in that order
+        self._by_topic: dict[str, _Entry] = {}  # how write() holds a row of each topic
+        self._block_ns = int(block_interval_s(flush_interval_s) * 1e9)
+        self._start_ns: int | None = None  # the log time of the block's first row (LogWriter's rule)
+        self._due_ns: int | None = None  # when the rows held ship, without a wake (None: no row held)
+        self._next_ns = _NEVER_YET  # the earlier of the block's end and the due time (the next row's check)
         self._backlog: deque[memoryview] = deque()  # batches (and parts) the pipe has not taken yet
         self.batches = 0  # batches handed off so far
         self.error: OSError | None = None
@@ -166,28 +179,43 @@ class ProcessSink:
     # -- the calls of a sink -----------------------------------------------------------------------------
 
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
-        """One record. Its values go as a plain tuple (the writer reads them in order only; a namedtuple's
+        """One record. A fixed-layout row is packed here, as the writer's channel packs it (one
+        ``struct.pack``); any other row (text or bytes fields, or a value the packed layout does not take:
+        then the topic's rows until the block ends) goes as a plain tuple of its values (a namedtuple's
         class would cost microseconds of pickling per row, a list could change before its batch ships)."""
-        topic = spec.topic
-        if topic not in self._topics:
-            self._new_topic(spec)
-        if values.__class__ is not tuple:
-            values = tuple(values)
-        calls = self._calls
-        calls.append((topic, t_ns, values, sequence))
-        if t_ns >= self._due_ns or len(calls) >= MAX_BATCH_CALLS:
-            self._ship()
+        try:
+            pack, packed, limit, topic = self._by_topic[spec.topic]
+        except KeyError:
+            pack, packed, limit, topic = self._open(spec)
+        t_ns += self.epoch_ns
+        if pack is not None:
+            try:
+                packed += pack(sequence, t_ns, t_ns, *values)  # type: ignore[operator]
+            except PACK_ERRORS:
+                full = self._hold(topic, t_ns, values, sequence)
+            else:
+                full = len(packed) >= limit
+        else:
+            full = self._hold(topic, t_ns, values, sequence)
+        if full or t_ns >= self._next_ns:
+            self._rules(t_ns, full)
 
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
     ) -> None:
+        if not len(t_ns):
+            return
+        if self._start_ns is not None:  # (as LogWriter: the rows written before these go first)
+            self._end_block()
         if spec.topic not in self._topics:
-            self._new_topic(spec)
+            self._open(spec)
         self._calls.append((_COLUMNS, spec.topic, t_ns, columns))
         self._ship()
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record, shipped at once (the writer puts it on the file at once)."""
+        self._raise_if_failed()
+        self._flush_packed()
         self._calls.append((_METADATA, name, dict(values)))
         self._ship()
 
@@ -227,17 +255,74 @@ class ProcessSink:
 
     # -- hand-off ------------------------------------------------------------------------------------------
 
-    def _new_topic(self, spec: RecordSpec) -> None:
-        self._topics[spec.topic] = spec
+    def _open(self, spec: RecordSpec) -> _Entry:
+        topic = self._topics[spec.topic] = _Topic(spec)
         self._calls.append((_SPEC, spec))
+        entry = self._by_topic[spec.topic] = topic.entry()
+        return entry
+
+    def _hold(self, topic: _Topic, log_time: int, values: Sequence[Any], sequence: int) -> bool:
+        """A row that goes as its values; whether the topic's block is full (LogWriter's count)."""
+        if topic.pack is not None and not topic.by_values:  # the first of the block that does not pack
+            self._flush_topic(topic)  # (its rows packed so far go first, as in the writer's channel)
+            topic.by_values = True
+            self._by_topic[topic.name] = topic.entry()
+        if values.__class__ is not tuple:
+            values = tuple(values)
+        calls = self._calls
+        calls.append((topic.name, log_time, values, sequence))
+        if len(calls) >= MAX_BATCH_CALLS:
+            self._ship()
+        topic.rows += 1
+        return topic.rows >= MAX_PENDING_ROWS
+
+    def _rules(self, t_ns: int, full: bool) -> None:
+        """LogWriter.write's rule of when the held rows are written (the block), then when they ship."""
+        self._raise_if_failed()
+        start = self._start_ns
+        if start is None:
+            self._start_ns = t_ns
+        elif full or t_ns - start >= self._block_ns:
+            self._end_block()
+        if full:
+            self._ship()
+        elif self._due_ns is None:
+            self._due_ns = t_ns + self._ship_ns
+        elif t_ns >= self._due_ns:
+            self._ship()
+        self._next_ns = _next_check(self._start_ns, self._block_ns, self._due_ns)
+
+    def _end_block(self) -> None:
+        """The writer writes the rows held now (LogWriter.write_pending); each topic's block starts anew."""
+        self._flush_packed()
+        self._calls.append((_BLOCK,))
+        for topic in self._topics.values():
+            if topic.rows or topic.by_values:
+                topic.rows = 0
+                topic.by_values = False
+                self._by_topic[topic.name] = topic.entry()
+        self._start_ns = None
+        self._next_ns = _NEVER_YET
+
+    def _flush_topic(self, topic: _Topic) -> None:
+        packed = topic.packed
+        if packed:
+            self._calls.append((_PACKED, topic.name, packed))
+            topic.rows += len(packed) // topic.size
+            topic.packed = bytearray()
+            self._by_topic[topic.name] = topic.entry()
+
+    def _flush_packed(self) -> None:
+        """The rows packed so far, into the batch (each topic's in one part)."""
+        for topic in self._topics.values():
+            if topic.packed:
+                self._flush_topic(topic)
 
     def _ship(self) -> None:
         self._raise_if_failed()
+        self._flush_packed()
         calls = self._calls
         if calls:
-            last = calls[-1]
-            if last[0].__class__ is str:  # a row: the next batch is due ship_interval_s after it
-                self._due_ns = last[1] + self._ship_ns
             try:
                 data = pickle.dumps(calls, protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:  # (a value no writer could take: the run stops as for a full disk)
@@ -245,6 +330,8 @@ class ProcessSink:
             calls.clear()
             self.batches += 1
             self._backlog.append(memoryview(_FRAME.pack(len(data)) + data))
+            self._due_ns = None  # (set by the next row)
+            self._next_ns = _NEVER_YET
         if self._backlog:
             self._drain()
 
@@ -352,8 +439,45 @@ class ProcessSink:
         error = self.error
         if error is not None:
             self._calls.clear()
-            self._due_ns = -(1 << 63)  # the next write raises too, whatever its time
+            for topic in self._topics.values():
+                topic.packed.clear()
+            self._next_ns = _NEVER_YET  # the next write raises too, whatever its time
             raise OSError(error.errno, error.strerror)  # a fresh one: the caller's traceback
+
+
+class _Topic:
+    """One topic's rows in this process: its rows packed since they last went into the batch (a fixed
+    layout), and, for LogWriter's rule of a full block, how many of the block's rows went already."""
+
+    __slots__ = ("by_values", "limit", "name", "pack", "packed", "rows", "size")
+
+    def __init__(self, spec: RecordSpec) -> None:
+        self.name = spec.topic
+        codec = RecordCodec(spec)
+        row = packed_row(codec) if codec.fixed_layout else None
+        self.pack = None if row is None else row.pack
+        self.size = 0 if row is None else row.size
+        self.packed = bytearray()
+        self.rows = 0  # the block's rows in the batch already (packed or as values)
+        self.by_values = False  # a row of the block did not pack: the block's rows go as values
+
+    def entry(self) -> _Entry:
+        if self.pack is None or self.by_values:
+            return (None, None, 0, self)
+        return (self.pack, self.packed, (MAX_PENDING_ROWS - self.rows) * self.size, self)
+
+
+# per topic: (the row's struct.pack, the bytearray it packs onto, its length when the block is full, the
+# topic); the first two None when rows go as values
+_Entry = tuple[Callable[..., bytes] | None, bytearray | None, int, _Topic]
+_NEVER_YET = -(1 << 63)  # (the next row's check: every row is later)
+
+
+def _next_check(start_ns: int | None, block_ns: int, due_ns: int | None) -> int:
+    """The log time from which a row must look at the rules (a block to start, or end; a batch due)."""
+    if start_ns is None or due_ns is None:
+        return _NEVER_YET
+    return min(start_ns + block_ns, due_ns)
 
 
 def _to_background(pid: int) -> bool:
@@ -385,7 +509,8 @@ def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
     """Make the calls the pipe brings until its end (None) or a stop signal (its number; the calls the
     pipe holds when it comes are made first)."""
     specs: dict[str, RecordSpec] = {}
-    write, write_columns, metadata = writer.write, writer.write_columns, writer.metadata
+    held: dict[str, Any] = {}  # each topic's rows held for the next block (LogWriter.pending_rows)
+    write_pending, write_columns, metadata = writer.write_pending, writer.write_columns, writer.metadata
     buf = bytearray()
     stopped: int | None = None
     while stopped is None:
@@ -413,9 +538,14 @@ def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
             for call in calls:
                 kind = call[0]
                 if kind.__class__ is str:
-                    write(specs[kind], call[1], call[2], call[3])
+                    held[kind].add(call[1], call[3], call[2])
+                elif kind == _PACKED:
+                    held[call[1]].packed += call[2]
+                elif kind == _BLOCK:
+                    write_pending()
                 elif kind == _SPEC:
-                    specs[call[1].topic] = call[1]
+                    spec = specs[call[1].topic] = call[1]
+                    held[spec.topic] = writer.pending_rows(spec)
                 elif kind == _COLUMNS:
                     write_columns(specs[call[1]], call[2], call[3])
                 else:

@@ -107,10 +107,8 @@ class _FixedRecords:
         # is found in the block (the codec's error)
         varying = ("seq", "lt", "pt", *self.names)
         where: Any = self.dtype.fields  # name -> (dtype, offset)
-        formats = [where[n][0] for n in varying]
-        for i in self.enum_at:
-            formats[3 + i] = np.dtype("i1")
-        self.row = struct.Struct("<" + "".join(_STRUCT_CODES[f.str] for f in formats))
+        formats = _row_formats(codec)
+        self.row = packed_row(codec)
         self.row_dtype = np.dtype(list(zip(varying, formats, strict=True)))
         assert self.row_dtype.itemsize == self.row.size
         # the same fields where the record has them (the tags and the constant header around them)
@@ -157,6 +155,25 @@ class _FixedRecords:
         return out
 
 
+def _row_formats(codec: RecordCodec) -> list[np.dtype]:
+    """The fields of a packed row of a fixed-layout codec: sequence, log time, publish time, then the
+    values as the record holds them; an enum as a signed byte (see :class:`_FixedRecords`)."""
+    payload: Any = codec.numpy_dtype.fields
+    formats = [np.dtype("<u4"), np.dtype("<u8"), np.dtype("<u8")]
+    formats += [payload[name][0] for name in codec.spec.field_names]
+    for i, f in enumerate(codec.spec.fields):
+        if f.enum is not None:
+            formats[3 + i] = np.dtype("i1")
+    return formats
+
+
+def packed_row(codec: RecordCodec) -> struct.Struct:
+    """How a row of a fixed-layout channel is packed as it is written (:attr:`_FixedRecords.row`):
+    ``pack(sequence, log_time, log_time, *values)``. A writer's channel takes rows packed elsewhere with
+    it (:meth:`LogWriter.pending_rows`); a value it does not take raises one of :data:`PACK_ERRORS`."""
+    return struct.Struct("<" + "".join(_STRUCT_CODES[f.str] for f in _row_formats(codec)))
+
+
 _MIN, _MAX = np.minimum.reduce, np.maximum.reduce  # (array.min() goes through a Python-level wrapper)
 _STRUCT_CODES = {
     "<f8": "d",
@@ -169,7 +186,7 @@ _STRUCT_CODES = {
     "|i1": "b",
 }
 # what struct.pack raises for a value the packed layout does not take (such a row takes the columns' way)
-_PACK_ERRORS = (struct.error, OverflowError, TypeError, ValueError)
+PACK_ERRORS = (struct.error, OverflowError, TypeError, ValueError)
 
 
 class _VariableRecords:
@@ -244,7 +261,7 @@ class _VariableRecords:
                     args[self._numbers] = head
                     short_a, short_b = self._short
                     return b"".join((self._head.pack(*args), short_a[na], a, short_b[nb], b))
-            except _PACK_ERRORS:
+            except PACK_ERRORS:
                 pass  # (encode raises what this row is refused for)
         payload = self.encode(values)
         return (
@@ -535,7 +552,7 @@ class _FixedChannel:
         if rows is None:
             try:
                 self.packed += self._pack(sequence, log_time, log_time, *values)
-            except _PACK_ERRORS:
+            except PACK_ERRORS:
                 rows = self.rows = []
             else:
                 return len(self.packed) >= self._full
@@ -640,6 +657,11 @@ def check_flush_interval(flush_interval_s: float) -> None:
         raise ValueError(f"flush_interval_s must be > 0 and ≤ 3600 s, not {flush_interval_s!r}")
 
 
+def block_interval_s(flush_interval_s: float) -> float:
+    """The log time a writer's rows are held before they are encoded and added to their chunks."""
+    return min(0.1, flush_interval_s / 5)
+
+
 def check_epoch(epoch_ns: int) -> int:
     """``epoch_ns`` if it is a log time epoch (0 ≤ epoch < 2⁶²: log times stay in MCAP's u64), else
     ValueError."""
@@ -706,7 +728,7 @@ class LogWriter:
             enable_data_crcs=indexes,
         )
         self._writer.start(profile="", library=f"twiplab {__version__}")
-        block_s = min(0.1, flush_interval_s / 5)
+        block_s = block_interval_s(flush_interval_s)
         self._max_chunk_ns = int((flush_interval_s - block_s) * 1e9)
         self._max_chunk_bytes = max_chunk_bytes
         self._block_ns = int(block_s * 1e9)
@@ -777,7 +799,7 @@ class LogWriter:
         if pack is not None:
             try:
                 packed += pack(sequence, t_ns, t_ns, *values)  # type: ignore[operator]
-            except _PACK_ERRORS:  # a value the packed layout does not take: this block's rows wait as values
+            except PACK_ERRORS:  # a value the packed layout does not take: this block's rows wait as values
                 self._by_topic[spec.topic] = (None, None, 0, channel)
                 full = channel.add(t_ns, sequence, values)
             else:
@@ -806,6 +828,14 @@ class LogWriter:
             )
             self._by_topic[spec.topic] = pending.entry()
         return pending
+
+    def pending_rows(self, spec: RecordSpec) -> _FixedChannel | _VariableChannel:
+        """The rows of ``spec`` held for the next :meth:`write_pending` (its channel opened now if new),
+        for a caller that keeps :meth:`write`'s rule of when the held rows are written itself (the writer
+        process of :class:`~twiplab.log.process.ProcessSink`): ``add(log_time, sequence, values)`` holds a
+        row as ``write`` would (``log_time`` with the epoch); for a fixed layout, ``packed`` takes rows
+        packed with :func:`packed_row` while no row of the block waits as values."""
+        return self._pending_of(spec)
 
     def write_pending(self) -> None:
         """Add the held rows to their channels' chunks in progress."""
