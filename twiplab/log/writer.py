@@ -155,11 +155,11 @@ class _FixedRecords:
         return out
 
 
-def _row_formats(codec: RecordCodec) -> list[np.dtype]:
+def _row_formats(codec: RecordCodec) -> list[Any]:
     """The fields of a packed row of a fixed-layout codec: sequence, log time, publish time, then the
     values as the record holds them; an enum as a signed byte (see :class:`_FixedRecords`)."""
     payload: Any = codec.numpy_dtype.fields
-    formats = [np.dtype("<u4"), np.dtype("<u8"), np.dtype("<u8")]
+    formats: list[Any] = [np.dtype("<u4"), np.dtype("<u8"), np.dtype("<u8")]
     formats += [payload[name][0] for name in codec.spec.field_names]
     for i, f in enumerate(codec.spec.fields):
         if f.enum is not None:
