@@ -442,6 +442,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--view", default="off", choices=["off", "save"])
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--skip-lockstep", action="store_true", help="only the realtime part (and its peers)")
     ap.add_argument(
         "--silence-ms",
         type=float,
@@ -474,8 +475,9 @@ def main() -> None:
         return apply_realtime(args.rt_priority, args.rt_cpu, True)  # (an older tree: no helpers)
 
     with tempfile.TemporaryDirectory() as d:
-        lockstep(Path(d), args.repeat)
-        controller_alone(Path(d) / "ls0.mcap", 5 * args.repeat)
+        if not args.skip_lockstep:
+            lockstep(Path(d), args.repeat)
+            controller_alone(Path(d) / "ls0.mcap", 5 * args.repeat)
         if args.skip_realtime:
             return
         machine_jitter(args.jitter_seconds)

@@ -12,16 +12,20 @@ import subprocess
 import sys
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from tests.conftest import EXPERIMENTS, gone
+from tests.test_log_writer_rows import TELEMETRY
+from tests.test_log_writer_rows import rows as any_row
 from twiplab import protocol
 from twiplab.config import load_experiment
 from twiplab.daemon import WIRE_SPECS, Daemon
 from twiplab.log.process import BACKGROUND_NICE, PIPE_BYTES, ProcessSink
 from twiplab.log.reader import read_log
 from twiplab.log.records import EVENT, PLANT_STATE
-from twiplab.log.writer import LogWriter
+from twiplab.log.writer import MAX_PENDING_ROWS, LogWriter
 from twiplab.realtime import apply as apply_realtime
 from twiplab.session import open_link, place_log_writer, write_run_header
 
@@ -60,6 +64,84 @@ def test_the_file_is_byte_for_byte_the_one_a_writer_in_this_process_makes(tmp_pa
     assert state["t_s"].tolist() == [k * 1e-3 for k in range(3101)]  # every row, in the order written
 
 
+# what a loop does with its log: rows (log time steps of 0-3 × 5 ms: bursts at one time too), wakes,
+# metadata and columns between them
+_STEP_NS = 5_000_000
+calls = st.lists(
+    st.one_of(
+        st.tuples(st.just("row"), any_row, st.integers(0, 255), st.integers(0, 3)),
+        st.tuples(st.just("wake")),
+        st.tuples(st.just("metadata"), st.integers(0, 9)),
+        st.tuples(st.just("columns"), st.integers(1, 4)),
+    ),
+    min_size=1,
+    max_size=400,
+)
+
+
+def _make(sink, made: list) -> None:
+    t_ns = 0
+    for call in made:
+        if call[0] == "row":
+            (spec, row), sequence, step = call[1:]
+            t_ns += step * _STEP_NS
+            sink.write(spec, t_ns, row, sequence)
+        elif call[0] == "wake":
+            getattr(sink, "wake", lambda: None)()
+        elif call[0] == "metadata":
+            sink.metadata(f"note{call[1]}", {"at_ns": str(t_ns)})
+        else:
+            ks = range(call[1])
+            columns = [list(c) for c in zip(*(_state(k) for k in ks), strict=True)]
+            sink.write_columns(PLANT_STATE, [t_ns] * call[1], columns)
+
+
+@settings(max_examples=12, deadline=None)
+@given(calls)
+def test_any_mix_of_rows_wakes_metadata_and_columns_gives_a_writers_bytes(tmp_path_factory, made):
+    """Fixed-layout rows go packed, rows that do not pack (an enum value beyond one byte) and LinkBytes
+    rows go as values, between blocks, wakes (a batch each), metadata and columns: the same file."""
+    tmp_path = tmp_path_factory.mktemp("mix")
+    direct = LogWriter(tmp_path / "direct.mcap", epoch_ns=0, flush_interval_s=0.2)
+    _make(direct, made)
+    direct.close()
+    sink = ProcessSink(tmp_path / "process.mcap", epoch_ns=0, flush_interval_s=0.2)
+    _make(sink, made)
+    sink.close()
+    assert (tmp_path / "process.mcap").read_bytes() == (tmp_path / "direct.mcap").read_bytes()
+
+
+def test_a_block_full_of_rows_at_one_time_is_written_where_a_writer_writes_it(tmp_path):
+    """More rows at one log time than a writer holds a channel (MAX_PENDING_ROWS): the block ends at the
+    same row, with metadata and wakes in between (metadata ships what was packed so far) and rows that do
+    not pack (an enum value beyond one byte: the block's rows of the topic go as values, and count)."""
+    odd = [1] * len(TELEMETRY.fields)
+    odd[TELEMETRY.field_names.index("device_mode")] = 200
+    odd_at = {MAX_PENDING_ROWS + 15000, 2 * MAX_PENDING_ROWS + 1000}  # in the second and third block
+
+    def burst(sink) -> None:
+        for k in range(2 * MAX_PENDING_ROWS + MAX_PENDING_ROWS // 10):  # (blocks: 20000, 20000, 2000)
+            sink.write(TELEMETRY, 1_000_000, odd if k in odd_at else [k % 100] * len(odd), k)
+            if k % 2 == 0:  # (this topic's block is never the full one)
+                sink.write(PLANT_STATE, 1_000_000, _state(k))
+            if k % 7001 == 0 and k < MAX_PENDING_ROWS:
+                sink.metadata("mark", {"k": str(k)})
+            if k % 3001 == 0:
+                getattr(sink, "wake", lambda: None)()
+        sink.write(PLANT_STATE, 2_000_000, _state(0))
+
+    small = 1 << 16  # (each block in chunks of its own: where a block ends shows on the file)
+    direct = LogWriter(tmp_path / "direct.mcap", epoch_ns=0, max_chunk_bytes=small)
+    burst(direct)
+    direct.close()
+    sink = ProcessSink(tmp_path / "process.mcap", epoch_ns=0, max_chunk_bytes=small)
+    burst(sink)
+    sink.close()
+    assert (tmp_path / "process.mcap").read_bytes() == (tmp_path / "direct.mcap").read_bytes()
+    telemetry = read_log(tmp_path / "process.mcap").topic(TELEMETRY.topic)
+    assert telemetry["device_mode"].tolist().count(200) == 2
+
+
 class _Both:
     def __init__(self, *sinks) -> None:
         self.sinks = sinks
@@ -88,7 +170,8 @@ def test_a_lockstep_run_logs_the_same_bytes_through_the_process_as_in_it(tmp_pat
     log = read_log(tmp_path / "process.mcap")
     assert log.metadata["twiplab.clock"]["clock"] == "wall"
     assert len(log.topic("/wire/telemetry")) == daemon.telemetry_count
-    assert sink.batches > 40  # woken after Commands (every 10 ms), not only every 0.1 s
+    # shipped at the first wake after each block (0.1 s of log time) ended, not in the loop's writes
+    assert 5 <= sink.batches <= 5 + 4  # (and the header's two metadata, the last rows, the summary)
 
 
 def test_a_writer_that_falls_behind_costs_memory_not_a_blocked_loop_and_loses_nothing(tmp_path):

@@ -1,21 +1,29 @@
 """A sink whose MCAP writer runs in a process of its own: the control loop only hands rows off.
 
 :class:`ProcessSink` takes the calls every sink takes (:class:`~twiplab.log.sink.Sink`). ``write``
-appends the row to a list; every ``ship_interval_s`` of log time (and whenever the daemon calls
-:meth:`~ProcessSink.wake`, right after a Command went out) the list goes to the writer process as one
-pickle through a pipe. The process (``python -m twiplab.log.process``) makes the same
-:class:`~twiplab.log.writer.LogWriter` calls in the same order, so the file is byte for byte the one a
-``LogWriter`` in the loop's process writes with the same epoch. Encoding, compression and file writes —
-about a third of a lockstep tick in the loop's process — run on another core, outside the loop's
-interpreter lock.
+packs a fixed-layout row as the writer's channel packs it (one ``struct.pack`` with the channel's own
+layout, :func:`~twiplab.log.writer.packed_row`) onto its topic's buffer here; any other row (text or
+bytes fields, or a value the packed layout does not take) is kept as a tuple of its values. This process
+keeps ``LogWriter.write``'s rule of when the held rows are written (a block: ``block_s`` of log time, or
+a channel full), and marks each block's end. A batch — in call order: each topic's packed rows as one
+``bytes``, the rows kept as values, the blocks' ends, metadata and columns — goes to the writer process
+as one pickle through a pipe, at the first :meth:`~ProcessSink.wake` after a block ended (the daemon
+wakes its sinks right after a Command went out, every 10 ms), or in a ``write`` once the rows held span
+``2 × ship_interval_s`` of log time without a wake, and with every metadata, columns and ``close``. The
+process (``python -m twiplab.log.process``) appends the packed rows to its channels' buffers (no call per
+row), holds the others as ``LogWriter.write`` holds them, and writes the held rows at each block's end,
+so the file is byte for byte the one a ``LogWriter`` in the loop's process writes with the same epoch.
+Encoding, compression and file writes run on another core, outside the loop's interpreter lock; the
+writer wakes once per block.
 
 The hand-off never blocks the loop: the pipe is made large (``F_SETPIPE_SZ``), its end is non-blocking,
 and what does not fit waits in a queue in this process (a writer that falls behind costs memory, not
-the loop's time). Rows reach the writer at least every ``ship_interval_s`` (at most ``flush_interval_s /
-5``, 0.1 s) of log time, and the writer closes chunks as ``LogWriter`` does, so a SIGKILL of both
-processes loses at most ``ship_interval_s + flush_interval_s`` of log; a SIGKILL of this process loses
-only the rows not shipped: the writer sees the end of the pipe and finishes a complete file of all it
-received.
+the loop's time). Rows reach the writer at most ``2 × ship_interval_s`` (``ship_interval_s`` is at most
+``flush_interval_s / 5``, 0.1 s) of log time after they were written (with the daemon's wakes: their
+block's end and 10 ms), and the writer closes chunks as ``LogWriter`` does, so a SIGKILL of both
+processes loses at most ``2 × ship_interval_s + flush_interval_s`` of log; a SIGKILL of this process
+loses only the rows not shipped: the writer sees the end of the pipe and finishes a complete file of all
+it received.
 
 The file is opened here, before the run (an existing file, a missing directory, a full disk: the
 caller's error, nothing started); the writer gets its descriptor. It runs in a session of its own, so
@@ -107,7 +115,7 @@ class ProcessSink:
         clock = "wall" if epoch_ns is None else None
         self.epoch_ns = check_epoch(time.time_ns() if epoch_ns is None else int(epoch_ns))
         self.close_timeout_s = close_timeout_s
-        self.ship_interval_s = min(0.1, flush_interval_s / 5)
+        self.ship_interval_s = block_interval_s(flush_interval_s)
         self._ship_ns = int(self.ship_interval_s * 1e9)
         own: IO[bytes] | None = None
         file: IO[bytes]
@@ -165,6 +173,7 @@ class ProcessSink:
         self._block_ns = int(block_interval_s(flush_interval_s) * 1e9)
         self._start_ns: int | None = None  # the log time of the block's first row (LogWriter's rule)
         self._due_ns: int | None = None  # when the rows held ship, without a wake (None: no row held)
+        self._ended = False  # a block ended since the last batch shipped
         self._next_ns = _NEVER_YET  # the earlier of the block's end and the due time (the next row's check)
         self._backlog: deque[memoryview] = deque()  # batches (and parts) the pipe has not taken yet
         self.batches = 0  # batches handed off so far
@@ -220,9 +229,10 @@ class ProcessSink:
         self._ship()
 
     def wake(self) -> None:
-        """Ship what is held now (the loop has nothing to do for a while). Never raises: a failure found
-        here is raised by the next ``write`` (whatever its time), ``metadata`` or ``close``."""
-        if self.error is None:
+        """Ship what is held if a block of rows has ended since the last batch (the loop has nothing to do
+        for a while). Never raises: a failure found here is raised by the next ``write`` (whatever its
+        time), ``metadata`` or ``close``."""
+        if self.error is None and self._ended:
             with contextlib.suppress(OSError):
                 self._ship()
 
@@ -264,7 +274,7 @@ class ProcessSink:
     def _hold(self, topic: _Topic, log_time: int, values: Sequence[Any], sequence: int) -> bool:
         """A row that goes as its values; whether the topic's block is full (LogWriter's count)."""
         if topic.pack is not None and not topic.by_values:  # the first of the block that does not pack
-            self._flush_topic(topic)  # (its rows packed so far go first, as in the writer's channel)
+            self._flush_topic(topic)  # (its rows packed so far counted in the block's, for the full rule)
             topic.by_values = True
             self._by_topic[topic.name] = topic.entry()
         if values.__class__ is not tuple:
@@ -287,7 +297,7 @@ class ProcessSink:
         if full:
             self._ship()
         elif self._due_ns is None:
-            self._due_ns = t_ns + self._ship_ns
+            self._due_ns = t_ns + 2 * self._ship_ns
         elif t_ns >= self._due_ns:
             self._ship()
         self._next_ns = _next_check(self._start_ns, self._block_ns, self._due_ns)
@@ -296,6 +306,7 @@ class ProcessSink:
         """The writer writes the rows held now (LogWriter.write_pending); each topic's block starts anew."""
         self._flush_packed()
         self._calls.append((_BLOCK,))
+        self._ended = True
         for topic in self._topics.values():
             if topic.rows or topic.by_values:
                 topic.rows = 0
@@ -331,6 +342,7 @@ class ProcessSink:
             self.batches += 1
             self._backlog.append(memoryview(_FRAME.pack(len(data)) + data))
             self._due_ns = None  # (set by the next row)
+            self._ended = False
             self._next_ns = _NEVER_YET
         if self._backlog:
             self._drain()
