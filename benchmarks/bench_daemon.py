@@ -471,7 +471,7 @@ def main() -> None:
 
     def schedule(helpers: Sequence[int]) -> RealtimeState:
         if helpers and "helper_threads" in inspect.signature(apply_realtime).parameters:
-            return apply_realtime(args.rt_priority, args.rt_cpu, True, helper_threads=helpers)
+            return apply_realtime(args.rt_priority, args.rt_cpu, True, helper_threads=helpers)  # type: ignore[call-arg]
         return apply_realtime(args.rt_priority, args.rt_cpu, True)  # (an older tree: no helpers)
 
     with tempfile.TemporaryDirectory() as d:
