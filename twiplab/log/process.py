@@ -461,7 +461,7 @@ class _Topic:
     """One topic's rows in this process: its rows packed since they last went into the batch (a fixed
     layout), and, for LogWriter's rule of a full block, how many of the block's rows went already."""
 
-    __slots__ = ("by_values", "limit", "name", "pack", "packed", "rows", "size")
+    __slots__ = ("by_values", "name", "pack", "packed", "rows", "size")
 
     def __init__(self, spec: RecordSpec) -> None:
         self.name = spec.topic
