@@ -6,6 +6,8 @@ it: by a process of its own, which py-spy does not sample; ``--runs`` repeats it
     py-spy record -r 1000 -f raw -o lockstep.txt -- python benchmarks/flame_summary.py --run --runs 5
     python benchmarks/flame_summary.py lockstep.txt [--top 25]
 
+(``--no-sink``: the loop without any log, the part benchmarks/bench_tick.py times.)
+
 (``-o lockstep.svg`` without ``-f raw`` gives the flame graph itself.) Only samples inside
 ``Daemon.run`` count, and none inside an import (the first run's start-up), so the shares are of the loop.
 """
@@ -22,7 +24,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_loop(runs: int) -> None:
+def run_loop(runs: int, sink: bool = True) -> None:
     import tempfile
 
     from twiplab.config import load_experiment
@@ -44,9 +46,12 @@ def run_loop(runs: int) -> None:
         for i in range(runs):
             link, truth, _ = open_link(exp)
             t0 = time.perf_counter()
-            log = make_log(Path(d) / f"ls{i}.mcap", epoch_ns=0)
-            Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
-            log.close()
+            if sink:
+                log = make_log(Path(d) / f"ls{i}.mcap", epoch_ns=0)
+                Daemon(exp, link, [log], truth=truth, out=io.StringIO()).run()
+                log.close()
+            else:  # the tick without its log (benchmarks/bench_tick.py times this)
+                Daemon(exp, link, [], truth=truth, out=io.StringIO()).run()
             print(f"run {i}: {time.perf_counter() - t0:.3f} s")
 
 
@@ -89,9 +94,10 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--run", action="store_true", help="run the lockstep loop (to be recorded by py-spy)")
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--no-sink", action="store_true", help="with --run: no log at all (the tick alone)")
     args = ap.parse_args()
     if args.run:
-        run_loop(args.runs)
+        run_loop(args.runs, sink=not args.no_sink)
     elif args.raw is not None:
         print(summarise(args.raw, args.top))
     else:
