@@ -1,4 +1,4 @@
-"""Speed of the lockstep tick without a log: ``twiplab run``'s loop of experiments/paper_sil.yaml with no sink.
+"""Speed of the lockstep tick without a log: ``twiplab run``'s loop of paper_sil.yaml with no sink.
 
 The whole tick but the log: the in-process simulated STM32 (plant, sensors, safety), the framed protocol
 both ways over the in-process pipe, the host's estimator and SMC, the daemon's glue. The target of issue 15
@@ -82,7 +82,7 @@ def main() -> None:
             f"{r['duration_s'] / r['best_s']:5.1f}× real time"
         )
     if len(best) == 2:
-        (a, ra), (b, rb) = best.items()
+        (_, ra), (b, rb) = best.items()
         print(f"  ratio {b} / this tree: {rb['best_s'] / ra['best_s']:.2f}")
 
 

@@ -222,3 +222,75 @@ def test_param_validation() -> None:
     with pytest.raises(ValueError, match="counts_per_rev"):
         SensorParams(counts_per_rev=-5)
     assert SensorParams(earth_field_world_uT=[1, 2, 3]).earth_field_world_uT == (1.0, 2.0, 3.0)  # type: ignore[arg-type]
+
+
+def _former_stream(
+    params: SensorParams, inputs: list[tuple[float, float, float, float]]
+) -> list[tuple[int, ...]]:
+    """The IMU counts as each sample computed them before the noise was precomputed per block: 9 normals of
+    the seeded generator per sample (gyro x y z, accel x y z, mag x y z), each value (true + bias + std ·
+    normal) / lsb, rounded half up, saturated, NaN → 0."""
+    normals = np.random.default_rng(params.seed).standard_normal(9 * 1024 * 3).tolist()
+    sc = params.scales
+    h, g, radius = params.imu_height_m, params.gravity_m_s2, params.wheel_radius_m
+    bx, by, bz = params.earth_field_world_uT
+
+    def counted(value: float, lsb: float) -> int:
+        v = value / lsb
+        return 0 if v != v else I16_MAX if v >= I16_MAX else I16_MIN if v <= I16_MIN else math.floor(v + 0.5)
+
+    out = []
+    for k, (theta, rate, wheel_accel, pitch_accel) in enumerate(inputs):
+        n = normals[9 * k : 9 * k + 9]
+        s, c = math.sin(theta), math.cos(theta)
+        linear = radius * wheel_accel
+        true = (
+            (0.0, rate, 0.0),
+            (c * linear + h * pitch_accel - g * s, 0.0, s * linear - h * rate * rate + g * c),
+            (c * bx - s * bz, by, s * bx + c * bz),
+        )
+        biases = (params.gyro_bias_rad_s, params.accel_bias_m_s2, params.mag_bias_uT)
+        stds = (params.gyro_noise_std_rad_s, params.accel_noise_std_m_s2, params.mag_noise_std_uT)
+        lsbs = (sc.gyro_rad_s_per_count, sc.accel_m_s2_per_count, sc.mag_uT_per_count)
+        out.append(
+            tuple(
+                counted(true[v][a] + biases[v][a] + stds[v] * n[3 * v + a], lsbs[v])
+                for v in range(3)
+                for a in range(3)
+            )
+        )
+    return out
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"seed": 7},
+        {"seed": 3, "gyro_bias_rad_s": (0.01, -0.02, 0.03), "accel_bias_m_s2": (0.1, -0.2, 0.05)},
+        {"seed": 5, "mag_bias_uT": (1.0, -2.0, 0.5), "earth_field_world_uT": (21.0, 3.0, -39.0)},
+        {"seed": 1, "gyro_noise_std_rad_s": 0.0, "accel_noise_std_m_s2": 0.0, "mag_noise_std_uT": 0.0},
+        {"seed": 2, "gyro_full_scale_dps": 250.0, "accel_full_scale_g": 2.0, "mag_noise_std_uT": 900.0},
+    ],
+)
+def test_block_drawn_noise_gives_the_former_stream(settings: dict[str, object]) -> None:
+    """The noise of a block of 1024 samples is turned into counts and scaled noise ahead (numpy, per
+    block): over three blocks, with biases, other field and scales, saturating and NaN inputs, every count
+    is the one the per-sample computation gave."""
+    params = SensorParams(**settings)  # type: ignore[arg-type]
+    rng = np.random.default_rng(11)
+    inputs = [
+        (float(a), float(b), float(c), float(d))
+        for a, b, c, d in zip(
+            rng.uniform(-1.6, 1.6, 2600),
+            rng.normal(0.0, 3.0, 2600),
+            rng.normal(0.0, 40.0, 2600),
+            rng.normal(0.0, 80.0, 2600),
+            strict=True,
+        )
+    ]
+    inputs[5] = (0.1, 1e6, 1e7, -1e7)  # saturates gyro y and the accelerometer
+    inputs[1500] = (0.2, math.nan, 0.0, math.nan)  # NaN counts as 0
+    model = SensorModel(params)
+    assert [model.sample(*x) for x in inputs] == _former_stream(params, inputs)
+    model.reset()  # the stream restarts from the seed
+    assert [model.sample(*x) for x in inputs[:10]] == _former_stream(params, inputs[:10])

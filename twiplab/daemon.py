@@ -63,7 +63,7 @@ from twiplab.log.records import ACTUATOR, CONTROLLER_STATE, EVENT, PLANT_STATE
 from twiplab.log.schema import RecordSpec
 from twiplab.log.sink import Sink
 from twiplab.log.wire_records import log_record_specs
-from twiplab.pipeline import ControlPipeline, DeviceClock, arm_after_samples
+from twiplab.pipeline import ControlPipeline, DeviceClock, arm_after_samples, duty_bp
 from twiplab.protocol.handshake import HELLO_INTERVAL_S, hash_mismatch_message, host_hello
 from twiplab.recorder import actuator_row, controller_state_row, plant_state_row
 from twiplab.sensors import STANDARD_GRAVITY_M_S2
@@ -80,6 +80,9 @@ META_DEVICE = "twiplab.device"  # the board's parameters as read back, and the h
 _ARMED_FLAG = int(StatusFlags.ARMED)  # plain ints on the 1 kHz path (IntFlag arithmetic is slow)
 _DISARMED = int(Mode.DISARMED)
 _new_tuple = tuple.__new__  # a Command from its values without NamedTuple's Python-level __new__
+_Command = protocol.Command
+_isfinite = math.isfinite
+_monotonic_ns = time.monotonic_ns  # a log row's host time (the 1 kHz path: no module attribute look-up)
 
 
 # A sink with a ``wake`` (the log's ProcessSink) is woken this often, right after a Command went out: it hands
@@ -287,6 +290,7 @@ class Daemon:
         self._rows: dict[str, list[Any]] = {"t": [], "x": [], "u": [], "sigma": []}
         self._last_cmd_seq = 0
         self.pipeline: ControlPipeline | None = None
+        self._estimator_internals: Callable[[], tuple[float, ...]] = tuple  # the pipeline's, once made
         self._pending_items: list[protocol.Decoded] = []
         # (accel, gyro in body axes, pitch estimate, accel as the sensor reads it) per checked sample
         self._upright: list[tuple[Sequence[int], Sequence[int], float, Sequence[int]]] = []
@@ -573,19 +577,22 @@ class Daemon:
         prev_t = self.t
         index = self.telemetry_count
         t = self.t = self._seconds(tel.time_us)
-        t_ns = _log_time_ns(t)
+        t_ns = round(t * 1e9)  # _log_time_ns(t), inline
+        if t_ns < 0:
+            t_ns = 0
         self.telemetry_count = index + 1
         if index:
             missing = round((t - prev_t) * self.telemetry_rate_hz) - 1
             if missing > 0:
                 self.missing_samples += missing
         radius = self._wheel_radius_m
-        if self.truth is not None:
+        truth = self.truth
+        if truth is not None:
             self._write_rows(
                 t_ns,
                 (
                     (self._telemetry_spec, tel, seq),
-                    (SIM_TRUTH, plant_state_row(t, self.truth(), radius, False), 0),
+                    (SIM_TRUTH, plant_state_row(t, truth(), radius, False), 0),
                 ),
             )
         else:
@@ -595,7 +602,7 @@ class Daemon:
         # armed means the board says so
         board_mode = tel.device_mode
         was_armed = self.armed
-        armed = self.armed = board_mode == self._mode_int and bool(tel.status_flags & _ARMED_FLAG)
+        armed = self.armed = board_mode == self._mode_int and (tel.status_flags & _ARMED_FLAG) != 0
         if was_armed != armed:
             if was_armed:
                 latched = tel.status_flags & _LATCHED_FLAGS
@@ -617,17 +624,14 @@ class Daemon:
                     f"the device did not arm within safety.arm_timeout_ms = "
                     f"{self.exp.safety.arm_timeout_ms:g} ({reason})",
                 )
-        step = pipeline.step(t, tel)
-        x = step.x
+        x, control, u_commanded, u_applied, duty_left, duty_right, saturated = pipeline.step(t, tel)  # Step
         self.last_x = x
-        control = step.control
         checking = index < self.arm_after
         if checking:
             sensor = (tel.accel_x, tel.accel_y, tel.accel_z)
             _enc_l, _enc_r, gyro_b, accel_b, _mag = pipeline.frame.counts(tel)
             self._upright.append((accel_b, gyro_b, x[2], sensor))
-        u_commanded = step.u_commanded_Nm
-        if control is not None and not math.isfinite(u_commanded):
+        if control is not None and not _isfinite(u_commanded):
             raise _Stop(
                 "controller_output",
                 f"the controller's torque is {u_commanded} at t = {t:.3f} s "
@@ -635,11 +639,12 @@ class Daemon:
             )
         arming = self._arm and not checking
         seq_echo = seq & 0xFF
-        if arming:
-            bp_l, bp_r = step.duty_bp
-            cmd = _new_tuple(protocol.Command, (bp_l, bp_r, self._mode_int, seq_echo))
+        if arming:  # the Command's duty fields (Step.duty_bp; one rounding when both duties are the same)
+            bp_l = duty_bp(duty_left)
+            bp_r = bp_l if duty_right == duty_left else duty_bp(duty_right)
+            cmd = _new_tuple(_Command, (bp_l, bp_r, self._mode_int, seq_echo))
         else:
-            cmd = _new_tuple(protocol.Command, (0, 0, _DISARMED, seq_echo))
+            cmd = _new_tuple(_Command, (0, 0, _DISARMED, seq_echo))
         link = self.link
         cmd_seq = link.tx_seq
         raw = link.send(cmd)
@@ -653,9 +658,9 @@ class Daemon:
         self._window_latencies.append(latency)
         self._window_ticks += 1
         # log (after the Command is on the wire: the latency covers only what the loop must do)
-        tx_row = (t, time.monotonic_ns(), link.kind, raw)
+        tx_row = (t, _monotonic_ns(), link.kind, raw)
         estimated = plant_state_row(t, x, radius, True)
-        estimator = (t, *pipeline.estimator.internals())
+        estimator = (t, *self._estimator_internals())
         sent = (
             (LINK_TX, tx_row, 0),
             (self._command_spec, cmd, cmd_seq),
@@ -663,7 +668,6 @@ class Daemon:
             (ESTIMATOR_STATE, estimator, 0),
         )
         if control is not None:
-            u_applied = step.u_applied_Nm
             self._write_rows(
                 t_ns,
                 (
@@ -677,7 +681,7 @@ class Daemon:
                     ),
                     (
                         ACTUATOR,
-                        actuator_row(t, u_applied, step.duty_left, step.duty_right, step.saturated, armed),
+                        actuator_row(t, u_applied, duty_left, duty_right, saturated, armed),
                         0,
                     ),
                 ),
@@ -730,8 +734,10 @@ class Daemon:
             self._rows["sigma"][-1] = sigma
             self._rows["u"][-1] = u
 
-    def _check_rejected(self, now: float) -> None:
-        rejected = self.link.rejected()
+    def _check_rejected(self, now: float, rejected: int | None = None) -> None:
+        """The CRC-burst rule at time ``now``; ``rejected``: the link's count of rejected frames, if read."""
+        if rejected is None:
+            rejected = self.link.rejected()
         times = self._rejected_times
         new = rejected - self._rejected_seen
         if new > 0:
@@ -821,6 +827,7 @@ class Daemon:
             info = self.handshake()
             self.configure()
             self.pipeline = ControlPipeline(exp, info, telemetry_rate_hz=self.telemetry_rate_hz)
+            self._estimator_internals = self.pipeline.estimator.internals
             self.arm_after = arm_after_samples(self.telemetry_rate_hz)
             self._metadata(META_DEVICE, self._device_metadata())
             self.event(
@@ -843,9 +850,12 @@ class Daemon:
             # the loop's own lookups, once
             link = self.link
             receive = link.receive
+            rejected_frames = link.rejected
+            link_kind = link.kind
             clock = self.clock
             silence_clock = self.silence_clock
             on_telemetry = self._on_telemetry
+            write_rows = self._write_rows
             duration_s = exp.run.duration_s
             telemetry_type = protocol.Telemetry
             while True:
@@ -855,17 +865,19 @@ class Daemon:
                 else:
                     items = receive(max(0.0, min(silence - (clock() - last_rx), 0.05)))
                     t_rx = clock()
-                    self._log_rx(link.last_rx_raw, time.monotonic_ns())  # first: nothing is lost
-                for item in items:
-                    msg = item.message
+                    raw = link.last_rx_raw
+                    if raw:  # first: nothing is lost (_log_rx, inline)
+                        t = self.t
+                        write_rows(_log_time_ns(t), ((LINK_RX, (t, _monotonic_ns(), link_kind, raw), 0),))
+                for msg, seq, _frame in items:
                     if type(msg) is telemetry_type:
                         last_rx = t_rx
                         last_heard = silence_clock()
-                        on_telemetry(msg, item.seq, t_rx)
+                        on_telemetry(msg, seq, t_rx)
                         if self.t >= duration_s:
                             raise _Stop("end", f"{duration_s:g} s done", 0)
                         continue
-                    self._log_wire(msg, item.seq)
+                    self._log_wire(msg, seq)
                     if isinstance(msg, protocol.DeviceControl):
                         self._on_device_control(msg)
                     elif isinstance(msg, protocol.Event):
@@ -874,7 +886,10 @@ class Daemon:
                         self._on_device_info(msg)
                     elif isinstance(msg, protocol.Heartbeat) and msg.round_trip_us != 0xFFFF:
                         self.round_trip_us = float(msg.round_trip_us)
-                self._check_rejected(self.t)  # device time: the same in lockstep as on hardware
+                # device time: the same in lockstep as on hardware (nothing new, none in the window: no call)
+                rejected = rejected_frames()
+                if rejected != self._rejected_seen or self._rejected_times:
+                    self._check_rejected(self.t, rejected)
                 quiet = silence_clock() - last_heard
                 if quiet > silence:
                     raise _Stop(

@@ -68,6 +68,13 @@ class RowLayout:
         # the 1 kHz path: values already in schema order are the row; without a NaN to add, no padding
         self._as_given = order == list(range(len(self.names)))
         self._padded = missing in order
+        # the builders' fast path: the itemgetter from the given values (None when padding is needed)
+        self.order = None if self._padded else self._order
+
+    @property
+    def as_given(self) -> bool:
+        """The values a builder gives are the row as they are (schema order, nothing to pad)."""
+        return self._as_given
 
     def row(self, values: Sequence[Any]) -> tuple[Any, ...]:
         """``values`` (one per name, the layout's order) in schema order."""
@@ -98,7 +105,12 @@ _PLANT = RowLayout(
 
 
 def plant_state_row(t_s: Any, x: Sequence[Any], wheel_radius_m: float, is_estimate: Any) -> tuple[Any, ...]:
-    return _PLANT.row((t_s, x[0], x[1], x[2], x[3], wheel_radius_m * x[0], is_estimate))
+    # the layout gives every field in schema order (checked below, at import): the values are the row
+    return (t_s, x[0], x[1], x[2], x[3], wheel_radius_m * x[0], is_estimate)
+
+
+if not _PLANT.as_given:
+    raise ImportError(f"plant_state_row: {PLANT_STATE.name} is not {_PLANT.names}")
 
 
 _CONTROLLER_BASE = ("t_s", "controller", "e1_rad", "e2_rad_s", "e3_rad", "e4_rad_s", "u_Nm", "u_applied_Nm")
@@ -108,6 +120,10 @@ _CONTROLLER_WITH_OUTPUT = RowLayout(
     CONTROLLER_STATE, _CONTROLLER_BASE + tuple(_CONTROL_FIELD_OF.get(a) for a in ControlOutput._fields)
 )
 _CONTROLLER_BARE = RowLayout(CONTROLLER_STATE, _CONTROLLER_BASE)
+# a ControlOutput gives every field: the row is one itemgetter call on the values (no NaN to add)
+_WITH_OUTPUT_ORDER = _CONTROLLER_WITH_OUTPUT.order
+if _WITH_OUTPUT_ORDER is None:
+    raise ImportError(f"{CONTROLLER_STATE.name}: a ControlOutput no longer gives every field")
 
 
 def controller_state_row(
@@ -138,7 +154,7 @@ def controller_state_row(
     )
     if not extra:
         if isinstance(control, ControlOutput):
-            return _CONTROLLER_WITH_OUTPUT.row((*base, *control))
+            return _WITH_OUTPUT_ORDER((*base, *control))  # type: ignore[no-any-return]
         if control is None:
             return _CONTROLLER_BARE.row(base)
     values: dict[str, Any] = dict(zip(_CONTROLLER_BASE, base, strict=True))
@@ -177,4 +193,9 @@ def actuator_row(
 ) -> tuple[Any, ...]:
     """An ActuatorCommand row; the total torque is shared equally by the two motors."""
     half = 0.5 * torque_total_Nm
-    return _ACTUATOR.row((t_s, torque_total_Nm, half, half, duty_left, duty_right, saturated, armed))
+    # the layout gives every field in schema order (checked below, at import): the values are the row
+    return (t_s, torque_total_Nm, half, half, duty_left, duty_right, saturated, armed)
+
+
+if not _ACTUATOR.as_given:
+    raise ImportError(f"actuator_row: {ACTUATOR.name} is not {_ACTUATOR.names}")

@@ -322,6 +322,16 @@ class ImuCounts(NamedTuple):
 _NOISE_BLOCK = 1024  # IMU samples per block of pre-drawn normals
 
 
+def _i16_array(values: np.ndarray) -> list[int]:
+    """:func:`_i16` of each value (round half up, saturated, NaN → 0), as Python ints."""
+    inside = (values > -32768.0) & (values < 32767.0)
+    counts = np.floor(np.where(inside, values, 0.0) + 0.5).astype(np.int64).tolist()
+    if not inside.all():
+        for i in np.flatnonzero(~inside).tolist():
+            counts[i] = _i16(float(values[i]))
+    return counts  # type: ignore[no-any-return]
+
+
 class SensorModel:
     """Turns the true state ``x`` (and ``xdot``) into raw encoder and IMU counts (see module docstring).
 
@@ -334,7 +344,8 @@ class SensorModel:
         self.params = p = params if params is not None else SensorParams()
         self.scales = sc = p.scales
         self._rng = np.random.default_rng(p.seed)
-        self._noise: list[float] = []
+        # per sample of the current block of normals: what sample() takes from them (_draw_block)
+        self._block: list[tuple[int, int, int, int, float, float, float, float, float]] = []
         self._noise_index = 0
         self.mounting = ImuMounting(p.imu_axes)
         self._remount = not self.mounting.identity  # the counts go to the sensor's own axes
@@ -347,6 +358,10 @@ class SensorModel:
         self._noise_std = (p.gyro_noise_std_rad_s, p.accel_noise_std_m_s2, p.mag_noise_std_uT)
         self._lsb = (sc.gyro_rad_s_per_count, sc.accel_m_s2_per_count, sc.mag_uT_per_count)
         self._body = (p.imu_height_m, p.gravity_m_s2, p.wheel_radius_m, p.earth_field_world_uT)
+        # the body-frame components that do not depend on the state (no roll, no yaw): f_y = 0, and the
+        # field's y component is the world's
+        self._accel_y = 0.0
+        self._mag_y = p.earth_field_world_uT[1]
         self._rad_per_count = sc.rad_per_count
         self._encoder = (
             p.encoder_signs[0],
@@ -358,7 +373,7 @@ class SensorModel:
     def reset(self) -> None:
         """Restart the noise stream from the seed."""
         self._rng = np.random.default_rng(self.params.seed)
-        self._noise = []
+        self._block = []
         self._noise_index = 0
 
     # --- encoders -----------------------------------------------------------------------------------
@@ -392,13 +407,36 @@ class SensorModel:
         self, theta: float, pitch_rate: float, wheel_accel: float, pitch_accel: float
     ) -> tuple[Vector3, Vector3]:
         """The true specific force (m/s²) and magnetic field (µT) in body axes (module docstring)."""
-        h, g, radius, (bx, by, bz) = self._body
+        h, g, radius, (bx, _, bz) = self._body
         s = math.sin(theta)
         c = math.cos(theta)
         linear = radius * wheel_accel
-        accel = (c * linear + h * pitch_accel - g * s, 0.0, s * linear - h * pitch_rate * pitch_rate + g * c)
+        accel = (
+            c * linear + h * pitch_accel - g * s,
+            self._accel_y,
+            s * linear - h * pitch_rate * pitch_rate + g * c,
+        )
         # body = R_y(θ)^T · world
-        return accel, (c * bx - s * bz, by, s * bx + c * bz)
+        return accel, (c * bx - s * bz, self._mag_y, s * bx + c * bz)
+
+    def _draw_block(self) -> list[tuple[int, int, int, int, float, float, float, float, float]]:
+        """The next block of normals (9 a sample: gyro x y z, accel x y z, mag x y z, as drawn), as
+        :meth:`sample` uses them: the counts of the four channels whose true value does not depend on the
+        state — gyro x and z (0.0 + bias: no roll, fixed heading), accelerometer y (f_y + bias) and
+        magnetometer y (the world field's y + bias) — and, for the other five, the noise in their units
+        (std · normal). The same operations, in the same order, as sample() did on each value."""
+        n = self._rng.standard_normal(9 * _NOISE_BLOCK).reshape(_NOISE_BLOCK, 9)
+        gb, ab, mb = self._gyro_bias, self._accel_bias, self._mag_bias
+        gs, as_, ms = self._noise_std
+        gl, al, ml = self._lsb
+        constant = (  # (true value + bias + noise) / lsb, counted
+            _i16_array((gb[0] + gs * n[:, 0]) / gl),
+            _i16_array((gb[2] + gs * n[:, 2]) / gl),
+            _i16_array((self._accel_y + ab[1] + as_ * n[:, 4]) / al),
+            _i16_array((self._mag_y + mb[1] + ms * n[:, 7]) / ml),
+        )
+        noise = (gs * n[:, 1], as_ * n[:, 3], as_ * n[:, 5], ms * n[:, 6], ms * n[:, 8])
+        return list(zip(*constant, *(v.tolist() for v in noise), strict=True))
 
     def imu_counts(self, x: Sequence[float], xdot: Sequence[float]) -> ImuCounts:
         """Raw int16 (gyro, accel, mag) counts with bias and noise; consumes 9 normals. Biases and noise are
@@ -412,37 +450,33 @@ class SensorModel:
         """One raw IMU sample from pitch θ_p, its rate θ̇_p and the accelerations Ψ̈_W, θ̈_p (floats):
         (gyro x y z, accel x y z, mag x y z) int16 counts on the sensor's axes, bias and noise included;
         consumes 9 normals."""
-        (ax, ay, az), (mx, my, mz) = self._accel_mag(theta, pitch_rate, wheel_accel, pitch_accel)
-        i = self._noise_index  # the next 9 normals of the current block
-        noise = self._noise
-        if i >= len(noise):
-            noise = self._noise = self._rng.standard_normal(9 * _NOISE_BLOCK).tolist()
+        (ax, _, az), (mx, _, mz) = self._accel_mag(theta, pitch_rate, wheel_accel, pitch_accel)
+        i = self._noise_index  # the next sample of the current block (its 9 normals)
+        block = self._block
+        if i >= len(block):
+            block = self._block = self._draw_block()
             i = 0
-        self._noise_index = i + 9
-        n0, n1, n2, n3, n4, n5, n6, n7, n8 = noise[i : i + 9]
+        self._noise_index = i + 1
+        # the counts of gyro x, z, accel y, mag y; the noise of gyro y, accel x, z, mag x, z
+        gyro_x, gyro_z, accel_y, mag_y, noise_gy, noise_ax, noise_az, noise_mx, noise_mz = block[i]
         gb, ab, mb = self._gyro_bias, self._accel_bias, self._mag_bias
-        gs, as_, ms = self._noise_std
         gl, al, ml = self._lsb
-        # each in LSB, then _i16 of each (round half up, saturated, NaN → 0), its common case written out
-        # (no loop: a comprehension is a call of its own, as much as the arithmetic)
-        v0 = (gb[0] + gs * n0) / gl
-        v1 = (pitch_rate + gb[1] + gs * n1) / gl
-        v2 = (gb[2] + gs * n2) / gl
-        v3 = (ax + ab[0] + as_ * n3) / al
-        v4 = (ay + ab[1] + as_ * n4) / al
-        v5 = (az + ab[2] + as_ * n5) / al
-        v6 = (mx + mb[0] + ms * n6) / ml
-        v7 = (my + mb[1] + ms * n7) / ml
-        v8 = (mz + mb[2] + ms * n8) / ml
+        # each (true value + bias + noise) in LSB, then _i16 of each (round half up, saturated, NaN → 0), its
+        # common case written out (no loop: a comprehension is a call of its own, as much as the arithmetic)
+        v1 = (pitch_rate + gb[1] + noise_gy) / gl
+        v3 = (ax + ab[0] + noise_ax) / al
+        v5 = (az + ab[2] + noise_az) / al
+        v6 = (mx + mb[0] + noise_mx) / ml
+        v8 = (mz + mb[2] + noise_mz) / ml
         counts = (
-            floor(v0 + 0.5) if -32768.0 < v0 < 32767.0 else _i16(v0),
+            gyro_x,
             floor(v1 + 0.5) if -32768.0 < v1 < 32767.0 else _i16(v1),
-            floor(v2 + 0.5) if -32768.0 < v2 < 32767.0 else _i16(v2),
+            gyro_z,
             floor(v3 + 0.5) if -32768.0 < v3 < 32767.0 else _i16(v3),
-            floor(v4 + 0.5) if -32768.0 < v4 < 32767.0 else _i16(v4),
+            accel_y,
             floor(v5 + 0.5) if -32768.0 < v5 < 32767.0 else _i16(v5),
             floor(v6 + 0.5) if -32768.0 < v6 < 32767.0 else _i16(v6),
-            floor(v7 + 0.5) if -32768.0 < v7 < 32767.0 else _i16(v7),
+            mag_y,
             floor(v8 + 0.5) if -32768.0 < v8 < 32767.0 else _i16(v8),
         )
         if not self._remount:

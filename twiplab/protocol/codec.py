@@ -128,6 +128,7 @@ _ENCODE_TABLE: dict[type, tuple[Callable[..., bytes], int, int]] = {
     cls: (c.frame_struct.pack, c.info.msg_id, c.seed) for cls, c in _BY_CLASS.items()
 }
 _pack_crc = _CRC_STRUCT.pack
+_new_tuple = tuple.__new__  # a message or Decoded from its values, without NamedTuple's Python-level __new__
 
 
 def message_info(message_type: type | Message) -> MessageInfo:
@@ -209,8 +210,37 @@ class StreamDecoder:
         """Decode every frame completed by ``chunk`` (any size, even empty); keeps the unfinished rest."""
         if type(chunk) is not bytes:
             chunk = bytes(chunk)
+        size = len(chunk)
+        self.stats.bytes_received += size
+        one_frame = chunk.find(0) == size - 1 and size > _MIN_FRAME_LEN + 1
+        if one_frame and not self._pending and not self._overflow:
+            # One whole frame, as one write of a link puts it on the wire (the usual case): the chunk is the
+            # frame. Accepted here only when it is valid and in sequence; anything else, the stream's way.
+            try:
+                buf = cobs_decode(chunk[:-1])
+            except DecodeError:
+                return self._feed(chunk)
+            entry = _DECODE_TABLE[buf[1]]
+            if entry is not None:
+                cls, unpack_from, expected_len, seed, direction = entry
+                seq = buf[2]
+                last_seq = self.sequences.last
+                last = last_seq[direction]
+                if (
+                    size == expected_len + 1
+                    and crc32(buf, seed) == CRC32_RESIDUE
+                    and buf[0] == PROTOCOL_VERSION
+                    and ((seq - last) & 0xFF) == 1
+                    and last >= 0
+                ):
+                    last_seq[direction] = seq
+                    self.stats.frames_ok += 1
+                    return [_new_tuple(Decoded, (_new_tuple(cls, unpack_from(buf, 3)), seq, chunk))]
+        return self._feed(chunk)
+
+    def _feed(self, chunk: bytes) -> list[Decoded]:
+        """:meth:`feed` of any chunk (its bytes already counted)."""
         stats = self.stats
-        stats.bytes_received += len(chunk)
         data = self._pending + chunk if self._pending else chunk
         candidates = data.split(b"\x00")
         pending = candidates.pop()
