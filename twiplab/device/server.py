@@ -14,6 +14,8 @@ from twiplab.errors import TwiplabError
 from twiplab.link import CanLink, Link, SerialLink
 from twiplab.transport import ByteTransport, CanTransport, pipe_pair
 
+_Command = protocol.Command  # (the 1 kHz path: no module attribute look-ups)
+_Telemetry = protocol.Telemetry
 LOST_FRAME_WAIT_S = 0.005  # lockstep across processes: how long an unanswered Telemetry holds the clock
 
 
@@ -43,7 +45,7 @@ class DeviceServer:
         for msg in board.take_outbox():
             seq = link.tx_seq
             link.send(msg)
-            if type(msg) is protocol.Telemetry:
+            if type(msg) is _Telemetry:
                 board.last_telemetry_sent_t[seq & 0xFF] = board.t  # board.mark_sent(seq)
                 self._awaiting = seq & 0xFF
 
@@ -56,10 +58,9 @@ class DeviceServer:
         """
         advanced = 0
         board = self.board
-        for item in self.link.receive(timeout):
-            msg = item.message
-            board.handle(msg, item.seq)
-            if isinstance(msg, protocol.Command):
+        for msg, seq, _frame in self.link.receive(timeout):
+            board.handle(msg, seq)
+            if type(msg) is _Command:
                 self.clock_started = True
                 if self.clock == "lockstep" and (
                     self._awaiting is None or msg.telemetry_seq_echo == self._awaiting

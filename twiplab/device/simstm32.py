@@ -109,6 +109,9 @@ class SimulatedStm32:
         # the board reads its IMU in body axes (update_pitch): (sign, sensor axis) of forward, left, up
         m = self.sensors.mounting
         self._body_axes = tuple(zip(m.sign, m.index, strict=True))
+        # _tilt_cutoff's view of a Telemetry: (sign, field index) of a_forward, a_up, the gyro's body-y rate
+        (s_fwd, i_fwd), (s_left, i_left), (s_up, i_up) = self._body_axes
+        self._pitch_fields = (s_fwd, _TEL_ACCEL + i_fwd, s_up, _TEL_ACCEL + i_up, s_left, _TEL_GYRO + i_left)
         self._gyro_rad_s_per_count = self.sensors.scales.gyro_rad_s_per_count
         dist = exp.disturbance
         tau_B = dist.tau_B_expr if dist.active else None
@@ -256,7 +259,7 @@ class SimulatedStm32:
         if deaf is not None and t >= deaf:
             return  # the receive line is broken: nothing from the host arrives
         self.rx_ok += 1
-        if isinstance(msg, p.Command):
+        if type(msg) is _Command:
             self.commanded = True
             self.last_command_t = t
             sent = self.last_telemetry_sent_t.get(msg.telemetry_seq_echo)
@@ -411,10 +414,8 @@ class SimulatedStm32:
         """The period's IMU sample updates the pitch estimate; armed beyond the cut-off, or armed with the
         battery below its cut-off for 1 s (spec §14 item 10), the board disarms before the sample goes out
         (the Telemetry reports it, as the firmware's does)."""
-        (s_fwd, i_fwd), (s_left, i_left), (s_up, i_up) = self._body_axes  # ImuMounting.to_body
-        self._update_pitch(
-            s_fwd * tel[_TEL_ACCEL + i_fwd], s_up * tel[_TEL_ACCEL + i_up], s_left * tel[_TEL_GYRO + i_left]
-        )
+        s_fwd, i_fwd, s_up, i_up, s_left, i_left = self._pitch_fields  # ImuMounting.to_body
+        self._update_pitch(s_fwd * tel[i_fwd], s_up * tel[i_up], s_left * tel[i_left])
         mode = self.mode
         if mode not in _ARMED_MODES:  # not self.armed
             self._low_battery_since_t = None
@@ -647,6 +648,7 @@ _TELEMETRY_ORDER = (
 _TEL_GYRO = _TELEMETRY_ORDER.index("gyro_x")  # gyro_x, gyro_y, gyro_z follow
 _TEL_ACCEL = _TELEMETRY_ORDER.index("accel_x")
 _Telemetry = p.Telemetry
+_Command = p.Command
 _new_tuple = tuple.__new__
 if p.Telemetry._fields != _TELEMETRY_ORDER:
     raise ImportError(

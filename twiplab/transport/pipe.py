@@ -32,14 +32,6 @@ class PipeTransport:
         self.closed = False
         self._waiting = 0  # readers blocked in read() (the lockstep device never blocks: no notify)
 
-    def _deliver(self, data: bytes) -> None:
-        if not data:
-            return
-        self._rx.append(data if type(data) is bytes else bytes(data))
-        if self._waiting:  # (set under the condition before the reader's last look at the queue)
-            with self._cond:
-                self._cond.notify_all()
-
     def read(self, timeout: float) -> bytes:
         rx = self._rx
         if not rx and self.on_idle is not None:
@@ -67,8 +59,11 @@ class PipeTransport:
 
     def write(self, data: bytes) -> None:
         peer = self.peer
-        if peer is not None and not peer.closed:
-            peer._deliver(data)
+        if peer is not None and not peer.closed and data:  # onto the peer's queue
+            peer._rx.append(data if type(data) is bytes else bytes(data))
+            if peer._waiting:  # (set under the condition before the reader's last look at the queue)
+                with peer._cond:
+                    peer._cond.notify_all()
 
     def close(self) -> None:
         with self._cond:
