@@ -240,3 +240,29 @@ def test_handshake_judges_the_device_info() -> None:
     text = protocol.hash_mismatch_message(other)
     assert text is not None and f"host 0x{protocol.PROTOCOL_HASH:08x}, device 0x12345678;" in text
     assert not protocol.device_accepts_arming(other)
+
+
+def test_a_frame_per_chunk_decodes_and_counts_as_the_whole_stream_does() -> None:
+    """A chunk that is exactly one frame (what one write of a link puts on the wire: the decoder's fast
+    path) gives the messages, sequence numbers, frames and every counter the same stream gives fed at once
+    or byte by byte: valid frames, each bad-frame vector, a duplicate, a late frame and gaps, both
+    directions."""
+    cmd = Command(duty_left_bp=-120, duty_right_bp=120, mode=1, telemetry_seq_echo=9)
+    tel = Telemetry(*range(1, 20))
+    frames = [encode_frame(cmd, 10), encode_frame(tel, 250), encode_frame(cmd, 11), encode_frame(tel, 251)]
+    frames += [bytes.fromhex(bad["wire_hex"]).rstrip(b"\x00") + b"\x00" for bad in VECTORS["bad_frames"]]
+    frames += [encode_frame(cmd, 11), encode_frame(tel, 0), encode_frame(cmd, 15), encode_frame(cmd, 13)]
+    frames += [encode_frame(tel, 1), encode_frame(tel, 2), b"\x00", encode_frame(cmd, 16)]
+    stream = b"".join(frames)
+
+    def fed(chunks: list[bytes]) -> tuple[list[tuple[object, int, bytes]], dict[str, int], dict[str, int]]:
+        decoder = StreamDecoder()
+        out = [(d.message, d.seq, d.frame) for chunk in chunks for d in decoder.feed(chunk)]
+        return out, decoder.stats.as_dict(), decoder.stats.gaps_by_direction
+
+    per_frame = fed(frames)
+    assert per_frame == fed([stream]) == fed([stream[i : i + 1] for i in range(len(stream))])
+    messages, stats, _ = per_frame
+    assert [seq for _, seq, _ in messages] == [10, 250, 11, 251, 11, 0, 15, 13, 1, 2, 16]
+    assert stats["frames_ok"] == 11 and stats["duplicate_frames"] == 1 and stats["late_frames"] == 1
+    assert stats["crc_errors"] >= 1 and stats["bytes_received"] == len(stream)
