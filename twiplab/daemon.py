@@ -45,6 +45,7 @@ import math
 import signal
 import sys
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -287,7 +288,8 @@ class Daemon:
         self._window_ticks = 0
         self.loop_rate_hz = math.nan
         self.round_trip_us = math.nan
-        self._rows: dict[str, list[Any]] = {"t": [], "x": [], "u": [], "sigma": []}
+        # the run's columns for its summary, as C doubles (numpy takes them whole); x: 4 a sample
+        self._rows: dict[str, array[float]] = {name: array("d") for name in ("t", "x", "u", "sigma")}
         self._last_cmd_seq = 0
         self.pipeline: ControlPipeline | None = None
         self._estimator_internals: Callable[[], tuple[float, ...]] = tuple  # the pipeline's, once made
@@ -698,7 +700,7 @@ class Daemon:
             self._sigma_column.append(math.nan)
             self._u_column.append(0.0 if not armed else math.nan)
         self._t_column.append(t)
-        self._x_column.append(x)
+        self._x_column.extend(x)
         if self._wakers and t >= self._next_wake_t:  # this tick's rows are queued, its Command is out
             self._next_wake_t = t + WAKE_SINKS_EVERY_S
             for wake in self._wakers:
@@ -1002,8 +1004,8 @@ class Daemon:
                 raise _Stop("device_reset", f"the device reset mid-run (reset cause {cause}): stopped")
 
     def summary(self, outcome: Outcome) -> dict[str, Any]:
-        t = np.asarray(self._rows["t"])
-        x = np.asarray(self._rows["x"]).reshape(-1, 4)
+        t = np.asarray(self._rows["t"], dtype=float)
+        x = np.asarray(self._rows["x"], dtype=float).reshape(-1, 4)
         sigma = np.asarray(self._rows["sigma"], dtype=float)
         u = np.asarray(self._rows["u"], dtype=float)
         s: dict[str, Any] = {}
