@@ -13,7 +13,7 @@ maps the values a builder gives (in the builder's own order) to the schema's ord
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from operator import itemgetter
 from typing import Any
 
@@ -69,7 +69,7 @@ class RowLayout:
         self._as_given = order == list(range(len(self.names)))
         self._padded = missing in order
         # the builders' fast path: the itemgetter from the given values (None when padding is needed)
-        self.order = None if self._padded else self._order
+        self.order: Callable[[Sequence[Any]], Any] | None = None if self._padded else self._order
 
     @property
     def as_given(self) -> bool:
@@ -121,9 +121,10 @@ _CONTROLLER_WITH_OUTPUT = RowLayout(
 )
 _CONTROLLER_BARE = RowLayout(CONTROLLER_STATE, _CONTROLLER_BASE)
 # a ControlOutput gives every field: the row is one itemgetter call on the values (no NaN to add)
-_WITH_OUTPUT_ORDER = _CONTROLLER_WITH_OUTPUT.order
-if _WITH_OUTPUT_ORDER is None:
+_with_output_order = _CONTROLLER_WITH_OUTPUT.order
+if _with_output_order is None:
     raise ImportError(f"{CONTROLLER_STATE.name}: a ControlOutput no longer gives every field")
+_WITH_OUTPUT_ORDER: Callable[[Sequence[Any]], Any] = _with_output_order
 
 
 def controller_state_row(
