@@ -327,3 +327,17 @@ def test_an_injected_reset_restores_the_stored_parameters():
         b.handle(p.Command(0, 0, int(p.Mode.DISARMED), k), k)
         b.advance()
     assert b.resets == 1 and b.params[p.Param.WATCHDOG_TIMEOUT_MS] == 100.0  # device.watchdog_ms
+
+
+def test_heartbeat_reports_mode_counters_and_no_made_up_load_as_the_firmware_does(upright_board):
+    """As test_firmware_posix's heartbeat test: the mode, the ARMED flag and the receive counters; and the
+    control loop's CPU load as the reference firmware reports it (0: not measured), not a made-up figure."""
+    board = upright_board
+    _first_sample(board)
+
+    def answer() -> None:  # each answered sample moves the lockstep clock one period
+        board.command(p.Mode.ARMED, 0, 0, telemetry_seq_echo=board.telemetry_seq)
+
+    hb = board.wait(lambda m: isinstance(m, p.Heartbeat) and m.device_mode == p.Mode.ARMED, feed=answer)
+    assert hb.status_flags & F.ARMED and hb.rx_frames_ok >= 2 and hb.rx_frames_rejected == 0
+    assert hb.cpu_load_pct == 0

@@ -537,7 +537,7 @@ class SimulatedStm32:
                     round_trip_us=self.round_trip_us,
                     rx_frames_ok=self.rx_ok & 0xFFFF,
                     rx_frames_rejected=self.rx_rejected & 0xFFFF,
-                    cpu_load_pct=12,
+                    cpu_load_pct=0,  # not measured (a simulated board has no loop load), as the firmware
                 )
             )
             self.round_trip_us = 0xFFFF
