@@ -115,8 +115,8 @@ class ProcessSink:
         clock = "wall" if epoch_ns is None else None
         self.epoch_ns = check_epoch(time.time_ns() if epoch_ns is None else int(epoch_ns))
         self.close_timeout_s = close_timeout_s
-        self.ship_interval_s = block_interval_s(flush_interval_s)
-        self._ship_ns = int(self.ship_interval_s * 1e9)
+        self.ship_interval_s = block_interval_s(flush_interval_s)  # (a block of rows: LogWriter's)
+        self._block_ns = int(self.ship_interval_s * 1e9)
         own: IO[bytes] | None = None
         file: IO[bytes]
         if isinstance(path, str | Path):
@@ -170,7 +170,6 @@ class ProcessSink:
         self._calls: list[tuple[Any, ...]] = []  # the next batch, in the order of the writer's calls
         self._topics: dict[str, _Topic] = {}  # every topic the writer has been given, in that order
         self._by_topic: dict[str, _Entry] = {}  # how write() holds a row of each topic
-        self._block_ns = int(block_interval_s(flush_interval_s) * 1e9)
         self._start_ns: int | None = None  # the log time of the block's first row (LogWriter's rule)
         self._due_ns: int | None = None  # when the rows held ship, without a wake (None: no row held)
         self._ended = False  # a block ended since the last batch shipped
@@ -297,7 +296,7 @@ class ProcessSink:
         if full:
             self._ship()
         elif self._due_ns is None:
-            self._due_ns = t_ns + 2 * self._ship_ns
+            self._due_ns = t_ns + 2 * self._block_ns
         elif t_ns >= self._due_ns:
             self._ship()
         self._next_ns = _next_check(self._start_ns, self._block_ns, self._due_ns)
