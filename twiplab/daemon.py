@@ -641,7 +641,7 @@ class Daemon:
             )
         arming = self._arm and not checking
         seq_echo = seq & 0xFF
-        if arming:  # the Command's duty fields (duty_bp of each; one rounding when both are the same)
+        if arming:  # the Command's duty fields (Step.duty_bp; one rounding when both duties are the same)
             bp_l = duty_bp(duty_left)
             bp_r = bp_l if duty_right == duty_left else duty_bp(duty_right)
             cmd = _new_tuple(_Command, (bp_l, bp_r, self._mode_int, seq_echo))

@@ -70,6 +70,11 @@ class Step(NamedTuple):
     duty_right: float
     saturated: bool  # torque or duty limited
 
+    @property
+    def duty_bp(self) -> tuple[int, int]:
+        """The Command's duty fields (basis points, ±10000 = ±100 %): :func:`duty_bp`."""
+        return duty_bp(self.duty_left), duty_bp(self.duty_right)
+
 
 def duty_bp(duty: float) -> int:
     """A Command's duty field for a duty of −1..1: basis points (±10000 = ±100 %), rounded half to even."""
