@@ -36,6 +36,7 @@ LAYERS: list[tuple[int, str, tuple[str, ...]]] = [
             "twiplab.expr",
             "twiplab.progress",
             "twiplab.realtime",
+            "twiplab.pipe_blocks",
         ),
     ),
     (1, "config", ("twiplab.config", "twiplab.schema_load")),

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import EXPERIMENTS, ROOT, run_cli
+from twiplab import pipe_blocks
 from twiplab import replay as r
 from twiplab.errors import ConfigError, ExpressionError
 from twiplab.log.inspect import read_summary
@@ -262,8 +263,8 @@ def test_an_object_through_the_side_file_comes_back_whole_and_writable(tmp_path)
 
 def test_a_second_process_reports_how_it_ended():
     def echo(src, out, _side) -> None:
-        while block := second_process.read_block(src):
-            second_process.write_block(out, block[::-1])
+        while block := pipe_blocks.read_block(src):
+            pipe_blocks.write_block(out, block[::-1])
 
     with second_process.SecondProcess(echo) as second:
         assert second.send(b"abc") and second.receive() == b"cba"
@@ -271,7 +272,7 @@ def test_a_second_process_reports_how_it_ended():
     assert second.close()
 
     def raises(src, _out, _side) -> None:
-        second_process.read_block(src)
+        pipe_blocks.read_block(src)
         raise ValueError("no")
 
     with second_process.SecondProcess(raises) as failing:
@@ -290,9 +291,9 @@ def test_sending_never_waits_for_a_busy_second_process_and_loses_nothing():
     def busy_then_reads(src, out, _side) -> None:
         os.read(let_go, 1)
         got = []
-        while block := second_process.read_block(src):
+        while block := pipe_blocks.read_block(src):
             got.append(block)
-        second_process.write_block(out, pickle.dumps(got))
+        pipe_blocks.write_block(out, pickle.dumps(got))
 
     blocks = [bytes([k]) * 100_000 for k in range(40)]  # 4 MB: more than the pipe holds
     with second_process.SecondProcess(busy_then_reads) as second:

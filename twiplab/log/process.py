@@ -50,7 +50,6 @@ import pickle
 import select
 import signal
 import site
-import struct
 import subprocess
 import sys
 import time
@@ -71,9 +70,10 @@ from twiplab.log.writer import (
     check_flush_interval,
     packed_row,
 )
+from twiplab.pipe_blocks import framed, take_blocks
 
-_FRAME = struct.Struct("<I")  # each batch: its length, then one pickle of its list of calls
-# what a batch holds, in the order of the writer's calls: a row as its values (topic, log time, values,
+# Each batch goes through the pipe as one pickle of its list of calls, framed by twiplab.pipe_blocks.
+# What a batch holds, in the order of the writer's calls: a row as its values (topic, log time, values,
 # sequence: a str first), else its kind first: a topic's spec (its channel opened), a topic's rows packed
 # (topic, bytes), the end of a block (LogWriter.write_pending), columns, metadata
 _SPEC, _COLUMNS, _METADATA, _PACKED, _BLOCK = 0, 1, 2, 3, 4
@@ -339,7 +339,7 @@ class ProcessSink:
                 self._fail(OSError(errno.EINVAL, f"a record the log writer cannot be given: {exc}"))
             calls.clear()
             self.batches += 1
-            self._backlog.append(memoryview(_FRAME.pack(len(data)) + data))
+            self._backlog.append(memoryview(framed(data)))
             self._due_ns = None  # (set by the next row)
             self._ended = False
             self._next_ns = _NEVER_YET
@@ -538,15 +538,8 @@ def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
             if not data:
                 return None  # (an incomplete batch at the end: the parent died writing it)
         buf += data
-        pos = 0
-        while len(buf) - pos >= _FRAME.size:
-            (n,) = _FRAME.unpack_from(buf, pos)
-            end = pos + _FRAME.size + n
-            if end > len(buf):
-                break
-            calls = pickle.loads(bytes(buf[pos + _FRAME.size : end]))
-            pos = end
-            for call in calls:
+        for batch in take_blocks(buf):
+            for call in pickle.loads(batch):
                 kind = call[0]
                 if kind.__class__ is str:
                     held[kind].add(call[1], call[3], call[2])
@@ -561,7 +554,6 @@ def _serve(writer: Any, rows_fd: int, signal_fd: int) -> int | None:
                     write_columns(specs[call[1]], call[2], call[3])
                 else:
                     metadata(call[1], call[2])
-        del buf[:pos]
     return stopped
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from twiplab import protocol as p
 from twiplab.config import Experiment
 from twiplab.estimation import State
+from twiplab.pipe_blocks import read_block, write_block
 from twiplab.pipeline import ControlPipeline, duty_bp_array
 from twiplab.replay.compare import Difference, difference
 from twiplab.replay.recording import (
@@ -31,7 +32,7 @@ from twiplab.replay.recording import (
     telemetry_seconds,
     with_sent,
 )
-from twiplab.replay.second_process import SecondProcess, can_fork, read_block, write_block, write_object
+from twiplab.replay.second_process import SecondProcess, can_fork, write_object
 
 # the quantities controller mode compares (torque only where the log has it and a host controller ran)
 CONTROLLER_QUANTITIES = ("duty_left_bp", "duty_right_bp", "mode", *STATE_NAMES, "torque_Nm")

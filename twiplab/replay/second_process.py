@@ -4,8 +4,7 @@ mode: :mod:`twiplab.replay.controller`).
 
 Whatever goes wrong with the second process (no process to be had, an error in it, its death), the
 caller learns it as ``False`` or ``None`` and does that work itself, so an error is raised where it would
-be in one process. A block is its length (8 bytes, little-endian) and its bytes; an empty block ends a
-stream.
+be in one process. The pipes carry blocks (:mod:`twiplab.pipe_blocks`); an empty block ends a stream.
 """
 
 from __future__ import annotations
@@ -21,6 +20,8 @@ from collections import deque
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any, BinaryIO
+
+from twiplab.pipe_blocks import HEAD, read_block
 
 # Each pipe holds this much (where the system lets a pipe grow: Linux), so the parent runs on while the
 # second process is busy with something else (reading its part of a log).
@@ -119,7 +120,7 @@ class SecondProcess:
         """Send a block to the second process; False if it is gone (then nothing more is sent). Never
         waits for it: what its pipe does not take now goes with a later block, or at :meth:`end`."""
         if self.ok and self._out is not None:
-            self._pending.extend((memoryview(len(data).to_bytes(8, "little")), memoryview(data)))
+            self._pending.extend((memoryview(HEAD.pack(len(data))), memoryview(data)))
             self._write(wait=False)
         return self.ok
 
@@ -189,22 +190,6 @@ class SecondProcess:
         self, kind: type[BaseException] | None, error: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
-
-
-def write_block(out: BinaryIO, data: bytes) -> None:
-    out.write(len(data).to_bytes(8, "little"))
-    out.write(data)
-    out.flush()
-
-
-def read_block(src: BinaryIO) -> bytes | None:
-    """The next block (b"" marks the end), None if the stream ends inside one."""
-    head = src.read(8)
-    if len(head) < 8:
-        return None
-    size = int.from_bytes(head, "little")
-    data = src.read(size)
-    return data if len(data) == size else None
 
 
 def write_object(side: BinaryIO, obj: Any) -> None:

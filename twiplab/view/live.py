@@ -23,7 +23,6 @@ from __future__ import annotations
 import collections
 import json
 import pickle
-import struct
 import subprocess
 import sys
 import threading
@@ -35,9 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twiplab.log.schema import RecordSpec
+from twiplab.pipe_blocks import framed
 from twiplab.view.stream import Target, resolve, rrd_beside, start_web_server
-
-_FRAME = struct.Struct("<I")
 
 
 class RerunSink:
@@ -192,7 +190,7 @@ class RerunSink:
             return
         data = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
         try:
-            self._pipe.write(_FRAME.pack(len(data)) + data)
+            self._pipe.write(framed(data))
             if item[0] == "cols":
                 self.blocks_sent += 1
         except (BrokenPipeError, OSError, ValueError) as exc:

@@ -1,6 +1,7 @@
 """The Rerun worker process of the live view: ``python -m twiplab.view.worker TARGET_JSON NAME ROBOT_HZ``.
 
-Reads length-prefixed pickled items from stdin, written by :class:`twiplab.view.live.RerunSink`:
+Reads pickled items from stdin, one per block (:mod:`twiplab.pipe_blocks`), written by
+:class:`twiplab.view.live.RerunSink`:
 ``("meta", name, values)``, ``("cols", topic, field_names, t_ns, columns)``, ``("close",)``; maps them with
 :class:`~twiplab.view.entities.EntityMapper` and sends them to the recording opened for the target. The
 blueprint is sent again whenever the set of panels grows (a device topic appears).
@@ -10,27 +11,19 @@ from __future__ import annotations
 
 import json
 import pickle
-import struct
 import sys
 from collections.abc import Iterator
 from typing import IO
 
+from twiplab.pipe_blocks import read_block
 from twiplab.view.blueprint import build_blueprint, layout
 from twiplab.view.entities import EntityMapper, apply
 from twiplab.view.stream import Target, open_recording
 
-_FRAME = struct.Struct("<I")
-
 
 def frames(stream: IO[bytes]) -> Iterator[tuple]:
-    while True:
-        head = stream.read(_FRAME.size)
-        if len(head) < _FRAME.size:
-            return
-        (n,) = _FRAME.unpack(head)
-        data = stream.read(n)
-        if len(data) < n:
-            return
+    """The items on ``stream``, each one pickle in a block (:mod:`twiplab.pipe_blocks`), to its end."""
+    while (data := read_block(stream)) is not None:
         yield pickle.loads(data)
 
 
