@@ -2,6 +2,10 @@
 
 from typing import Any
 
+from twiplab import _compiled
+
+_compiled.install()  # the compiled tick modules, where pip install built them (twiplab/_compiled.py)
+
 
 def __getattr__(name: str) -> Any:
     """``__version__``, looked up on first use: importlib.metadata costs tens of ms at every start-up."""

@@ -112,8 +112,14 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
-        print(f"twiplab {twiplab.__version__}")
+        print(_version_line())
         parser.exit()
+
+
+def _version_line() -> str:
+    from twiplab._compiled import describe
+
+    return f"twiplab {twiplab.__version__} ({describe()})"
 
 
 def _module_name(command: str) -> str:
@@ -142,7 +148,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv == ["--version"]:  # without building every command's parser
-        print(f"twiplab {twiplab.__version__}")
+        print(_version_line())
         return 0
     first = next((a for a in argv if not a.startswith("-")), None)
     known = first is not None and _module_name(first) in COMMAND_MODULES and argv.index(first) == 0

@@ -10,7 +10,7 @@ a channel full), and marks each block's end. A batch — in call order: each top
 as one pickle through a pipe, at the first :meth:`~ProcessSink.wake` after a block ended (the daemon
 wakes its sinks right after a Command went out, every 10 ms), or in a ``write`` once the rows held span
 ``2 × ship_interval_s`` of log time without a wake, and with every metadata, columns and ``close``. The
-process (``python -m twiplab.log.process``) appends the packed rows to its channels' buffers (no call per
+process (``python -c``, :data:`_WRITER_MAIN`) appends the packed rows to its channels' buffers (no call per
 row), holds the others as ``LogWriter.write`` holds them, and writes the held rows at each block's end,
 so the file is byte for byte the one a ``LogWriter`` in the loop's process writes with the same epoch.
 Encoding, compression and file writes run on another core, outside the loop's interpreter lock; the
@@ -145,7 +145,7 @@ class ProcessSink:
             blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
             try:
                 self._process = subprocess.Popen(
-                    [sys.executable, "-P", "-m", "twiplab.log.process", json.dumps(options)],
+                    [sys.executable, "-P", "-c", _WRITER_MAIN, json.dumps(options)],
                     pass_fds=(rows_r, status_w, file.fileno()),
                     stdin=subprocess.DEVNULL,
                     start_new_session=True,  # the terminal's Ctrl-C is for the loop, which closes this sink
@@ -602,6 +602,12 @@ def _writer_main(options: dict[str, Any]) -> int:
         os.write(status_fd, json.dumps(report).encode())
     return code
 
+
+# The writer process's program: ``-c``, as this module may be compiled (``-m`` runs a source only).
+_WRITER_MAIN = (
+    "import json, sys; from twiplab.log.process import _writer_main; "
+    "sys.exit(_writer_main(json.loads(sys.argv[1])))"
+)
 
 if __name__ == "__main__":
     sys.exit(_writer_main(json.loads(sys.argv[1])))

@@ -1,0 +1,107 @@
+"""The one part of twiplab's build that pyproject.toml cannot declare: the modules of the control loop's tick
+compiled by Cython from their own source, where a C compiler is at hand.
+
+Nothing else differs: the same ``.py`` files are installed beside the compiled modules, and the package
+runs the same code either way (``twiplab._compiled``: a module edited since the build, or
+``TWIPLAB_PURE_PYTHON=1``, runs from its source). Cython compiles them untyped: every value stays a Python
+object and every float operation is Python's, in the source's order, so the results are the same bit for bit
+(tests/test_compiled.py compares lockstep logs of both). ``-ffp-contract=off``: no fused multiply-add,
+whatever the target's default. Without Cython or a compiler the build says so in one line and installs
+the package as pure Python.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+ROOT = Path(__file__).resolve().parent
+MANIFEST = "_compiled.json"  # in the package: each compiled module's name and the SHA-256 of its source
+
+# What one tick of the loop runs through (benchmarks/bench_compiled.py measures them): the simulated board,
+# its server, the link, the pipe, the codec, the host's pipeline, estimator and SMC, the log rows and the
+# log's hand-off, the daemon.
+COMPILED = (
+    "twiplab.daemon",
+    "twiplab.session",
+    "twiplab.device.simstm32",
+    "twiplab.device.server",
+    "twiplab.sensors",
+    "twiplab.motor",
+    "twiplab.model",
+    "twiplab.integrate",
+    "twiplab.estimation",
+    "twiplab.control.smc",
+    "twiplab.pipeline",
+    "twiplab.recorder",
+    "twiplab.link",
+    "twiplab.transport.pipe",
+    "twiplab.protocol.codec",
+    "twiplab.log.process",
+)
+
+
+def _source(name: str) -> Path:
+    return ROOT.joinpath(*name.split(".")).with_suffix(".py")
+
+
+def _say(what: str) -> None:
+    print(f"twiplab: {what}", file=sys.stderr)
+
+
+def _extensions() -> list[Extension]:
+    if os.environ.get("TWIPLAB_PURE_PYTHON", "") not in ("", "0"):
+        _say("TWIPLAB_PURE_PYTHON is set: installing the package as pure Python")
+        return []
+    try:
+        from Cython.Build import cythonize
+    except ImportError:
+        _say("Cython is not available: installing the package as pure Python (the same results, slower)")
+        return []
+    flags = ["-O2", "-ffp-contract=off"]
+    extensions = [
+        Extension(name, [str(_source(name).relative_to(ROOT))], extra_compile_args=flags) for name in COMPILED
+    ]
+    directives = {"language_level": 3, "annotation_typing": False, "binding": True}
+    compiled: list[Extension] = cythonize(
+        extensions, build_dir="build/cython", compiler_directives=directives, quiet=True
+    )
+    return compiled
+
+
+class OptionalBuildExt(build_ext):
+    """build_ext that never fails the install: a module that does not compile stays pure Python. Writes
+    the manifest of what it compiled (``twiplab/_compiled.json``) beside the modules."""
+
+    def run(self) -> None:
+        self._built: list[str] = []
+        try:
+            super().run()
+        except Exception as exc:  # (no compiler at all: distutils' errors, OSError)
+            _say(f"the compiled modules were not built ({exc}): the package runs as pure Python")
+        self._write_manifest()
+
+    def build_extension(self, ext: Extension) -> None:
+        try:
+            super().build_extension(ext)
+        except Exception as exc:
+            _say(f"{ext.name} was not compiled ({exc}): it runs as pure Python")
+            return
+        self._built.append(ext.name)
+
+    def _write_manifest(self) -> None:
+        package = ROOT / "twiplab" if self.inplace else Path(self.build_lib) / "twiplab"
+        package.mkdir(parents=True, exist_ok=True)
+        digests = {name: hashlib.sha256(_source(name).read_bytes()).hexdigest() for name in self._built}
+        (package / MANIFEST).write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
+        if self._built:
+            _say(f"{len(self._built)} of {len(COMPILED)} tick modules compiled")
+
+
+setup(ext_modules=_extensions(), cmdclass={"build_ext": OptionalBuildExt})

@@ -1,0 +1,114 @@
+"""Which of the package's modules run compiled, and the rule that keeps a compiled module from running
+stale code.
+
+``pip install`` compiles the modules of the control loop's tick with Cython from their own source
+(``setup.py``) where a C compiler is at hand, and writes their names and the SHA-256 of each one's source
+to ``twiplab/_compiled.json``. Python would import a compiled module in preference to its source, even
+after the source was edited (an editable install, a lab's local change). The finder installed here
+imports such a module from its source instead when
+
+* the source differs from the one compiled (then ``pip install`` again compiles it anew), or
+* ``TWIPLAB_PURE_PYTHON`` is set (not ``0``): every module from its source, e.g. for py-spy, which
+  samples Python frames only.
+
+Either way the results are the same: the compiled modules are the same code (see ``setup.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from importlib.machinery import ExtensionFileLoader, ModuleSpec, PathFinder, SourceFileLoader
+from importlib.util import spec_from_file_location
+from pathlib import Path
+from types import ModuleType
+
+MANIFEST = Path(__file__).with_name("_compiled.json")
+PURE_PYTHON_VARIABLE = "TWIPLAB_PURE_PYTHON"
+
+
+def pure_python_asked(environ: Mapping[str, str] = os.environ) -> bool:
+    return environ.get(PURE_PYTHON_VARIABLE, "") not in ("", "0")
+
+
+class SourceWhenStale:
+    """A meta path finder for the modules the manifest names: the compiled module when its source is the
+    one compiled, else the source. Every other module is left to the usual finders."""
+
+    def __init__(self, digests: dict[str, str], pure: bool) -> None:
+        self.digests = digests
+        self.pure = pure
+        self.compiled: list[str] = []  # imported compiled
+        self.from_source: dict[str, str] = {}  # imported from source, and why
+
+    def find_spec(
+        self, name: str, path: Sequence[str] | None, target: ModuleType | None = None
+    ) -> ModuleSpec | None:
+        digest = self.digests.get(name)
+        if digest is None:
+            return None
+        spec = PathFinder.find_spec(name, path, target)
+        if spec is None or not isinstance(spec.loader, ExtensionFileLoader) or spec.origin is None:
+            return spec
+        source = Path(spec.origin).with_name(name.rpartition(".")[2] + ".py")
+        if not source.is_file():  # (no source beside it: the compiled module is all there is)
+            self.compiled.append(name)
+            return spec
+        if self.pure:
+            why = f"{PURE_PYTHON_VARIABLE} is set"
+        elif changed(source, digest):
+            why = "its source changed since it was compiled (pip install again to compile it)"
+        else:
+            self.compiled.append(name)
+            return spec
+        self.from_source[name] = why
+        return spec_from_file_location(name, source, loader=SourceFileLoader(name, str(source)))
+
+
+def install() -> SourceWhenStale | None:
+    """Put the finder first on ``sys.meta_path`` (once) if the package has compiled modules."""
+    for finder in sys.meta_path:
+        if isinstance(finder, SourceWhenStale):
+            return finder
+    try:
+        digests = json.loads(MANIFEST.read_text())
+    except (OSError, ValueError):
+        return None  # a pure-Python install (or source tree)
+    if not isinstance(digests, dict) or not digests:
+        return None
+    finder = SourceWhenStale({str(k): str(v) for k, v in digests.items()}, pure_python_asked())
+    sys.meta_path.insert(0, finder)
+    return finder
+
+
+def describe() -> str:
+    """One line for ``twiplab --version``: how many modules were compiled and how many of them run so."""
+    try:
+        digests = json.loads(MANIFEST.read_text())
+    except (OSError, ValueError):
+        return "pure Python (nothing compiled at install)"
+    if not digests:
+        return "pure Python (nothing compiled at install)"
+    if pure_python_asked():
+        return f"pure Python ({PURE_PYTHON_VARIABLE} is set; {len(digests)} modules compiled at install)"
+    stale = [name for name, digest in sorted(digests.items()) if changed(_source_of(name), digest)]
+    line = f"{len(digests) - len(stale)} of {len(digests)} compiled tick modules in use"
+    if stale:
+        line += f"; from source, changed since compiled: {', '.join(stale)} (pip install again)"
+    return line
+
+
+def changed(source: Path, digest: str) -> bool:
+    """Whether the source beside a compiled module is not the one compiled (none beside it: not changed)."""
+    try:
+        return hashlib.sha256(source.read_bytes()).hexdigest() != digest
+    except FileNotFoundError:
+        return False
+
+
+def _source_of(name: str) -> Path:
+    package_root = Path(__file__).resolve().parent.parent
+    return package_root.joinpath(*name.split(".")).with_suffix(".py")
