@@ -25,8 +25,10 @@ ROOT = Path(__file__).resolve().parent
 MANIFEST = "_compiled.json"  # in the package: each compiled module's name and the SHA-256 of its source
 
 # What one tick of the loop runs through (benchmarks/bench_compiled.py measures them): the simulated board,
-# its server, the link, the pipe, the codec, the host's pipeline, estimator and SMC, the log rows and the
-# log's hand-off, the daemon.
+# its server, the link, the pipe, the codec, the host's pipeline and SMC, the log rows and the log's
+# hand-off, the daemon. Not twiplab.estimation: compiled untyped, the estimator alone (a replay's inner
+# loop) ran slower than CPython runs it (8.7 against 6.8 µs a sample), its float arithmetic being what
+# CPython's specialising interpreter does best.
 COMPILED = (
     "twiplab.daemon",
     "twiplab.session",
@@ -36,7 +38,6 @@ COMPILED = (
     "twiplab.motor",
     "twiplab.model",
     "twiplab.integrate",
-    "twiplab.estimation",
     "twiplab.control.smc",
     "twiplab.pipeline",
     "twiplab.recorder",
@@ -78,6 +79,11 @@ def _extensions() -> list[Extension]:
 class OptionalBuildExt(build_ext):
     """build_ext that never fails the install: a module that does not compile stays pure Python. Writes
     the manifest of what it compiled (``twiplab/_compiled.json``) beside the modules."""
+
+    def finalize_options(self) -> None:
+        super().finalize_options()
+        if self.parallel is None:  # the modules compile independently: one per core
+            self.parallel = os.cpu_count() or 1
 
     def run(self) -> None:
         self._built: list[str] = []

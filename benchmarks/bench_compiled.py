@@ -1,32 +1,28 @@
-"""What compiling the lockstep tick would buy (issue 15's 20× row), measured on this tree's own source.
+"""What compiling the lockstep tick buys (issue 15's 20× row), measured on this tree's own source.
 
 The two ways issue 15 names, each applied to the code as it is (no second copy of anything):
 
-1. **Cython, untyped**: a copy of this tree with the tick's modules (:data:`HOT`) compiled in place by
-   Cython (``annotation_typing=False``: Python objects throughout, so Python's float operations in Python's
-   order; ``-O2 -ffp-contract=off``). Printed: the no-sink tick of both trees (bench_tick.py's harness,
-   alternated, best of ``--rounds`` processes × ``--repeat`` runs), and a lockstep log of paper_sil from
-   each tree, compared topic by topic with ``read_log`` (floats bitwise; the link's bytes, statistics and
-   host clock are wall-clock data and left out).
+1. **Cython, untyped** (what ``pip install`` builds, ``setup.py``): this tree as installed, its compiled
+   tick modules in use, against the same tree with ``TWIPLAB_PURE_PYTHON=1`` (every module from its
+   source), alternated ``--rounds`` times: bench_daemon.py's lockstep (paper_sil with twiplab run's log,
+   and with no log), and the controller alone. Then a lockstep log of paper_sil from each, compared topic
+   by topic with ``read_log`` (floats bitwise; the link's bytes, statistics and host clock are wall-clock
+   data and left out).
 2. **numba**: the plant's RK4 step (:func:`twiplab.integrate.rk4_held_step`) and eq. (4)'s terms
    (:func:`twiplab.model.make_eq4_terms`) compiled by ``numba.njit`` as they are written. Printed: the
    time to import numba and to compile, a step's time against the Python step's (the peer), and whether
-   the two agree bit for bit over ``--states`` random states and commands.
+   the two agree bit for bit over ``--states`` random states and commands. (numba is not a dependency:
+   ``pip install numba`` to measure it.)
 
-Needs ``pip install cython numba`` (neither is a dependency of twiplab) and a C compiler with Python's
-headers. A machine without them prints which part it cannot measure.
-
-    python benchmarks/bench_compiled.py [--rounds 3] [--repeat 5] [--states 100000]
+    python benchmarks/bench_compiled.py [--rounds 2] [--repeat 5] [--states 100000]
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import math
 import os
 import random
-import shutil
+import re
 import subprocess
 import sys
 import tempfile
@@ -35,58 +31,60 @@ import timeit
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# the modules a lockstep tick runs through: board, server, link, pipe, codec, pipeline, estimator, SMC,
-# recorder, daemon (not log/process.py: its writer process starts as ``python -m``, which needs a .py)
-HOT = (
-    "daemon.py",
-    "session.py",
-    "device/simstm32.py",
-    "device/server.py",
-    "sensors.py",
-    "motor.py",
-    "model.py",
-    "integrate.py",
-    "estimation.py",
-    "control/smc.py",
-    "pipeline.py",
-    "recorder.py",
-    "link.py",
-    "transport/pipe.py",
-    "protocol/codec.py",
-)
+sys.path.insert(0, str(ROOT))
 # wall-clock data, different between any two runs of one tree
 WALL_CLOCK_TOPICS = {"/link/rx", "/link/tx", "/link/stats"}
+_LOOP = re.compile(r"loop ([0-9.]+) s -> ([0-9.]+)× real time")
+_CONTROLLER = re.compile(r"controller alone .*?: ([0-9.]+) µs per sample")
 
 
-def _bench_tick() -> object:
-    spec = importlib.util.spec_from_file_location("bench_tick", ROOT / "benchmarks" / "bench_tick.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def _env(pure: bool) -> dict[str, str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("TWIPLAB_PURE_PYTHON", None)
+    if pure:
+        env["TWIPLAB_PURE_PYTHON"] = "1"
+    return env
 
 
-def compiled_copy(where: Path) -> Path:
-    """A copy of this tree's package and experiments with :data:`HOT` built in place by Cython."""
-    tree = where / "cython"
-    ignore = shutil.ignore_patterns("__pycache__", "*.so", "*.c")
-    shutil.copytree(ROOT / "twiplab", tree / "twiplab", ignore=ignore)
-    shutil.copytree(ROOT / "experiments", tree / "experiments")
-    env = dict(os.environ, CFLAGS="-O2 -ffp-contract=off")
-    directives = ["-X", "language_level=3", "-X", "annotation_typing=False", "-X", "binding=True"]
-    cmd = [sys.executable, "-m", "Cython.Build.Cythonize", "-i", "-q", "-j", "2", *directives]
-    subprocess.run([*cmd, *(f"twiplab/{m}" for m in HOT)], cwd=tree, env=env, check=True, capture_output=True)
-    built = sorted(str(p.relative_to(tree)) for p in (tree / "twiplab").rglob("*.so"))
-    if len(built) != len(HOT):
-        raise RuntimeError(f"Cython built {len(built)} of {len(HOT)} modules: {built}")
-    return tree
+def lockstep_figures(pure: bool, repeat: int) -> dict[str, float]:
+    """bench_daemon.py's lockstep part in a process of its own: the loop's seconds with twiplab run's log
+    and with no log, and the controller alone's µs a sample."""
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "bench_daemon.py"),
+            "--skip-realtime",
+            "--repeat",
+            str(repeat),
+        ],
+        env=_env(pure),
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    figures: dict[str, float] = {}
+    for line in out.splitlines():
+        loop, controller = _LOOP.search(line), _CONTROLLER.search(line)
+        if loop and "twiplab run's log" in line:
+            figures["log"] = float(loop.group(1))
+        elif loop and "null sink" in line:
+            figures["no log"] = float(loop.group(1))
+        elif controller:
+            figures["controller"] = float(controller.group(1))
+    return figures
 
 
-def lockstep_log(tree: Path, out: Path) -> Path:
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    experiment = tree / "experiments" / "paper_sil.yaml"
-    cmd = [sys.executable, "-m", "twiplab", "run", str(experiment), "-o", str(out)]
-    subprocess.run(cmd, env=env, cwd=out.parent, check=True, capture_output=True)
+def lockstep_log(pure: bool, out: Path) -> Path:
+    cmd = [
+        sys.executable,
+        "-m",
+        "twiplab",
+        "run",
+        str(ROOT / "experiments" / "paper_sil.yaml"),
+        "-o",
+        str(out),
+    ]
+    subprocess.run(cmd, env=_env(pure), cwd=out.parent, check=True, capture_output=True)
     return out
 
 
@@ -119,42 +117,38 @@ def differing_columns(a_path: Path, b_path: Path) -> tuple[int, list[str]]:
 
 
 def part_cython(rounds: int, repeat: int) -> None:
-    print("1. Cython, untyped, on the tick's modules (the same source)")
-    try:
-        import Cython
-    except ImportError:
-        print("   not measured: Cython is not installed (pip install cython)")
+    from twiplab._compiled import describe
+
+    state = describe()
+    print(f"1. Cython, untyped, on the tick's modules (this tree: {state})")
+    if state.startswith("pure Python"):
+        print("   not measured: nothing runs compiled here (pip install . where a C compiler is at hand)")
         return
-    bench_tick = _bench_tick()
+    best: dict[str, dict[str, float]] = {"compiled": {}, "from source (peer)": {}}
+    for _ in range(rounds):
+        for name, pure in (("compiled", False), ("from source (peer)", True)):
+            for key, value in lockstep_figures(pure, repeat).items():
+                best[name][key] = min(best[name].get(key, value), value)
+    duration_s, ticks = 5.0, 5001  # paper_sil
+    print(f"   lockstep paper_sil, best of {rounds} processes × {repeat} runs each, alternated:")
+    for name, f in best.items():
+        print(
+            f"     {name:19s} with twiplab run's log {f['log']:.3f} s "
+            f"({duration_s / f['log']:.1f}× real time), "
+            f"no log {f['no log'] / ticks * 1e6:.1f} µs/tick ({duration_s / f['no log']:.1f}×); "
+            f"controller alone {f['controller']:.2f} µs a sample"
+        )
+    c, p = best["compiled"], best["from source (peer)"]
+    print(
+        f"     ratio from source / compiled: with the log {p['log'] / c['log']:.2f}, no log "
+        f"{p['no log'] / c['no log']:.2f}, controller alone {p['controller'] / c['controller']:.2f}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        try:
-            tree = compiled_copy(Path(tmp))
-        except (subprocess.CalledProcessError, RuntimeError) as exc:
-            print(f"   not measured: the build failed ({exc})")
-            return
-        version = getattr(Cython, "__version__", "?")
-        print(f"   Cython {version}: {len(HOT)} modules built in {time.perf_counter() - t0:.0f} s")
-        best: dict[str, float] = {}
-        ticks = 0.0
-        for _ in range(rounds):
-            for name, where in (("compiled", tree), ("this tree (peer)", ROOT)):
-                r = bench_tick.measure(where, repeat)  # type: ignore[attr-defined]
-                best[name] = min(best.get(name, math.inf), r["best_s"])
-                ticks, duration = r["ticks"], r["duration_s"]
-        print(f"   no-sink tick, paper_sil, best of {rounds}×{repeat} runs per tree, alternated:")
-        for name, seconds in best.items():
-            print(
-                f"     {name:18s} {seconds / ticks * 1e6:5.1f} µs/tick  {duration / seconds:5.1f}× real time"
-            )
-        print(f"     ratio this tree / compiled: {best['this tree (peer)'] / best['compiled']:.2f}")
-        logs = Path(tmp) / "logs"
-        logs.mkdir()
-        a = lockstep_log(ROOT, logs / "python.mcap")
-        b = lockstep_log(tree, logs / "compiled.mcap")
+        a = lockstep_log(True, Path(tmp) / "source.mcap")
+        b = lockstep_log(False, Path(tmp) / "compiled.mcap")
         n, bad = differing_columns(a, b)
-        verdict = "identical" if not bad else f"DIFFERENT in {len(bad)} columns: {', '.join(bad[:8])}"
-        print(f"   lockstep log of paper_sil, {n} deterministic topics: {verdict}")
+    verdict = "identical" if not bad else f"DIFFERENT in {len(bad)} columns: {', '.join(bad[:8])}"
+    print(f"   lockstep log of paper_sil, {n} deterministic topics, compiled against from source: {verdict}")
 
 
 def part_numba(states: int) -> None:
@@ -195,11 +189,10 @@ def part_numba(states: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=3, help="processes per tree, alternated (Cython part)")
+    ap.add_argument("--rounds", type=int, default=2, help="processes per mode, alternated (Cython part)")
     ap.add_argument("--repeat", type=int, default=5, help="runs per process, the best taken (Cython part)")
     ap.add_argument("--states", type=int, default=100_000, help="random states for numba's bit check")
     args = ap.parse_args()
-    sys.path.insert(0, str(ROOT))
     try:
         load = os.getloadavg()
         print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")

@@ -371,6 +371,9 @@ def lockstep(workdir: Path, repeat: int) -> None:
         f"{exp.device.telemetry_rate_hz} Hz, full stack), best of {repeat}, alternated; "
         f"load average {_load()}:"
     )
+    from twiplab._compiled import describe
+
+    print(f"  (twiplab here: {describe()})")
     for name, (dt, dc, dw, done) in best.items():
         factor = exp.run.duration_s / dt
         writer = "" if math.isnan(dw) else f"; the writer process's CPU {dw / ticks * 1e6:.0f} µs per tick"
