@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import collections
 import io
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -97,6 +98,9 @@ def main() -> None:
     ap.add_argument("--no-sink", action="store_true", help="with --run: no log at all (the tick alone)")
     args = ap.parse_args()
     if args.run:
+        # py-spy samples Python frames only: the loop runs from source, never the compiled tick modules
+        # (the same code: setup.py, twiplab/_compiled.py)
+        os.environ["TWIPLAB_PURE_PYTHON"] = "1"
         run_loop(args.runs, sink=not args.no_sink)
     elif args.raw is not None:
         print(summarise(args.raw, args.top))

@@ -37,6 +37,7 @@ LAYERS: list[tuple[int, str, tuple[str, ...]]] = [
             "twiplab.progress",
             "twiplab.realtime",
             "twiplab.pipe_blocks",
+            "twiplab._compiled",
         ),
     ),
     (1, "config", ("twiplab.config", "twiplab.schema_load")),
