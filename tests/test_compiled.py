@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -42,19 +43,25 @@ def _env(pure: bool, path: Path) -> dict[str, str]:
     return env
 
 
-def _python(*args: str, pure: bool = False, path: Path = ROOT) -> str:
-    """``python ARGS`` in a fresh interpreter with this tree (or ``path``) first on its path."""
+def _python(*args: str, pure: bool = False, path: Path = ROOT, check: bool = True) -> str:
+    """``python ARGS`` in a fresh interpreter with this tree (or ``path``) first on its path; its output
+    (``check``: it exited 0), else its exit code and output."""
     r = subprocess.run(
         [sys.executable, *args], env=_env(pure, path), cwd=path, capture_output=True, text=True, timeout=300
     )
-    assert r.returncode == 0, r.stdout + r.stderr
-    return r.stdout
+    if check:
+        assert r.returncode == 0, r.stdout + r.stderr
+        return r.stdout
+    return f"exit {r.returncode}: {r.stdout}{r.stderr}"
 
 
-def _run(out: Path, *settings: str, pure: bool) -> Path:
+def _run(out: Path, *settings: str, pure: bool) -> str:
+    """``twiplab run`` of paper_sil to ``out``; its exit code and its output without the latency figures
+    (wall-clock)."""
     sets = [a for s in settings for a in ("--set", s)]
-    _python("-m", "twiplab", "run", str(EXPERIMENTS / "paper_sil.yaml"), "-o", str(out), *sets, pure=pure)
-    return out
+    args = ("-m", "twiplab", "run", str(EXPERIMENTS / "paper_sil.yaml"), "-o", str(out), *sets)
+    said = _python(*args, pure=pure, check=False)
+    return re.sub(r"latency p50 \d+ µs p99 \d+ µs", "latency …", said.replace(str(out), "LOG"))
 
 
 def _differences(a_path: Path, b_path: Path) -> list[str]:
@@ -81,7 +88,8 @@ def _differences(a_path: Path, b_path: Path) -> list[str]:
     "settings",
     [
         ("run.duration_s=2.0",),
-        # frames corrupted and dropped, a board reset: the codec's error paths, the daemon's and the board's
+        # frames corrupted and dropped, then a board reset (the run stops, exit 1): the codec's error
+        # paths, the daemon's and the board's
         (
             "run.duration_s=2.0",
             "device.sim.faults.corrupt_fraction=0.05",
@@ -94,8 +102,10 @@ def _differences(a_path: Path, b_path: Path) -> list[str]:
 def test_the_compiled_modules_log_the_lockstep_run_bit_for_bit_as_their_source(
     tmp_path: Path, settings: tuple[str, ...]
 ) -> None:
-    source = _run(tmp_path / "source.mcap", *settings, pure=True)
-    compiled = _run(tmp_path / "compiled.mcap", *settings, pure=False)
+    source, compiled = tmp_path / "source.mcap", tmp_path / "compiled.mcap"
+    said = _run(source, *settings, pure=True)
+    assert _run(compiled, *settings, pure=False) == said
+    assert said.startswith("exit 1: " if "reset_at_s" in " ".join(settings) else "exit 0: "), said
     assert read_log(source).topics["/twip/state"].columns["pitch_rad"].size > 900
     assert _differences(source, compiled) == []
 
