@@ -192,14 +192,21 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2, help="processes per mode, alternated (Cython part)")
     ap.add_argument("--repeat", type=int, default=5, help="runs per process, the best taken (Cython part)")
     ap.add_argument("--states", type=int, default=100_000, help="random states for numba's bit check")
+    ap.add_argument("--numba-only", action="store_true", help=argparse.SUPPRESS)  # (part 2's own process)
     args = ap.parse_args()
+    if args.numba_only:
+        part_numba(args.states)
+        return
     try:
         load = os.getloadavg()
         print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     except OSError:
         pass
     part_cython(args.rounds, args.repeat)
-    part_numba(args.states)
+    sys.stdout.flush()
+    # numba compiles Python functions: in a process of its own that imports the tick's modules from source
+    own = [sys.executable, __file__, "--numba-only", "--states", str(args.states)]
+    subprocess.run(own, env=_env(pure=True), check=True)
 
 
 if __name__ == "__main__":
