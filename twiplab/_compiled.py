@@ -21,7 +21,13 @@ import json
 import os
 import sys
 from collections.abc import Mapping, Sequence
-from importlib.machinery import ExtensionFileLoader, ModuleSpec, PathFinder, SourceFileLoader
+from importlib.machinery import (
+    EXTENSION_SUFFIXES,
+    ExtensionFileLoader,
+    ModuleSpec,
+    PathFinder,
+    SourceFileLoader,
+)
 from importlib.util import spec_from_file_location
 from pathlib import Path
 from types import ModuleType
@@ -41,8 +47,6 @@ class SourceWhenStale:
     def __init__(self, digests: dict[str, str], pure: bool) -> None:
         self.digests = digests
         self.pure = pure
-        self.compiled: list[str] = []  # imported compiled
-        self.from_source: dict[str, str] = {}  # imported from source, and why
 
     def find_spec(
         self, name: str, path: Sequence[str] | None, target: ModuleType | None = None
@@ -54,17 +58,8 @@ class SourceWhenStale:
         if spec is None or not isinstance(spec.loader, ExtensionFileLoader) or spec.origin is None:
             return spec
         source = Path(spec.origin).with_name(name.rpartition(".")[2] + ".py")
-        if not source.is_file():  # (no source beside it: the compiled module is all there is)
-            self.compiled.append(name)
-            return spec
-        if self.pure:
-            why = f"{PURE_PYTHON_VARIABLE} is set"
-        elif changed(source, digest):
-            why = "its source changed since it was compiled (pip install again to compile it)"
-        else:
-            self.compiled.append(name)
-            return spec
-        self.from_source[name] = why
+        if not source.is_file() or not (self.pure or changed(source, digest)):
+            return spec  # (no source beside it: the compiled module is all there is)
         return spec_from_file_location(name, source, loader=SourceFileLoader(name, str(source)))
 
 
@@ -73,31 +68,34 @@ def install() -> SourceWhenStale | None:
     for finder in sys.meta_path:
         if isinstance(finder, SourceWhenStale):
             return finder
-    try:
-        digests = json.loads(MANIFEST.read_text())
-    except (OSError, ValueError):
+    digests = _manifest()
+    if not digests:
         return None  # a pure-Python install (or source tree)
-    if not isinstance(digests, dict) or not digests:
-        return None
-    finder = SourceWhenStale({str(k): str(v) for k, v in digests.items()}, pure_python_asked())
+    finder = SourceWhenStale(digests, pure_python_asked())
     sys.meta_path.insert(0, finder)
     return finder
 
 
 def describe() -> str:
     """One line for ``twiplab --version``: how many modules were compiled and how many of them run so."""
-    try:
-        digests = json.loads(MANIFEST.read_text())
-    except (OSError, ValueError):
-        return "pure Python (nothing compiled at install)"
+    digests = _manifest()
     if not digests:
         return "pure Python (nothing compiled at install)"
     if pure_python_asked():
         return f"pure Python ({PURE_PYTHON_VARIABLE} is set; {len(digests)} modules compiled at install)"
-    stale = [name for name, digest in sorted(digests.items()) if changed(_source_of(name), digest)]
-    line = f"{len(digests) - len(stale)} of {len(digests)} compiled tick modules in use"
+    root = Path(__file__).resolve().parent.parent
+    stale, missing = [], []
+    for name, digest in sorted(digests.items()):
+        source = root.joinpath(*name.split(".")).with_suffix(".py")
+        if not any(source.with_suffix(suffix).is_file() for suffix in EXTENSION_SUFFIXES):
+            missing.append(name)
+        elif changed(source, digest):
+            stale.append(name)
+    line = f"{len(digests) - len(stale) - len(missing)} of {len(digests)} compiled tick modules in use"
     if stale:
         line += f"; from source, changed since compiled: {', '.join(stale)} (pip install again)"
+    if missing:
+        line += f"; from source, its compiled file gone: {', '.join(missing)}"
     return line
 
 
@@ -109,6 +107,10 @@ def changed(source: Path, digest: str) -> bool:
         return False
 
 
-def _source_of(name: str) -> Path:
-    package_root = Path(__file__).resolve().parent.parent
-    return package_root.joinpath(*name.split(".")).with_suffix(".py")
+def _manifest() -> dict[str, str]:
+    """The compiled modules' names and their sources' SHA-256, as the install wrote them ({}: none)."""
+    try:
+        digests = json.loads(MANIFEST.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {str(k): str(v) for k, v in digests.items()} if isinstance(digests, dict) else {}
