@@ -82,22 +82,29 @@ class OptionalBuildExt(build_ext):
 
     def finalize_options(self) -> None:
         super().finalize_options()
-        if self.parallel is None:  # the modules compile independently: one per core
+        if self.parallel is None:  # type: ignore[has-type]  # (one module per core: they are independent)
             self.parallel = os.cpu_count() or 1
 
     def run(self) -> None:
         self._built: list[str] = []
+        self._failed: list[tuple[str, str]] = []
         try:
             super().run()
         except Exception as exc:  # (no compiler at all: distutils' errors, OSError)
-            _say(f"the compiled modules were not built ({exc}): the package runs as pure Python")
+            self._failed.append(("build_ext", str(exc)))
+        if self._failed:
+            name, why = self._failed[0]
+            _say(
+                f"{len(COMPILED) - len(self._built)} of {len(COMPILED)} tick modules not compiled: they run "
+                f"as pure Python (the same results, slower); the first failure, {name}: {why[:300]}"
+            )
         self._write_manifest()
 
     def build_extension(self, ext: Extension) -> None:
         try:
             super().build_extension(ext)
-        except Exception as exc:
-            _say(f"{ext.name} was not compiled ({exc}): it runs as pure Python")
+        except Exception as exc:  # (no compiler, no Python headers: that module runs from source)
+            self._failed.append((ext.name, str(exc)))
             return
         self._built.append(ext.name)
 
