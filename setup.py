@@ -26,9 +26,10 @@ MANIFEST = "_compiled.json"  # in the package: each compiled module's name and t
 
 # What one tick of the loop runs through (benchmarks/bench_compiled.py measures them): the simulated board,
 # its server, the link, the pipe, the codec, the host's pipeline and SMC, the log rows and the log's
-# hand-off, the daemon. Not twiplab.estimation: compiled untyped, the estimator alone (a replay's inner
-# loop) ran slower than CPython runs it (8.7 against 6.8 µs a sample), its float arithmetic being what
-# CPython's specialising interpreter does best.
+# hand-off, the daemon. Not twiplab.estimation: compiled untyped, it made the host's pipeline on recorded
+# samples (a replay's inner loop) slower than CPython runs it (8.7 against 6.8 µs a sample; the Mahony
+# filter alone 3.3-3.4 against 2.4-2.8 µs), its float arithmetic being what CPython's specialising
+# interpreter does best.
 COMPILED = (
     "twiplab.daemon",
     "twiplab.session",
