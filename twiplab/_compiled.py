@@ -20,7 +20,7 @@ import hashlib
 import json
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from importlib.machinery import (
     EXTENSION_SUFFIXES,
     ExtensionFileLoader,
@@ -36,8 +36,8 @@ MANIFEST = Path(__file__).with_name("_compiled.json")
 PURE_PYTHON_VARIABLE = "TWIPLAB_PURE_PYTHON"
 
 
-def pure_python_asked(environ: Mapping[str, str] = os.environ) -> bool:
-    return environ.get(PURE_PYTHON_VARIABLE, "") not in ("", "0")
+def pure_python_asked() -> bool:
+    return os.environ.get(PURE_PYTHON_VARIABLE, "") not in ("", "0")
 
 
 class SourceWhenStale:

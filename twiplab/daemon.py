@@ -736,10 +736,8 @@ class Daemon:
             self._rows["sigma"][-1] = sigma
             self._rows["u"][-1] = u
 
-    def _check_rejected(self, now: float, rejected: int | None = None) -> None:
-        """The CRC-burst rule at time ``now``; ``rejected``: the link's count of rejected frames, if read."""
-        if rejected is None:
-            rejected = self.link.rejected()
+    def _check_rejected(self, now: float, rejected: int) -> None:
+        """The CRC-burst rule at time ``now``; ``rejected``: the link's count of rejected frames."""
         times = self._rejected_times
         new = rejected - self._rejected_seen
         if new > 0:
