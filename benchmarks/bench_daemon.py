@@ -90,6 +90,9 @@ class NullSink:
     def write(self, spec: Any, t_ns: int, values: Any, sequence: int = 0) -> None:
         pass
 
+    def write_rows(self, t_ns: int, rows: Any) -> None:
+        pass
+
     def write_columns(self, spec: Any, t_ns: Any, columns: Any) -> None:
         pass
 

@@ -63,6 +63,9 @@ class _Recorder:
     def write(self, spec, t_ns, values, sequence=0) -> None:
         self.rows.append((spec, t_ns, values, sequence))
 
+    def write_rows(self, t_ns, rows) -> None:
+        self.rows.extend((spec, t_ns, values, sequence) for spec, values, sequence in rows)
+
     def write_columns(self, spec, t_ns, columns) -> None:
         raise AssertionError("the daemon writes rows")
 

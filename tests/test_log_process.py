@@ -70,6 +70,9 @@ _STEP_NS = 5_000_000
 calls = st.lists(
     st.one_of(
         st.tuples(st.just("row"), any_row, st.integers(0, 255), st.integers(0, 3)),
+        st.tuples(
+            st.just("rows"), st.lists(st.tuples(any_row, st.integers(0, 255)), max_size=12), st.integers(0, 3)
+        ),
         st.tuples(st.just("wake")),
         st.tuples(st.just("metadata"), st.integers(0, 9)),
         st.tuples(st.just("columns"), st.integers(1, 4)),
@@ -86,6 +89,9 @@ def _make(sink, made: list) -> None:
             (spec, row), sequence, step = call[1:]
             t_ns += step * _STEP_NS
             sink.write(spec, t_ns, row, sequence)
+        elif call[0] == "rows":  # a tick's rows at one time in one call (the daemon's way)
+            t_ns += call[2] * _STEP_NS
+            sink.write_rows(t_ns, [(spec, row, sequence) for (spec, row), sequence in call[1]])
         elif call[0] == "wake":
             getattr(sink, "wake", lambda: None)()
         elif call[0] == "metadata":
@@ -100,7 +106,8 @@ def _make(sink, made: list) -> None:
 @given(calls)
 def test_any_mix_of_rows_wakes_metadata_and_columns_gives_a_writers_bytes(tmp_path_factory, made):
     """Fixed-layout rows go packed, rows that do not pack (an enum value beyond one byte) and LinkBytes
-    rows go as values, between blocks, wakes (a batch each), metadata and columns: the same file."""
+    rows go as values, one by one or a tick's at a time (``write_rows``: LogWriter's is its ``write`` of
+    each), between blocks, wakes (a batch each), metadata and columns: the same file."""
     tmp_path = tmp_path_factory.mktemp("mix")
     direct = LogWriter(tmp_path / "direct.mcap", epoch_ns=0, flush_interval_s=0.2)
     _make(direct, made)
@@ -296,6 +303,10 @@ class _KillsItsWriter:
             os.kill(self.sink.pid, signal.SIGKILL)
             assert gone(self.sink.pid)
         self.sink.write(spec, t_ns, values, sequence)
+
+    def write_rows(self, t_ns, rows) -> None:
+        for spec, values, sequence in rows:
+            self.write(spec, t_ns, values, sequence)
 
     def close(self) -> None:
         self.sink.close()

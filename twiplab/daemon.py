@@ -336,10 +336,8 @@ class Daemon:
     def _write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
         """Several records at one time (the 1 kHz path: one call per sink, not per record)."""
         for s in self.sinks:
-            write = s.write
             try:
-                for spec, values, sequence in rows:
-                    write(spec, t_ns, values, sequence)
+                s.write_rows(t_ns, rows)
             except OSError as exc:
                 self._sink_failed(s, exc)
 

@@ -187,26 +187,34 @@ class ProcessSink:
     # -- the calls of a sink -----------------------------------------------------------------------------
 
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
-        """One record. A fixed-layout row is packed here, as the writer's channel packs it (one
-        ``struct.pack``); any other row (text or bytes fields, or a value the packed layout does not take:
-        then the topic's rows until the block ends) goes as a plain tuple of its values (a namedtuple's
-        class would cost microseconds of pickling per row, a list could change before its batch ships)."""
-        try:
-            pack, packed, limit, topic = self._by_topic[spec.topic]
-        except KeyError:
-            pack, packed, limit, topic = self._open(spec)
+        """One record: :meth:`write_rows` of one row."""
+        self.write_rows(t_ns, ((spec, values, sequence),))
+
+    def write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
+        """Records at one log time, each ``(spec, values, sequence)``, in turn (the loop's rows of a tick:
+        one call, the look-ups once). A fixed-layout row is packed here, as the writer's channel packs it
+        (one ``struct.pack``); any other row (text or bytes fields, or a value the packed layout does not
+        take: then the topic's rows until the block ends) goes as a plain tuple of its values (a
+        namedtuple's class would cost microseconds of pickling per row, a list could change before its
+        batch ships)."""
+        by_topic = self._by_topic
         t_ns += self.epoch_ns
-        if pack is not None:
+        for spec, values, sequence in rows:
             try:
-                packed += pack(sequence, t_ns, t_ns, *values)  # type: ignore[operator]
-            except PACK_ERRORS:
-                full = self._hold(topic, t_ns, values, sequence)
+                pack, packed, limit, topic = by_topic[spec.topic]
+            except KeyError:
+                pack, packed, limit, topic = self._open(spec)
+            if pack is not None:
+                try:
+                    packed += pack(sequence, t_ns, t_ns, *values)  # type: ignore[operator]
+                except PACK_ERRORS:
+                    full = self._hold(topic, t_ns, values, sequence)
+                else:
+                    full = len(packed) >= limit
             else:
-                full = len(packed) >= limit
-        else:
-            full = self._hold(topic, t_ns, values, sequence)
-        if full or t_ns >= self._next_ns:
-            self._rules(t_ns, full)
+                full = self._hold(topic, t_ns, values, sequence)
+            if full or t_ns >= self._next_ns:
+                self._rules(t_ns, full)
 
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]

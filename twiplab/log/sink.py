@@ -23,6 +23,10 @@ class Sink(Protocol):
     def write(self, spec: RecordSpec, t_ns: int, values: Sequence[Any], sequence: int = 0) -> None:
         """One record (``sequence``: the wire frame's sequence number, 0 for host records)."""
 
+    def write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
+        """Records at one time, each ``(spec, values, sequence)``: the same as :meth:`write` of each in
+        turn (the control loop's rows of a tick, in one call)."""
+
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
     ) -> None:

@@ -812,6 +812,12 @@ class LogWriter:
         elif full or t_ns - start >= self._block_ns:
             self.write_pending()
 
+    def write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
+        """:meth:`write` of each ``(spec, values, sequence)`` at ``t_ns``, in turn."""
+        write = self.write
+        for spec, values, sequence in rows:
+            write(spec, t_ns, values, sequence)
+
     def _open(self, spec: RecordSpec) -> _TopicEntry:
         self._pending_of(spec)
         return self._by_topic[spec.topic]

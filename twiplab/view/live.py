@@ -93,6 +93,11 @@ class RerunSink:
             q.popleft()
             self.shed_rows += 1
 
+    def write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
+        write = self.write
+        for spec, values, sequence in rows:
+            write(spec, t_ns, values, sequence)
+
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
     ) -> None:
