@@ -5,14 +5,16 @@ Nothing else differs: the same ``.py`` files are installed beside the compiled m
 runs the same code either way (``twiplab._compiled``: a module edited since the build, or
 ``TWIPLAB_PURE_PYTHON=1``, runs from its source). Cython compiles them untyped: every value stays a Python
 object and every float operation is Python's, in the source's order, so the results are the same bit for bit
-(tests/test_compiled.py compares lockstep logs of both). ``-ffp-contract=off``: no fused multiply-add,
-whatever the target's default. Without Cython or a compiler the build says so in one line and installs
+(tests/test_compiled.py compares lockstep logs of both). The one exception is a module with an augmenting
+``.pxd`` beside it (twiplab/estimation.pxd): C doubles where the source has floats, the same IEEE operations
+in the same order; that file says what stays a Python object and why. ``-ffp-contract=off``: no fused
+multiply-add, whatever the target's default. Without Cython or a compiler the build says so in one line and installs
 the package as pure Python.
 """
 
 from __future__ import annotations
 
-import hashlib
+import importlib.util
 import json
 import os
 import sys
@@ -26,10 +28,10 @@ MANIFEST = "_compiled.json"  # in the package: each compiled module's name and t
 
 # What one tick of the loop runs through (benchmarks/bench_compiled.py measures them): the simulated board,
 # its server, the link, the pipe, the codec, the host's pipeline and SMC, the log rows and the log's
-# hand-off, the daemon. Not twiplab.estimation: compiled untyped, it made the host's pipeline on recorded
-# samples (a replay's inner loop) slower than CPython runs it (8.7 against 6.8 µs a sample; the Mahony
-# filter alone 3.3-3.4 against 2.4-2.8 µs), its float arithmetic being what CPython's specialising
-# interpreter does best.
+# hand-off, the daemon; and the host's estimator, typed by twiplab/estimation.pxd (compiled untyped it was
+# slower than CPython, its float arithmetic being what CPython's specialising interpreter does best: the
+# Mahony filter 3.3 against 2.5 µs; with C doubles it is several times faster, see
+# benchmarks/bench_estimation.py).
 COMPILED = (
     "twiplab.daemon",
     "twiplab.session",
@@ -46,11 +48,23 @@ COMPILED = (
     "twiplab.transport.pipe",
     "twiplab.protocol.codec",
     "twiplab.log.process",
+    "twiplab.estimation",
 )
 
 
 def _source(name: str) -> Path:
     return ROOT.joinpath(*name.split(".")).with_suffix(".py")
+
+
+def _digest(source: Path) -> str:
+    """The manifest's digest of a module, by the one rule twiplab._compiled checks at import (its file read
+    by path: the package is not importable before it is built)."""
+    spec = importlib.util.spec_from_file_location("_twiplab_compiled_rule", ROOT / "twiplab" / "_compiled.py")
+    assert spec is not None and spec.loader is not None
+    rule = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rule)
+    digest: str = rule.digest(source)
+    return digest
 
 
 def _say(what: str) -> None:
@@ -112,7 +126,7 @@ class OptionalBuildExt(build_ext):
     def _write_manifest(self) -> None:
         package = ROOT / "twiplab" if self.inplace else Path(self.build_lib) / "twiplab"
         package.mkdir(parents=True, exist_ok=True)
-        digests = {name: hashlib.sha256(_source(name).read_bytes()).hexdigest() for name in self._built}
+        digests = {name: _digest(_source(name)) for name in self._built}
         (package / MANIFEST).write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
         if self._built:
             _say(f"{len(self._built)} of {len(COMPILED)} tick modules compiled")

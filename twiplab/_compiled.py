@@ -3,7 +3,8 @@ stale code.
 
 ``pip install`` compiles the modules of the control loop's tick with Cython from their own source
 (``setup.py``) where a C compiler is at hand, and writes their names and the SHA-256 of each one's source
-to ``twiplab/_compiled.json``. Python would import a compiled module in preference to its source, even
+(:func:`digest`: and of its augmenting ``.pxd``, the static types Cython compiled it with, where it has
+one) to ``twiplab/_compiled.json``. Python would import a compiled module in preference to its source, even
 after the source was edited (an editable install, a lab's local change). The finder installed here
 imports such a module from its source instead when
 
@@ -99,12 +100,28 @@ def describe() -> str:
     return line
 
 
-def changed(source: Path, digest: str) -> bool:
-    """Whether the source beside a compiled module is not the one compiled (none beside it: not changed)."""
+def digest(source: Path) -> str:
+    """What the manifest records of a module compiled from ``source``: the SHA-256 of the ``.py``, and if an
+    augmenting ``.pxd`` is beside it (Cython reads it, Python never does), a space and the SHA-256 of that.
+    setup.py writes it with this function."""
+    digests = [hashlib.sha256(source.read_bytes()).hexdigest()]
+    types = source.with_suffix(".pxd")
+    if types.is_file():
+        digests.append(hashlib.sha256(types.read_bytes()).hexdigest())
+    return " ".join(digests)
+
+
+def changed(source: Path, recorded: str) -> bool:
+    """Whether the source beside a compiled module is not the one compiled (none beside it: not changed).
+    A ``.pxd`` counts where it is there (a source tree: one edited, or added, since the build is a change);
+    where it is not, the ``.py`` alone is compared (an installed package ships no ``.pxd``)."""
     try:
-        return hashlib.sha256(source.read_bytes()).hexdigest() != digest
+        now = digest(source)
     except FileNotFoundError:
         return False
+    if not source.with_suffix(".pxd").is_file():
+        return now != recorded.partition(" ")[0]
+    return now != recorded
 
 
 def _manifest() -> dict[str, str]:
