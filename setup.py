@@ -8,8 +8,8 @@ object and every float operation is Python's, in the source's order, so the resu
 (tests/test_compiled.py compares lockstep logs of both). The one exception is a module with an augmenting
 ``.pxd`` beside it (twiplab/estimation.pxd): C doubles where the source has floats, the same IEEE operations
 in the same order; that file says what stays a Python object and why. ``-ffp-contract=off``: no fused
-multiply-add, whatever the target's default. Without Cython or a compiler the build says so in one line and installs
-the package as pure Python.
+multiply-add, whatever the target's default. Without Cython or a compiler the build says so in one line and
+installs the package as pure Python.
 """
 
 from __future__ import annotations
