@@ -6,8 +6,12 @@
 # (cdivision off), and every math.* call is still the math module's function (its ValueError on a domain
 # error included). What stays a Python object keeps Python semantics: None-able values (_t_prev), the
 # sample counters, the encoder counts and their unwrapping (Python ints: any size, no overflow), the
-# encoder offsets, the magnetometer flag. tests/test_compiled.py compares this build with the source bit
-# for bit.
+# encoder offsets, the magnetometer flag, the magnetometer's counts (converted only where the source
+# multiplies them: unused, they may be anything). The gyro's and accelerometer's counts become doubles
+# where the source converts them (int * float: the same correctly rounded conversion, OverflowError alike).
+# Called directly with Python ints, MahonyFilter.update_components and AngleTrackingObserver.update take
+# them as doubles (the source would multiply ints exactly: the same unless a product exceeds 2^53).
+# tests/test_compiled.py compares this build with the source bit for bit.
 
 import cython
 
@@ -72,7 +76,6 @@ cdef class StateEstimator:
     @cython.locals(
         gyro_x=cython.double, gyro_y=cython.double, gyro_z=cython.double,
         accel_x=cython.double, accel_y=cython.double, accel_z=cython.double,
-        mag_x=cython.double, mag_y=cython.double, mag_z=cython.double,
         gs=cython.double, a_s=cython.double, ms=cython.double,
         gx=cython.double, gy=cython.double, gz=cython.double,
         ax=cython.double, ay=cython.double, az=cython.double,
