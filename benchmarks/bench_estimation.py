@@ -4,16 +4,26 @@ Frames are generated once from SensorModel readings of θ = 0.4·e^(−t)·cos 6
 then replayed into a fresh estimator; the figure is the best of ``--repeat`` runs, in µs per call.
 Target: StateEstimator.update well under 20 µs.
 
+Where ``pip install`` compiled twiplab.estimation (C doubles, twiplab/estimation.pxd), the same rows are
+measured again in a second interpreter with ``TWIPLAB_PURE_PYTHON=1`` (the same tree from source, the peer),
+and printed beside them with the ratio.
+
     python benchmarks/bench_estimation.py [--seconds 5] [--repeat 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import platform
+import subprocess
+import sys
 import time
 
+import twiplab.estimation
+from twiplab._compiled import PURE_PYTHON_VARIABLE
 from twiplab.estimation import AngleTrackingObserver, MahonyFilter, StateEstimator
 from twiplab.sensors import SensorModel, SensorParams
 
@@ -38,6 +48,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds at 1 kHz per run")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON only (the peer's run)")
     args = ap.parse_args()
     n = round(args.seconds * 1000)
     params = SensorParams(seed=1)
@@ -63,6 +74,14 @@ def main() -> None:
 
         return run
 
+    imu = [(f[0], f[1], f[2], (*f[3], *f[4], *f[5])) for f in frames]
+
+    def update_counts() -> None:
+        est = StateEstimator(scales)
+        update = est.update_counts
+        for t_s, left, right, counts in imu:
+            update(t_s, left, right, counts)
+
     def mahony(with_mag: bool):
         def run() -> None:
             flt = MahonyFilter()
@@ -84,9 +103,8 @@ def main() -> None:
             dev.encoder_counts(x)
             dev.imu_counts(x, xd)
 
-    py = f"{platform.python_implementation()} {platform.python_version()}"
-    print(f"{py}, {n} samples x {args.repeat} runs, best run")
     rows = [
+        ("StateEstimator.update_counts (the pipeline's 1 kHz path, defaults)", update_counts),
         ("StateEstimator.update (defaults: mag, accel compensation)", estimator()),
         ("StateEstimator.update (mag_counts ignored)", estimator(use_magnetometer=False)),
         (
@@ -98,8 +116,33 @@ def main() -> None:
         ("AngleTrackingObserver.update", observer),
         ("SensorModel encoder_counts + imu_counts (device side)", device),
     ]
-    for name, fn in rows:
-        print(f"  {name:<60s} {best_us(fn, n, args.repeat):6.2f} µs")
+    figures = {name: best_us(fn, n, args.repeat) for name, fn in rows}
+    if args.json:
+        print(json.dumps(figures))
+        return
+    compiled = not twiplab.estimation.__file__.endswith(".py")
+    py = f"{platform.python_implementation()} {platform.python_version()}"
+    print(
+        f"{py}, {n} samples x {args.repeat} runs, best run; twiplab.estimation from {twiplab.estimation.__file__}"
+    )
+    if not compiled:
+        for name, us in figures.items():
+            print(f"  {name:<66s} {us:6.2f} µs")
+        return
+    env = dict(os.environ, **{PURE_PYTHON_VARIABLE: "1"})
+    peer_args = [
+        sys.executable,
+        __file__,
+        "--json",
+        "--seconds",
+        str(args.seconds),
+        "--repeat",
+        str(args.repeat),
+    ]
+    peer = json.loads(subprocess.run(peer_args, env=env, check=True, capture_output=True, text=True).stdout)
+    print(f"  {'':<66s} {'compiled':>9s} {'source':>9s} {'ratio':>6s}")
+    for name, us in figures.items():
+        print(f"  {name:<66s} {us:6.2f} µs {peer[name]:6.2f} µs {peer[name] / us:5.1f}×")
 
 
 if __name__ == "__main__":

@@ -59,11 +59,13 @@ def _python(*args: str, pure: bool = False, path: Path = ROOT, check: bool = Tru
 
 
 def _run(out: Path, *settings: str, pure: bool) -> str:
-    """``twiplab run`` of paper_sil to ``out``; its exit code and its output without the latency figures
-    (wall-clock)."""
+    """``twiplab run`` of paper_sil to ``out``; its exit code and its output without the latency figures and
+    the status lines (wall-clock: one every 1/run.status_rate_hz seconds of wall time, so a slower run has
+    more)."""
     sets = [a for s in settings for a in ("--set", s)]
     args = ("-m", "twiplab", "run", str(EXPERIMENTS / "paper_sil.yaml"), "-o", str(out), *sets)
     said = _python(*args, pure=pure, check=False)
+    said = re.sub(r"(?m)^t= *[-0-9.]+ s  θ=.*sequence gaps \d+\n", "", said)
     return re.sub(r"latency p50 \d+ µs p99 \d+ µs", "latency …", said.replace(str(out), "LOG"))
 
 
