@@ -122,9 +122,8 @@ def main() -> None:
         return
     compiled = not twiplab.estimation.__file__.endswith(".py")
     py = f"{platform.python_implementation()} {platform.python_version()}"
-    print(
-        f"{py}, {n} samples x {args.repeat} runs, best run; twiplab.estimation from {twiplab.estimation.__file__}"
-    )
+    where = twiplab.estimation.__file__
+    print(f"{py}, {n} samples x {args.repeat} runs, best run; twiplab.estimation from {where}")
     if not compiled:
         for name, us in figures.items():
             print(f"  {name:<66s} {us:6.2f} µs")
