@@ -17,7 +17,8 @@ cdef class SensorModel:
     cdef public list _block
     cdef public Py_ssize_t _noise_index
     cdef public bint _remount
-    cdef public tuple _gyro_bias, _accel_bias, _mag_bias, _noise_std, _lsb, _body, _encoder
+    cdef public (double, double, double) _gyro_bias, _accel_bias, _mag_bias, _lsb
+    cdef public tuple _body, _noise_std, _encoder
     cdef public double _accel_y, _mag_y, _rad_per_count
 
     @cython.locals(nominal=object)
@@ -34,7 +35,9 @@ cdef class SensorModel:
         i=Py_ssize_t, block=list,
         noise_gy=cython.double, noise_ax=cython.double, noise_az=cython.double,
         noise_mx=cython.double, noise_mz=cython.double,
-        gb=tuple, ab=tuple, mb=tuple, gl=cython.double, al=cython.double, ml=cython.double,
+        _=cython.double,
+        gb=(cython.double, cython.double, cython.double), ab=(cython.double, cython.double, cython.double),
+        mb=(cython.double, cython.double, cython.double), gl=cython.double, al=cython.double, ml=cython.double,
         v1=cython.double, v3=cython.double, v5=cython.double, v6=cython.double, v8=cython.double,
         counts=tuple,
     )
