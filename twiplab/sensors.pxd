@@ -6,7 +6,9 @@
 # module's (floor returns a Python int, of any size). What stays a Python object keeps Python semantics:
 # the counts (Python ints: the encoders' wrap to int32 is Python int arithmetic), the encoder signs and
 # offsets, the noise block, the parameters, the mounting. _i16 and the array views (imu_counts, imu_true,
-# encoder_counts, SensorScales) stay untyped: they take sequences, numpy arrays and ints.
+# encoder_counts, SensorScales) stay untyped: they take sequences, numpy arrays and ints. The biases and
+# LSBs are C ctuples of doubles (floats in the source: SensorParams makes them so); _body stays a Python
+# tuple (Cython 3.2 cannot unpack a nested ctuple), as does _accel_mag's result.
 # tests/test_compiled_numeric.py compares this build with the source bit for bit.
 
 import cython
@@ -26,7 +28,8 @@ cdef class SensorModel:
 
     @cython.locals(
         h=cython.double, g=cython.double, radius=cython.double, bx=cython.double, bz=cython.double,
-        s=cython.double, c=cython.double, linear=cython.double, accel=tuple,
+        s=cython.double, c=cython.double, linear=cython.double,
+        accel=tuple,
     )
     cpdef tuple _accel_mag(self, double theta, double pitch_rate, double wheel_accel, double pitch_accel)
 
@@ -36,8 +39,10 @@ cdef class SensorModel:
         noise_gy=cython.double, noise_ax=cython.double, noise_az=cython.double,
         noise_mx=cython.double, noise_mz=cython.double,
         _=cython.double,
-        gb=(cython.double, cython.double, cython.double), ab=(cython.double, cython.double, cython.double),
-        mb=(cython.double, cython.double, cython.double), gl=cython.double, al=cython.double, ml=cython.double,
+        gb=(cython.double, cython.double, cython.double),
+        ab=(cython.double, cython.double, cython.double),
+        mb=(cython.double, cython.double, cython.double),
+        gl=cython.double, al=cython.double, ml=cython.double,
         v1=cython.double, v3=cython.double, v5=cython.double, v6=cython.double, v8=cython.double,
         counts=tuple,
     )
