@@ -5,9 +5,9 @@ Nothing else differs: the same ``.py`` files are installed beside the compiled m
 runs the same code either way (``twiplab._compiled``: a module edited since the build, or
 ``TWIPLAB_PURE_PYTHON=1``, runs from its source). Cython compiles them untyped: every value stays a Python
 object and every float operation is Python's, in the source's order, so the results are the same bit for bit
-(tests/test_compiled.py compares lockstep logs of both). The one exception is a module with an augmenting
-``.pxd`` beside it (twiplab/estimation.pxd): C doubles where the source has floats, the same IEEE operations
-in the same order; that file says what stays a Python object and why. ``-ffp-contract=off``: no fused
+(tests/test_compiled.py compares lockstep logs of both). The exceptions are the modules with an augmenting
+``.pxd`` beside them (twiplab/estimation.pxd, sensors.pxd, integrate.pxd): C doubles where the source has
+floats, the same IEEE operations in the same order; each file says what stays a Python object and why. ``-ffp-contract=off``: no fused
 multiply-add, whatever the target's default. Without Cython or a compiler the build says so in one line and
 installs the package as pure Python.
 """
