@@ -7,9 +7,9 @@ runs the same code either way (``twiplab._compiled``: a module edited since the 
 object and every float operation is Python's, in the source's order, so the results are the same bit for bit
 (tests/test_compiled.py compares lockstep logs of both). The exceptions are the modules with an augmenting
 ``.pxd`` beside them (twiplab/estimation.pxd, sensors.pxd, integrate.pxd): C doubles where the source has
-floats, the same IEEE operations in the same order; each file says what stays a Python object and why. ``-ffp-contract=off``: no fused
-multiply-add, whatever the target's default. Without Cython or a compiler the build says so in one line and
-installs the package as pure Python.
+floats, the same IEEE operations in the same order; each file says what stays a Python object and why.
+``-ffp-contract=off``: no fused multiply-add, whatever the target's default. Without Cython or a compiler the
+build says so in one line and installs the package as pure Python.
 """
 
 from __future__ import annotations
