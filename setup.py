@@ -14,11 +14,13 @@ build says so in one line and installs the package as pure Python.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import os
 import sys
 from pathlib import Path
+from types import ModuleType
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
@@ -56,14 +58,19 @@ def _source(name: str) -> Path:
     return ROOT.joinpath(*name.split(".")).with_suffix(".py")
 
 
-def _digest(source: Path) -> str:
-    """The manifest's digest of a module, by the one rule twiplab._compiled checks at import (its file read
-    by path: the package is not importable before it is built)."""
+@functools.cache
+def _rule() -> ModuleType:
+    """twiplab/_compiled.py, read by path (the package is not importable before it is built): the one rule
+    of the manifest's digests, the one it checks at import."""
     spec = importlib.util.spec_from_file_location("_twiplab_compiled_rule", ROOT / "twiplab" / "_compiled.py")
     assert spec is not None and spec.loader is not None
     rule = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(rule)
-    digest: str = rule.digest(source)
+    return rule
+
+
+def _digest(source: Path) -> str:
+    digest: str = _rule().digest(source)
     return digest
 
 

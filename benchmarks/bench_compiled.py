@@ -2,7 +2,8 @@
 
 The two ways issue 15 names, each applied to the code as it is (no second copy of anything):
 
-1. **Cython, untyped** (what ``pip install`` builds, ``setup.py``): this tree as installed, its compiled
+1. **Cython** (what ``pip install`` builds, ``setup.py``: untyped, C doubles where a ``.pxd`` is beside a
+   module): this tree as installed, its compiled
    tick modules in use, against the same tree with ``TWIPLAB_PURE_PYTHON=1`` (every module from its
    source), alternated ``--rounds`` times: bench_daemon.py's lockstep (paper_sil with twiplab run's log,
    and with no log), and the controller alone. Then a lockstep log of paper_sil from each, compared topic
@@ -120,7 +121,7 @@ def part_cython(rounds: int, repeat: int) -> None:
     from twiplab._compiled import describe
 
     state = describe()
-    print(f"1. Cython, untyped, on the tick's modules (this tree: {state})")
+    print(f"1. Cython on the tick's modules, untyped but where a .pxd gives C doubles (this tree: {state})")
     if state.startswith("pure Python"):
         print("   not measured: nothing runs compiled here (pip install . where a C compiler is at hand)")
         return
@@ -129,7 +130,11 @@ def part_cython(rounds: int, repeat: int) -> None:
         for name, pure in (("compiled", False), ("from source (peer)", True)):
             for key, value in lockstep_figures(pure, repeat).items():
                 best[name][key] = min(best[name].get(key, value), value)
-    duration_s, ticks = 5.0, 5001  # paper_sil
+    from twiplab.config import load_experiment
+
+    exp = load_experiment(ROOT / "experiments" / "paper_sil.yaml")
+    duration_s = exp.run.duration_s
+    ticks = round(duration_s * exp.device.telemetry_rate_hz) + 1  # (t = 0 too: the loop's count)
     print(f"   lockstep paper_sil, best of {rounds} processes × {repeat} runs each, alternated:")
     for name, f in best.items():
         print(

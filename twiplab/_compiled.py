@@ -119,9 +119,7 @@ def changed(source: Path, recorded: str) -> bool:
         now = digest(source)
     except FileNotFoundError:
         return False
-    if not source.with_suffix(".pxd").is_file():
-        return now != recorded.partition(" ")[0]
-    return now != recorded
+    return now != (recorded if " " in now else recorded.partition(" ")[0])  # (" ": a .pxd is beside it)
 
 
 def _manifest() -> dict[str, str]:
