@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 
 import pytest
 
@@ -117,12 +121,87 @@ def test_short_waits_only_on_a_cpu_of_the_loops_own() -> None:
         assert link.transport.wait_slice_s is None  # a shared core: one select per wait
         pinned = realtime.apply(priority=None, cpu=min(os.sched_getaffinity(0)), lock_memory=False)
         try:
-            answer = short_waits(link, pinned)
+            with _timer_slack(50_000):  # (Linux's default: a select of this thread may sleep 50 µs more)
+                answer = short_waits(link, pinned)
         finally:
             pinned.restore()
         assert answer is not None and answer.granted, answer
-        assert link.transport.wait_slice_s == WAIT_SLICE_S
+        assert link.transport.wait_slice_s == pytest.approx(WAIT_SLICE_S - 50e-6)
+        assert answer.line() == "realtime: short waits (130 µs selects between frames): granted"
         link.close()
     finally:
         os.close(board)
         os.close(port)
+
+
+def _set_timer_slack(ns: int) -> None:
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+    assert libc.prctl(29, ns, 0, 0, 0) == 0, os.strerror(ctypes.get_errno())  # PR_SET_TIMERSLACK
+
+
+@contextlib.contextmanager
+def _timer_slack(ns: int) -> Iterator[None]:
+    """This thread's timer slack set to ``ns`` (the kernel's own setter), then back to the default."""
+    _set_timer_slack(ns)
+    try:
+        yield
+    finally:
+        _set_timer_slack(0)  # (0: back to the thread's default)
+
+
+def test_a_short_wait_never_sleeps_past_the_longest_slice_whatever_the_threads_slack() -> None:
+    """A select of an ordinary thread may sleep its timer slack past its timeout; the slices are cut by
+    that much (a select longer than WAIT_SLICE_S lets the core go cold), and a slack that leaves no useful
+    slice is a refusal naming it, not a silent long wait."""
+    from twiplab.link import SerialLink
+    from twiplab.session import MIN_WAIT_SLICE_S, short_waits
+    from twiplab.transport import SerialTransport
+    from twiplab.transport.serial_port import WAIT_SLICE_S
+
+    board, port = os.openpty()
+    link = SerialLink(SerialTransport(os.ttyname(port)))
+    pinned = realtime.apply(priority=None, cpu=min(os.sched_getaffinity(0)), lock_memory=False)
+    try:
+        with _timer_slack(30_000):
+            answer = short_waits(link, pinned)
+        assert answer is not None and answer.granted, answer
+        assert link.transport.wait_slice_s == pytest.approx(WAIT_SLICE_S - 30e-6)
+        link.transport.wait_slice_s = None
+        slack_ns = round((WAIT_SLICE_S - MIN_WAIT_SLICE_S) * 1e9) + 1_000
+        with _timer_slack(slack_ns):
+            answer = short_waits(link, pinned)
+        assert answer is not None and not answer.granted
+        assert answer.line() == (
+            f"realtime: short waits: refused (the loop thread's timer slack is {slack_ns / 1000:.0f} µs: "
+            f"a select may sleep longer than {WAIT_SLICE_S * 1e6:.0f} µs)"
+        )
+        assert link.transport.wait_slice_s is None
+    finally:
+        pinned.restore()
+        link.close()
+        os.close(board)
+        os.close(port)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root or CAP_SYS_NICE")
+def test_a_real_time_loop_sleeps_whole_slices() -> None:
+    """A real-time thread's select has no slack (fs/select.c), so its slices are WAIT_SLICE_S whole."""
+    from twiplab.link import SerialLink
+    from twiplab.session import short_waits
+    from twiplab.transport import SerialTransport
+    from twiplab.transport.serial_port import WAIT_SLICE_S
+
+    board, port = os.openpty()
+    link = SerialLink(SerialTransport(os.ttyname(port)))
+    scheduling = realtime.apply(priority=1, cpu=min(os.sched_getaffinity(0)), lock_memory=False)
+    try:
+        assert all(g.granted for g in scheduling.grants), scheduling.grants
+        with _timer_slack(50_000):
+            answer = short_waits(link, scheduling)
+    finally:
+        scheduling.restore()
+        link.close()
+        os.close(board)
+        os.close(port)
+    assert answer is not None and answer.granted, answer
+    assert link.transport.wait_slice_s == WAIT_SLICE_S

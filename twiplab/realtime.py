@@ -71,6 +71,24 @@ class RealtimeState:
             self._locked = False
 
 
+_PR_GET_TIMERSLACK = 30  # prctl(2)
+DEFAULT_TIMER_SLACK_S = 50e-6  # Linux's default timer slack of a thread (assumed where it cannot be read)
+
+
+def select_slack_s() -> float:
+    """How much later than its timeout a ``select`` of the calling thread may return, at most: none for a
+    real-time thread (SCHED_FIFO, SCHED_RR), else its timer slack (Linux ``fs/select.c``; 50 µs by default,
+    ``prctl(PR_GET_TIMERSLACK)``). For the timeouts of :mod:`twiplab.session`'s short waits (< 1 ms) the
+    other term of the kernel's estimate, 0.1 % of the timeout, is below 1 µs."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        return 0.0
+    try:
+        slack_ns = int(_libc().prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    except (OSError, AttributeError):  # (not Linux)
+        return DEFAULT_TIMER_SLACK_S
+    return slack_ns * 1e-9 if slack_ns >= 0 else DEFAULT_TIMER_SLACK_S
+
+
 def _libc() -> ctypes.CDLL:
     return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
 

@@ -15,7 +15,7 @@ from twiplab.config import Experiment
 from twiplab.link import CanLink, Link, SerialLink
 from twiplab.log.records import META_EXPERIMENT, META_RUN
 from twiplab.log.writer import experiment_metadata, run_metadata
-from twiplab.realtime import Grant, RealtimeState
+from twiplab.realtime import Grant, RealtimeState, select_slack_s
 from twiplab.transport import CanTransport, SerialTransport
 from twiplab.transport.serial_port import WAIT_SLICE_S
 
@@ -64,18 +64,34 @@ def write_run_header(log: Any, exp: Experiment, link: Link, **extra: str) -> Non
 
 def short_waits(link: Link, scheduling: RealtimeState) -> Grant | None:
     """On a CPU of the loop's own (``run.realtime.cpu`` granted), a serial port's waits for the next frame
-    become selects of at most :data:`~twiplab.transport.serial_port.WAIT_SLICE_S`, which keep the core out
-    of deep idle between frames (its Python runs 2-5x slower on a core that went cold; a few µs per extra
-    wake-up). On a shared core the wake-ups only cost CPU, so they are left off there. The answer to
-    report (None: not a serial link)."""
+    become selects that sleep at most :data:`~twiplab.transport.serial_port.WAIT_SLICE_S` (each one's
+    timeout is that less the thread's select slack, :func:`~twiplab.realtime.select_slack_s`: none at
+    SCHED_FIFO, 50 µs by default otherwise), which keep the core out of deep idle between frames (its
+    Python runs 2-5x slower on a core that went cold; a few µs per wake-up). On a shared core the wake-ups
+    only cost CPU, so they are left off there. Call it after ``run.realtime`` was applied (the policy sets
+    the slack). The answer to report (None: not a serial link)."""
     transport = getattr(link, "transport", None)
     if not isinstance(transport, SerialTransport):
         return None
-    what = f"short waits ({WAIT_SLICE_S * 1e6:.0f} µs selects between frames)"
+    slack_s = select_slack_s()
+    slice_s = WAIT_SLICE_S - slack_s
+    what = f"short waits ({slice_s * 1e6:.0f} µs selects between frames)"
     if not scheduling.pinned:
         return Grant(what, False, "the loop has no CPU of its own (run.realtime.cpu)")
-    transport.wait_slice_s = WAIT_SLICE_S
+    if slice_s < MIN_WAIT_SLICE_S:
+        return Grant(
+            "short waits",
+            False,
+            f"the loop thread's timer slack is {slack_s * 1e6:.0f} µs: a select may sleep longer than "
+            f"{WAIT_SLICE_S * 1e6:.0f} µs",
+        )
+    transport.wait_slice_s = slice_s
     return Grant(what, True)
+
+
+# the shortest slice measured to pay off (bench_daemon.py, 1 kHz: 100 µs slices 116-128 µs of the loop's CPU a
+# tick, one select per wait 164 µs); a thread whose slack leaves less is refused short waits, with the reason
+MIN_WAIT_SLICE_S = 100e-6
 
 
 WRITER_PLACEMENT = "log writer process at normal priority, off the loop's CPU"

@@ -12,13 +12,16 @@ import serial
 from twiplab.transport.base import TransportError
 
 # With ``wait_slice_s`` set (``twiplab run`` sets it when the loop holds a CPU of its own, run.realtime.cpu:
-# twiplab.session.short_waits), a wait for bytes is cut into selects no longer than this. A CPU left idle for
+# twiplab.session.short_waits), a wait for bytes is cut into selects no longer than that. A CPU left idle for
 # longer (for most of a 1 kHz period) is put in a deep idle state — by the hypervisor (KVM's halt polling
 # gives up after 200 µs by default) or by the idle governor on bare metal — and comes back with its caches
 # empty: measured here, the loop's Python then runs 2-5x slower on the next frame
-# (benchmarks/bench_daemon.py). Short waits keep the core in a shallow state; each extra wake-up costs a few
-# µs, which on a shared core only adds CPU.
-WAIT_SLICE_S = 150e-6
+# (benchmarks/bench_daemon.py). Short waits keep the core in a shallow state; each wake-up costs a few µs
+# of the loop's CPU, so a slice is as long as it can be: WAIT_SLICE_S is the longest a select may sleep,
+# its timeout plus the thread's timer slack (twiplab.realtime.select_slack_s). Measured on a KVM guest
+# (1 kHz, selects of 100 / 150 / 190 / 250 / 320 µs at SCHED_FIFO): the loop's process 116-128 / 100-103 /
+# 88-98 / 221-239 / 246 µs of CPU a tick, a cliff past 200 µs; 180 µs keeps a margin below it.
+WAIT_SLICE_S = 180e-6
 
 
 def _reason(exc: BaseException) -> str:
