@@ -42,12 +42,16 @@ from twiplab.log.schema import _SCALARS as _PROTO_SCALARS
 from twiplab.log.schema import ENUM_MAX, RecordCodec, RecordSpec, schema_bytes
 from twiplab.log.schema import _varint as _proto_varint
 
+ZSTD_LEVEL = 1  # the chunks' compression level (see _Writer)
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
 _MIRRORED_TOPICS = frozenset((EVENT.topic, PLANT_STATE.topic))  # FoxgloveMirror makes Foxglove's of these
 
 
+_INDEX_ENTRY = np.dtype([("t", "<u8"), ("o", "<u8")])  # a message index entry: log time, offset
+
+
 class _PackedIndex(MessageIndex):
-    """A chunk's message index of one channel, kept as numpy arrays and written in one call.
+    """A chunk's message index of one channel, kept as its entries' bytes and written in one call.
 
     The library's ``MessageIndex.write`` packs each (log_time, offset) entry with two Python calls, which
     costs half as much again as writing the messages; the record bytes here are the same.
@@ -55,16 +59,17 @@ class _PackedIndex(MessageIndex):
 
     def __init__(self, channel_id: int) -> None:
         super().__init__(channel_id=channel_id, records=[])
-        self.parts: list[np.ndarray] = []
+        self.parts: list[bytes] = []  # the entries' bytes, a block at a time (numpy's concatenate of a
+        # structured dtype promotes its fields in Python: bytes join in C)
 
     def add(self, log_times: Sequence[int], offsets: np.ndarray) -> None:
-        entries = np.empty(len(offsets), dtype=[("t", "<u8"), ("o", "<u8")])
+        entries = np.empty(len(offsets), dtype=_INDEX_ENTRY)
         entries["t"] = log_times
         entries["o"] = offsets
-        self.parts.append(entries)
+        self.parts.append(entries.tobytes())
 
     def write(self, stream: RecordBuilder) -> None:
-        blob = np.concatenate(self.parts).tobytes() if self.parts else b""
+        blob = b"".join(self.parts)
         if self.records:  # (entries the library's own add_message made)
             blob += b"".join(struct.pack("<QQ", t, o) for t, o in self.records)
         stream.start_record(Opcode.MESSAGE_INDEX)
@@ -341,8 +346,9 @@ class _Writer(Writer):
         # decompresses only that topic's chunks; the library's own builder is the current group's.
         self._builders: dict[int, ChunkBuilder] = {}
         self._group: int | None = None
-        # (the library's level; zstandard is what the library itself compresses with)
-        self._zstd = zstandard.ZstdCompressor(level=3)
+        # Level 1, not the library's 3: a twiplab log's chunks compress to 51 % of their size rather than
+        # 50 %, in 70 % of the time (zstandard, the chunks of a 300 s lockstep log: 0.84 s against 1.20 s).
+        self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
 
     def _Writer__finalize_chunk(self) -> None:
         """The library's ``Writer.__finalize_chunk`` (the same records), with one zstd compressor for
