@@ -16,7 +16,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
@@ -87,6 +87,9 @@ def _aligned_log(path: Path, rows_per_chunk: int, jump: int, after_chunk: int) -
     jump_bit=st.integers(16, 19),
     after_chunk=st.sampled_from([-1, 0, 1]),
 )
+# Found by this test: the damaged message index holds the 9 bytes of a DataEnd record (0x0f, length 4) in
+# its entries, where the search for the next sound record stopped; the scan ended there, two chunks early.
+@example(rows_per_chunk=6155, jump_bit=16, after_chunk=1)
 def test_a_flipped_length_bit_that_lands_on_a_later_chunk_loses_at_most_one_chunk(
     tmp_path, rows_per_chunk, jump_bit, after_chunk
 ):

@@ -669,8 +669,9 @@ def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
             _decompress(data, _chunk_header(data, s, e), dctx)
         elif op == Opcode.METADATA:
             _metadata(data, s, e)
-        elif op == Opcode.DATA_END:
-            return length == 4
+        elif op == Opcode.DATA_END:  # (9 bytes 0x0f 04 00.. occur in data: the footer must confirm it)
+            expected = _data_end_end(data)
+            return length == 4 and (expected is None or e == expected)
         elif op == Opcode.MESSAGE_INDEX:
             b = _Buf(data, s, e)
             b.u16()
@@ -681,6 +682,23 @@ def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     except (ValueError, zstandard.ZstdError, RuntimeError, UnicodeDecodeError, MemoryError):
         return False
     return True
+
+
+def _data_end_end(data: _Data) -> int | None:
+    """Where the file's DataEnd record ends, as its footer says (the summary's start, else the summary
+    offsets', else the footer's own); None if the file has no sound footer (cut short, or damaged there)."""
+    n = len(data)
+    fpos = n - len(MCAP_MAGIC) - 29  # the footer: opcode, length (20), three offsets and a CRC
+    if fpos < len(MCAP_MAGIC) or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
+        return None
+    op, length, summary_start, offsets_start = _FOOTER_HEAD.unpack_from(data, fpos)
+    if op != Opcode.FOOTER or length != 20:
+        return None
+    end = summary_start or offsets_start or fpos
+    return end if end <= fpos else None
+
+
+_FOOTER_HEAD = struct.Struct("<BQQQ")  # the footer's opcode, length, summary start, summary offsets' start
 
 
 def _message_indexes(data: _Data, pos: int) -> tuple[dict[int, int], int, int]:
