@@ -22,6 +22,8 @@
    * Tail latency: a loop that only reads the clock — at 1 kHz it spins for the daemon's median latency
      and records how long that window really took; its tail is this machine's own stalls. The daemon's
      p99 / p99.9 / max are printed as ratios to the peer's: the loop must not add a tail of its own.
+   * Whose tail: the ticks above the daemon's p99, by tick index, on the loop's cadences (one tick in 100,
+     where a 0.1 s block of log rows ends; one in 10, the sinks' wake) against as many ticks drawn at random.
    * Stalls: a busy loop reading the clock (and the hypervisor's steal time): the machine's floor.
 
     python benchmarks/bench_daemon.py [--seconds 60] [--view off|save] [--skip-realtime]
@@ -240,7 +242,32 @@ def realtime(
         f"CPU of the loop's process <= 15 %: {'met' if cpu / wall <= 0.15 else 'MISSED'}"
         + ("" if math.isnan(process_cpu) else f" (with the writer process: {100 * total / wall:.1f} %)")
     )
+    print("  " + tail_by_tick(lat))
     return total / wall, lat
+
+
+def tail_by_tick(lat: np.ndarray) -> str:
+    """Which ticks make the latency tail: those above p99, by tick index, on the loop's own cadences — one
+    tick in 100 (a 0.1 s block of log rows ends) and one in 10 (the sinks' 10 ms wake). Peer: as many
+    ticks drawn at random (seeded), the most that then fall on one of the 100 or 10 residues (99th
+    percentile of 200 draws). A tail of the loop's own work falls on its cadences; the machine's does not."""
+    slow = np.flatnonzero(lat > np.percentile(lat, 99))
+    if not slow.size:
+        return "latency tail by tick: no tick above p99"
+    by_100 = np.bincount(slow % 100, minlength=100)
+    rest = slow[slow % 100 != by_100.argmax()]
+    on_10 = int(np.bincount(rest % 10, minlength=10).max())
+    rng = np.random.default_rng(0)
+
+    def chance(n: int, m: int) -> float:
+        fullest = [np.bincount(rng.integers(0, m, n), minlength=m).max() for _ in range(200)]
+        return float(np.percentile(fullest, 99))
+
+    return (
+        f"latency tail by tick: of the {slow.size} ticks above p99, {int(by_100.max())} fall one in 100 "
+        f"ticks (at random: at most {chance(slow.size, 100):.0f}), {on_10} more one in 10 "
+        f"(at random: at most {chance(rest.size, 10):.0f})"
+    )
 
 
 def _thread_clock(sink: Any) -> int | None:
