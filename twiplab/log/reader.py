@@ -684,21 +684,32 @@ def _plausible(data: _Data, pos: int, dctx: zstandard.ZstdDecompressor) -> bool:
     return True
 
 
+_FOOTER_HEAD = struct.Struct("<BQQQI")  # the footer: opcode, length (20), summary start, offsets' start, CRC
+_FOOTER_FROM_END = _FOOTER_HEAD.size + len(MCAP_MAGIC)  # where the footer starts, counted from the file's end
+
+
+def _footer(data: _Data) -> tuple[int, int, int, int] | None:
+    """The file's footer: (where it starts, the summary's start, the summary offsets' start, the summary's
+    CRC); None if the file does not end in the magic after a Footer record of 20 bytes."""
+    n = len(data)
+    fpos = n - _FOOTER_FROM_END
+    if fpos < len(MCAP_MAGIC) or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
+        return None
+    op, length, summary_start, offsets_start, crc = _FOOTER_HEAD.unpack_from(data, fpos)
+    if op != Opcode.FOOTER or length != 20:
+        return None
+    return fpos, summary_start, offsets_start, crc
+
+
 def _data_end_end(data: _Data) -> int | None:
     """Where the file's DataEnd record ends, as its footer says (the summary's start, else the summary
     offsets', else the footer's own); None if the file has no sound footer (cut short, or damaged there)."""
-    n = len(data)
-    fpos = n - len(MCAP_MAGIC) - 29  # the footer: opcode, length (20), three offsets and a CRC
-    if fpos < len(MCAP_MAGIC) or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
+    footer = _footer(data)
+    if footer is None:
         return None
-    op, length, summary_start, offsets_start = _FOOTER_HEAD.unpack_from(data, fpos)
-    if op != Opcode.FOOTER or length != 20:
-        return None
+    fpos, summary_start, offsets_start, _ = footer
     end = summary_start or offsets_start or fpos
     return end if end <= fpos else None
-
-
-_FOOTER_HEAD = struct.Struct("<BQQQ")  # the footer's opcode, length, summary start, summary offsets' start
 
 
 def _message_indexes(data: _Data, pos: int) -> tuple[dict[int, int], int, int]:
@@ -773,13 +784,11 @@ class _DataCrc:
 def _claimed_counts(data: _Data) -> dict[int, int]:
     """Messages per channel as the summary's Statistics record claims them ({} if there is none): only a
     hint of how much room to allocate, read before the scan (whatever the file holds is what counts)."""
-    n = len(data)
-    fpos = n - 8 - 29
+    footer = _footer(data)
+    if footer is None or not 0 < footer[1] < footer[0]:
+        return {}
+    fpos, pos = footer[:2]
     try:
-        if fpos < len(MCAP_MAGIC) or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
-            return {}
-        op, length, start = struct.unpack_from("<BQQ", data, fpos)
-        pos = start if op == Opcode.FOOTER and length == 20 and 0 < start < fpos else fpos
         while pos + 9 <= fpos:
             op, length = struct.unpack_from("<BQ", data, pos)
             if op == Opcode.STATISTICS:
@@ -919,15 +928,15 @@ def _scan(data: _Data, want: set[str] | None, *, to_columns: bool = False, defer
 def _read_summary(data: _Data, start: int, sc: _Scan) -> None:
     """Schemas and channels repeated in the summary section (they name channels of damaged chunks)."""
     n = len(data)
-    fpos = n - 8 - 29
+    fpos = n - _FOOTER_FROM_END
     if fpos < start or data[n - len(MCAP_MAGIC) :] != MCAP_MAGIC:
         sc.damage.append(Damage(start, n, "footer damaged or missing after the data section"))
         return
-    op, length = struct.unpack_from("<BQ", data, fpos)
-    summary_start, _, crc = struct.unpack_from("<QQI", data, fpos + 9)
-    if op != Opcode.FOOTER or length != 20 or not (summary_start == 0 or start <= summary_start <= fpos):
+    footer = _footer(data)
+    if footer is None or not (footer[1] == 0 or start <= footer[1] <= fpos):
         sc.damage.append(Damage(fpos, n, "footer damaged"))
         return
+    _, summary_start, _, crc = footer
     if summary_start == 0:
         return
     if crc and zlib.crc32(memoryview(data)[summary_start : fpos + 9 + 16]) != crc:

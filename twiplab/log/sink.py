@@ -8,7 +8,7 @@ simulator's log writer and replay write to a sequence of them without knowing wh
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from numpy.typing import NDArray
@@ -37,3 +37,13 @@ class Sink(Protocol):
 
     def close(self) -> None:
         """Write everything still buffered and release the destination (idempotent)."""
+
+
+def write_each(
+    write: Callable[[RecordSpec, int, Sequence[Any], int], None],
+    t_ns: int,
+    rows: Sequence[tuple[RecordSpec, Sequence[Any], int]],
+) -> None:
+    """:meth:`Sink.write_rows` for a sink whose rows cost the same one at a time: ``write`` of each."""
+    for spec, values, sequence in rows:
+        write(spec, t_ns, values, sequence)

@@ -41,6 +41,7 @@ from twiplab.log.records import EVENT, META_CLOCK, PLANT_STATE
 from twiplab.log.schema import _SCALARS as _PROTO_SCALARS
 from twiplab.log.schema import ENUM_MAX, RecordCodec, RecordSpec, schema_bytes
 from twiplab.log.schema import _varint as _proto_varint
+from twiplab.log.sink import write_each
 
 ZSTD_LEVEL = 1  # the chunks' compression level (see _Writer)
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log_time, publish_time
@@ -820,9 +821,7 @@ class LogWriter:
 
     def write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
         """:meth:`write` of each ``(spec, values, sequence)`` at ``t_ns``, in turn."""
-        write = self.write
-        for spec, values, sequence in rows:
-            write(spec, t_ns, values, sequence)
+        write_each(self.write, t_ns, rows)
 
     def _open(self, spec: RecordSpec) -> _TopicEntry:
         self._pending_of(spec)

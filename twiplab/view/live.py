@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twiplab.log.schema import RecordSpec
+from twiplab.log.sink import write_each
 from twiplab.pipe_blocks import framed
 from twiplab.view.stream import Target, resolve, rrd_beside, start_web_server
 
@@ -94,9 +95,7 @@ class RerunSink:
             self.shed_rows += 1
 
     def write_rows(self, t_ns: int, rows: Sequence[tuple[RecordSpec, Sequence[Any], int]]) -> None:
-        write = self.write
-        for spec, values, sequence in rows:
-            write(spec, t_ns, values, sequence)
+        write_each(self.write, t_ns, rows)
 
     def write_columns(
         self, spec: RecordSpec, t_ns: Sequence[int] | NDArray[Any], columns: Sequence[Any]
