@@ -25,6 +25,7 @@ from twiplab.session import open_link
 from twiplab.transport import CanTransport, open_pty
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
+TILTED = ("plant.x0=[0.02, 0.0, 0.9, 0.0]", "device.tilt_cutoff_rad=0.7")  # held at 0.9 rad, cut-off 0.7
 
 
 def run_sil(tmp_path, *overrides: str, name: str = "run"):
@@ -171,6 +172,60 @@ def test_a_safety_stop_keeps_every_sample_record_the_loop_held(tmp_path, fault):
         records = log.topic(topic)
         assert np.array_equal(records.log_time_ns, telemetry.log_time_ns), topic
         assert records["t_s"][-1] == daemon.t
+
+
+class _NotesWhenTelemetryIsLogged:
+    """A LogWriter that notes, as each Telemetry row reaches it, how many Commands the daemon has sent
+    and whether it has disarmed: the order of what the loop does and what it logs."""
+
+    def __init__(self, log: LogWriter) -> None:
+        self.log, self.daemon, self.seen = log, None, []
+        self.metadata, self.write_columns, self.close = log.metadata, log.write_columns, log.close
+
+    def write(self, spec, t_ns, values, sequence=0) -> None:
+        if spec.topic == "/wire/telemetry":
+            self.seen.append((self.daemon.commands_sent, self.daemon.disarm_written))
+        self.log.write(spec, t_ns, values, sequence)
+
+    def write_rows(self, t_ns, rows) -> None:
+        for spec, values, sequence in rows:
+            self.write(spec, t_ns, values, sequence)
+
+
+def _run_noting(tmp_path, *overrides: str):
+    exp = load_experiment(SIL, list(overrides))
+    link, truth, _server = open_link(exp)
+    try:
+        with LogWriter(tmp_path / "noted.mcap") as log:
+            sink = _NotesWhenTelemetryIsLogged(log)
+            daemon = sink.daemon = Daemon(exp, link, [sink], truth=truth, out=io.StringIO())
+            outcome = daemon.run()
+    finally:
+        link.close()
+    return outcome, sink.seen, daemon, read_log(tmp_path / "noted.mcap")
+
+
+def test_each_telemetry_is_logged_after_the_command_that_answers_it(tmp_path):
+    """A sink's slow call (a block of rows handed off) must not delay the Command: sample k's rows reach
+    the sinks once its Command is out (the first DISARMED Command, then one a sample)."""
+    outcome, seen, daemon, log = _run_noting(tmp_path, "run.duration_s=1.0")
+    assert outcome.reason == "end", outcome.message
+    assert len(seen) == daemon.telemetry_count > 900
+    assert [sent for sent, _ in seen] == list(range(2, len(seen) + 2))
+    assert len(log.topic("/wire/telemetry")) == len(seen)
+
+
+def test_a_stop_before_the_command_disarms_first_then_logs_the_sample_it_stopped_on(tmp_path):
+    """The board refuses to arm (tilted past its cut-off): the host stops on a sample, before that
+    sample's Command. The DISARMED Commands go out before the sample is logged, and it is logged."""
+    outcome, seen, daemon, log = _run_noting(tmp_path, *TILTED, "safety.tilt_limit_rad=1.4")
+    assert outcome.reason == "arm_refused", outcome.message
+    assert [written for _, written in seen[:-1]] == [None] * (len(seen) - 1)
+    # sent: the first DISARMED Command, one for each sample before this one, then 3 DISARMED (not its own)
+    assert seen[-1] == (1 + (len(seen) - 1) + 3, True)
+    telemetry = log.topic("/wire/telemetry")
+    assert len(telemetry) == len(seen) == daemon.telemetry_count
+    assert telemetry.log_time_ns[-1] == round(daemon.t * 1e9)  # the sample it stopped on
 
 
 def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):

@@ -19,10 +19,12 @@ Sequence (``protocols/README.md``, "Handshake"):
    (accelerometer ≈ 1 g along +up, pitch within ``safety.tilt_limit_rad``, gyro near rest). Otherwise:
    one line saying what it saw, exit 2, no armed Command ever sent.
 5. Then each Telemetry: estimate, control, send the Command echoing its sequence number, in mode ARMED
-   (ONBOARD when ``controller.type: none``: the firmware controls and the host logs). Armed means the board
-   says so: the host's armed state follows Telemetry.device_mode. Not confirmed within
-   ``safety.arm_timeout_ms`` of device time: stop with the board's reason. A board that leaves the commanded
-   mode mid-run: a safety stop naming its flags.
+   (ONBOARD when ``controller.type: none``: the firmware controls and the host logs), and only then log
+   the bytes read, the Telemetry and the tick's rows, in that order (a stop before the Command logs them
+   right after its DISARMED Commands went out). Armed means the board says so: the host's armed state
+   follows Telemetry.device_mode. Not confirmed within ``safety.arm_timeout_ms`` of device time: stop
+   with the board's reason. A board that leaves the commanded mode mid-run: a safety stop naming its
+   flags.
 6. Every way out — the end of ``run.duration_s``, a safety stop, an error, a log that cannot be written,
    any catchable signal — sends DISARMED Commands first, then finalises the log. A second signal during
    the shutdown is noted, never interrupts it.
@@ -48,7 +50,7 @@ import time
 from array import array
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from typing import IO, Any
 
@@ -294,6 +296,10 @@ class Daemon:
         self.pipeline: ControlPipeline | None = None
         self._estimator_internals: Callable[[], tuple[float, ...]] = tuple  # the pipeline's, once made
         self._pending_items: list[protocol.Decoded] = []
+        # What the loop read and has not logged yet: it acts first (the Command), then logs (see
+        # _log_received). Each is (log time in ns, rows); the link's bytes first, then the Telemetry's.
+        self._unlogged_rx: tuple[int, tuple[tuple[RecordSpec, Sequence[Any], int], ...]] | None = None
+        self._unlogged_tel: tuple[int, tuple[tuple[RecordSpec, Sequence[Any], int], ...]] | None = None
         # (accel, gyro in body axes, pitch estimate, accel as the sensor reads it) per checked sample
         self._upright: list[tuple[Sequence[int], Sequence[int], float, Sequence[int]]] = []
         self.status_tty = hasattr(out, "isatty") and out.isatty()
@@ -326,6 +332,8 @@ class Daemon:
     def _write(
         self, spec: RecordSpec, values: Sequence[Any], t: float | None = None, sequence: int = 0
     ) -> None:
+        if self._unlogged_rx is not None or self._unlogged_tel is not None:
+            self._log_received()  # (the sinks get every record in the order it happened)
         t_ns = _log_time_ns(self.t if t is None else t)
         for s in self.sinks:
             try:
@@ -342,6 +350,8 @@ class Daemon:
                 self._sink_failed(s, exc)
 
     def _metadata(self, name: str, values: dict[str, str]) -> None:
+        if self._unlogged_rx is not None or self._unlogged_tel is not None:
+            self._log_received()
         for s in self.sinks:
             try:
                 s.metadata(name, values)
@@ -352,6 +362,24 @@ class Daemon:
         self.sinks.remove(sink)
         self.failed_sinks.append((sink, exc))
         raise SinkError(f"cannot write the log: {exc.strerror or exc}") from None
+
+    def _log_received(self) -> None:
+        """Log what was read and not yet logged: the link's bytes, then the Telemetry's rows (and the
+        simulated plant's truth at that sample).
+
+        The loop holds them while it computes and sends the tick's Command, and logs them after it, with
+        the tick's other rows, in the order they would have been written before it: a sink's slow call
+        (a block of rows handed off, a file write) then lands after the Command, not in its latency.
+        Whatever writes the next record first calls this (``_write``, ``_metadata``), and so does
+        :meth:`disarm` on a stop before the Command, right after its DISARMED Commands went out."""
+        rx = self._unlogged_rx
+        if rx is not None:
+            self._unlogged_rx = None
+            self._write_rows(*rx)
+        tel = self._unlogged_tel
+        if tel is not None:
+            self._unlogged_tel = None
+            self._write_rows(*tel)
 
     def _log_rx(self, raw: bytes, wall_ns: int) -> None:
         if raw:
@@ -405,6 +433,8 @@ class Daemon:
         self.disarm_written = bool(written)
         self.disarm_error = error
         self.armed = False
+        with suppress(SinkError):  # what the loop read before it stopped, then the disarm
+            self._log_received()
         for seq, raw in written:
             try:
                 self._write(LINK_TX, (self.t, time.monotonic_ns(), self.link.kind, raw))
@@ -587,16 +617,15 @@ class Daemon:
                 self.missing_samples += missing
         radius = self._wheel_radius_m
         truth = self.truth
-        if truth is not None:
-            self._write_rows(
-                t_ns,
-                (
-                    (self._telemetry_spec, tel, seq),
-                    (SIM_TRUTH, plant_state_row(t, truth(), radius, False), 0),
-                ),
+        received: tuple[tuple[RecordSpec, Sequence[Any], int], ...]
+        if truth is not None:  # (the plant's state now: before the Command reaches it)
+            received = (
+                (self._telemetry_spec, tel, seq),
+                (SIM_TRUTH, plant_state_row(t, truth(), radius, False), 0),
             )
         else:
-            self._write_rows(t_ns, ((self._telemetry_spec, tel, seq),))
+            received = ((self._telemetry_spec, tel, seq),)
+        self._unlogged_tel = (t_ns, received)  # logged after the Command (or by a stop's disarm)
         pipeline = self.pipeline
         assert pipeline is not None
         # armed means the board says so
@@ -612,7 +641,11 @@ class Daemon:
                     "device_safety",
                     f"the device left {self.mode.name} (now {mode_name}, flags {_flag_names(latched)})",
                 )
-            self.event("info", "armed", f"the device reports {self.mode.name}", echo=False)
+            # the event, logged with the sample (an event written now would log the sample now)
+            armed_event = (t, "info", "armed", f"the device reports {self.mode.name}")
+            self.events.append(armed_event)
+            received = (*received, (EVENT, armed_event, 0))
+            self._unlogged_tel = (t_ns, received)
         if not armed and self.arm_requested_t is not None:
             waited = t - self.arm_requested_t
             if waited * 1e3 > self.exp.safety.arm_timeout_ms:
@@ -657,11 +690,20 @@ class Daemon:
         self.latencies_us.append(latency)
         self._window_latencies.append(latency)
         self._window_ticks += 1
-        # log (after the Command is on the wire: the latency covers only what the loop must do)
+        # log (after the Command is on the wire: the latency covers only what the loop must do): the
+        # link's bytes, the Telemetry (both held since they were read), then this tick's own rows
+        rx = self._unlogged_rx
+        if rx is not None:
+            self._unlogged_rx = None
+            self._write_rows(*rx)
+        if self._unlogged_tel is None:  # already logged: an event of this tick's was written before
+            received = ()
+        self._unlogged_tel = None
         tx_row = (t, _monotonic_ns(), link.kind, raw)
         estimated = plant_state_row(t, x, radius, True)
         estimator = (t, *self._estimator_internals())
         sent = (
+            *received,
             (LINK_TX, tx_row, 0),
             (self._command_spec, cmd, cmd_seq),
             (PLANT_STATE, estimated, 0),
@@ -853,7 +895,6 @@ class Daemon:
             clock = self.clock
             silence_clock = self.silence_clock
             on_telemetry = self._on_telemetry
-            write_rows = self._write_rows
             duration_s = exp.run.duration_s
             telemetry_type = protocol.Telemetry
             while True:
@@ -864,9 +905,12 @@ class Daemon:
                     items = receive(max(0.0, min(silence - (clock() - last_rx), 0.05)))
                     t_rx = clock()
                     raw = link.last_rx_raw
-                    if raw:  # first: nothing is lost (_log_rx, inline)
+                    if raw:  # held: logged after the Command (_log_received), stamped as read now
                         t = self.t
-                        write_rows(_log_time_ns(t), ((LINK_RX, (t, _monotonic_ns(), link_kind, raw), 0),))
+                        self._unlogged_rx = (
+                            _log_time_ns(t),
+                            ((LINK_RX, (t, _monotonic_ns(), link_kind, raw), 0),),
+                        )
                 for msg, seq, _frame in items:
                     if type(msg) is telemetry_type:
                         last_rx = t_rx
@@ -875,6 +919,8 @@ class Daemon:
                         if self.t >= duration_s:
                             raise _Stop("end", f"{duration_s:g} s done", 0)
                         continue
+                    if self._unlogged_rx is not None:
+                        self._log_received()
                     self._log_wire(msg, seq)
                     if isinstance(msg, protocol.DeviceControl):
                         self._on_device_control(msg)
@@ -884,6 +930,8 @@ class Daemon:
                         self._on_device_info(msg)
                     elif isinstance(msg, protocol.Heartbeat) and msg.round_trip_us != 0xFFFF:
                         self.round_trip_us = float(msg.round_trip_us)
+                if self._unlogged_rx is not None:  # bytes with no whole Telemetry in them
+                    self._log_received()
                 # device time: the same in lockstep as on hardware (nothing new, none in the window: no call)
                 rejected = rejected_frames()
                 if rejected != self._rejected_seen or self._rejected_times:
