@@ -18,7 +18,8 @@
 
    * CPU: a loop that only reads the pty and writes a (pre-encoded) Command per Telemetry frame, against
      its own simdevice, for the same time: the I/O floor of any host; the daemon's CPU is printed as a
-     ratio to it.
+     ratio to it, and so is its latency tail (the same bytes read -> Command written: the part of the
+     tail any host's I/O has).
    * Tail latency: a loop that only reads the clock — at 1 kHz it spins for the daemon's median latency
      and records how long that window really took; its tail is this machine's own stalls. The daemon's
      p99 / p99.9 / max are printed as ratios to the peer's: the loop must not add a tail of its own.
@@ -279,35 +280,43 @@ def _thread_clock(sink: Any) -> int | None:
         return None
 
 
-def pty_peer(seconds: float, schedule: Callable[[Sequence[int]], RealtimeState]) -> float:
+def pty_peer(seconds: float, schedule: Callable[[Sequence[int]], RealtimeState]) -> tuple[float, np.ndarray]:
     """Peer: read the pty, write one pre-encoded DISARMED Command per Telemetry frame (its 0x00
-    delimiter), nothing else; returns its CPU share of one core."""
+    delimiter), nothing else; returns its CPU share of one core and its latencies (µs, the bytes read ->
+    the Command written, as the daemon's are timed)."""
     proc, path = _simdevice()
     frames = 0
     try:
         port = SerialTransport(path)
         command = encode_frame(Command(0, 0, int(Mode.DISARMED), 0), 0)
         scheduling = schedule([])
+        clock = time.perf_counter
+        took: list[float] = []
         try:
-            end = time.perf_counter() + seconds
-            wall0, cpu0 = time.perf_counter(), time.process_time()
-            while time.perf_counter() < end:
+            end = clock() + seconds
+            wall0, cpu0 = clock(), time.process_time()
+            while clock() < end:
                 data = port.read(0.05)
+                t_rx = clock()
                 for _ in range(data.count(0)):
                     port.write(command)
+                    took.append(clock() - t_rx)
                     frames += 1
-            wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+            wall, cpu = clock() - wall0, time.process_time() - cpu0
         finally:
             scheduling.restore()
         port.close()
     finally:
         proc.terminate()
         proc.wait(10)
+    lat = np.asarray(took) * 1e6
     print(
         f"peer: a loop that only reads the pty and writes a Command, {seconds:g} s: {frames} frames, "
-        f"CPU {100 * cpu / wall:.1f} % of one core; load average {_load()}"
+        f"CPU {100 * cpu / wall:.1f} % of one core; latency p50 {np.percentile(lat, 50):.0f} µs, "
+        f"p99 {np.percentile(lat, 99):.0f} µs, p99.9 {np.percentile(lat, 99.9):.0f} µs, max "
+        f"{lat.max():.0f} µs; load average {_load()}"
     )
-    return cpu / wall
+    return cpu / wall, lat
 
 
 def clock_peer(seconds: float, window_us: float, period_s: float = 1e-3) -> np.ndarray:
@@ -522,7 +531,7 @@ def main() -> None:
             f"simulated board (simdevice, SCHED_FIFO {BOARD_PRIORITY}) on CPUs {sorted(BOARD_CPUS or ())}; "
             f"load average {_load()}"
         )
-        peer_cpu = pty_peer(args.seconds, schedule)
+        peer_cpu, pty_lat = pty_peer(args.seconds, schedule)
         steal0 = _steal_ticks()
         cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
         scheduling = schedule([])
@@ -538,15 +547,16 @@ def main() -> None:
                 f"{args.seconds:g} s: p99 {np.percentile(peer, 99):.0f} µs, "
                 f"p99.9 {np.percentile(peer, 99.9):.0f} µs, max {peer.max():.0f} µs"
             )
-            ratios = ", ".join(
-                f"{name} {value(lat) / value(peer):.2f}×"
-                for name, value in (
-                    ("p99", lambda a: np.percentile(a, 99)),
-                    ("p99.9", lambda a: np.percentile(a, 99.9)),
-                    ("max", np.max),
+            for whose, of in (("clock peer's", peer), ("pty peer's (its I/O alone)", pty_lat)):
+                ratios = ", ".join(
+                    f"{name} {value(lat) / value(of):.2f}×"
+                    for name, value in (
+                        ("p99", lambda a: np.percentile(a, 99)),
+                        ("p99.9", lambda a: np.percentile(a, 99.9)),
+                        ("max", np.max),
+                    )
                 )
-            )
-            print(f"  daemon latency tail / clock peer's: {ratios}")
+                print(f"  daemon latency tail / {whose}: {ratios}")
         finally:
             scheduling.restore()
 
