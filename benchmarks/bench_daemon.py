@@ -494,6 +494,13 @@ def main() -> None:
         "of a noisy machine; a larger value keeps measuring through them)",
     )
     ap.add_argument("--jitter-seconds", type=float, default=15.0, help="length of the machine-jitter peer")
+    ap.add_argument(
+        "--save-latency",
+        type=Path,
+        metavar="FILE.npy",
+        help="also save the realtime run's latencies (µs, one a tick, in tick order) and the peers' "
+        "(FILE.pty.npy, FILE.clock.npy) for a closer look",
+    )
     ap.add_argument("--repeat", type=int, default=3, help="lockstep runs (the best counts)")
     ap.add_argument("--rt-priority", type=int, default=80, help="run.realtime.priority for the realtime part")
     ap.add_argument("--rt-cpu", type=int, default=1, help="run.realtime.cpu for the realtime part")
@@ -534,6 +541,9 @@ def main() -> None:
         peer_cpu, pty_lat = pty_peer(args.seconds, schedule)
         steal0 = _steal_ticks()
         cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
+        if args.save_latency:
+            np.save(args.save_latency, lat)
+            np.save(args.save_latency.with_suffix(".pty.npy"), pty_lat)
         scheduling = schedule([])
         try:
             steal1 = _steal_ticks()
@@ -542,6 +552,8 @@ def main() -> None:
             print(f"  daemon CPU / peer CPU: {cpu / peer_cpu:.1f}×")
             window = float(np.percentile(lat, 50))
             peer = clock_peer(args.seconds, window)
+            if args.save_latency:
+                np.save(args.save_latency.with_suffix(".clock.npy"), peer)
             print(
                 f"peer: a loop that only reads the clock, spinning {window:.0f} µs at 1 kHz for "
                 f"{args.seconds:g} s: p99 {np.percentile(peer, 99):.0f} µs, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import os
 import signal
@@ -226,6 +227,32 @@ def test_a_stop_before_the_command_disarms_first_then_logs_the_sample_it_stopped
     telemetry = log.topic("/wire/telemetry")
     assert len(telemetry) == len(seen) == daemon.telemetry_count
     assert telemetry.log_time_ns[-1] == round(daemon.t * 1e9)  # the sample it stopped on
+
+
+class _FullOnceDisarmed(_NotesWhenTelemetryIsLogged):
+    """The disk fills just as the daemon disarms: the first Telemetry row written after the DISARMED
+    Commands went out fails as a full disk's write does."""
+
+    def write(self, spec, t_ns, values, sequence=0) -> None:
+        if spec.topic == "/wire/telemetry" and self.daemon.disarm_written:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        super().write(spec, t_ns, values, sequence)
+
+
+def test_a_log_that_fails_while_a_stop_is_logged_names_the_failure_and_the_stop(tmp_path):
+    exp = load_experiment(SIL, [*TILTED, "safety.tilt_limit_rad=1.4"])
+    link, truth, _server = open_link(exp)
+    try:
+        with LogWriter(tmp_path / "full.mcap") as log:
+            sink = _FullOnceDisarmed(log)
+            daemon = sink.daemon = Daemon(exp, link, [sink], truth=truth, out=io.StringIO())
+            outcome = daemon.run()
+    finally:
+        link.close()
+    assert daemon.disarm_written is True and outcome.exit_code == 1
+    assert outcome.reason == "log_write"
+    assert outcome.message.startswith("cannot write the log: [Errno 28] No space left on device")
+    assert "(the run had stopped: the device did not arm within safety.arm_timeout_ms" in outcome.message
 
 
 def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):

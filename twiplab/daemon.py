@@ -1004,7 +1004,10 @@ class Daemon:
             pass
         if self.failed_sinks and outcome.reason != "log_write":
             failure = self.failed_sinks[0][1]
-            outcome = Outcome("log_write", f"cannot write the log: {failure}: disarmed, stopped", 1)
+            message = f"cannot write the log: {failure}: disarmed, stopped"
+            if outcome.reason != "end":  # (it failed while the stop was logged: say both)
+                message += f" (the run had stopped: {outcome.message})"
+            outcome = Outcome("log_write", message, 1)
         outcome.summary = self.summary(outcome)
         return outcome
 
