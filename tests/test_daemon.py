@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import EXPERIMENTS, children, gone, run_cli
+from tests.test_board_safety import TILTED
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError, percentiles
@@ -26,7 +27,6 @@ from twiplab.session import open_link
 from twiplab.transport import CanTransport, open_pty
 
 SIL = EXPERIMENTS / "paper_sil.yaml"
-TILTED = ("plant.x0=[0.02, 0.0, 0.9, 0.0]", "device.tilt_cutoff_rad=0.7")  # held at 0.9 rad, cut-off 0.7
 
 
 def run_sil(tmp_path, *overrides: str, name: str = "run"):
@@ -193,12 +193,12 @@ class _NotesWhenTelemetryIsLogged:
             self.write(spec, t_ns, values, sequence)
 
 
-def _run_noting(tmp_path, *overrides: str):
+def _run_noting(tmp_path, *overrides: str, sink_type: type = _NotesWhenTelemetryIsLogged):
     exp = load_experiment(SIL, list(overrides))
     link, truth, _server = open_link(exp)
     try:
         with LogWriter(tmp_path / "noted.mcap") as log:
-            sink = _NotesWhenTelemetryIsLogged(log)
+            sink = sink_type(log)
             daemon = sink.daemon = Daemon(exp, link, [sink], truth=truth, out=io.StringIO())
             outcome = daemon.run()
     finally:
@@ -240,15 +240,9 @@ class _FullOnceDisarmed(_NotesWhenTelemetryIsLogged):
 
 
 def test_a_log_that_fails_while_a_stop_is_logged_names_the_failure_and_the_stop(tmp_path):
-    exp = load_experiment(SIL, [*TILTED, "safety.tilt_limit_rad=1.4"])
-    link, truth, _server = open_link(exp)
-    try:
-        with LogWriter(tmp_path / "full.mcap") as log:
-            sink = _FullOnceDisarmed(log)
-            daemon = sink.daemon = Daemon(exp, link, [sink], truth=truth, out=io.StringIO())
-            outcome = daemon.run()
-    finally:
-        link.close()
+    outcome, _, daemon, _ = _run_noting(
+        tmp_path, *TILTED, "safety.tilt_limit_rad=1.4", sink_type=_FullOnceDisarmed
+    )
     assert daemon.disarm_written is True and outcome.exit_code == 1
     assert outcome.reason == "log_write"
     assert outcome.message.startswith("cannot write the log: [Errno 28] No space left on device")
