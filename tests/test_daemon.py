@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import os
 import signal
@@ -15,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import EXPERIMENTS, children, gone, run_cli
+from tests.test_board_safety import TILTED
 from twiplab import protocol as p
 from twiplab.config import load_experiment
 from twiplab.daemon import Daemon, HandshakeError, percentiles
@@ -171,6 +173,80 @@ def test_a_safety_stop_keeps_every_sample_record_the_loop_held(tmp_path, fault):
         records = log.topic(topic)
         assert np.array_equal(records.log_time_ns, telemetry.log_time_ns), topic
         assert records["t_s"][-1] == daemon.t
+
+
+class _NotesWhenTelemetryIsLogged:
+    """A LogWriter that notes, as each Telemetry row reaches it, how many Commands the daemon has sent
+    and whether it has disarmed: the order of what the loop does and what it logs."""
+
+    def __init__(self, log: LogWriter) -> None:
+        self.log, self.daemon, self.seen = log, None, []
+        self.metadata, self.write_columns, self.close = log.metadata, log.write_columns, log.close
+
+    def write(self, spec, t_ns, values, sequence=0) -> None:
+        if spec.topic == "/wire/telemetry":
+            self.seen.append((self.daemon.commands_sent, self.daemon.disarm_written))
+        self.log.write(spec, t_ns, values, sequence)
+
+    def write_rows(self, t_ns, rows) -> None:
+        for spec, values, sequence in rows:
+            self.write(spec, t_ns, values, sequence)
+
+
+def _run_noting(tmp_path, *overrides: str, sink_type: type = _NotesWhenTelemetryIsLogged):
+    exp = load_experiment(SIL, list(overrides))
+    link, truth, _server = open_link(exp)
+    try:
+        with LogWriter(tmp_path / "noted.mcap") as log:
+            sink = sink_type(log)
+            daemon = sink.daemon = Daemon(exp, link, [sink], truth=truth, out=io.StringIO())
+            outcome = daemon.run()
+    finally:
+        link.close()
+    return outcome, sink.seen, daemon, read_log(tmp_path / "noted.mcap")
+
+
+def test_each_telemetry_is_logged_after_the_command_that_answers_it(tmp_path):
+    """A sink's slow call (a block of rows handed off) must not delay the Command: sample k's rows reach
+    the sinks once its Command is out (the first DISARMED Command, then one a sample)."""
+    outcome, seen, daemon, log = _run_noting(tmp_path, "run.duration_s=1.0")
+    assert outcome.reason == "end", outcome.message
+    assert len(seen) == daemon.telemetry_count > 900
+    assert [sent for sent, _ in seen] == list(range(2, len(seen) + 2))
+    assert len(log.topic("/wire/telemetry")) == len(seen)
+
+
+def test_a_stop_before_the_command_disarms_first_then_logs_the_sample_it_stopped_on(tmp_path):
+    """The board refuses to arm (tilted past its cut-off): the host stops on a sample, before that
+    sample's Command. The DISARMED Commands go out before the sample is logged, and it is logged."""
+    outcome, seen, daemon, log = _run_noting(tmp_path, *TILTED, "safety.tilt_limit_rad=1.4")
+    assert outcome.reason == "arm_refused", outcome.message
+    assert [written for _, written in seen[:-1]] == [None] * (len(seen) - 1)
+    # sent: the first DISARMED Command, one for each sample before this one, then 3 DISARMED (not its own)
+    assert seen[-1] == (1 + (len(seen) - 1) + 3, True)
+    telemetry = log.topic("/wire/telemetry")
+    assert len(telemetry) == len(seen) == daemon.telemetry_count
+    assert telemetry.log_time_ns[-1] == round(daemon.t * 1e9)  # the sample it stopped on
+
+
+class _FullOnceDisarmed(_NotesWhenTelemetryIsLogged):
+    """The disk fills just as the daemon disarms: the first Telemetry row written after the DISARMED
+    Commands went out fails as a full disk's write does."""
+
+    def write(self, spec, t_ns, values, sequence=0) -> None:
+        if spec.topic == "/wire/telemetry" and self.daemon.disarm_written:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        super().write(spec, t_ns, values, sequence)
+
+
+def test_a_log_that_fails_while_a_stop_is_logged_names_the_failure_and_the_stop(tmp_path):
+    outcome, _, daemon, _ = _run_noting(
+        tmp_path, *TILTED, "safety.tilt_limit_rad=1.4", sink_type=_FullOnceDisarmed
+    )
+    assert daemon.disarm_written is True and outcome.exit_code == 1
+    assert outcome.reason == "log_write"
+    assert outcome.message.startswith("cannot write the log: [Errno 28] No space left on device")
+    assert "(the run had stopped: the device did not arm within safety.arm_timeout_ms" in outcome.message
 
 
 def test_protocol_hash_mismatch_refuses_to_arm(tmp_path):
