@@ -230,6 +230,48 @@ def test_every_bit_flip_is_detected_and_only_the_damaged_chunk_is_lost(small_log
     assert undetected == []
 
 
+def _statistics_counts(data: bytes) -> tuple[int, int, list[int]]:
+    """Where the footer starts, where the summary's Statistics record's total message count is, and
+    where each of its per-channel message counts is (MCAP spec: Footer = op, length, summary start,
+    summary offset start, summary CRC; Statistics = message count, ..., then the map of channel counts)."""
+    fpos = len(data) - 8 - 29
+    (summary_start,) = struct.unpack_from("<Q", data, fpos + 9)
+    pos = summary_start
+    while pos < fpos:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == 0x0B:  # Statistics: 42 bytes of counts and times, then the map of channel counts
+            (size,) = struct.unpack_from("<I", data, pos + 9 + 42)
+            pairs = pos + 9 + 46
+            return fpos, pos + 9, [pairs + 10 * k + 2 for k in range(size // 10)]
+        pos += 9 + length
+    raise AssertionError("no Statistics record in the summary")
+
+
+@pytest.mark.parametrize("crafted", [False, True])
+def test_a_summary_claiming_billions_of_messages_costs_no_memory(small_log, tmp_path, crafted):
+    """A flipped bit 32 in each channel's message count of the summary's Statistics (CI found it: the
+    reader made room for 2^32 rows and failed allocating 32 GiB), the summary's CRC left wrong; or a
+    crafted file, whose total count and CRC agree with the claim: the reader reads every row, as from
+    the intact file."""
+    data = bytearray(small_log.read_bytes())
+    fpos, total_at, counts = _statistics_counts(bytes(data))
+    assert len(counts) >= 4
+    for at in counts:
+        data[at + 4] ^= 1  # bit 32 of the little-endian u64
+    if crafted:
+        (total,) = struct.unpack_from("<Q", data, total_at)
+        struct.pack_into("<Q", data, total_at, total + len(counts) * (1 << 32))
+        (summary_start,) = struct.unpack_from("<Q", data, fpos + 9)
+        struct.pack_into("<I", data, fpos + 25, zlib.crc32(data[summary_start : fpos + 25]))
+    flipped = tmp_path / "claims.mcap"
+    flipped.write_bytes(data)
+    got, ref = read_log(flipped), read_log(small_log)
+    assert sorted(got.topics) == sorted(ref.topics)
+    for name, topic in ref.topics.items():
+        assert np.array_equal(got.topic(name).log_time_ns, topic.log_time_ns), name
+    assert np.array_equal(got.topic("/twip/state")["pitch_rad"], ref.topic("/twip/state")["pitch_rad"])
+
+
 def test_a_flip_in_a_chunk_names_that_chunk_and_recover_skips_it(small_log, tmp_path):
     data = small_log.read_bytes()
     chunks = chunk_ends_and_counts(data, every_channel=True)  # recover keeps every channel

@@ -781,23 +781,38 @@ class _DataCrc:
         self.released = end
 
 
+# The most rows the summary's claim may make room for in one channel: the file's bytes over this (a
+# message takes more, compressed: some 70 bytes in a twiplab log), and at most _MAX_CLAIMED_ROWS (4.6 h at
+# 1 kHz). More rows than that are still read, into further blocks.
+_CLAIMED_BYTES_PER_ROW = 8
+_MAX_CLAIMED_ROWS = 1 << 24
+
+
 def _claimed_counts(data: _Data) -> dict[int, int]:
-    """Messages per channel as the summary's Statistics record claims them ({} if there is none): only a
-    hint of how much room to allocate, read before the scan (whatever the file holds is what counts)."""
+    """Messages per channel as the summary's Statistics record claims them ({} if there is none, or if
+    the summary's CRC or the Statistics' own total disagrees): only a hint of how much room to allocate,
+    read before the scan, and never more than the file could hold (whatever the file holds is what
+    counts: a damaged or crafted claim costs at most a copy, never memory it names)."""
     footer = _footer(data)
     if footer is None or not 0 < footer[1] < footer[0]:
         return {}
-    fpos, pos = footer[:2]
+    fpos, pos, _, crc = footer
+    if crc and zlib.crc32(memoryview(data)[pos : fpos + 9 + 16]) != crc:
+        return {}
+    most = min(len(data) // _CLAIMED_BYTES_PER_ROW, _MAX_CLAIMED_ROWS)
     try:
         while pos + 9 <= fpos:
             op, length = struct.unpack_from("<BQ", data, pos)
             if op == Opcode.STATISTICS:
+                (total,) = struct.unpack_from("<Q", data, pos + 9)
                 body = pos + 9 + 46  # the map after the counts (42 bytes) and its byte length
                 (size,) = struct.unpack_from("<I", data, body - 4)
                 if body + size > fpos:
                     return {}
-                pairs = struct.iter_unpack("<HQ", data[body : body + size - size % 10])
-                return {cid: min(count, 1 << 32) for cid, count in pairs}
+                pairs = list(struct.iter_unpack("<HQ", data[body : body + size - size % 10]))
+                if sum(count for _, count in pairs) != total:
+                    return {}
+                return {cid: min(count, most) for cid, count in pairs}
             pos += 9 + length
     except struct.error:
         pass
