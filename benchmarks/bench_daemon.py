@@ -23,6 +23,8 @@
    * Tail latency: a loop that only reads the clock — at 1 kHz it spins for the daemon's median latency
      and records how long that window really took; its tail is this machine's own stalls. The daemon's
      p99 / p99.9 / max are printed as ratios to the peer's: the loop must not add a tail of its own.
+     So are the armed loop's, the ticks after the upright check: the first ticks answer the Telemetry
+     that queued while the daemon set up (their latency counts from when the loop took them).
    * Whose tail: the ticks above the daemon's p99, by tick index, on the loop's cadences (one tick in 100,
      where a 0.1 s block of log rows ends; one in 10, the sinks' wake) against as many ticks drawn at random.
    * Stalls: a busy loop reading the clock (and the hypervisor's steal time): the machine's floor.
@@ -149,8 +151,9 @@ def realtime(
     workdir: Path,
     silence_ms: float,
     schedule: Callable[[Sequence[int]], RealtimeState],
-) -> tuple[float, np.ndarray]:
-    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs). As in
+) -> tuple[float, np.ndarray, int]:
+    """The daemon at 1 kHz over a pty; returns (its CPU share of one core, its latencies in µs, the ticks
+    of its upright check, before it arms). As in
     ``twiplab run``, the sinks exist before ``schedule`` makes this thread real-time, and the log writer's
     thread is passed as its helper (SCHED_FIFO one below the loop, on its CPU, where the tree has that)."""
     proc, path = _simdevice()
@@ -244,7 +247,15 @@ def realtime(
         + ("" if math.isnan(process_cpu) else f" (with the writer process: {100 * total / wall:.1f} %)")
     )
     print("  " + tail_by_tick(lat))
-    return total / wall, lat
+    first = ", ".join(f"{v:.0f}" for v in lat[:10])
+    armed = lat[daemon.arm_after :]
+    print(
+        f"  the armed loop (ticks from {daemon.arm_after} on, after the upright check; the first ticks "
+        f"answer the Telemetry read while the daemon set up, from when the loop took them: {first} µs): "
+        f"p50 {np.percentile(armed, 50):.0f} µs, p99 {np.percentile(armed, 99):.0f} µs, "
+        f"p99.9 {np.percentile(armed, 99.9):.0f} µs, max {armed.max():.0f} µs"
+    )
+    return total / wall, lat, daemon.arm_after
 
 
 def tail_by_tick(lat: np.ndarray) -> str:
@@ -540,7 +551,7 @@ def main() -> None:
         )
         peer_cpu, pty_lat = pty_peer(args.seconds, schedule)
         steal0 = _steal_ticks()
-        cpu, lat = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
+        cpu, lat, arm_after = realtime(args.seconds, args.view, Path(d), args.silence_ms, schedule)
         if args.save_latency:
             np.save(args.save_latency, lat)
             np.save(args.save_latency.with_suffix(".pty.npy"), pty_lat)
@@ -559,16 +570,17 @@ def main() -> None:
                 f"{args.seconds:g} s: p99 {np.percentile(peer, 99):.0f} µs, "
                 f"p99.9 {np.percentile(peer, 99.9):.0f} µs, max {peer.max():.0f} µs"
             )
-            for whose, of in (("clock peer's", peer), ("pty peer's (its I/O alone)", pty_lat)):
-                ratios = ", ".join(
-                    f"{name} {value(lat) / value(of):.2f}×"
-                    for name, value in (
-                        ("p99", lambda a: np.percentile(a, 99)),
-                        ("p99.9", lambda a: np.percentile(a, 99.9)),
-                        ("max", np.max),
+            for what, ours in (("daemon", lat), ("the armed loop", lat[arm_after:])):
+                for whose, of in (("clock peer's", peer), ("pty peer's (its I/O alone)", pty_lat)):
+                    ratios = ", ".join(
+                        f"{name} {value(ours) / value(of):.2f}×"
+                        for name, value in (
+                            ("p99", lambda a: np.percentile(a, 99)),
+                            ("p99.9", lambda a: np.percentile(a, 99.9)),
+                            ("max", np.max),
+                        )
                     )
-                )
-                print(f"  daemon latency tail / {whose}: {ratios}")
+                    print(f"  {what} latency tail / {whose}: {ratios}")
         finally:
             scheduling.restore()
 
