@@ -701,6 +701,13 @@ def _footer(data: _Data) -> tuple[int, int, int, int] | None:
     return fpos, summary_start, offsets_start, crc
 
 
+def _summary_crc_matches(data: _Data, footer: tuple[int, int, int, int]) -> bool:
+    """Whether the summary section (from its start through the footer's offsets) has the footer's CRC; a
+    CRC of 0 is none (the writer did not compute it)."""
+    fpos, summary_start, _, crc = footer
+    return not crc or zlib.crc32(memoryview(data)[summary_start : fpos + 9 + 16]) == crc
+
+
 def _data_end_end(data: _Data) -> int | None:
     """Where the file's DataEnd record ends, as its footer says (the summary's start, else the summary
     offsets', else the footer's own); None if the file has no sound footer (cut short, or damaged there)."""
@@ -796,9 +803,9 @@ def _claimed_counts(data: _Data) -> dict[int, int]:
     footer = _footer(data)
     if footer is None or not 0 < footer[1] < footer[0]:
         return {}
-    fpos, pos, _, crc = footer
-    if crc and zlib.crc32(memoryview(data)[pos : fpos + 9 + 16]) != crc:
+    if not _summary_crc_matches(data, footer):
         return {}
+    fpos, pos = footer[:2]
     most = min(len(data) // _CLAIMED_BYTES_PER_ROW, _MAX_CLAIMED_ROWS)
     try:
         while pos + 9 <= fpos:
@@ -951,10 +958,10 @@ def _read_summary(data: _Data, start: int, sc: _Scan) -> None:
     if footer is None or not (footer[1] == 0 or start <= footer[1] <= fpos):
         sc.damage.append(Damage(fpos, n, "footer damaged"))
         return
-    _, summary_start, _, crc = footer
+    summary_start = footer[1]
     if summary_start == 0:
         return
-    if crc and zlib.crc32(memoryview(data)[summary_start : fpos + 9 + 16]) != crc:
+    if not _summary_crc_matches(data, footer):
         sc.damage.append(Damage(summary_start, n, "summary section CRC mismatch: summary ignored"))
         return
     pos = summary_start
