@@ -11,7 +11,7 @@
    ``run.realtime`` settings of a lab PC (``--rt-priority 80 --rt-cpu 1``, mlockall; each granted or
    refused, printed). Prints the host's latency from a Telemetry frame's last byte read to its Command
    written (p50 / p99 / p99.9 / max), the ticks missed (Telemetry samples lost, and samples whose Command
-   took longer than one period), and the daemon's CPU as a share of one core: the loop's process and,
+   took longer than one period; the floor counts those of the armed loop, after the upright check), and the daemon's CPU as a share of one core: the loop's process and,
    separately, the log writer's process (target: both together <= 15 %).
    ``--view save`` repeats it with the live Rerun view on. Peers in the same run, each under the same
    scheduling:
@@ -212,6 +212,7 @@ def realtime(
     assert daemon.device_info is not None
     period_us = 1e6 / daemon.device_info.telemetry_rate_Hz
     late = int(np.count_nonzero(lat > period_us))
+    late_armed = int(np.count_nonzero(lat[daemon.arm_after :] > period_us))
     print(
         f"realtime, pty, {daemon.device_info.telemetry_rate_Hz} Hz, {seconds:g} s, MCAP on, view {view}: "
         f"stop '{outcome.reason}'"
@@ -221,7 +222,10 @@ def realtime(
         f"p99 {np.percentile(lat, 99):.0f} µs, p99.9 {np.percentile(lat, 99.9):.0f} µs, "
         f"max {lat.max():.0f} µs over {lat.size} ticks"
     )
-    print(f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period")
+    print(
+        f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period "
+        f"({late - late_armed} of them in the upright check, before arming)"
+    )
     if math.isnan(process_cpu):  # an older tree: the writer is a thread of this process
         print(
             f"  daemon CPU: {100 * cpu / wall:.1f} % of one core ({cpu:.2f} s CPU in {wall:.2f} s, "
@@ -238,9 +242,9 @@ def realtime(
             f"the log writer's process {100 * process_cpu / wall:.1f} % "
             f"({process_cpu / lat.size * 1e6:.0f} µs per tick); load average {_load()}"
         )
-    floor_met = np.percentile(lat, 99) <= 1000 and daemon.missing_samples == 0 and late == 0
+    floor_met = np.percentile(lat, 99) <= 1000 and daemon.missing_samples == 0 and late_armed == 0
     print(
-        f"  floor p99 <= 1000 µs and no tick missed: "
+        f"  floor p99 <= 1000 µs and no tick missed (no sample lost, no armed Command late): "
         f"{'met' if floor_met else 'MISSED'}; "
         f"aim p99 <= 200 µs: {'met' if np.percentile(lat, 99) <= 200 else 'not met'}; "
         f"CPU of the loop's process <= 15 %: {'met' if cpu / wall <= 0.15 else 'MISSED'}"
