@@ -11,8 +11,9 @@
    ``run.realtime`` settings of a lab PC (``--rt-priority 80 --rt-cpu 1``, mlockall; each granted or
    refused, printed). Prints the host's latency from a Telemetry frame's last byte read to its Command
    written (p50 / p99 / p99.9 / max), the ticks missed (Telemetry samples lost, and samples whose Command
-   took longer than one period; the floor counts those of the armed loop, after the upright check), and the daemon's CPU as a share of one core: the loop's process and,
-   separately, the log writer's process (target: both together <= 15 %).
+   took longer than one period; the floor counts those of the armed loop, after the upright check), and
+   the daemon's CPU as a share of one core: the loop's process and, separately, the log writer's process
+   (target: both together <= 15 %).
    ``--view save`` repeats it with the live Rerun view on. Peers in the same run, each under the same
    scheduling:
 
