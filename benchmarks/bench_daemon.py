@@ -218,11 +218,7 @@ def realtime(
         f"realtime, pty, {daemon.device_info.telemetry_rate_Hz} Hz, {seconds:g} s, MCAP on, view {view}: "
         f"stop '{outcome.reason}'"
     )
-    print(
-        f"  latency (last Telemetry byte read -> Command written): p50 {np.percentile(lat, 50):.0f} µs, "
-        f"p99 {np.percentile(lat, 99):.0f} µs, p99.9 {np.percentile(lat, 99.9):.0f} µs, "
-        f"max {lat.max():.0f} µs over {lat.size} ticks"
-    )
+    print(f"  latency (last Telemetry byte read -> Command written): {_tail(lat)} over {lat.size} ticks")
     print(
         f"  ticks missed: {daemon.missing_samples} missing samples, {late} Commands later than one period "
         f"({late - late_armed} of them in the upright check, before arming)"
@@ -257,10 +253,15 @@ def realtime(
     print(
         f"  the armed loop (ticks from {daemon.arm_after} on, after the upright check; the first ticks "
         f"answer the Telemetry read while the daemon set up, from when the loop took them: {first} µs): "
-        f"p50 {np.percentile(armed, 50):.0f} µs, p99 {np.percentile(armed, 99):.0f} µs, "
-        f"p99.9 {np.percentile(armed, 99.9):.0f} µs, max {armed.max():.0f} µs"
+        f"{_tail(armed)}"
     )
     return total / wall, lat, daemon.arm_after
+
+
+def _tail(lat: np.ndarray) -> str:
+    """Latencies (µs) as printed: p50, p99, p99.9 and max."""
+    p50, p99, p999 = np.percentile(lat, (50, 99, 99.9))
+    return f"p50 {p50:.0f} µs, p99 {p99:.0f} µs, p99.9 {p999:.0f} µs, max {lat.max():.0f} µs"
 
 
 def tail_by_tick(lat: np.ndarray) -> str:
@@ -328,9 +329,7 @@ def pty_peer(seconds: float, schedule: Callable[[Sequence[int]], RealtimeState])
     lat = np.asarray(took) * 1e6
     print(
         f"peer: a loop that only reads the pty and writes a Command, {seconds:g} s: {frames} frames, "
-        f"CPU {100 * cpu / wall:.1f} % of one core; latency p50 {np.percentile(lat, 50):.0f} µs, "
-        f"p99 {np.percentile(lat, 99):.0f} µs, p99.9 {np.percentile(lat, 99.9):.0f} µs, max "
-        f"{lat.max():.0f} µs; load average {_load()}"
+        f"CPU {100 * cpu / wall:.1f} % of one core; latency {_tail(lat)}; load average {_load()}"
     )
     return cpu / wall, lat
 

@@ -332,8 +332,7 @@ class Daemon:
     def _write(
         self, spec: RecordSpec, values: Sequence[Any], t: float | None = None, sequence: int = 0
     ) -> None:
-        if self._unlogged_rx is not None or self._unlogged_tel is not None:
-            self._log_received()  # (the sinks get every record in the order it happened)
+        self._log_received()  # (the sinks get every record in the order it happened)
         t_ns = _log_time_ns(self.t if t is None else t)
         for s in self.sinks:
             try:
@@ -350,8 +349,7 @@ class Daemon:
                 self._sink_failed(s, exc)
 
     def _metadata(self, name: str, values: dict[str, str]) -> None:
-        if self._unlogged_rx is not None or self._unlogged_tel is not None:
-            self._log_received()
+        self._log_received()
         for s in self.sinks:
             try:
                 s.metadata(name, values)
@@ -372,14 +370,18 @@ class Daemon:
         (a block of rows handed off, a file write) then lands after the Command, not in its latency.
         Whatever writes the next record first calls this (``_write``, ``_metadata``), and so does
         :meth:`disarm` on a stop before the Command, right after its DISARMED Commands went out."""
-        rx = self._unlogged_rx
-        if rx is not None:
-            self._unlogged_rx = None
-            self._write_rows(*rx)
+        self._log_received_bytes()
         tel = self._unlogged_tel
         if tel is not None:
             self._unlogged_tel = None
             self._write_rows(*tel)
+
+    def _log_received_bytes(self) -> None:
+        """The held ``/link/rx`` row, if any (the first of what :meth:`_log_received` logs)."""
+        rx = self._unlogged_rx
+        if rx is not None:
+            self._unlogged_rx = None
+            self._write_rows(*rx)
 
     def _log_rx(self, raw: bytes, wall_ns: int) -> None:
         if raw:
@@ -644,8 +646,7 @@ class Daemon:
             # the event, logged with the sample (an event written now would log the sample now)
             armed_event = (t, "info", "armed", f"the device reports {self.mode.name}")
             self.events.append(armed_event)
-            received = (*received, (EVENT, armed_event, 0))
-            self._unlogged_tel = (t_ns, received)
+            self._unlogged_tel = (t_ns, (*received, (EVENT, armed_event, 0)))
         if not armed and self.arm_requested_t is not None:
             waited = t - self.arm_requested_t
             if waited * 1e3 > self.exp.safety.arm_timeout_ms:
@@ -692,18 +693,14 @@ class Daemon:
         self._window_ticks += 1
         # log (after the Command is on the wire: the latency covers only what the loop must do): the
         # link's bytes, the Telemetry (both held since they were read), then this tick's own rows
-        rx = self._unlogged_rx
-        if rx is not None:
-            self._unlogged_rx = None
-            self._write_rows(*rx)
-        if self._unlogged_tel is None:  # already logged: an event of this tick's was written before
-            received = ()
+        self._log_received_bytes()
+        held = self._unlogged_tel  # (None: an event of this tick's, written before, logged it already)
         self._unlogged_tel = None
         tx_row = (t, _monotonic_ns(), link.kind, raw)
         estimated = plant_state_row(t, x, radius, True)
         estimator = (t, *self._estimator_internals())
         sent = (
-            *received,
+            *(held[1] if held is not None else ()),
             (LINK_TX, tx_row, 0),
             (self._command_spec, cmd, cmd_seq),
             (PLANT_STATE, estimated, 0),
@@ -919,8 +916,7 @@ class Daemon:
                         if self.t >= duration_s:
                             raise _Stop("end", f"{duration_s:g} s done", 0)
                         continue
-                    if self._unlogged_rx is not None:
-                        self._log_received()
+                    self._log_received_bytes()
                     self._log_wire(msg, seq)
                     if isinstance(msg, protocol.DeviceControl):
                         self._on_device_control(msg)
@@ -931,7 +927,7 @@ class Daemon:
                     elif isinstance(msg, protocol.Heartbeat) and msg.round_trip_us != 0xFFFF:
                         self.round_trip_us = float(msg.round_trip_us)
                 if self._unlogged_rx is not None:  # bytes with no whole Telemetry in them
-                    self._log_received()
+                    self._log_received_bytes()
                 # device time: the same in lockstep as on hardware (nothing new, none in the window: no call)
                 rejected = rejected_frames()
                 if rejected != self._rejected_seen or self._rejected_times:
